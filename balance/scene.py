@@ -1,0 +1,351 @@
+"""The simulated scene: Robinion2 on the board over the roller, in N parallel Newton worlds.
+
+One world is built from the committed USD assets with Newton's USD importer (robot, board, roller), replicated
+N times with zero spacing (worlds never interact), over one global ground plane, and stepped by
+``SolverMuJoCo`` on the mujoco_warp backend with MuJoCo's own contacts. The same code runs on ``cpu`` and
+``cuda``.
+
+Two variants (``SceneConfig.board_attach``):
+
+* ``right_foot`` (default): the right foot is welded to the board, as in the reference code that produced the
+  paper's numbers; the left foot rests on the board by contact.
+* ``none``: a free board; both feet stand on it by contact, as the paper's text describes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+
+import numpy as np
+import warp as wp
+
+from . import assets
+from . import robot_spec as spec
+
+BOARD_ATTACH = ("right_foot", "none")
+#: What a world holds: the full task, or parts of it (for tests and physics studies).
+CONTENTS = ("all", "robot", "roller", "board_roller")
+
+# mujoco_warp.OverflowType bits that mean lost contacts or constraints (ITERATIONS / LS_ITERATIONS only say the
+# solver hit its iteration cap, which is not an error), plus Newton's SOLVER_NCONMAX bit.
+_OVERFLOW_SETTINGS = {
+    1 << 0: "njmax (constraint rows per world)",
+    1 << 1: "njmax (its non-zero budget, njmax_nnz)",
+    1 << 2: "nconmax (the broadphase ran out of pair slots)",
+    1 << 3: "nconmax (contacts per world)",
+    1 << 4: "nconmax (CCD contact buffer)",
+    1 << 17: "nconmax (contacts per world)",
+}
+OVERFLOW_MASK = sum(_OVERFLOW_SETTINGS)
+
+
+@dataclass
+class SceneConfig:
+    """Physics settings of the scene. Defaults are the measured choice recorded in ``results/physics_choice.md``."""
+
+    board_attach: str = "right_foot"
+    contents: str = "all"  # one of CONTENTS
+    roller_fixed: bool = False  # weld the roller to the ground (a plank on a fixed cylinder: a stable rocker)
+    control_dt: float = 1.0 / 60.0  # [s] one policy step (paper: 60 Hz)
+    substeps: int = 4  # physics steps per control step
+    armature: float = 0.01  # [kg m^2] added to every revolute joint (reflected rotor inertia)
+    self_collisions: bool = False  # robot-robot contacts (arms vs. legs, ...)
+    friction: float = spec.FRICTION
+    rigid_gap: float = 0.005  # [m] contact detection gap
+    clearance: float = 0.0005  # [m] initial air gap between roller, board and feet
+    iterations: int = 20
+    ls_iterations: int = 10
+    solver: str = "newton"
+    integrator: str = "implicitfast"
+    cone: str = "pyramidal"
+    multiccd: bool = True
+    nconmax: int = 48  # contacts per world
+    njmax: int = 256  # constraint rows per world
+
+    def __post_init__(self):
+        validate(self)
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> SceneConfig:
+        d = dict(d or {})
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"unknown scene setting(s) {', '.join(unknown)}; allowed: {', '.join(sorted(names))}")
+        return cls(**d)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def validate(cfg: SceneConfig) -> None:
+    if cfg.board_attach not in BOARD_ATTACH:
+        raise ValueError(f"board_attach={cfg.board_attach!r} is not allowed; allowed: {', '.join(BOARD_ATTACH)}")
+    if cfg.contents not in CONTENTS:
+        raise ValueError(f"contents={cfg.contents!r} is not allowed; allowed: {', '.join(CONTENTS)}")
+    for name in ("substeps", "iterations", "ls_iterations", "nconmax", "njmax"):
+        v = getattr(cfg, name)
+        if not isinstance(v, (int, np.integer)) or v < 1:
+            raise ValueError(f"{name}={v!r} is not allowed; it must be an integer >= 1")
+    for name in ("control_dt", "friction"):
+        if not getattr(cfg, name) > 0:
+            raise ValueError(f"{name}={getattr(cfg, name)!r} is not allowed; it must be > 0")
+    for name in ("armature", "rigid_gap", "clearance"):
+        if getattr(cfg, name) < 0:
+            raise ValueError(f"{name}={getattr(cfg, name)!r} is not allowed; it must be >= 0")
+
+
+class CapacityError(RuntimeError):
+    """A contact or constraint buffer overflowed: contacts would be dropped silently."""
+
+
+@wp.kernel
+def _accumulate_overflow(step_flags: wp.array(dtype=wp.int32), mask: int, acc: wp.array(dtype=wp.int32)):
+    w = wp.tid()
+    acc[w] = acc[w] | (step_flags[w] & mask)
+
+
+@wp.kernel
+def _flag_contact_saturation(nacon: wp.array(dtype=wp.int32), naconmax: int, acc: wp.array(dtype=wp.int32)):
+    """MuJoCo Warp fills one shared contact pool of ``nconmax * worlds`` slots; a full pool means contacts were
+    (or may have been) dropped, which its own overflow bits do not always report."""
+    w = wp.tid()
+    if nacon[0] >= naconmax:
+        acc[w] = acc[w] | (1 << 3)
+
+
+@wp.kernel
+def _apply_push(body_f: wp.array(dtype=wp.spatial_vector), push: wp.array(dtype=wp.vec3),
+                root_body: int, bodies_per_world: int):
+    """External force at the torso COM (world frame) of each world, re-written before every physics substep."""
+    w = wp.tid()
+    f = push[w]
+    body_f[w * bodies_per_world + root_body] = wp.spatial_vector(f, wp.vec3(0.0))
+
+
+@dataclass
+class Layout:
+    """Per-world index layout (every world is identical; global index = world * stride + local index)."""
+
+    bodies_per_world: int
+    coords_per_world: int
+    dofs_per_world: int
+    shapes_per_world: int
+    articulations_per_world: int
+    body: dict[str, int] = field(default_factory=dict)  # local body index by link name (+ "board", "roller")
+    joint_coord: np.ndarray = None  # (23,) local joint_q index of each canonical joint
+    joint_dof: np.ndarray = None  # (23,) local joint_qd index of each canonical joint
+    robot_root_coord: int = 0  # local joint_q index of the robot's free joint (pos 3, quat 4)
+    robot_root_dof: int = 0
+    board_root_coord: int = -1  # -1 when the board is welded to the foot
+    roller_root_coord: int = 0
+    robot_bodies: np.ndarray = None  # local indices of robot bodies
+    foot_bodies: tuple[int, int] = (0, 0)
+
+
+def _world_builder(cfg: SceneConfig):
+    import newton
+
+    w = newton.ModelBuilder()
+    newton.solvers.SolverMuJoCo.register_custom_attributes(w)
+    w.rigid_gap = cfg.rigid_gap
+    w.default_shape_cfg.mu = cfg.friction
+    lay = spec.scene_layout(cfg.clearance)
+    ident = wp.quat_identity()
+    robot = cfg.contents in ("all", "robot")
+    if robot:
+        pos = lay["robot"] if cfg.contents == "all" else (0.0, 0.0, spec.standing_height() + cfg.clearance)
+        w.add_usd(assets.asset_path("robinion2.usda"), xform=wp.transform(pos, ident), floating=True,
+                  enable_self_collisions=cfg.self_collisions)
+    if cfg.contents in ("all", "board_roller"):
+        if robot and cfg.board_attach == "right_foot":
+            rfoot = w.body_label.index("/Robinion2/r_foot_link")
+            w.add_usd(assets.asset_path("board.usda"), xform=wp.transform(spec.BOARD_IN_RIGHT_FOOT, ident),
+                      parent_body=rfoot, floating=False)
+        else:
+            w.add_usd(assets.asset_path("board.usda"), xform=wp.transform(lay["board"], ident), floating=True)
+    if cfg.contents != "robot":
+        w.add_usd(assets.asset_path("roller.usda"), xform=wp.transform(lay["roller"], ident),
+                  floating=not cfg.roller_fixed)
+    for d in range(len(w.joint_armature)):
+        w.joint_armature[d] = 0.0
+    for j, jtype in enumerate(w.joint_type):
+        if int(jtype) == int(newton.JointType.REVOLUTE):
+            w.joint_armature[w.joint_qd_start[j]] = cfg.armature
+    return w
+
+
+def _find_layout(builder, cfg: SceneConfig) -> Layout:
+    import newton
+
+    labels = builder.body_label
+    body = {}
+    for i, lab in enumerate(labels):
+        name = lab.rsplit("/", 1)[-1]
+        body[{"Board": "board", "Roller": "roller"}.get(name, name)] = i
+    jl = builder.joint_label
+    coord, dof = [], []
+    for name in spec.JOINT_NAMES if "torso_link" in body else ():
+        j = jl.index(f"/Robinion2/joints/{name}")
+        coord.append(builder.joint_q_start[j])
+        dof.append(builder.joint_qd_start[j])
+    free = [j for j, t in enumerate(builder.joint_type) if int(t) == int(newton.JointType.FREE)]
+    child = builder.joint_child
+    root = {child[j]: j for j in free}
+    def root_coord(b):
+        return builder.joint_q_start[root[b]] if b in root else -1
+
+    has_robot = "torso_link" in body
+    lay = Layout(
+        bodies_per_world=builder.body_count, coords_per_world=builder.joint_coord_count,
+        dofs_per_world=builder.joint_dof_count, shapes_per_world=builder.shape_count,
+        articulations_per_world=builder.articulation_count, body=body,
+        joint_coord=np.array(coord, dtype=np.int32), joint_dof=np.array(dof, dtype=np.int32),
+        robot_root_coord=root_coord(body["torso_link"]) if has_robot else -1,
+        robot_root_dof=builder.joint_qd_start[root[body["torso_link"]]] if has_robot else -1,
+        board_root_coord=root_coord(body["board"]) if "board" in body else -1,
+        roller_root_coord=root_coord(body["roller"]) if "roller" in body else -1,
+        robot_bodies=np.array([body[n] for n in spec.LINK_NAMES] if has_robot else [], dtype=np.int32),
+        foot_bodies=(body["l_foot_link"], body["r_foot_link"]) if has_robot else (-1, -1),
+    )
+    return lay
+
+
+class Scene:
+    """N worlds of robot + board + roller, a SolverMuJoCo, two states and a control, and the per-world layout.
+
+    ``step()`` advances one control step (``substeps`` physics steps); ``capture()`` records it as a CUDA graph
+    (a Warp CPU graph on CPU) and later ``step()`` calls replay it. ``check_capacity()`` raises
+    :class:`CapacityError` if any contact or constraint buffer overflowed since the last check.
+    """
+
+    def __init__(self, cfg: SceneConfig | None = None, num_worlds: int = 1, device: str | None = None):
+        import newton
+
+        self.cfg = cfg = cfg or SceneConfig()
+        validate(cfg)
+        if num_worlds < 1:
+            raise ValueError(f"num_worlds={num_worlds} is not allowed; it must be >= 1")
+        self.device = wp.get_device(device)
+        self.num_worlds = num_worlds
+        world = _world_builder(cfg)
+        self.layout = _find_layout(world, cfg)
+        b = newton.ModelBuilder()
+        newton.solvers.SolverMuJoCo.register_custom_attributes(b)
+        b.default_shape_cfg.mu = cfg.friction
+        b.rigid_gap = cfg.rigid_gap
+        b.replicate(world, num_worlds)
+        b.add_ground_plane()
+        self.model = model = b.finalize(device=self.device)
+        self.solver = newton.solvers.SolverMuJoCo(
+            model, solver=cfg.solver, integrator=cfg.integrator, cone=cfg.cone, iterations=cfg.iterations,
+            ls_iterations=cfg.ls_iterations, enable_multiccd=cfg.multiccd, njmax=cfg.njmax, nconmax=cfg.nconmax,
+            use_mujoco_contacts=True,
+        )
+        self.state_0 = model.state()
+        self.state_1 = model.state()
+        self.control = model.control()
+        newton.eval_fk(model, model.joint_q, model.joint_qd, self.state_0)
+        self.state_1.assign(self.state_0)
+        self.physics_dt = cfg.control_dt / cfg.substeps
+        self._observables = self.solver.observables({self.solver.ObservableKind.OVERFLOW})
+        self.overflow = wp.zeros(num_worlds, dtype=wp.int32, device=self.device)
+        self.push_force = wp.zeros(num_worlds, dtype=wp.vec3, device=self.device)  # [N] at the torso COM
+        self.graph = None
+
+    # ------------------------------------------------------------------ stepping
+    def _simulate(self):
+        s0, s1 = self.state_0, self.state_1
+        lay = self.layout
+        for _ in range(self.cfg.substeps):
+            if lay.robot_root_coord >= 0:
+                wp.launch(_apply_push, dim=self.num_worlds,
+                          inputs=[s0.body_f, self.push_force, lay.body["torso_link"], lay.bodies_per_world],
+                          device=self.device)
+            self.solver.step(s0, s1, self.control, None, self.physics_dt, observables=self._observables)
+            wp.launch(_accumulate_overflow, dim=self.num_worlds,
+                      inputs=[self._observables.overflow, OVERFLOW_MASK, self.overflow], device=self.device)
+            wp.launch(_flag_contact_saturation, dim=self.num_worlds,
+                      inputs=[self.solver.mjw_data.nacon, self.solver.mjw_data.naconmax, self.overflow],
+                      device=self.device)
+            s0, s1 = s1, s0
+        if self.cfg.substeps % 2 == 1:
+            self.state_0.assign(self.state_1)
+
+    def step(self):
+        """Advance one control step (replays the captured graph if there is one)."""
+        if self.graph is not None:
+            wp.capture_launch(self.graph)
+        else:
+            self._simulate()
+
+    def capture(self, extra=None):
+        """Record ``_simulate`` (and ``extra()``, launched after it) as one graph; returns it."""
+        self._simulate()  # warm up: compiles kernels and allocates solver scratch outside the capture
+        if extra is not None:
+            extra()
+        with wp.ScopedCapture(device=self.device) as cap:
+            self._simulate()
+            if extra is not None:
+                extra()
+        self.graph = cap.graph
+        return self.graph
+
+    def set_gains(self, kp, kd) -> None:
+        """PD gains per canonical joint ((23,) or (worlds, 23)) [N m/rad, N m s/rad], published to the solver."""
+        import newton
+
+        lay = self.layout
+        n = self.num_worlds
+        ke = self.model.joint_target_ke.numpy().reshape(n, lay.dofs_per_world)
+        kdv = self.model.joint_target_kd.numpy().reshape(n, lay.dofs_per_world)
+        ke[:, lay.joint_dof] = np.broadcast_to(np.asarray(kp, dtype=np.float32), (n, len(lay.joint_dof)))
+        kdv[:, lay.joint_dof] = np.broadcast_to(np.asarray(kd, dtype=np.float32), (n, len(lay.joint_dof)))
+        self.model.joint_target_ke.assign(ke.reshape(-1))
+        self.model.joint_target_kd.assign(kdv.reshape(-1))
+        self.solver.notify_model_changed(newton.ModelFlags.JOINT_DOF_FORCE_PROPERTIES)
+
+    def contact_depth(self) -> float:
+        """Deepest penetration among the active MuJoCo contacts of all worlds [m] (>= 0; host sync)."""
+        d = self.solver.mjw_data
+        n = int(d.nacon.numpy()[0])
+        if n == 0:
+            return 0.0
+        dist = d.contact.dist.numpy()[:n]
+        return float(max(0.0, -dist.min()))
+
+    # ------------------------------------------------------------------ checks
+    def check_capacity(self) -> None:
+        """Raise :class:`CapacityError` naming the setting to raise if a buffer overflowed (host sync)."""
+        flags = self.overflow.numpy()
+        bad = np.flatnonzero(flags)
+        if len(bad):
+            bits = int(np.bitwise_or.reduce(flags[bad]))
+            settings = sorted({s for bit, s in _OVERFLOW_SETTINGS.items() if bits & bit})
+            self.overflow.zero_()
+            raise CapacityError(
+                f"physics buffer overflow in {len(bad)} of {self.num_worlds} worlds (flags 0x{bits:x}): raise "
+                + " and ".join(f"scene.{s}" for s in settings)
+                + f" (now nconmax={self.cfg.nconmax}, njmax={self.cfg.njmax})")
+
+    # ------------------------------------------------------------------ views
+    def body_q(self) -> np.ndarray:
+        """(worlds, bodies, 7) body poses [px, py, pz, qx, qy, qz, qw] (host copy)."""
+        return self.state_0.body_q.numpy().reshape(self.num_worlds, self.layout.bodies_per_world, 7)
+
+    def joint_q(self) -> np.ndarray:
+        """(worlds, coords) generalized coordinates (host copy)."""
+        return self.state_0.joint_q.numpy().reshape(self.num_worlds, self.layout.coords_per_world)
+
+    def write_state(self, joint_q: np.ndarray, joint_qd: np.ndarray | None = None) -> None:
+        """Set the generalized state of every world from host arrays ((worlds, coords), (worlds, dofs)) and
+        refresh body poses by forward kinematics (set-up and tests; the env resets on device)."""
+        import newton
+
+        self.state_0.joint_q.assign(np.asarray(joint_q, dtype=np.float32).reshape(-1))
+        if joint_qd is None:
+            self.state_0.joint_qd.zero_()
+        else:
+            self.state_0.joint_qd.assign(np.asarray(joint_qd, dtype=np.float32).reshape(-1))
+        newton.eval_fk(self.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0)
+        self.state_1.assign(self.state_0)

@@ -1,0 +1,211 @@
+"""The Newton scene on Warp's CPU device: structure, standing, kinematics, roller and board, capacities."""
+
+import math
+
+import numpy as np
+import pytest
+
+from balance import robot_spec as spec
+from balance.scene import CapacityError, Scene, SceneConfig
+
+HELD = (np.full(23, spec.GAINS.kp_held), np.full(23, spec.GAINS.kd_held))
+
+
+def _quat_angle(q1, q2):
+    d = abs(float(np.dot(q1, q2)))
+    return 2 * math.acos(min(1.0, d))
+
+
+@pytest.fixture(scope="module")
+def full_scene(cpu):
+    return Scene(SceneConfig(), num_worlds=3, device=cpu)
+
+
+def test_worlds_identical_in_structure_and_step_without_nan(full_scene):
+    sc = full_scene
+    m = sc.model
+    lay = sc.layout
+    n = sc.num_worlds
+    assert m.body_count == n * lay.bodies_per_world
+    assert m.joint_coord_count == n * lay.coords_per_world
+    assert m.joint_dof_count == n * lay.dofs_per_world
+    bw = m.body_world.numpy().reshape(n, -1)
+    assert (bw == np.arange(n)[:, None]).all()
+    mass = m.body_mass.numpy().reshape(n, -1)
+    assert (mass == mass[0]).all()
+    jt = m.joint_type.numpy().reshape(n, -1)
+    assert (jt == jt[0]).all()
+    assert (m.shape_world.numpy() == -1).sum() == 1  # one global ground plane
+    assert len(lay.joint_dof) == 23 and len(set(lay.joint_dof)) == 23
+    # total mass per world = robot + board + roller
+    assert mass[0].sum() == pytest.approx(spec.ROBOT_MASS + 2.3 + 1.5, rel=1e-5)
+    sc.set_gains(*HELD)
+    for _ in range(30):
+        sc.step()
+    q = sc.joint_q()
+    assert np.isfinite(q).all()
+    np.testing.assert_allclose(q[1], q[0], atol=1e-6)
+    np.testing.assert_allclose(q[2], q[0], atol=1e-6)
+    sc.check_capacity()
+
+
+def test_robot_stands_on_flat_ground_for_2s(cpu):
+    sc = Scene(SceneConfig(contents="robot"), num_worlds=2, device=cpu)
+    sc.set_gains(*HELD)
+    torso = sc.layout.body["torso_link"]
+    z0 = sc.body_q()[0, torso, 2]
+    assert z0 == pytest.approx(spec.standing_height(), abs=0.002)
+    sc.capture()
+    zs = []
+    for _ in range(120):  # 2 s at 60 Hz
+        sc.step()
+        zs.append(sc.body_q()[:, torso, 2])
+    zs = np.array(zs)
+    assert np.isfinite(zs).all()
+    assert np.abs(zs - z0).max() < 0.02
+    up = sc.body_q()[:, torso, 3:]
+    assert all(_quat_angle(u, (0, 0, 0, 1)) < math.radians(5) for u in up)
+
+
+@pytest.mark.parametrize("theta", np.linspace(0.0, math.pi / 4, 5))
+def test_parallel_posture_keeps_soles_parallel_to_torso(cpu, theta, request):
+    sc = request.getfixturevalue("full_scene")
+    lay = sc.layout
+    q = sc.model.joint_q.numpy().reshape(sc.num_worlds, -1).copy()
+    rng = np.random.default_rng(0)
+    for side in "lr":
+        for name, value in (("hip_pitch", theta), ("knee_pitch", -2 * theta), ("ankle_pitch", theta)):
+            q[:, lay.joint_coord[spec.JOINT_NAMES.index(f"{side}_{name}_joint")]] = value
+    # a random torso orientation must not matter
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    ang = 0.3
+    q[:, lay.robot_root_coord + 3:lay.robot_root_coord + 7] = (*(axis * math.sin(ang / 2)), math.cos(ang / 2))
+    sc.write_state(q)
+    bq = sc.body_q()[0]
+    torso_q = bq[lay.body["torso_link"], 3:]
+    for foot in lay.foot_bodies:
+        np.testing.assert_allclose(spec.rot_from_quat(bq[foot, 3:].astype(np.float64)),
+                                   spec.rot_from_quat(torso_q.astype(np.float64)), atol=2e-5)
+    # and the numpy forward kinematics of the spec agrees
+    f = spec.forward_kinematics({f"{s}_{n}_joint": v for s in "lr" for n, v in
+                                 (("hip_pitch", theta), ("knee_pitch", -2 * theta), ("ankle_pitch", theta))})
+    for foot in spec.FOOT_LINKS:
+        np.testing.assert_allclose(f[foot][0], np.eye(3), atol=1e-9)
+    sc.write_state(sc.model.joint_q.numpy())
+
+
+def test_roller_rests_at_its_radius_and_does_not_drift(cpu):
+    sc = Scene(SceneConfig(contents="roller"), num_worlds=2, device=cpu)
+    r = sc.layout.body["roller"]
+    sc.capture()
+    for _ in range(120):
+        sc.step()
+    p = sc.body_q()[:, r, :3]
+    assert np.abs(p[:, 2] - spec.ROLLER.radius).max() < 0.002
+    assert np.abs(p[:, :2]).max() < 0.002
+
+
+def _tilted_board(cpu, roller_fixed):
+    sc = Scene(SceneConfig(contents="board_roller", roller_fixed=roller_fixed), num_worlds=2, device=cpu)
+    lay = sc.layout
+    q = sc.joint_q().copy()
+    # tilted by 5 deg about the roller axis as if rolled there from level: the contact point has moved by the
+    # arc r*theta along both the roller and the board's underside
+    tilt = math.radians(5)
+    r, t = spec.ROLLER.radius, spec.BOARD.thickness
+    rot = spec.rot_axis_angle((1, 0, 0), tilt)
+    contact = np.array([0.0, -r * math.sin(tilt), r + r * math.cos(tilt)])
+    origin = contact - rot @ np.array([0.0, -r * tilt, -t])
+    q[:, lay.board_root_coord:lay.board_root_coord + 3] = origin
+    q[:, lay.board_root_coord + 3:lay.board_root_coord + 7] = (math.sin(tilt / 2), 0, 0, math.cos(tilt / 2))
+    sc.write_state(q)
+    sc.capture()
+    angles, lowest = [], []
+    hx, hy, hz = spec.BOARD.half_extents
+    corners = np.array([[sx * hx, sy * hy, -2 * hz] for sx in (-1, 1) for sy in (-1, 1)])
+    for _ in range(180):  # 3 s
+        sc.step()
+        bq = sc.body_q()[0]
+        r = spec.rot_from_quat(bq[lay.body["board"], 3:].astype(np.float64))
+        angles.append(math.atan2(r[2, 1], r[2, 2]))  # roll about x: the rocking angle
+        lowest.append((bq[lay.body["board"], :3] + corners @ r.T)[:, 2].min())
+    return sc, np.array(angles), np.array(lowest)
+
+
+def test_board_on_fixed_roller_rocks_and_stays_for_3s(cpu):
+    """A plank whose centre of mass lies less than the roller's radius above its underside is a stable
+    rocker on a fixed cylinder: tilted 5 deg it rocks through level and never touches the ground."""
+    sc, angles, lowest = _tilted_board(cpu, roller_fixed=True)
+    assert np.isfinite(angles).all()
+    assert angles.min() < math.radians(-4) and angles.max() > 0  # it rocks through level to the other side
+    assert np.abs(angles).max() < math.radians(5.5)  # bounded: no energy gained
+    assert lowest.min() > 0.0
+    bq = sc.body_q()[0]
+    assert abs(bq[sc.layout.body["board"], 1]) < 0.05  # still centred on the roller
+
+
+def test_board_on_free_roller_stays_on_it_for_3s(cpu):
+    """On a free roller the same plank is a saddle (the roller rolls out from under it): it tips until one end
+    rests on the ground, and stays lying on the roller, which stays under it, for 3 s."""
+    sc, angles, lowest = _tilted_board(cpu, roller_fixed=False)
+    lay = sc.layout
+    assert np.isfinite(angles).all()
+    bq = sc.body_q()[0]
+    board, roller = bq[lay.body["board"]], bq[lay.body["roller"]]
+    assert abs(board[1] - roller[1]) < spec.BOARD.length / 2  # the roller is still under the board
+    assert abs(roller[2] - spec.ROLLER.radius) < 0.002  # on the ground, not thrown
+    assert lowest.min() > -0.005  # resting on its end at worst, never through the ground
+    # the plank rests on the roller: it is higher than the roller's top at the roller's position
+    assert board[2] > spec.ROLLER.radius
+
+
+@pytest.mark.parametrize("attach", ["right_foot", "none"])
+def test_robot_on_board_1s_no_nan_no_deep_penetration(cpu, attach):
+    sc = Scene(SceneConfig(board_attach=attach), num_worlds=2, device=cpu)
+    sc.set_gains(*HELD)
+    sc.capture()
+    depth = 0.0
+    for _ in range(60):
+        sc.step()
+        depth = max(depth, sc.contact_depth())
+    assert np.isfinite(sc.joint_q()).all()
+    assert depth < 0.005
+    sc.check_capacity()
+    if attach == "right_foot":  # the weld holds: the board stays at its spot under the right foot
+        lay = sc.layout
+        bq = sc.body_q()[0]
+        rf = bq[lay.body["r_foot_link"]]
+        expect = rf[:3] + spec.rot_from_quat(rf[3:]) @ np.array(spec.BOARD_IN_RIGHT_FOOT)
+        np.testing.assert_allclose(bq[lay.body["board"], :3], expect, atol=2e-3)
+
+
+def test_eager_and_captured_steps_identical(cpu):
+    a = Scene(SceneConfig(), num_worlds=2, device=cpu)
+    b = Scene(SceneConfig(), num_worlds=2, device=cpu)
+    b.capture()
+    b.write_state(a.joint_q())  # capture advanced b by two steps: restart both from the same state
+    a.write_state(a.joint_q())
+    for _ in range(10):
+        a.step()
+        b.step()
+    np.testing.assert_array_equal(a.joint_q(), b.joint_q())
+
+
+@pytest.mark.parametrize("setting", ["nconmax", "njmax"])
+def test_buffer_overflow_raises_naming_the_setting(cpu, setting):
+    sc = Scene(SceneConfig(**{setting: 1}), num_worlds=2, device=cpu)
+    for _ in range(3):
+        sc.step()
+    with pytest.raises(CapacityError, match=f"raise scene.{setting}"):
+        sc.check_capacity()
+    sc.check_capacity()  # the flags were cleared by the report
+
+
+def test_bad_config_is_one_clear_error():
+    with pytest.raises(ValueError, match="board_attach='left'.*allowed: right_foot, none"):
+        SceneConfig(board_attach="left")
+    with pytest.raises(ValueError, match="substeps=0"):
+        SceneConfig(substeps=0)
+    with pytest.raises(ValueError, match="unknown scene setting"):
+        SceneConfig.from_dict({"substep": 2})
