@@ -1,0 +1,360 @@
+"""BalanceEnv: the paper's task as an rsl-rl 5.5 ``VecEnv`` over N Newton worlds, stepped by Warp kernels.
+
+One control step (``step``) is, on device and (by default) as one captured graph:
+count steps -> map actions to PD targets -> physics substeps -> terminations -> rewards -> episode bookkeeping
+-> masked reset of finished worlds (state, gains) -> observations. The Python side copies the actions in,
+launches the graph and hands fresh torch tensors out; nothing on the hot path syncs with the host.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, fields
+
+import numpy as np
+import torch
+import warp as wp
+
+from . import kernels as K
+from . import robot_spec as spec
+from .modes import MODES, get_mode
+from .scene import Scene, SceneConfig
+
+REWARDS = ("paper", "reference")
+
+
+@dataclass
+class EnvConfig:
+    """Task settings. Defaults follow the paper and the reference code (``shared/docs`` §5-§9)."""
+
+    mode: str = "PLS-R"
+    num_envs: int = 4096
+    seed: int = 42
+    reward: str = "paper"  # "paper": eq. 2-6 as printed; "reference": the sum the reference code computes
+    failure_reward: float = -1.0  # replaces the reward of a failure step
+    board_weight: float = 20.0
+    foot_weight: float = 20.0
+    max_episode_length: int = 1000  # control steps (16.7 s); a time-out is a truncation, not a failure
+    time_out: bool = True  # False: episodes end only by failure (the disturbance test)
+    torso_min_z: float = 0.35  # [m]
+    foot_max_dist: float = 0.08  # [m] left foot to its ideal spot
+    board_max_yaw_deg: float = 5.0  # [deg]
+    ground_eps: float = 0.002  # [m] board or robot body (not the feet) lower than this touches the ground
+    joint_pos_noise: float = 0.03  # [rad] U(+-) at reset (Table IV)
+    joint_vel_noise: float = 0.1  # [rad/s] U(+-) at reset (Table IV)
+    randomize: bool = True  # domain randomization (Table IV) on/off
+    action_noise: float = 0.003  # std of the additive Gaussian action noise
+    mass_range: tuple[float, float] = (0.85, 1.15)  # robot links and board, drawn once at start-up
+    kp_range: tuple[float, float] = (0.75, 1.25)  # PD stiffness, re-drawn at every reset of a world
+    kd_range: tuple[float, float] = (0.9, 1.1)  # PD damping, re-drawn at every reset of a world
+    capture: bool = True  # run each step as one captured graph (CUDA graph / Warp CPU graph)
+    capacity_check_every: int = 250  # control steps between buffer-overflow checks (one host sync)
+    scene: dict = field(default_factory=dict)  # SceneConfig overrides
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise ValueError(f"unknown control mode {self.mode!r}; allowed: {', '.join(MODES)}")
+        if self.reward not in REWARDS:
+            raise ValueError(f"reward={self.reward!r} is not allowed; allowed: {', '.join(REWARDS)}")
+        if not isinstance(self.num_envs, (int, np.integer)) or self.num_envs < 1:
+            raise ValueError(f"num_envs={self.num_envs!r} is not allowed; it must be an integer >= 1")
+        if self.max_episode_length < 1:
+            raise ValueError(f"max_episode_length={self.max_episode_length} is not allowed; it must be >= 1")
+        for name in ("mass_range", "kp_range", "kd_range"):
+            lo, hi = getattr(self, name)
+            if not 0 < lo <= hi:
+                raise ValueError(f"{name}={getattr(self, name)!r} is not allowed; it must be (lo, hi) with 0 < lo <= hi")
+        self.mass_range, self.kp_range, self.kd_range = (tuple(map(float, getattr(self, n)))
+                                                         for n in ("mass_range", "kp_range", "kd_range"))
+        self.scene = SceneConfig.from_dict(self.scene).to_dict() if not isinstance(self.scene, SceneConfig) \
+            else self.scene.to_dict()
+
+    @classmethod
+    def from_dict(cls, d: dict) -> EnvConfig:
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"unknown env setting(s) {', '.join(unknown)}; allowed: {', '.join(sorted(names))}")
+        return cls(**d)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _torch_device(device: wp.context.Device) -> torch.device:
+    return torch.device(f"cuda:{device.ordinal}" if device.is_cuda else "cpu")
+
+
+from rsl_rl.env import VecEnv  # noqa: E402
+
+
+class BalanceEnv(VecEnv):
+    """rsl-rl ``VecEnv`` (5.5.1): ``get_observations() -> TensorDict``, ``step(a) -> (obs, rew, dones, extras)``
+    with auto-reset inside ``step``. Observation group ``policy`` (3 N + 24, Table III / V)."""
+
+    def __init__(self, cfg: EnvConfig, device: str | None = None):
+        self.cfg = cfg
+        self.mode = get_mode(cfg.mode)
+        wp.init()
+        self.wp_device = wp.get_device(device or ("cuda:0" if wp.is_cuda_available() else "cpu"))
+        self.device = _torch_device(self.wp_device)
+        self.scene = Scene(SceneConfig.from_dict(cfg.scene), num_worlds=cfg.num_envs, device=self.wp_device)
+        if self.scene.layout.robot_root_coord < 0 or "board" not in self.scene.layout.body:
+            raise ValueError("the balance task needs scene.contents='all'")
+        self.num_envs = cfg.num_envs
+        self.num_actions = self.mode.num_actions
+        self.num_obs = self.mode.num_obs
+        self.max_episode_length = cfg.max_episode_length
+        self.step_dt = self.scene.cfg.control_dt
+        self._build_buffers()
+        self._init_randomization()
+        self._graph = None
+        self._steps = 0
+        self.reset_all()
+        if cfg.capture:
+            self._capture()
+
+    # ------------------------------------------------------------------ set-up
+    def _build_buffers(self):
+        d, n, m, lay = self.wp_device, self.num_envs, self.mode, self.scene.layout
+        ctrl = m.ctrl_joint
+        ints = lambda a: wp.array(np.asarray(a, dtype=np.int32), dtype=int, device=d)  # noqa: E731
+        floats = lambda a: wp.array(np.asarray(a, dtype=np.float32), dtype=float, device=d)  # noqa: E731
+        self._m = dict(
+            ctrl_joint=ints(ctrl), ctrl_action=ints(m.ctrl_action), ctrl_weight=floats(m.ctrl_weight),
+            ctrl_scale=floats(m.ctrl_scale), ctrl_mid=floats(m.ctrl_mid), held_joint=ints(m.held_joint),
+            held_target=floats(m.held_target), ctrl_coord=ints(lay.joint_coord[ctrl]),
+            ctrl_dof=ints(lay.joint_dof[ctrl]), joint_coord=ints(lay.joint_coord), joint_dof=ints(lay.joint_dof),
+            lower=floats([j.lower for j in spec.REVOLUTE_JOINTS]),
+            upper=floats([j.upper for j in spec.REVOLUTE_JOINTS]),
+        )
+        kp, kd = m.gains()
+        self.base_kp, self.base_kd = floats(kp), floats(kd)
+        # robot collision shapes other than the feet, for the "body touches the ground" termination
+        kinds, bodies, pos, size = [], [], [], []
+        for lk in spec.LINKS:
+            if lk.name in spec.FOOT_LINKS:
+                continue
+            for s in lk.shapes:
+                bodies.append(lay.body[lk.name])
+                pos.append(s.pos)
+                if s.kind == "box":
+                    kinds.append(0)
+                    size.append(tuple(0.5 * v for v in s.size))
+                else:
+                    kinds.append(1)
+                    size.append((s.size[0], 0.5 * s.size[1], float("XYZ".index(s.axis))))
+        self._shapes = dict(body=ints(bodies), kind=ints(kinds), pos=wp.array(pos, dtype=wp.vec3, device=d),
+                            size=wp.array(size, dtype=wp.vec3, device=d))
+        b = spec.BOARD
+        self._board_center, self._board_half = wp.vec3(*b.com), wp.vec3(*b.half_extents)
+        self._ideal = wp.vec3(*spec.IDEAL_LEFT_FOOT_IN_BOARD)
+        self.default_q = wp.array(self.scene.model.joint_q.numpy()[: lay.coords_per_world], dtype=float, device=d)
+        # per-world RNG streams, seeded from the env seed
+        self.rng = wp.array(np.random.default_rng(self.cfg.seed).integers(1, 2**32 - 1, n, dtype=np.uint32),
+                            dtype=wp.uint32, device=d)
+        z = lambda *shape, dtype=float: wp.zeros(shape, dtype=dtype, device=d)  # noqa: E731
+        self.actions = z(n, self.num_actions)
+        self.prev_target = z(n, m.num_controlled)
+        self.obs = z(n, self.num_obs)
+        self.reward = z(n)
+        self.terms = z(n, 4)
+        self.reason = z(n, dtype=int)
+        self.failed = z(n, dtype=int)
+        self.done = z(n, dtype=int)
+        self.time_out = z(n, dtype=int)
+        self.ep_len = z(n, dtype=int)
+        self.ep_sum = z(n, 5)
+        self.last_sum = z(n, 6)
+        self.counts = z(n, 8, dtype=int)
+        self.world_mask = wp.zeros(n + 1, dtype=wp.bool, device=d)
+        self.art_mask = wp.zeros(self.scene.model.articulation_count, dtype=wp.bool, device=d)
+        self.all_worlds = wp.array(np.ones(n, dtype=np.int32), dtype=int, device=d)
+        t = wp.to_torch
+        self._actions_t, self._obs_t, self._rew_t = t(self.actions), t(self.obs), t(self.reward)
+        self._done_t, self._timeout_t, self._reason_t = t(self.done), t(self.time_out), t(self.reason)
+        self._eplen_t, self._last_t, self._terms_t = t(self.ep_len), t(self.last_sum), t(self.terms)
+        self.push_force = t(self.scene.push_force)  # (N, 3) [N] at the torso COM, world frame; read every substep
+        self.episode_length_buf = torch.zeros(n, dtype=torch.long, device=self.device)
+        self._reason_bits = torch.tensor(list(K.REASONS), dtype=torch.int32, device=self.device)
+
+    def _init_randomization(self):
+        sc, lay, n, d = self.scene, self.scene.layout, self.num_envs, self.wp_device
+        model = sc.model
+        self.mass_scale = wp.ones((n, lay.bodies_per_world), dtype=float, device=d)
+        if self.cfg.randomize:
+            randomized = np.zeros(lay.bodies_per_world, dtype=np.int32)
+            randomized[lay.robot_bodies] = 1
+            randomized[lay.body["board"]] = 1
+            lo, hi = self.cfg.mass_range
+            wp.launch(K.scale_masses, dim=n, device=d,
+                      inputs=[self.rng, wp.array(randomized, dtype=int, device=d), lo, hi, lay.bodies_per_world],
+                      outputs=[model.body_mass, model.body_inertia, model.body_inv_mass, model.body_inv_inertia,
+                               self.mass_scale])
+            import newton
+
+            sc.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES)
+        self.scene.set_gains(self.mode.gains()[0], self.mode.gains()[1])
+        if self.cfg.randomize:
+            self._launch_gains(self.all_worlds)
+
+    def _launch_gains(self, mask):
+        import newton
+
+        c, lay = self.cfg, self.scene.layout
+        wp.launch(K.randomize_gains, dim=self.num_envs, device=self.wp_device,
+                  inputs=[mask, self.rng, self.base_kp, self.base_kd, c.kp_range[0], c.kp_range[1], c.kd_range[0],
+                          c.kd_range[1], self._m["joint_dof"], lay.dofs_per_world],
+                  outputs=[self.scene.model.joint_target_ke, self.scene.model.joint_target_kd])
+        self.scene.solver.notify_model_changed(newton.ModelFlags.JOINT_DOF_FORCE_PROPERTIES)
+
+    # ------------------------------------------------------------------ the step, as kernels
+    def _launch_actions(self):
+        m, lay = self._m, self.scene.layout
+        noise = self.cfg.action_noise if self.cfg.randomize else 0.0
+        wp.launch(K.map_actions, dim=self.num_envs, device=self.wp_device,
+                  inputs=[self.actions, noise, self.rng, m["ctrl_joint"], m["ctrl_action"], m["ctrl_weight"],
+                          m["ctrl_scale"], m["ctrl_mid"], m["held_joint"], m["held_target"], m["joint_coord"],
+                          m["lower"], m["upper"], lay.coords_per_world],
+                  outputs=[self.scene.control.joint_target_q, self.prev_target])
+
+    def _launch_post(self):
+        c, lay, s = self.cfg, self.scene.layout, self.scene.state_0
+        b = lay.body
+        wp.launch(K.compute_terminations, dim=self.num_envs, device=self.wp_device,
+                  inputs=[s.joint_q, s.joint_qd, s.body_q, self.ep_len, c.max_episode_length, lay.coords_per_world,
+                          lay.dofs_per_world, lay.bodies_per_world, b["torso_link"], b["l_foot_link"], b["board"],
+                          self._ideal, self._board_center, self._board_half, self._shapes["body"],
+                          self._shapes["kind"], self._shapes["pos"], self._shapes["size"], c.torso_min_z,
+                          c.foot_max_dist, math.radians(c.board_max_yaw_deg), c.ground_eps, int(c.time_out)],
+                  outputs=[self.reason, self.failed, self.done, self.time_out])
+        wp.launch(K.compute_rewards, dim=self.num_envs, device=self.wp_device,
+                  inputs=[s.body_q, s.body_qd, self.failed, self.reason, lay.bodies_per_world, b["torso_link"],
+                          b["l_foot_link"], b["board"], self._ideal, K.REFERENCE if c.reward == "reference" else K.PAPER,
+                          c.board_weight, c.foot_weight, c.failure_reward],
+                  outputs=[self.reward, self.terms])
+        wp.launch(K.episode_bookkeeping, dim=self.num_envs, device=self.wp_device,
+                  inputs=[self.done, self.reason, self.reward, self.terms, self.ep_len],
+                  outputs=[self.ep_sum, self.last_sum, self.counts])
+
+    def _launch_reset(self, mask):
+        import newton
+
+        c, lay, m, sc = self.cfg, self.scene.layout, self._m, self.scene
+        wp.launch(K.masks_from_done, dim=sc.model.articulation_count, device=self.wp_device,
+                  inputs=[mask, sc.model.articulation_world], outputs=[self.world_mask, self.art_mask])
+        sc.solver.reset(sc.state_0, self.world_mask)
+        wp.launch(K.reset_worlds, dim=self.num_envs, device=self.wp_device,
+                  inputs=[mask, self.rng, self.default_q, m["joint_coord"], m["joint_dof"], m["lower"], m["upper"],
+                          c.joint_pos_noise, c.joint_vel_noise, lay.coords_per_world, lay.dofs_per_world,
+                          m["ctrl_coord"]],
+                  outputs=[sc.state_0.joint_q, sc.state_0.joint_qd, self.ep_len, self.prev_target])
+        if c.randomize:
+            self._launch_gains(mask)
+        newton.eval_fk(sc.model, sc.state_0.joint_q, sc.state_0.joint_qd, sc.state_0, mask=self.art_mask)
+
+    def _launch_obs(self):
+        lay, s, m, b = self.scene.layout, self.scene.state_0, self._m, self.scene.layout.body
+        wp.launch(K.compute_observations, dim=self.num_envs, device=self.wp_device,
+                  inputs=[s.joint_q, s.joint_qd, s.body_q, s.body_qd, self.prev_target, m["ctrl_coord"],
+                          m["ctrl_dof"], lay.coords_per_world, lay.dofs_per_world, lay.bodies_per_world,
+                          b["torso_link"], b["l_foot_link"], b["r_foot_link"], b["board"], b["roller"], self._ideal],
+                  outputs=[self.obs])
+
+    def _step_body(self):
+        wp.launch(K.count_steps, dim=self.num_envs, inputs=[self.ep_len], device=self.wp_device)
+        self._launch_actions()
+        self.scene._simulate()
+        self._launch_post()
+        self._launch_reset(self.done)
+        self._launch_obs()
+
+    def _stream(self):
+        if self.wp_device.is_cuda:
+            return wp.ScopedStream(wp.stream_from_torch(torch.cuda.current_stream(self.device)))
+        import contextlib
+
+        return contextlib.nullcontext()
+
+    def _capture(self):
+        saved = self._snapshot()
+        with self._stream():
+            self._step_body()  # warm-up: compile and allocate outside the capture
+            with wp.ScopedCapture(device=self.wp_device) as cap:
+                self._step_body()
+        self._graph = cap.graph
+        self._restore(saved)
+
+    def _snapshot(self):
+        s = self.scene
+        arrays = [s.state_0.joint_q, s.state_0.joint_qd, s.state_0.body_q, s.state_0.body_qd, self.rng,
+                  self.prev_target, self.obs, self.ep_len, s.model.joint_target_ke, s.model.joint_target_kd,
+                  s.control.joint_target_q, self.ep_sum, self.last_sum, self.counts]
+        return [(a, wp.clone(a)) for a in arrays]
+
+    @staticmethod
+    def _restore(saved):
+        for dst, src in saved:
+            wp.copy(dst, src)
+
+    # ------------------------------------------------------------------ VecEnv API
+    def reset_all(self):
+        """Reset every world (start of training / evaluation)."""
+        with self._stream():
+            self._launch_reset(self.all_worlds)
+            self._launch_obs()
+        self.episode_length_buf.zero_()
+
+    def get_observations(self):
+        from tensordict import TensorDict
+
+        return TensorDict({"policy": self._obs_t.clone()}, batch_size=[self.num_envs], device=self.device)
+
+    def step(self, actions: torch.Tensor):
+        self._actions_t.copy_(actions.reshape(self.num_envs, self.num_actions))
+        self._eplen_t.copy_(self.episode_length_buf)
+        with self._stream():
+            if self._graph is not None:
+                wp.capture_launch(self._graph)
+            else:
+                self._step_body()
+        self.episode_length_buf.copy_(self._eplen_t)
+        self._steps += 1
+        if self.cfg.capacity_check_every and self._steps % self.cfg.capacity_check_every == 0:
+            self.scene.check_capacity()
+        from tensordict import TensorDict
+
+        obs = TensorDict({"policy": self._obs_t.clone()}, batch_size=[self.num_envs], device=self.device)
+        dones = self._done_t.clone().to(torch.long)
+        ended = (self._reason_t.unsqueeze(1) & self._reason_bits) != 0
+        ends = ended.sum(0).to(torch.float32)
+        last = self._last_t.mean(0)
+        log = {f"Episode_Reward/{name}": last[k + 1] for k, name in enumerate(K.TERMS)}
+        log["Episode_Reward/total"] = last[0]
+        log["Episode/length_last"] = last[5]
+        for k, name in enumerate(K.REASONS.values()):
+            log[f"Episode_Termination/{name}"] = ends[k]
+        extras = {"time_outs": self._timeout_t.clone().to(torch.bool), "log": log}
+        return obs, self._rew_t.clone(), dones, extras
+
+    # ------------------------------------------------------------------ helpers for tools and tests
+    def termination_counts(self) -> dict[str, int]:
+        """Cumulative number of episode ends per reason since start-up (host sync)."""
+        c = self.counts.numpy().sum(0)
+        return {name: int(c[k]) for k, name in enumerate(K.REASONS.values())}
+
+    @property
+    def obs_layout(self) -> dict[str, slice]:
+        return K.obs_layout(self.mode.num_controlled)
+
+    @property
+    def unwrapped(self):
+        return self
+
+
+def make_env(mode: str = "PLS-R", num_envs: int = 4096, device: str | None = "cuda:0", **overrides) -> BalanceEnv:
+    """Build the balance env: ``make_env(mode="PLS-R", num_envs=4096, device="cuda:0", reward="reference")``.
+    ``device=None`` picks ``cuda:0`` when there is one, else ``cpu``. Overrides are :class:`EnvConfig` fields
+    (``scene={...}`` for :class:`balance.scene.SceneConfig`)."""
+    cfg = EnvConfig.from_dict({"mode": mode, "num_envs": num_envs, **overrides})
+    return BalanceEnv(cfg, device=device)
