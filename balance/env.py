@@ -110,9 +110,9 @@ class BalanceEnv(VecEnv):
         self._init_randomization()
         self._graph = None
         self._steps = 0
-        self.reset_all()
         if cfg.capture:
-            self._capture()
+            self._capture()  # restores every state it touched, so capturing changes no result
+        self.reset_all()  # also clears MuJoCo's warm-start of the capture's warm-up steps
 
     # ------------------------------------------------------------------ set-up
     def _build_buffers(self):

@@ -1,0 +1,172 @@
+"""BalanceEnv through make_env on Warp's CPU device: sizes, resets, randomization, seeds, NaN guard, capture."""
+
+import numpy as np
+import pytest
+import torch
+
+from balance import make_env
+from balance.modes import MODES
+
+TABLE_V = {"FA": (93, 23), "FL": (54, 10), "PA": (93, 19), "PL": (54, 6), "PLS-R": (60, 8), "PLS-RP": (66, 10)}
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_table_v_sizes(cpu, mode):
+    env = make_env(mode, num_envs=2, device=cpu, capture=False)
+    obs = env.get_observations()
+    assert (env.num_obs, env.num_actions) == TABLE_V[mode]
+    assert obs["policy"].shape == (2, TABLE_V[mode][0])
+    o, r, d, ex = env.step(torch.zeros(2, env.num_actions))
+    assert o["policy"].shape == (2, TABLE_V[mode][0]) and r.shape == (2,) and d.shape == (2,)
+    assert ex["time_outs"].shape == (2,) and torch.isfinite(o["policy"]).all()
+
+
+def test_bad_mode_and_option_are_one_clear_error(cpu):
+    with pytest.raises(ValueError, match="unknown control mode 'XX'; allowed: FA, FL, PA, PL, PLS-R, PLS-RP"):
+        make_env("XX", num_envs=2, device=cpu)
+    with pytest.raises(ValueError, match="unknown env setting"):
+        make_env("FA", num_envs=2, device=cpu, rewrd="paper")
+    with pytest.raises(ValueError, match="reward='x' is not allowed"):
+        make_env("FA", num_envs=2, device=cpu, reward="x")
+
+
+@pytest.fixture(scope="module")
+def env4(cpu):
+    return make_env("PLS-R", num_envs=4, device=cpu)
+
+
+def test_step_returns_fresh_tensors_and_rsl_rl_shapes(env4):
+    env = env4
+    o1, r1, d1, ex1 = env.step(torch.zeros(4, env.num_actions))
+    keep = o1["policy"].clone()
+    o2, *_ = env.step(torch.ones(4, env.num_actions) * 0.5)
+    assert torch.equal(o1["policy"], keep)  # the first step's tensors were not overwritten
+    assert o2["policy"].data_ptr() != o1["policy"].data_ptr()
+    assert d1.dtype == torch.long and ex1["time_outs"].dtype == torch.bool
+    for k, v in ex1["log"].items():
+        assert v.dim() == 0, k
+    # rsl-rl may rebind episode_length_buf; the env must follow the new tensor
+    env.episode_length_buf = torch.full((4,), 500, dtype=torch.long)
+    env.step(torch.zeros(4, env.num_actions))
+    lens = env.episode_length_buf
+    assert ((lens == 501) | (lens == 0)).all()
+
+
+def test_masked_reset_changes_exactly_the_masked_worlds(cpu):
+    env = make_env("PLS-R", num_envs=4, device=cpu, capture=False)
+    for _ in range(10):
+        env.step(torch.zeros(4, env.num_actions))
+    sc = env.scene
+    q_before = sc.joint_q().copy()
+    ke_before = sc.model.joint_target_ke.numpy().copy()
+    mask = np.array([0, 1, 0, 1], np.int32)
+    import warp as wp
+
+    env._launch_reset(wp.array(mask, dtype=int, device=cpu))
+    q_after = sc.joint_q()
+    np.testing.assert_array_equal(q_after[[0, 2]], q_before[[0, 2]])
+    assert not np.allclose(q_after[[1, 3]], q_before[[1, 3]])
+    lay = sc.layout
+    # reset worlds: initial root poses, joints = 0 + U(+-0.03) clamped to the limits, velocities U(+-0.1)
+    default = env.default_q.numpy()
+    for w in (1, 3):
+        joints = q_after[w, lay.joint_coord]
+        assert np.abs(joints - default[lay.joint_coord]).max() <= 0.03 + 1e-6
+        other = np.setdiff1d(np.arange(lay.coords_per_world), lay.joint_coord)
+        np.testing.assert_allclose(q_after[w, other], default[other], atol=1e-6)
+    qd = sc.state_0.joint_qd.numpy().reshape(4, -1)
+    assert np.abs(qd[[1, 3]][:, lay.joint_dof]).max() <= 0.1 + 1e-6
+    assert np.abs(qd[[1, 3]][:, lay.joint_dof]).max() > 0.0
+    ke = sc.model.joint_target_ke.numpy().reshape(4, -1)
+    np.testing.assert_array_equal(ke[[0, 2]], ke_before.reshape(4, -1)[[0, 2]])
+    assert not np.allclose(ke[[1, 3]], ke_before.reshape(4, -1)[[1, 3]])
+
+
+def test_randomized_masses_and_gains_in_range_and_per_world(cpu):
+    env = make_env("PLS-R", num_envs=6, device=cpu, capture=False)
+    sc, lay = env.scene, env.scene.layout
+    s = env.mass_scale.numpy()
+    rand = np.zeros(lay.bodies_per_world, bool)
+    rand[lay.robot_bodies] = True
+    rand[lay.body["board"]] = True
+    assert (s[:, rand] >= 0.85).all() and (s[:, rand] <= 1.15).all()
+    assert (s[:, ~rand] == 1.0).all()  # the roller is not randomized
+    assert len(np.unique(s[:, lay.body["torso_link"]])) == 6
+    mass = sc.model.body_mass.numpy().reshape(6, -1)
+    base = make_env("PLS-R", num_envs=1, device=cpu, capture=False, randomize=False).scene.model.body_mass.numpy()
+    np.testing.assert_allclose(mass, base[None] * s, rtol=1e-5)
+    kp, kd = env.mode.gains()
+    ke = sc.model.joint_target_ke.numpy().reshape(6, -1)[:, lay.joint_dof] / kp
+    kdv = sc.model.joint_target_kd.numpy().reshape(6, -1)[:, lay.joint_dof] / kd
+    assert (ke >= 0.75 - 1e-6).all() and (ke <= 1.25 + 1e-6).all() and ke.std() > 0.05
+    assert (kdv >= 0.9 - 1e-6).all() and (kdv <= 1.1 + 1e-6).all()
+    assert len(np.unique(ke[:, 0])) == 6
+
+
+def test_randomization_off_gives_identical_worlds(cpu):
+    env = make_env("PLS-R", num_envs=3, device=cpu, randomize=False, joint_pos_noise=0.0, joint_vel_noise=0.0)
+    sc = env.scene
+    for arr in (sc.model.body_mass, sc.model.joint_target_ke, sc.model.joint_target_kd):
+        a = arr.numpy().reshape(3, -1)
+        assert (a == a[0]).all()
+    for _ in range(20):
+        o, *_ = env.step(torch.full((3, env.num_actions), 0.2))
+    q = sc.joint_q()
+    np.testing.assert_array_equal(q, np.broadcast_to(q[0], q.shape))
+    assert torch.equal(o["policy"], o["policy"][:1].expand(3, -1))
+
+
+def _rollout(cpu, seed, steps=50, capture=True):
+    env = make_env("PLS-R", num_envs=3, device=cpu, seed=seed, capture=capture)
+    g = torch.Generator().manual_seed(0)
+    out = []
+    for _ in range(steps):
+        o, r, d, _ = env.step(torch.rand(3, env.num_actions, generator=g) * 2 - 1)
+        out.append(torch.cat([o["policy"].flatten(), r, d.float()]))
+    return torch.stack(out)
+
+
+def test_same_seed_same_rollout_different_seed_different(cpu):
+    a, b, c = _rollout(cpu, 1), _rollout(cpu, 1), _rollout(cpu, 2)
+    assert torch.equal(a, b)
+    assert not torch.allclose(a, c)
+
+
+def test_eager_and_captured_steps_identical(cpu):
+    assert torch.equal(_rollout(cpu, 3, steps=30, capture=True), _rollout(cpu, 3, steps=30, capture=False))
+
+
+def test_nan_world_is_reset_and_counted_others_untouched(cpu):
+    a = make_env("PLS-R", num_envs=3, device=cpu, seed=5)
+    b = make_env("PLS-R", num_envs=3, device=cpu, seed=5)
+    act = torch.zeros(3, a.num_actions)
+    for _ in range(5):
+        a.step(act)
+        b.step(act)
+    q = b.scene.state_0.joint_q.numpy().reshape(3, -1)
+    q[1, 10] = np.nan
+    b.scene.state_0.joint_q.assign(q.reshape(-1))
+    oa, ra, da, _ = a.step(act)
+    ob, rb, db, exb = b.step(act)
+    assert torch.isfinite(ob["policy"]).all() and torch.isfinite(rb).all()
+    assert db[1] == 1 and exb["time_outs"][1]  # ended as a truncation, not a failure
+    assert exb["log"]["Episode_Termination/non_finite"] == 1
+    assert b.termination_counts()["non_finite"] == 1
+    assert b.episode_length_buf[1] == 0
+    for w in (0, 2):
+        assert torch.equal(oa["policy"][w], ob["policy"][w])
+    assert np.isfinite(b.scene.joint_q()).all()
+    for _ in range(3):
+        ob, rb, *_ = b.step(act)
+    assert torch.isfinite(ob["policy"]).all()
+
+
+def test_time_out_after_1000_steps_is_reported_as_time_out(cpu):
+    env = make_env("PLS-R", num_envs=2, device=cpu, max_episode_length=3, randomize=False)
+    act = torch.zeros(2, env.num_actions)
+    for _ in range(2):
+        _, _, d, ex = env.step(act)
+        assert not d.any()
+    _, r, d, ex = env.step(act)
+    assert d.all() and ex["time_outs"].all() and (r > -1).all()
+    assert env.termination_counts()["time_out"] == 2
