@@ -1,0 +1,253 @@
+"""Evaluation of a trained policy as in the paper (§III-A, Table VI), without the reference's quirks (§11).
+
+Two metrics, each over exactly ``N`` episodes, with the policy's mean action (deterministic) and training-time
+randomization off unless asked:
+
+* **Validation** (:func:`validation_episodes`): episodes of at most ``max_episode_length`` = 1000 control steps
+  (16.7 s at 60 Hz); per episode the undiscounted reward sum and the steps alive (its length).
+* **Disturbance tolerance** (:func:`tolerance_episodes`): episodes without a time limit (``time_out=False``). In
+  each episode, at control steps ``k * interval`` (k = 0, 1, 2, ...; interval 120 = 2 s, counted from the
+  episode's own start) a push of ``k * increment`` newtons (0, 10, 20, ... N) acts on the robot's root (the torso
+  COM, world frame) for ``duration`` control steps (default 1 = 1/60 s) in a fresh random direction (``horizontal``:
+  uniform in the ground plane; ``3d``: uniform on the sphere). Push k is *survived* if the robot is still up
+  when push k + 1 is due. The tolerance of an episode is the last force survived: an episode that fails during
+  step ``t`` (0-based) was last pushed with ``(t // interval) * increment`` and survived
+  ``(t // interval - 1) * increment`` (0 N if it fell before the first non-zero push). Forces are set from each
+  env's own episode step before every step, so a freshly reset env starts at 0 N and is never hit by a stale
+  force.
+
+Exactly N episodes per metric (:func:`collect_episodes`): env slot ``i`` of ``E`` owns a fixed quota of
+``N // E (+1 for i < N % E)`` episodes and counts only its first ones; slots keep stepping until every quota is
+met. Unlike "the first N episodes to finish" this does not favour short episodes (a slot whose robot fell early
+would otherwise get a second, again short, episode counted in place of a long one). ``sampling="first"`` gives
+that literal first-N-finished count (ties broken by env index) for comparison.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+PUSH_DIRS = ("horizontal", "3d")
+SAMPLINGS = ("quota", "first")
+
+
+@dataclass
+class PushSchedule:
+    """The disturbance-test push (see the module docstring)."""
+
+    interval: int = 120  # control steps between pushes (2 s at 60 Hz)
+    increment: float = 10.0  # [N] added per push; push k is k * increment
+    duration: int = 1  # control steps each push lasts
+    direction: str = "horizontal"  # horizontal | 3d
+
+    def __post_init__(self):
+        if self.direction not in PUSH_DIRS:
+            raise ValueError(f"push_dir={self.direction!r} is not allowed; allowed: {', '.join(PUSH_DIRS)}")
+        if not 1 <= int(self.duration) <= int(self.interval):
+            raise ValueError(f"push_duration={self.duration!r} is not allowed; it must be in 1..{self.interval}")
+        if int(self.interval) < 1 or not self.increment > 0:
+            raise ValueError("push_interval must be >= 1 and push_increment > 0")
+
+    def directions(self, n: int, generator: torch.Generator, device) -> torch.Tensor:
+        """(n, 3) unit vectors."""
+        if self.direction == "horizontal":
+            a = torch.rand(n, generator=generator, device=device) * (2 * math.pi)
+            return torch.stack([torch.cos(a), torch.sin(a), torch.zeros_like(a)], 1)
+        v = torch.randn(n, 3, generator=generator, device=device)
+        return v / v.norm(dim=1, keepdim=True).clamp_min(1e-9)
+
+    def force(self, t: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:
+        """(n, 3) force [N] during the step with 0-based episode step index ``t`` (n,)."""
+        level = torch.div(t, self.interval, rounding_mode="floor")
+        on = (t % self.interval) < self.duration
+        return dirs * (level.to(dirs.dtype) * self.increment * on.to(dirs.dtype)).unsqueeze(1)
+
+    def survived(self, t: torch.Tensor) -> torch.Tensor:
+        """Last force survived [N] by an episode that failed during step ``t``."""
+        level = torch.div(t, self.interval, rounding_mode="floor")
+        return (level - 1).clamp_min(0).to(torch.float32) * self.increment
+
+
+def _quotas(n: int, slots: int, device) -> torch.Tensor:
+    q = torch.full((slots,), n // slots, dtype=torch.long, device=device)
+    q[: n % slots] += 1
+    return q
+
+
+def collect_episodes(env, policy, n: int, *, before_step=None, sampling: str = "quota", max_steps: int | None = None,
+                     check_every: int = 16) -> dict[str, np.ndarray]:
+    """Run ``policy`` on ``env`` until exactly ``n`` episodes are counted (see the module docstring).
+
+    ``before_step(t)`` is called with the 0-based episode step index of every env (``env.episode_length_buf``)
+    before each step (the tolerance test sets its push there). Returns per-episode arrays: ``reward`` (sum),
+    ``length`` (steps), ``failed`` (ended by a failure condition), ``truncated`` (time-out or the env's NaN guard),
+    ``last_t`` (0-based index of the final step), ``slot`` and ``censored`` (still running at ``max_steps``).
+    """
+    if sampling not in SAMPLINGS:
+        raise ValueError(f"sampling={sampling!r} is not allowed; allowed: {', '.join(SAMPLINGS)}")
+    dev, E = env.device, env.num_envs
+    if n <= 0:
+        return {k: np.zeros(0) for k in ("reward", "length", "failed", "truncated", "last_t", "slot", "censored")}
+    env.reset_all()
+    env.push_force.zero_()
+    obs = env.get_observations()
+    ret = torch.zeros(E, dtype=torch.float64, device=dev)
+    length = torch.zeros(E, dtype=torch.long, device=dev)
+    quota = _quotas(n, E, dev) if sampling == "quota" else None
+    width = int(quota.max()) if quota is not None else 0
+    count = torch.zeros(E, dtype=torch.long, device=dev)
+    rows = torch.arange(E, device=dev)
+    buf = {k: torch.zeros(E, max(width, 1), dtype=dt, device=dev) for k, dt in
+           (("reward", torch.float64), ("length", torch.long), ("failed", torch.bool), ("truncated", torch.bool),
+            ("last_t", torch.long))}
+    first: list[dict] = []  # sampling="first": host-side records in finishing order
+    steps = 0
+    with torch.inference_mode():
+        while True:
+            t = env.episode_length_buf.clone()
+            if before_step is not None:
+                before_step(t)
+            obs, rew, dones, extras = env.step(policy(obs))
+            steps += 1
+            ret += rew.double()
+            length += 1
+            d = dones.bool()
+            to = extras["time_outs"].bool() & d
+            if quota is not None:
+                rec = d & (count < quota)
+                col = count.clamp(max=width - 1)
+                for k, v in (("reward", ret), ("length", length), ("failed", d & ~to), ("truncated", to),
+                             ("last_t", t)):
+                    buf[k][rows, col] = torch.where(rec, v, buf[k][rows, col])
+                count += rec.long()
+            elif bool(d.any()):
+                for i in d.nonzero().flatten().tolist():
+                    if len(first) < n:
+                        first.append(dict(reward=float(ret[i]), length=int(length[i]), failed=bool(d[i] & ~to[i]),
+                                          truncated=bool(to[i]), last_t=int(t[i]), slot=i))
+            ret = torch.where(d, torch.zeros_like(ret), ret)
+            length = torch.where(d, torch.zeros_like(length), length)
+            if steps % check_every == 0 or quota is None:
+                if (quota is not None and bool((count >= quota).all())) or (quota is None and len(first) >= n):
+                    break
+            if max_steps is not None and steps >= max_steps:
+                break
+    env.push_force.zero_()
+    cur_t = env.episode_length_buf.clone()
+    if quota is not None:
+        out = {k: [] for k in ("reward", "length", "failed", "truncated", "last_t", "slot", "censored")}
+        c, q = count.cpu().numpy(), quota.cpu().numpy()
+        host = {k: v.cpu().numpy() for k, v in buf.items()}
+        rl, ln, ct = ret.cpu().numpy(), length.cpu().numpy(), cur_t.cpu().numpy()
+        for i in range(E):
+            for j in range(min(c[i], q[i])):
+                for k in host:
+                    out[k].append(host[k][i, j])
+                out["slot"].append(i)
+                out["censored"].append(False)
+            if c[i] < q[i]:  # max_steps reached: the running episode counts as censored
+                out["reward"].append(rl[i]), out["length"].append(ln[i]), out["failed"].append(False)
+                out["truncated"].append(False), out["last_t"].append(ct[i]), out["slot"].append(i)
+                out["censored"].append(True)
+        res = {k: np.asarray(v) for k, v in out.items()}
+    else:
+        res = {k: np.asarray([r[k] for r in first]) for k in ("reward", "length", "failed", "truncated", "last_t",
+                                                                "slot")}
+        res["censored"] = np.zeros(len(first), dtype=bool)
+    res["steps"] = steps
+    return res
+
+
+def validation_episodes(env, policy, n: int, sampling: str = "quota") -> dict:
+    """Table VI "Reward" and "Steps": mean ± std over ``n`` episodes (``env`` with its time limit)."""
+    import time
+
+    t0 = time.time()
+    r = collect_episodes(env, policy, n, sampling=sampling)
+    m = len(r["reward"])
+    return {
+        "episodes": int(m),
+        "max_episode_length": int(env.max_episode_length),
+        "reward_mean": _mean(r["reward"]), "reward_std": _std(r["reward"]),
+        "steps_mean": _mean(r["length"]), "steps_std": _std(r["length"]),
+        "steps_min": int(r["length"].min()) if m else None, "steps_max": int(r["length"].max()) if m else None,
+        "failures": int(r["failed"].sum()),
+        "time_outs": int((r["truncated"] & (r["length"] >= env.max_episode_length)).sum()),
+        "non_finite": int((r["truncated"] & (r["length"] < env.max_episode_length)).sum()),
+        "env_steps": int(r["steps"]) * env.num_envs,
+        "wall_time_s": round(time.time() - t0, 3),
+    }
+
+
+def tolerance_episodes(env, policy, n: int, schedule: PushSchedule, seed: int = 0, sampling: str = "quota",
+                       max_steps: int = 24000) -> dict:
+    """Table VI "Tolerance": the last push force survived [N], mean ± std over ``n`` episodes. ``env`` must have
+    no time limit (``time_out=False``). Episodes still up after ``max_steps`` steps count as censored at the last
+    force they survived."""
+    import time
+
+    if getattr(env.cfg, "time_out", True):
+        raise ValueError("the tolerance test needs an env without a time limit (time_out=False)")
+    t0 = time.time()
+    gen = torch.Generator(device=env.device)
+    gen.manual_seed(int(seed))
+    dirs = schedule.directions(env.num_envs, gen, env.device)
+
+    def before_step(t):
+        new = (t % schedule.interval) == 0
+        dirs.copy_(torch.where(new.unsqueeze(1), schedule.directions(env.num_envs, gen, env.device), dirs))
+        f = schedule.force(t, dirs)
+        env.push_force.copy_(f.to(env.push_force.dtype))
+
+    r = collect_episodes(env, policy, n, before_step=before_step, sampling=sampling, max_steps=max_steps)
+    t_last = torch.as_tensor(r["last_t"]).long()
+    survived = schedule.survived(t_last).numpy()
+    # a censored episode survived every push whose window completed: (t // interval) pushes, the last one at
+    # (t // interval - 1) * increment, i.e. survived() of its current step count
+    level = np.floor_divide(r["last_t"], schedule.interval)
+    fatal = level * schedule.increment
+    m = len(survived)
+    return {
+        "episodes": int(m),
+        "push_dir": schedule.direction, "push_duration_steps": int(schedule.duration),
+        "push_duration_s": float(schedule.duration * env.step_dt), "push_interval_steps": int(schedule.interval),
+        "push_increment_n": float(schedule.increment), "push_point": "torso_link COM (the robot's root), world frame",
+        "tolerance_mean": _mean(survived), "tolerance_std": _std(survived),
+        "tolerance_min": float(survived.min()) if m else None, "tolerance_max": float(survived.max()) if m else None,
+        "fatal_force_mean": _mean(fatal[~r["censored"]]) if m else None,
+        "fell_before_first_push": int(((level == 0) & ~r["censored"]).sum()),
+        "censored": int(r["censored"].sum()),
+        "non_finite": int(r["truncated"].sum()),
+        "steps_alive_mean": _mean(r["length"]),
+        "env_steps": int(r["steps"]) * env.num_envs,
+        "wall_time_s": round(time.time() - t0, 3),
+    }
+
+
+def _mean(x) -> float | None:
+    x = np.asarray(x, dtype=np.float64)
+    return float(x.mean()) if x.size else None
+
+
+def _std(x) -> float | None:
+    """Population std (numpy's default, ddof=0) over episodes."""
+    x = np.asarray(x, dtype=np.float64)
+    return float(x.std()) if x.size else None
+
+
+def table_vi_row(mode: str, validation: dict | None, tolerance: dict | None) -> str:
+    """``| mode | reward | steps | tolerance |`` as in the paper's Table VI (mean ± std, rounded)."""
+
+    def pm(d, key):
+        if not d or d.get(f"{key}_mean") is None:
+            return "–"
+        return f"{d[f'{key}_mean']:.0f} ± {d[f'{key}_std']:.0f}"
+
+    return f"| {mode} | {pm(validation, 'reward')} | {pm(validation, 'steps')} | {pm(tolerance, 'tolerance')} |"
+
+
+TABLE_VI_HEADER = "| Control mode | Reward | Steps | Tolerance [N] |\n|---|---|---|---|"

@@ -1,0 +1,127 @@
+"""Policy export for deployment: ONNX (single file, dynamic batch) and TorchScript, observation normalizer folded in.
+
+The exported model maps the flat ``policy`` observation (B, num_obs) to the deterministic action (B, num_actions),
+the mean of the Gaussian policy, exactly as ``MLPModel(obs)`` does at evaluation time. The empirical normalizer
+``(x - mean) / (std + eps)`` is folded into the first linear layer (``W' = W / (std + eps)``,
+``b' = b - W' mean``), so the exported graph is the plain MLP. :func:`export_policy` checks both files against the
+torch policy and returns the largest deviation.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import io
+import json
+import logging
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+
+class FoldedPolicy(nn.Module):
+    """The actor's MLP with its observation normalizer folded into the first ``nn.Linear``."""
+
+    def __init__(self, actor):
+        super().__init__()
+        mlp = copy.deepcopy(actor.mlp).cpu().float()
+        first = mlp[0]
+        if not isinstance(first, nn.Linear):
+            raise TypeError(f"expected the MLP to start with nn.Linear, got {type(first).__name__}")
+        norm = actor.obs_normalizer
+        if getattr(actor, "obs_normalization", False):
+            mean = norm._mean.detach().cpu().double().reshape(-1)
+            scale = 1.0 / (norm._std.detach().cpu().double().reshape(-1) + norm.eps)
+            w = first.weight.detach().double()
+            with torch.no_grad():
+                first.bias.copy_((first.bias.detach().double() - (w * scale) @ mean).float())
+                first.weight.copy_((w * scale).float())
+        self.mlp = mlp
+        self.head = actor.distribution.as_deterministic_output_module() if actor.distribution is not None \
+            else nn.Identity()
+        self.num_obs = int(actor.obs_dim)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.head(self.mlp(obs))
+
+
+def _onnx_run(path: Path, x: np.ndarray) -> tuple[np.ndarray, str]:
+    try:
+        import onnxruntime as ort
+
+        sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+        return sess.run(["actions"], {"obs": x})[0], "onnxruntime"
+    except ImportError:
+        import onnx
+        from onnx.reference import ReferenceEvaluator
+
+        return ReferenceEvaluator(onnx.load(str(path))).run(["actions"], {"obs": x})[0], "onnx.reference"
+
+
+def export_policy(actor, out_dir: Path, sample_obs: torch.Tensor | None = None, atol: float = 1e-4) -> dict:
+    """Write ``out_dir/policy.onnx`` and ``out_dir/policy.pt``; check them against ``actor`` (eval mode) on
+    ``sample_obs`` (real observations, if given) and random ones. Raises ``RuntimeError`` on a mismatch."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    model = FoldedPolicy(actor).eval()
+    n = model.num_obs
+    onnx_path, jit_path = out_dir / "policy.onnx", out_dir / "policy.pt"
+    log = io.StringIO()
+    onnx_logger = logging.getLogger("torch.onnx")
+    level = onnx_logger.level
+    onnx_logger.setLevel(logging.ERROR)  # "torchvision is not installed" notices
+    try:
+        with torch.no_grad(), contextlib.redirect_stdout(log), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            torch.onnx.export(model, (torch.zeros(2, n),), str(onnx_path), input_names=["obs"],
+                              output_names=["actions"], opset_version=18, external_data=False, dynamo=True,
+                              dynamic_shapes=({0: torch.export.Dim("batch")},), verbose=False)
+            torch.jit.script(model).save(str(jit_path))
+    except Exception:
+        sys.stderr.write(log.getvalue())
+        raise
+    finally:
+        onnx_logger.setLevel(level)
+
+    g = torch.Generator().manual_seed(0)
+    xs = [3.0 * torch.randn(7, n, generator=g), torch.randn(1, n, generator=g)]
+    if sample_obs is not None:
+        xs.append(sample_obs.detach().float().cpu().reshape(-1, n)[:64])
+    x = torch.cat([xs[0], xs[2]]) if len(xs) > 2 else xs[0]
+    from tensordict import TensorDict
+
+    live = copy.deepcopy(actor).cpu().eval()
+    with torch.inference_mode():
+        ref = live(TensorDict({"policy": x}, batch_size=[x.shape[0]])).numpy()
+        ref1 = live(TensorDict({"policy": xs[1]}, batch_size=[1])).numpy()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # torch.jit.load is deprecated in torch >= 2.10
+        jit = torch.jit.load(str(jit_path))
+    with torch.inference_mode():
+        jit_out = jit(x).numpy()
+    onnx_out, runtime = _onnx_run(onnx_path, x.numpy())
+    onnx_out1, _ = _onnx_run(onnx_path, xs[1].numpy())  # batch 1: the batch dimension is dynamic
+    err = {
+        "torchscript": float(np.abs(jit_out - ref).max()),
+        "onnx": float(max(np.abs(onnx_out - ref).max(), np.abs(onnx_out1 - ref1).max())),
+    }
+    import onnx
+
+    dims = [d.dim_param or d.dim_value for d in onnx.load(str(onnx_path)).graph.input[0].type.tensor_type.shape.dim]
+    info = {
+        "onnx": str(onnx_path), "onnx_input_shape": dims, "torchscript": str(jit_path), "num_obs": n, "num_actions": int(ref.shape[1]),
+        "input": "obs (batch, num_obs): the env's 'policy' observation, unnormalized",
+        "output": "actions (batch, num_actions): the policy mean, before the env's clipping",
+        "normalizer": "folded into the first linear layer", "onnx_runtime": runtime, "checked_samples": int(x.shape[0]),
+        "max_abs_error": err, "atol": atol,
+    }
+    with open(out_dir / "export.json", "w") as f:
+        json.dump(info, f, indent=2)
+    bad = {k: v for k, v in err.items() if not v <= atol}
+    if bad:
+        raise RuntimeError(f"exported policy does not match the torch policy: max abs error {bad} > {atol}")
+    return info

@@ -1,0 +1,265 @@
+"""The ``play.py`` front end: evaluate a checkpoint (paper §III-A, Table VI), render, record and export it.
+
+``python play.py <checkpoint or run dir> [key=value ...]``; the options are the fields of :class:`PlayConfig`.
+Everything about the policy and the env (mode, board variant, reward variant, physics) comes from the run's
+saved config (the checkpoint's ``infos["config"]``, else ``config.yaml`` beside it). Writes ``eval.json`` and
+``table_vi.md`` beside the checkpoint (or in ``out_dir``).
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import sys
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Optional
+
+from . import training
+from .training import UsageError
+
+USAGE = "usage: python play.py <checkpoint.pt | run_dir> [key=value ...]"
+
+
+@dataclass
+class PlayConfig:
+    """play.py options (``key=value`` after the checkpoint path)."""
+
+    episodes: int = 2048  # validation episodes (0: skip)
+    tolerance_episodes: int = 2048  # disturbance-test episodes (0: skip)
+    num_envs: Optional[int] = None  # None: min(episodes, 2048 on CUDA / 64 on CPU)
+    device: Optional[str] = None  # None: cuda:0 when there is one, else cpu
+    seed: Optional[int] = None  # None: the run's training seed
+    mode: Optional[str] = None  # must match the checkpoint's mode when given
+    randomize: bool = False  # training-time domain randomization during evaluation
+    max_episode_length: int = 1000  # validation episodes: at most 1000 control steps (16.7 s at 60 Hz)
+    sampling: str = "quota"  # quota: fixed episodes per env slot (unbiased); first: the first N to finish
+    push_dir: str = "horizontal"  # horizontal | 3d
+    push_duration: int = 1  # control steps each push lasts (1 = 1/60 s)
+    push_interval: int = 120  # control steps between pushes (2 s)
+    push_increment: float = 10.0  # [N] per push
+    tolerance_max_steps: int = 24000  # safety cap on the disturbance test's length (censors what is still up)
+    video: bool = False  # MP4 + GIF of a few episodes (software renderer, headless)
+    video_frames: int = 600
+    video_width: int = 640
+    video_height: int = 480
+    record_usd: bool = False  # time-sampled USD of a rollout (usdview)
+    usd_frames: int = 300
+    export: bool = False  # exported/policy.onnx and exported/policy.pt (normalizer folded in), checked
+    out_dir: Optional[str] = None  # None: the checkpoint's folder
+
+
+#: the keys eval.json always has
+EVAL_FIELDS = ("checkpoint", "iteration", "run_dir", "mode", "board_attach", "reward", "train_seed", "seed",
+               "device", "num_envs", "randomize", "deterministic", "sampling", "validation", "tolerance",
+               "table_vi_row", "video", "usd", "export", "created", "versions")
+
+
+def parse_args(argv: list[str]) -> tuple[Path, PlayConfig]:
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    if not argv or argv[0] in ("-h", "--help"):
+        raise UsageError(f"missing checkpoint; {USAGE}" if not argv else USAGE)
+    ckpt, rest = argv[0], argv[1:]
+    if "=" in ckpt:
+        raise UsageError(f"the first argument must be the checkpoint, got {ckpt!r}; {USAGE}")
+    allowed = [f.name for f in fields(PlayConfig)]
+    items = []
+    for a in rest:
+        if "=" not in a:
+            raise UsageError(f"unknown argument {a!r}: options are key=value; allowed keys: {', '.join(allowed)}")
+        key = a.split("=", 1)[0].lstrip("+")
+        if key not in allowed:
+            raise UsageError(f"unknown option {key!r}; allowed: {', '.join(allowed)}")
+        items.append(a.lstrip("+"))
+    try:
+        cfg = OmegaConf.merge(OmegaConf.structured(PlayConfig), OmegaConf.from_dotlist(items))
+        opts = PlayConfig(**OmegaConf.to_container(cfg))
+    except OmegaConfBaseException as e:
+        key = getattr(e, "full_key", None)
+        raise UsageError((f"{key}: " if key else "") + str(e).splitlines()[0]) from None
+    for key in ("episodes", "tolerance_episodes", "video_frames", "usd_frames", "tolerance_max_steps"):
+        if getattr(opts, key) < 0:
+            raise UsageError(f"{key}={getattr(opts, key)} is not allowed; it must be >= 0")
+    if opts.num_envs is not None and opts.num_envs < 1:
+        raise UsageError(f"num_envs={opts.num_envs} is not allowed; it must be >= 1")
+    from .evaluation import PUSH_DIRS, SAMPLINGS
+
+    if opts.push_dir not in PUSH_DIRS:
+        raise UsageError(f"push_dir={opts.push_dir!r} is not allowed; allowed: {', '.join(PUSH_DIRS)}")
+    if opts.sampling not in SAMPLINGS:
+        raise UsageError(f"sampling={opts.sampling!r} is not allowed; allowed: {', '.join(SAMPLINGS)}")
+    if not 1 <= opts.push_duration <= opts.push_interval:
+        raise UsageError(f"push_duration={opts.push_duration} is not allowed; it must be in 1..{opts.push_interval}")
+    if opts.video and opts.video_frames < 2:
+        raise UsageError("video_frames must be >= 2")
+    return Path(ckpt), opts
+
+
+def build_actor(train_cfg: dict, device: str):
+    """The trained actor (rsl-rl ``MLPModel``, eval mode) for a run config, weights not yet loaded."""
+    import torch
+    from omegaconf import OmegaConf
+    from rsl_rl.models import MLPModel
+    from tensordict import TensorDict
+
+    from .modes import get_mode
+
+    mode = get_mode(train_cfg["mode"])
+    rc = training.rslrl_config(OmegaConf.create(train_cfg), 1)
+    kw = dict(rc["actor"])
+    kw.pop("class_name")
+    obs = TensorDict({"policy": torch.zeros(1, mode.num_obs)}, batch_size=[1])
+    return MLPModel(obs, rc["obs_groups"], "actor", mode.num_actions, **kw).to(device).eval()
+
+
+def _make_env(train_cfg: dict, opts: PlayConfig, num_envs: int, device: str, seed: int, time_out: bool):
+    from omegaconf import OmegaConf
+
+    from . import make_env
+
+    over = training.env_overrides(OmegaConf.create(train_cfg))
+    over.update(seed=seed, randomize=bool(opts.randomize), time_out=time_out,
+                max_episode_length=int(opts.max_episode_length))
+    try:
+        return make_env(mode=train_cfg["mode"], num_envs=num_envs, device=device, **over)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+
+
+def _versions() -> dict:
+    import importlib.metadata as md
+
+    out = {}
+    for p in ("torch", "warp-lang", "newton", "rsl-rl-lib", "mujoco-warp"):
+        try:
+            out[p] = md.version(p)
+        except md.PackageNotFoundError:
+            out[p] = None
+    return out
+
+
+def run(checkpoint, opts: PlayConfig) -> dict:
+    """Evaluate ``checkpoint`` per ``opts``; returns the eval.json dict (also written to disk)."""
+    import gc
+
+    from .evaluation import TABLE_VI_HEADER, PushSchedule, table_vi_row, tolerance_episodes, validation_episodes
+
+    training.quiet()
+    ckpt_path = training.find_checkpoint(checkpoint)
+    ckpt = training.load_checkpoint(ckpt_path, map_location="cpu")
+    cfg = training.checkpoint_config(ckpt, ckpt_path)
+    if not isinstance(cfg, dict) or "mode" not in cfg:
+        raise UsageError(f"the config of checkpoint {ckpt_path} has no mode")
+    if opts.mode is not None and opts.mode != cfg["mode"]:
+        raise UsageError(f"mode={opts.mode} does not match checkpoint {ckpt_path.name}, trained in mode {cfg['mode']}")
+    device = training.resolve_device(opts.device)
+    seed = int(cfg.get("seed", 0) if opts.seed is None else opts.seed)
+    training.seed_everything(seed)
+    try:
+        actor = build_actor(cfg, device)
+        actor.load_state_dict(ckpt["actor_state_dict"])
+    except Exception as e:
+        raise UsageError(f"checkpoint {ckpt_path} does not match its config: {str(e).splitlines()[0]}") from None
+    actor.eval()
+    out_dir = Path(opts.out_dir) if opts.out_dir else ckpt_path.parent
+    out_dir.mkdir(parents=True, exist_ok=True)
+    n_max = max(opts.episodes, opts.tolerance_episodes, 1)
+    num_envs = opts.num_envs or min(n_max, 2048 if device.startswith("cuda") else 64)
+    mode = cfg["mode"]
+    print(f"{ckpt_path}: mode {mode}, iteration {ckpt['iter']}, board_attach {cfg.get('board_attach')}, "
+          f"reward {cfg.get('reward')}; {num_envs} envs on {device}, randomize={opts.randomize}", flush=True)
+
+    result = {
+        "checkpoint": str(ckpt_path.resolve()), "iteration": int(ckpt["iter"]),
+        "run_dir": str(ckpt_path.parent.resolve()), "mode": mode, "board_attach": cfg.get("board_attach"),
+        "reward": cfg.get("reward"), "train_seed": cfg.get("seed"), "seed": seed, "device": device,
+        "num_envs": num_envs, "randomize": bool(opts.randomize), "deterministic": True, "sampling": opts.sampling,
+        "validation": None, "tolerance": None, "table_vi_row": None, "video": None, "usd": None, "export": None,
+    }
+    sample_obs = None
+    if opts.episodes or opts.video or opts.record_usd:
+        env = _make_env(cfg, opts, num_envs, device, seed, time_out=True)
+        sample_obs = env.get_observations()["policy"][:64].cpu()
+        if opts.episodes:
+            v = validation_episodes(env, actor, opts.episodes, sampling=opts.sampling)
+            result["validation"] = v
+            print(f"validation: {v['episodes']} episodes, reward {v['reward_mean']:.1f} ± {v['reward_std']:.1f}, "
+                  f"steps {v['steps_mean']:.1f} ± {v['steps_std']:.1f} ({v['failures']} failures, "
+                  f"{v['time_outs']} time-outs) in {v['wall_time_s']:.1f} s", flush=True)
+        if opts.video or opts.record_usd:
+            if env.num_envs > 16:  # a small env for rendering: stepping all worlds only to draw one is waste
+                del env
+                gc.collect()
+                env = _make_env(cfg, opts, 1, device, seed, time_out=True)
+            if opts.video:
+                result["video"] = _video(env, actor, opts, out_dir, mode, ckpt_path)
+            if opts.record_usd:
+                from .recording import record_usd
+
+                result["usd"] = record_usd(env, actor, out_dir / f"{ckpt_path.stem}_rollout.usd", opts.usd_frames)
+                print(f"usd: {result['usd']['path']} ({opts.usd_frames} frames)", flush=True)
+        del env
+        gc.collect()
+    if opts.tolerance_episodes:
+        env = _make_env(cfg, opts, num_envs, device, seed, time_out=False)
+        sched = PushSchedule(interval=opts.push_interval, increment=opts.push_increment, duration=opts.push_duration,
+                             direction=opts.push_dir)
+        t = tolerance_episodes(env, actor, opts.tolerance_episodes, sched, seed=seed, sampling=opts.sampling,
+                               max_steps=opts.tolerance_max_steps)
+        result["tolerance"] = t
+        print(f"tolerance: {t['episodes']} episodes, {t['tolerance_mean']:.1f} ± {t['tolerance_std']:.1f} N "
+              f"({opts.push_dir}, {opts.push_duration} step pushes; censored {t['censored']}) "
+              f"in {t['wall_time_s']:.1f} s", flush=True)
+        del env
+        gc.collect()
+    if opts.export:
+        from .export import export_policy
+
+        try:
+            result["export"] = export_policy(actor, out_dir / "exported", sample_obs=sample_obs)
+        except RuntimeError as e:
+            raise UsageError(str(e)) from None
+        err = result["export"]["max_abs_error"]
+        print(f"export: {out_dir / 'exported'} (policy.onnx, policy.pt; max abs error onnx {err['onnx']:.1e}, "
+              f"torchscript {err['torchscript']:.1e})", flush=True)
+    row = table_vi_row(mode, result["validation"], result["tolerance"])
+    result["table_vi_row"] = row
+    result["created"] = datetime.datetime.now().isoformat(timespec="seconds")
+    result["versions"] = _versions()
+    training.atomic_write(out_dir / "eval.json", lambda tmp: tmp.write_text(json.dumps(result, indent=2) + "\n"))
+    training.atomic_write(out_dir / "table_vi.md", lambda tmp: tmp.write_text(f"{TABLE_VI_HEADER}\n{row}\n"))
+    print(row, flush=True)
+    return result
+
+
+def _video(env, actor, opts: PlayConfig, out_dir: Path, mode: str, ckpt_path: Path) -> dict:
+    from .recording import rollout_frames, write_video
+
+    frames, info = rollout_frames(env, actor, opts.video_frames, width=opts.video_width, height=opts.video_height,
+                                  label=f"{mode}  {ckpt_path.name}")
+    mp4, gif = out_dir / f"{ckpt_path.stem}.mp4", out_dir / f"{ckpt_path.stem}.gif"
+    try:
+        write_video(frames, mp4, fps=round(1.0 / env.step_dt), gif_path=gif)
+    except RuntimeError as e:
+        raise UsageError(str(e)) from None
+    print(f"video: {mp4} ({len(frames)} frames, {info['episodes_started']} episode(s)), {gif}", flush=True)
+    return dict(info, mp4=str(mp4), gif=str(gif), width=opts.video_width, height=opts.video_height,
+                fps=round(1.0 / env.step_dt))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``play.py``'s entry point: returns the exit code (2 with ``error: ...`` on stderr for bad input)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in ("-h", "--help"):
+        print(USAGE)
+        print("options (defaults): " + ", ".join(f"{f.name}={f.default}" for f in fields(PlayConfig)))
+        return 0
+    try:
+        ckpt, opts = parse_args(argv)
+        run(ckpt, opts)
+    except UsageError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0

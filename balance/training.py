@@ -1,0 +1,521 @@
+"""PPO training of the balance task with rsl-rl 5.5.1 (paper Table II, reference config §10).
+
+``train.py`` is a thin Hydra front end over :func:`run`; tests compose the same config with :func:`compose`.
+
+A run directory ``runs/<mode>/<YYYYmmdd-HHMMSS>_s<seed>/`` holds
+
+* ``config.yaml``: the fully resolved config (also stored in every checkpoint's ``infos["config"]``);
+* ``model_<it>.pt``: rsl-rl checkpoints, written atomically (temp file in the same folder, then ``os.replace``);
+  ``iter`` is the index of the last finished iteration, so a resume starts at ``iter + 1``;
+* ``metrics.csv``: one row per iteration (see :data:`METRIC_COLUMNS`), appended on resume;
+* TensorBoard event files and rsl-rl's ``git/`` diffs.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import datetime
+import io
+import math
+import os
+import random
+import re
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+CONFIG_DIR = REPO_ROOT / "configs"
+GROUPS = {"task": "task", "mode": "mode", "train": "algo"}  # Hydra group -> the key its file sets
+CHECKPOINT_RE = re.compile(r"^model_(\d+)\.pt$")
+
+
+class UsageError(Exception):
+    """A bad option, path or checkpoint: the front ends print ``error: <message>`` and exit 2."""
+
+
+def quiet() -> None:
+    """Silence Warp's per-module load lines and Newton's joint-order notice (front ends only)."""
+    import warp as wp
+
+    if hasattr(wp, "LOG_WARNING"):
+        wp.config.log_level = wp.LOG_WARNING  # warp >= 1.19 (config.quiet is gone)
+    wp.config.quiet = True
+    warnings.filterwarnings("ignore", message="Joint order is not in depth-first")
+
+
+# ---------------------------------------------------------------------------------------------------- config
+def compose(overrides=()):
+    """The composed Hydra config (``configs/config.yaml`` + groups) for a list of ``key=value`` overrides."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+    from hydra.errors import HydraException
+
+    try:
+        with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
+            return hydra_compose("config", overrides=list(overrides))
+    except HydraException as e:
+        raise UsageError(_one_line(str(e))) from None
+
+
+def _one_line(msg: str) -> str:
+    """Hydra's multi-line composition errors as one line (option lists joined by commas)."""
+    msg = msg.split("Config search path:")[0]
+    head, *rest = [ln.strip() for ln in msg.strip().splitlines() if ln.strip()]
+    out = head
+    for ln in rest:
+        if ln.endswith(":"):
+            out += "; " + ln
+        elif out.endswith((":", ".")):
+            out += " " + ln
+        else:
+            out += (", " if "Available options" in out else "; ") + ln
+    return out
+
+
+def resolve_device(device: str | None) -> str:
+    """``None``/``"auto"``: ``cuda:0`` when there is one, else ``cpu`` with a one-line warning."""
+    import torch
+
+    if device in (None, "", "auto"):
+        if torch.cuda.is_available():
+            return "cuda:0"
+        print("warning: no CUDA device found; running on the CPU", file=sys.stderr)
+        return "cpu"
+    device = str(device)
+    if device == "cuda":
+        device = "cuda:0"
+    if device.startswith("cuda"):
+        ordinal = int(device.split(":")[1]) if ":" in device else 0
+        if not torch.cuda.is_available() or ordinal >= torch.cuda.device_count():
+            raise UsageError(f"device {device!r} is not available here; pass device=cpu (or leave device unset)")
+    elif device != "cpu":
+        raise UsageError(f"device {device!r} is not allowed; use cpu, cuda or cuda:<n>")
+    return device
+
+
+def seed_everything(seed: int) -> None:
+    """Seed python's random, numpy and torch (all devices)."""
+    import torch
+
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+def env_overrides(cfg) -> dict:
+    """:func:`balance.make_env` keyword overrides (EnvConfig fields) from a training config."""
+    env = dict(_plain(cfg.get("env", {})))
+    scene = dict(_plain(cfg.get("scene", {})))
+    scene["board_attach"] = cfg.board_attach
+    env.update(seed=int(cfg.seed), reward=cfg.reward, randomize=bool(cfg.randomize),
+               max_episode_length=int(cfg.max_episode_length), time_out=bool(cfg.time_out), scene=scene)
+    return env
+
+
+def num_mini_batches(cfg, num_envs: int) -> int:
+    """Table II's mini-batch of 32768 transitions: ``max(1, num_envs * horizon // mini_batch_size)``."""
+    if cfg.get("num_mini_batches") is not None:
+        return max(1, int(cfg.num_mini_batches))
+    return max(1, num_envs * int(cfg.num_steps_per_env) // int(cfg.mini_batch_size))
+
+
+def rslrl_config(cfg, num_envs: int) -> dict:
+    """The rsl-rl 5.5.1 ``OnPolicyRunner`` train config for a training config."""
+    model = dict(class_name="MLPModel", hidden_dims=list(cfg.hidden_dims), activation=str(cfg.activation),
+                 obs_normalization=bool(cfg.obs_normalization))
+    return {
+        "num_steps_per_env": int(cfg.num_steps_per_env),
+        "save_interval": int(cfg.save_interval),
+        "obs_groups": {"actor": ["policy"], "critic": ["policy"]},
+        "logger": "tensorboard",
+        "run_name": f"{cfg.mode} s{cfg.seed}",
+        "check_for_nan": False,  # the env has its own NaN guard (termination reason non_finite)
+        "algorithm": {
+            "class_name": "PPO",
+            "learning_rate": float(cfg.learning_rate),
+            "schedule": str(cfg.schedule),
+            "desired_kl": float(cfg.desired_kl),
+            "clip_param": float(cfg.clip_param),
+            "entropy_coef": float(cfg.entropy_coef),
+            "gamma": float(cfg.gamma),
+            "lam": float(cfg.lam),
+            "num_learning_epochs": int(cfg.num_learning_epochs),
+            "num_mini_batches": num_mini_batches(cfg, num_envs),
+            "value_loss_coef": float(cfg.value_loss_coef),
+            "max_grad_norm": float(cfg.max_grad_norm),
+            "use_clipped_value_loss": bool(cfg.use_clipped_value_loss),
+            "normalize_advantage_per_mini_batch": bool(cfg.normalize_advantage_per_mini_batch),
+        },
+        "actor": dict(model, distribution_cfg={"class_name": "GaussianDistribution",
+                                               "init_std": float(cfg.init_std), "std_type": "scalar"}),
+        "critic": dict(model),
+    }
+
+
+def _plain(node):
+    from omegaconf import DictConfig, ListConfig, OmegaConf
+
+    if isinstance(node, (DictConfig, ListConfig)):
+        return OmegaConf.to_container(node, resolve=True)
+    return node
+
+
+def _validate(cfg) -> None:
+    if cfg.schedule not in ("adaptive", "fixed"):
+        raise UsageError(f"schedule={cfg.schedule!r} is not allowed; allowed: adaptive, fixed")
+    if cfg.console not in ("line", "full"):
+        raise UsageError(f"console={cfg.console!r} is not allowed; allowed: line, full")
+    for key in ("num_envs", "num_steps_per_env", "save_interval", "num_learning_epochs", "mini_batch_size"):
+        v = cfg.get(key)
+        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            raise UsageError(f"{key}={v!r} is not allowed; it must be an integer >= 1")
+    if not isinstance(cfg.max_iterations, int) or cfg.max_iterations < 0:
+        raise UsageError(f"max_iterations={cfg.max_iterations!r} is not allowed; it must be an integer >= 0")
+
+
+# ---------------------------------------------------------------------------------------------------- checkpoints
+def find_checkpoint(path: str | os.PathLike) -> Path:
+    """A checkpoint file as given, or the latest ``model_<it>.pt`` (highest ``it``) of a run directory."""
+    p = Path(path).expanduser()
+    if p.is_dir():
+        found = sorted((int(m.group(1)), f) for f in p.iterdir() if (m := CHECKPOINT_RE.match(f.name)))
+        if not found:
+            raise UsageError(f"no checkpoint (model_<iteration>.pt) in {p}")
+        return found[-1][1]
+    if not p.is_file():
+        raise UsageError(f"checkpoint {p} does not exist")
+    return p
+
+
+def load_checkpoint(path: Path, map_location="cpu") -> dict:
+    """``torch.load`` an rsl-rl checkpoint; a missing, unreadable or foreign file is a :class:`UsageError`."""
+    import torch
+
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=False)
+    except Exception as e:  # truncated zip, pickle garbage, wrong format
+        msg = (str(e).splitlines() or ["unreadable"])[0].split(". ")[0][:160]
+        raise UsageError(f"checkpoint {path} is corrupt or not a checkpoint ({type(e).__name__}: {msg})") from None
+    needed = ("actor_state_dict", "critic_state_dict", "optimizer_state_dict", "iter")
+    if not isinstance(ckpt, dict) or any(k not in ckpt for k in needed):
+        raise UsageError(f"checkpoint {path} is not an rsl-rl 5.x checkpoint (it lacks {', '.join(needed)})")
+    return ckpt
+
+
+def checkpoint_config(ckpt: dict, path: Path) -> dict:
+    """The training config of a checkpoint: ``infos["config"]``, else the ``config.yaml`` beside it."""
+    infos = ckpt.get("infos") or {}
+    if isinstance(infos, dict) and isinstance(infos.get("config"), dict):
+        return infos["config"]
+    beside = path.parent / "config.yaml"
+    if beside.is_file():
+        import yaml
+
+        with open(beside) as f:
+            return yaml.safe_load(f)
+    raise UsageError(f"checkpoint {path} carries no config and there is no config.yaml beside it")
+
+
+def atomic_write(path: Path, write) -> None:
+    """``write(tmp_path)`` into a temp file in ``path``'s folder, then ``os.replace`` it onto ``path``."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def _write_yaml(path: Path, data: dict) -> None:
+    import yaml
+
+    def write(tmp):
+        with open(tmp, "w") as f:
+            yaml.safe_dump(data, f, sort_keys=False)
+
+    atomic_write(path, write)
+
+
+# ---------------------------------------------------------------------------------------------------- runner
+from rsl_rl.runners import OnPolicyRunner  # noqa: E402
+from rsl_rl.utils.logger import Logger  # noqa: E402
+
+TERM_NAMES = ("board_level", "upright", "board_velocity", "foot")  # balance.kernels.rewards.TERMS
+REASON_NAMES = ("torso_low", "board_ground", "foot_far", "board_yaw", "body_ground", "time_out", "non_finite")
+#: metrics.csv columns, one row per iteration
+METRIC_COLUMNS = (
+    ["iteration", "env_steps", "wall_time_s", "steps_per_s", "collect_time_s", "learn_time_s",
+     "mean_reward", "mean_episode_length"]
+    + [f"reward_{t}" for t in TERM_NAMES] + ["reward_total"]
+    + ["episodes", "failures", "time_outs"] + [f"ends_{r}" for r in REASON_NAMES]
+    + ["learning_rate", "loss_value", "loss_surrogate", "loss_entropy", "action_std"]
+)
+
+
+class RunLogger(Logger):
+    """rsl-rl's logger (TensorBoard) plus ``metrics.csv`` and one console line per iteration."""
+
+    def __init__(self, *args, csv_path: Path, console: str = "line", env_steps: int = 0, wall_time: float = 0.0,
+                 **kwargs):
+        super().__init__(*args, **kwargs)
+        self.csv_path = Path(csv_path)
+        self.console = console
+        self.env_steps = int(env_steps)  # cumulative over the run, resumes included
+        self.wall_time_offset = float(wall_time)
+        self.tot_timesteps = self.env_steps
+        self._t0 = time.time()
+        self._iter_times = []
+        self._dones = None
+        self._time_outs = None
+
+    @property
+    def wall_time(self) -> float:
+        return self.wall_time_offset + (time.time() - self._t0)
+
+    def process_env_step(self, rewards, dones, extras, intrinsic_rewards=None):
+        super().process_env_step(rewards, dones, extras, intrinsic_rewards)
+        d = dones.sum()
+        t = extras["time_outs"].sum() if "time_outs" in extras else d * 0
+        self._dones = d if self._dones is None else self._dones + d  # stays on device: no sync per step
+        self._time_outs = t if self._time_outs is None else self._time_outs + t
+
+    def log(self, it, start_it, total_it, collect_time, learn_time, loss_dict, learning_rate, action_std,
+            rnd_weight, **kwargs):
+        import statistics
+
+        import torch
+
+        if self.writer is None:
+            return
+        # per-iteration sums and means of the env's log entries (before rsl-rl's log consumes them)
+        sums = {}
+        for ep in self.ep_extras:
+            for k, v in ep.items():
+                v = torch.as_tensor(v, dtype=torch.float32).reshape(-1).double()
+                s = sums.setdefault(k, [0.0, 0])
+                s[0] = s[0] + v.sum()
+                s[1] += v.numel()
+        vals = {k: float(s[0]) for k, s in sums.items()}
+        means = {k: float(s[0]) / max(s[1], 1) for k, s in sums.items()}
+        with contextlib.redirect_stdout(io.StringIO()) if self.console == "line" else contextlib.nullcontext():
+            super().log(it, start_it, total_it, collect_time, learn_time, loss_dict, learning_rate, action_std,
+                        rnd_weight, **kwargs)
+        size = self.cfg["num_steps_per_env"] * self.num_envs * self.gpu_world_size
+        self.env_steps += size
+        it_time = collect_time + learn_time
+        self._iter_times.append(it_time)
+        sps = size / max(it_time, 1e-9)
+        mean_rew = statistics.mean(self.rewbuffer) if self.rewbuffer else math.nan
+        mean_len = statistics.mean(self.lenbuffer) if self.lenbuffer else math.nan
+        episodes = int(self._dones) if self._dones is not None else 0
+        time_outs = int(self._time_outs) if self._time_outs is not None else 0
+        self._dones = self._time_outs = None
+        row = {
+            "iteration": it, "env_steps": self.env_steps, "wall_time_s": round(self.wall_time, 3),
+            "steps_per_s": round(sps, 1), "collect_time_s": round(collect_time, 4),
+            "learn_time_s": round(learn_time, 4), "mean_reward": mean_rew, "mean_episode_length": mean_len,
+            "reward_total": means.get("Episode_Reward/total", math.nan),
+            "episodes": episodes, "failures": episodes - time_outs, "time_outs": time_outs,
+            "learning_rate": learning_rate, "loss_value": loss_dict.get("value", math.nan),
+            "loss_surrogate": loss_dict.get("surrogate", math.nan), "loss_entropy": loss_dict.get("entropy", math.nan),
+            "action_std": float(action_std.detach().mean()),
+        }
+        for t in TERM_NAMES:
+            row[f"reward_{t}"] = means.get(f"Episode_Reward/{t}", math.nan)
+        for r in REASON_NAMES:
+            row[f"ends_{r}"] = int(round(vals.get(f"Episode_Termination/{r}", 0.0)))
+        self._append_row(row)
+        if self.console == "line":
+            done = it + 1 - start_it
+            eta = statistics.mean(self._iter_times) * (total_it - start_it - done)
+            print(f"it {it:>5}/{total_it - 1}  {sps:>9,.0f} steps/s  reward {mean_rew:8.2f}  len {mean_len:7.1f}  "
+                  f"fail {episodes - time_outs:>4} t/o {time_outs:>4}  lr {learning_rate:.2e}  "
+                  f"value {row['loss_value']:.3g}  {_hms(self.wall_time)} elapsed  ETA {_hms(eta)}", flush=True)
+
+    def _append_row(self, row: dict) -> None:
+        new = not self.csv_path.exists() or self.csv_path.stat().st_size == 0
+        with open(self.csv_path, "a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=METRIC_COLUMNS, extrasaction="ignore")
+            if new:
+                w.writeheader()
+            w.writerow({k: _fmt(v) for k, v in row.items()})
+
+
+def _fmt(v):
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else f"{v:.6g}"
+    return v
+
+
+def _hms(seconds: float) -> str:
+    return str(datetime.timedelta(seconds=int(max(0.0, seconds))))
+
+
+class BalanceRunner(OnPolicyRunner):
+    """``OnPolicyRunner`` with atomic checkpoints that carry the run's config, and :class:`RunLogger`."""
+
+    def __init__(self, env, train_cfg: dict, log_dir: str | None, device: str, *, config: dict | None = None,
+                 console: str = "line", env_steps: int = 0, wall_time: float = 0.0):
+        with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl prints both networks
+            super().__init__(env, train_cfg, log_dir=log_dir, device=device)
+        self.config = config or {}
+        if log_dir is not None:
+            self.logger = RunLogger(
+                log_dir=log_dir, cfg=self.cfg, env_cfg=env.cfg, num_envs=env.num_envs,
+                is_distributed=self.is_distributed, gpu_world_size=self.gpu_world_size,
+                gpu_global_rank=self.gpu_global_rank, device=self.device,
+                csv_path=Path(log_dir) / "metrics.csv", console=console, env_steps=env_steps, wall_time=wall_time)
+            self.logger.git_status_repos = [str(REPO_ROOT)]  # not rsl_rl's install (a pip package)
+
+    def infos(self) -> dict:
+        lg = self.logger
+        return {
+            "config": self.config,
+            "env_cfg": self.env.cfg.to_dict(),
+            "env_steps": getattr(lg, "env_steps", 0),
+            "wall_time_s": getattr(lg, "wall_time", 0.0),
+            "num_obs": self.env.num_obs,
+            "num_actions": self.env.num_actions,
+        }
+
+    def save(self, path: str, infos: dict | None = None) -> None:
+        """rsl-rl's checkpoint dict, written to a temp file in the same folder and renamed (atomic)."""
+        import torch
+
+        saved = self.alg.save()
+        saved["iter"] = self.current_learning_iteration
+        saved["infos"] = self.infos() if infos is None else infos
+        atomic_write(Path(path), lambda tmp: torch.save(saved, tmp))
+        self.logger.save_model(path, self.current_learning_iteration)
+
+
+# ---------------------------------------------------------------------------------------------------- run
+def default_run_dir(cfg) -> Path:
+    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    return REPO_ROOT / "runs" / str(cfg.mode) / f"{stamp}_s{cfg.seed}"
+
+
+def apply_overrides(saved: dict, overrides) -> "DictConfig":  # noqa: F821
+    """The saved config of a resumed run with the user's explicit overrides applied on top."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from omegaconf import OmegaConf
+
+    cfg = OmegaConf.create(saved)
+    try:
+        parsed = OverridesParser.create().parse_overrides(list(overrides))
+    except Exception as e:
+        raise UsageError(_one_line(str(e))) from None
+    for ov in parsed:
+        key = ov.key_or_group
+        if key in ("resume", "hydra") or key.startswith("hydra."):
+            continue
+        value = ov.value()
+        if key in GROUPS:
+            have = saved.get(GROUPS[key])
+            if str(value) != str(have):
+                raise UsageError(f"{key}={value} does not match the resumed run ({GROUPS[key]}={have})")
+            continue
+        if ov.is_delete():
+            raise UsageError(f"~{key} cannot be used with resume")
+        if OmegaConf.select(cfg, key, default="__missing__") == "__missing__" and not ov.is_add():
+            raise UsageError(f"unknown key {key!r} in the resumed run's config")
+        OmegaConf.update(cfg, key, value, merge=True, force_add=True)
+    return cfg
+
+
+def run(cfg, overrides=()) -> Path:
+    """Train (or resume) per ``cfg``; returns the run directory. ``overrides`` are the user's ``key=value``
+    strings, re-applied to a resumed run's saved config."""
+    from omegaconf import OmegaConf
+
+    quiet()
+    resume_ckpt = None
+    start_it, env_steps, wall_time = 0, 0, 0.0
+    if cfg.get("resume"):
+        if cfg.get("run_dir"):
+            raise UsageError("run_dir cannot be combined with resume: a resumed run continues in its own directory")
+        resume_ckpt = find_checkpoint(cfg.resume)
+        ckpt = load_checkpoint(resume_ckpt)
+        saved = checkpoint_config(ckpt, resume_ckpt)
+        cfg = apply_overrides(saved, overrides)
+        cfg.resume = str(resume_ckpt)
+        run_dir = resume_ckpt.parent
+        start_it = int(ckpt["iter"]) + 1
+        infos = ckpt.get("infos") or {}
+        env_steps = int(infos.get("env_steps", start_it * cfg.num_envs * cfg.num_steps_per_env))
+        wall_time = float(infos.get("wall_time_s", 0.0))
+        del ckpt
+    else:
+        cfg = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))  # detach from Hydra
+        run_dir = Path(cfg.run_dir).expanduser() if cfg.get("run_dir") else default_run_dir(cfg)
+    _validate(cfg)
+    device = resolve_device(cfg.device)
+    cfg.device = device
+    cfg.run_dir = str(Path(run_dir).resolve())
+    cfg.num_mini_batches = num_mini_batches(cfg, cfg.num_envs)
+    config = OmegaConf.to_container(cfg, resolve=True)
+
+    from . import make_env
+
+    seed_everything(int(cfg.seed))
+    try:
+        env = make_env(mode=cfg.mode, num_envs=int(cfg.num_envs), device=device, **env_overrides(cfg))
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+
+    run_dir = Path(cfg.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    runner = BalanceRunner(env, rslrl_config(cfg, env.num_envs), log_dir=str(run_dir), device=device, config=config,
+                           console=cfg.console, env_steps=env_steps, wall_time=wall_time)
+    if resume_ckpt is not None:
+        try:
+            runner.load(str(resume_ckpt), map_location=device)
+        except (RuntimeError, KeyError, ValueError) as e:
+            raise UsageError(f"checkpoint {resume_ckpt} does not fit this config: {str(e).splitlines()[0]}") from None
+        runner.current_learning_iteration = start_it
+        _truncate_metrics(run_dir / "metrics.csv", start_it)
+    _write_yaml(run_dir / "config.yaml", config)
+
+    remaining = int(cfg.max_iterations) - start_it
+    print(f"run {run_dir}: mode {cfg.mode}, {env.num_envs} envs on {device}, obs {env.num_obs}, "
+          f"actions {env.num_actions}, {runner.cfg['algorithm']['num_mini_batches']} mini-batches, "
+          f"iterations {start_it}..{int(cfg.max_iterations) - 1}"
+          + (f" (resumed from {resume_ckpt.name})" if resume_ckpt else ""), flush=True)
+    if remaining <= 0:
+        print(f"nothing to do: the run has {start_it} iterations and max_iterations={cfg.max_iterations}")
+        return run_dir
+    runner.learn(remaining, init_at_random_ep_len=bool(cfg.init_at_random_ep_len) and resume_ckpt is None)
+    print(f"done: {runner.current_learning_iteration + 1} iterations, checkpoint "
+          f"{run_dir / f'model_{runner.current_learning_iteration}.pt'}", flush=True)
+    return run_dir
+
+
+def _truncate_metrics(path: Path, start_it: int) -> None:
+    """Drop rows of iterations >= ``start_it`` (a resume from an earlier checkpoint redoes them)."""
+    if not path.exists():
+        return
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        return
+    keep = [rows[0]] + [r for r in rows[1:] if r and int(r[0]) < start_it]
+    if len(keep) == len(rows):
+        return
+
+    def write(tmp):
+        with open(tmp, "w", newline="") as f:
+            csv.writer(f).writerows(keep)
+
+    atomic_write(path, write)
+
+
+def main(overrides=()) -> Path:
+    """In-process entry point (tests): compose ``configs/`` with ``overrides`` and :func:`run`."""
+    return run(compose(overrides), overrides)

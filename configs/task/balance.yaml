@@ -1,0 +1,43 @@
+# @package _global_
+# The balance task: Robinion2 on the board over the roller (balance/env.py EnvConfig, balance/scene.py SceneConfig).
+# The keys at the top level are the common switches; env: and scene: hold every other EnvConfig / SceneConfig
+# field with its default (tests/test_train.py checks they match the dataclasses).
+task: balance
+reward: paper  # paper: eq. 2-6 as printed; reference: the sum the reference code computes
+randomize: true  # domain randomization (Table IV)
+board_attach: right_foot  # right_foot: welded as in the reference code; none: a free board (the paper's text)
+max_episode_length: 1000  # control steps at 60 Hz (16.7 s)
+time_out: true
+env:
+  failure_reward: -1.0
+  board_weight: 20.0
+  foot_weight: 20.0
+  torso_min_z: 0.35
+  foot_max_dist: 0.08
+  board_max_yaw_deg: 5.0
+  ground_eps: 0.002
+  joint_pos_noise: 0.03
+  joint_vel_noise: 0.1
+  action_noise: 0.003
+  mass_range: [0.85, 1.15]
+  kp_range: [0.75, 1.25]
+  kd_range: [0.9, 1.1]
+  capture: true
+  capacity_check_every: 250
+scene:
+  roller_fixed: false
+  control_dt: 0.016666666666666666
+  substeps: 4
+  armature: 0.01
+  self_collisions: false
+  friction: 1.0
+  rigid_gap: 0.005
+  clearance: 0.0005
+  iterations: 20
+  ls_iterations: 10
+  solver: newton
+  integrator: implicitfast
+  cone: pyramidal
+  multiccd: true
+  nconmax: 48
+  njmax: 256

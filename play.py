@@ -1,0 +1,15 @@
+"""Evaluate a trained balance policy: ``python play.py <checkpoint.pt | run_dir> [key=value ...]``.
+
+Runs the paper's evaluation (§III-A): validation episodes (reward, steps alive) and the disturbance-tolerance
+test, deterministic and without domain randomization; writes eval.json and table_vi.md beside the checkpoint and
+prints the Table VI row. Options: episodes=, tolerance_episodes=, num_envs=, device=, seed=, mode=, randomize=,
+push_dir=horizontal|3d, push_duration=, video=true (video_frames=), record_usd=true, export=true, out_dir=.
+``python play.py --help`` lists them all. The logic lives in :mod:`balance.player`.
+"""
+
+import sys
+
+from balance.player import main
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,254 @@
+"""play.py and balance.evaluation / recording / export on the CPU: the evaluation protocol (exact episode counts,
+the push schedule) on a stand-in env, then a tiny trained checkpoint end to end: eval.json, Table VI row, video,
+USD, ONNX / TorchScript export, and clear errors."""
+
+import json
+import math
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from balance import evaluation, player
+from balance.evaluation import PushSchedule
+
+from _tiny_run import tiny_run
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+# ---------------------------------------------------------------------------------------------------- stand-in env
+class FakeEnv:
+    """VecEnv stand-in: ``episode(slot, t, force_history) -> 'fail' | None`` decides each step's outcome."""
+
+    def __init__(self, num_envs, rule, time_out=True, max_len=1000):
+        self.num_envs, self.rule, self.max_episode_length = num_envs, rule, max_len
+        self.device, self.step_dt, self.num_obs = torch.device("cpu"), 1 / 60, 1
+        self.cfg = SimpleNamespace(time_out=time_out)
+        self.episode_length_buf = torch.zeros(num_envs, dtype=torch.long)
+        self.push_force = torch.zeros(num_envs, 3)
+        self.max_force = torch.zeros(num_envs)  # largest force felt in the running episode
+        self.log = []  # (slot, t, |force|) for every step
+
+    def reset_all(self):
+        self.episode_length_buf.zero_()
+        self.max_force.zero_()
+
+    def get_observations(self):
+        return TensorDict({"policy": torch.zeros(self.num_envs, 1)}, batch_size=[self.num_envs])
+
+    def step(self, actions):
+        t = self.episode_length_buf.clone()
+        f = self.push_force.norm(dim=1)
+        self.max_force.copy_(torch.maximum(self.max_force, f))
+        self.log += [(i, int(t[i]), float(f[i])) for i in range(self.num_envs)]
+        self.episode_length_buf += 1
+        fail = torch.tensor([self.rule(i, int(t[i]), float(self.max_force[i])) for i in range(self.num_envs)])
+        tout = self.cfg.time_out & (self.episode_length_buf >= self.max_episode_length) & ~fail
+        done = fail | tout
+        self.episode_length_buf[done] = 0
+        self.max_force[done] = 0
+        return self.get_observations(), torch.ones(self.num_envs), done.long(), {"time_outs": tout}
+
+
+def policy(obs):
+    return torch.zeros(obs["policy"].shape[0], 1)
+
+
+def test_exactly_n_episodes_and_the_quota_is_unbiased():
+    # slot 0 always falls after 3 steps, slot 1 always times out after 10
+    env = FakeEnv(2, lambda i, t, f: i == 0 and t == 2, max_len=10)
+    r = evaluation.collect_episodes(env, policy, 4)
+    assert len(r["length"]) == 4 and sorted(r["length"].tolist()) == [3, 3, 10, 10]
+    assert r["failed"].sum() == 2 and r["truncated"].sum() == 2
+    np.testing.assert_allclose(r["reward"], r["length"])
+    # "first 4 to finish" over-counts the short episodes
+    first = evaluation.collect_episodes(env, policy, 4, sampling="first")
+    assert sorted(first["length"].tolist()) == [3, 3, 3, 10]
+    for n in (1, 3, 7):
+        assert len(evaluation.collect_episodes(env, policy, n)["length"]) == n
+    v = evaluation.validation_episodes(env, policy, 5)
+    assert v["episodes"] == 5 and v["failures"] + v["time_outs"] == 5
+
+
+def test_push_schedule():
+    s = PushSchedule(interval=120, increment=10.0, duration=1)
+    dirs = torch.tensor([[1.0, 0.0, 0.0]] * 5)
+    t = torch.tensor([0, 1, 120, 121, 245])
+    np.testing.assert_allclose(s.force(t, dirs)[:, 0].numpy(), [0, 0, 10, 0, 0])
+    np.testing.assert_allclose(s.force(torch.tensor([240]), dirs[:1])[:, 0].numpy(), [20])
+    s3 = PushSchedule(duration=3)
+    np.testing.assert_allclose(s3.force(torch.tensor([360, 362, 363]), dirs[:3])[:, 0].numpy(), [30, 30, 0])
+    # failing during step t: pushed last with (t // 120) * 10 N, survived the one before
+    np.testing.assert_allclose(s.survived(torch.tensor([5, 119, 120, 239, 240, 479])).numpy(), [0, 0, 0, 0, 10, 20])
+    g = torch.Generator().manual_seed(0)
+    h = s.directions(1000, g, "cpu")
+    assert (h[:, 2] == 0).all() and torch.allclose(h.norm(dim=1), torch.ones(1000))
+    d3 = PushSchedule(direction="3d").directions(1000, g, "cpu")
+    assert torch.allclose(d3.norm(dim=1), torch.ones(1000)) and d3[:, 2].abs().mean() > 0.3
+    with pytest.raises(ValueError):
+        PushSchedule(direction="up")
+    with pytest.raises(ValueError):
+        PushSchedule(duration=0)
+
+
+@pytest.mark.parametrize("delay", [0, 5])
+def test_tolerance_is_the_last_force_survived_and_no_stale_push(delay):
+    # the stand-in falls `delay` steps after it has felt a push of 35 N or more
+    felt = {}
+
+    def rule(i, t, fmax):
+        if fmax >= 35 and i not in felt:
+            felt[i] = t
+        if i in felt and t >= felt[i] + delay:
+            del felt[i]
+            return True
+        return False
+
+    env = FakeEnv(3, rule, time_out=False)
+    s = PushSchedule(interval=10, increment=10.0, duration=1)
+    r = evaluation.tolerance_episodes(env, policy, 7, s, seed=1)
+    assert r["episodes"] == 7 and r["censored"] == 0
+    assert r["tolerance_mean"] == 30.0 and r["tolerance_std"] == 0.0  # survived 30 N, fell to the 40 N push
+    assert r["fatal_force_mean"] == 40.0
+    for slot, t, f in env.log:  # every push is the episode's own: 0 N at its start, k * 10 N at step 10 k
+        assert f == pytest.approx(10.0 * (t // 10) if t % 10 == 0 else 0.0, abs=1e-5), (slot, t, f)
+    assert env.push_force.abs().sum() == 0  # cleared afterwards
+
+
+def test_tolerance_censors_what_never_falls():
+    env = FakeEnv(2, lambda i, t, f: False, time_out=False)
+    r = evaluation.tolerance_episodes(env, policy, 2, PushSchedule(interval=10), max_steps=55)
+    assert r["censored"] == 2 and r["tolerance_mean"] == 40.0  # 5 windows done: 0, 10, 20, 30, 40 N survived
+    with pytest.raises(ValueError, match="time_out=False"):
+        evaluation.tolerance_episodes(FakeEnv(1, lambda *a: False), policy, 1, PushSchedule())
+
+
+def test_table_vi_row():
+    v = {"reward_mean": 921.6, "reward_std": 14.2, "steps_mean": 974.4, "steps_std": 12.6}
+    t = {"tolerance_mean": 104.2, "tolerance_std": 3.1}
+    assert evaluation.table_vi_row("PLS-R", v, t) == "| PLS-R | 922 ± 14 | 974 ± 13 | 104 ± 3 |"
+    assert evaluation.table_vi_row("FA", None, None) == "| FA | – | – | – |"
+
+
+# ---------------------------------------------------------------------------------------------------- a real checkpoint
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory, cpu):
+    return tiny_run(tmp_path_factory.getbasetemp()) / "model_1.pt"
+
+
+@pytest.fixture(scope="module")
+def played(ckpt, tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval")
+    opts = player.PlayConfig(episodes=6, tolerance_episodes=4, num_envs=4, push_interval=10, video=True,
+                             video_frames=24, record_usd=True, usd_frames=8, export=True, out_dir=str(out))
+    return player.run(ckpt, opts), out
+
+
+def test_eval_json_has_every_field(played, ckpt):
+    res, out = played
+    data = json.loads((out / "eval.json").read_text())
+    assert set(player.EVAL_FIELDS) <= set(data)
+    assert data["mode"] == "PLS-RP" and data["iteration"] == 1 and data["checkpoint"] == str(ckpt.resolve())
+    assert data["randomize"] is False and data["deterministic"] is True and data["seed"] == 3
+    v, t = data["validation"], data["tolerance"]
+    assert v["episodes"] == 6 and t["episodes"] == 4
+    for k in ("reward_mean", "reward_std", "steps_mean", "steps_std"):
+        assert math.isfinite(v[k])
+    assert 1 <= v["steps_mean"] <= 1000 and v["failures"] + v["time_outs"] + v["non_finite"] == 6
+    assert math.isfinite(t["tolerance_mean"]) and t["tolerance_mean"] >= 0 and t["censored"] == 0
+    assert t["push_dir"] == "horizontal" and t["push_duration_steps"] == 1
+    row = (out / "table_vi.md").read_text().splitlines()[-1]
+    assert row == data["table_vi_row"] and re.fullmatch(r"\| PLS-RP \| -?\d+ ± \d+ \| \d+ ± \d+ \| \d+ ± \d+ \|", row)
+
+
+def test_video_has_the_requested_frames(played):
+    import imageio
+
+    res, out = played
+    mp4 = Path(res["video"]["mp4"])
+    reader = imageio.get_reader(str(mp4), format="FFMPEG")
+    frames = [f for f in reader]
+    reader.close()
+    assert len(frames) == 24 and frames[0].shape == (480, 640, 3)
+    assert np.abs(frames[0].astype(int) - frames[-1].astype(int)).mean() > 0.5  # the robot moved
+    from PIL import Image
+
+    gif = Image.open(res["video"]["gif"])
+    assert gif.n_frames >= 2 and gif.size[0] == 320
+
+
+def test_usd_recording_has_time_samples(played):
+    from pxr import Usd
+
+    res, out = played
+    stage = Usd.Stage.Open(res["usd"]["path"])
+    assert stage.GetStartTimeCode() == 0 and stage.GetEndTimeCode() == 7 and stage.GetTimeCodesPerSecond() == 60
+    moving = [a for p in stage.Traverse() for a in p.GetAttributes()
+              if a.GetName() == "xformOp:translate" and a.GetNumTimeSamples() == 8]
+    assert moving
+    assert any(a.Get(0) != a.Get(7) for a in moving)
+
+
+@pytest.mark.filterwarnings("ignore:`torch.jit.load` is deprecated")
+def test_export_matches_the_policy(played, ckpt):
+    res, out = played
+    e = res["export"]
+    assert e["onnx_input_shape"][0] == "batch" and e["onnx_input_shape"][1] == 66
+    assert not (out / "exported" / "policy.onnx.data").exists()  # a single file
+    ck = torch.load(ckpt, weights_only=False)
+    actor = player.build_actor(ck["infos"]["config"], "cpu")
+    actor.load_state_dict(ck["actor_state_dict"])
+    x = torch.randn(5, 66) * 2
+    with torch.inference_mode():
+        ref = actor(TensorDict({"policy": x}, batch_size=[5])).numpy()
+    jit = torch.jit.load(str(out / "exported" / "policy.pt"))
+    np.testing.assert_allclose(jit(x).detach().numpy(), ref, atol=1e-4)
+    from balance.export import _onnx_run
+
+    for batch in (x, x[:1]):
+        y, _ = _onnx_run(out / "exported" / "policy.onnx", batch.numpy())
+        np.testing.assert_allclose(y, ref[: len(batch)], atol=1e-4)
+
+
+# ---------------------------------------------------------------------------------------------------- subprocesses
+def _play(*args, cwd):
+    env = dict(os.environ, WARP_CACHE_PATH=os.environ.get("WARP_CACHE_PATH", str(ROOT / ".warpcache")))
+    return subprocess.run([sys.executable, str(ROOT / "play.py"), *map(str, args)], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_play_script_needs_only_the_checkpoint(ckpt, tmp_path):
+    r = _play(ckpt.parent, "episodes=2", "tolerance_episodes=0", "num_envs=2", f"out_dir={tmp_path}", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert re.search(r"^\| PLS-RP \| .+ \| .+ \| – \|$", r.stdout, re.M)  # the latest checkpoint of the run dir
+    data = json.loads((tmp_path / "eval.json").read_text())
+    assert data["iteration"] == 1 and data["validation"]["episodes"] == 2
+
+
+@pytest.mark.parametrize("case", ["missing", "corrupt", "truncated", "mode", "unknown", "value", "none"])
+def test_play_script_bad_input(case, ckpt, tmp_path):
+    args, pattern = {
+        "missing": ([tmp_path / "nope.pt"], r"does not exist"),
+        "corrupt": ([tmp_path / "bad.pt"], r"corrupt"),
+        "truncated": ([tmp_path / "cut.pt"], r"corrupt"),
+        "mode": ([ckpt, "mode=FA"], r"mode=FA does not match .* PLS-RP"),
+        "unknown": ([ckpt, "episods=3"], r"unknown option 'episods'; allowed: episodes"),
+        "value": ([ckpt, "push_dir=up"], r"push_dir='up' is not allowed"),
+        "none": ([], r"missing checkpoint"),
+    }[case]
+    (tmp_path / "bad.pt").write_bytes(b"not a checkpoint")
+    (tmp_path / "cut.pt").write_bytes(ckpt.read_bytes()[:50000])
+    r = _play(*args, cwd=tmp_path)
+    assert r.returncode == 2
+    errors = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
+    assert len(errors) == 1 and re.search(pattern, errors[0]), r.stderr
+    assert "Traceback" not in r.stderr
+    assert not (tmp_path / "eval.json").exists()

@@ -1,0 +1,193 @@
+"""train.py and balance.training on the CPU: config groups, the PPO settings of Table II, a tiny run with
+checkpoints, metrics.csv and TensorBoard events, resume, atomic saves and clear errors."""
+
+import csv
+import dataclasses
+import math
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+from balance import training
+from balance.env import EnvConfig
+from balance.modes import MODES
+from balance.scene import SceneConfig
+
+from _tiny_run import tiny_run
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _script(script, *args, cwd):
+    env = dict(os.environ, WARP_CACHE_PATH=os.environ.get("WARP_CACHE_PATH", str(ROOT / ".warpcache")))
+    return subprocess.run([sys.executable, str(ROOT / script), *args], cwd=cwd, env=env, capture_output=True,
+                          text=True, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory, cpu):
+    return tiny_run(tmp_path_factory.getbasetemp())
+
+
+# ---------------------------------------------------------------------------------------------------- config
+def test_config_groups_match_the_code():
+    assert sorted(p.stem for p in (ROOT / "configs" / "mode").glob("*.yaml")) == sorted(MODES)
+    for m in MODES:
+        assert training.compose([f"mode={m}"]).mode == m
+    cfg = training.compose([])
+    env_defaults = {f.name: f.default if f.default is not dataclasses.MISSING else f.default_factory()
+                    for f in dataclasses.fields(EnvConfig)}
+    for k, v in cfg.env.items():  # every other EnvConfig field, with its default
+        want = env_defaults[k]
+        assert (list(v) if isinstance(want, tuple) else v) == (list(want) if isinstance(want, tuple) else want), k
+    for k in ("reward", "randomize", "max_episode_length", "time_out"):
+        assert cfg[k] == env_defaults[k], k
+    scene_defaults = SceneConfig().to_dict()
+    assert cfg.board_attach == scene_defaults["board_attach"]
+    for k, v in cfg.scene.items():
+        assert v == pytest.approx(scene_defaults[k]) if isinstance(v, float) else v == scene_defaults[k], k
+    # all EnvConfig fields are reachable from the config
+    covered = set(cfg.env) | {"reward", "randomize", "max_episode_length", "time_out", "mode", "num_envs", "seed",
+                              "scene"}
+    assert covered == set(env_defaults)
+    assert set(cfg.scene) | {"board_attach", "contents"} == set(scene_defaults)
+
+
+def test_ppo_settings_follow_table_ii():
+    cfg = training.compose(["mode=PLS-R"])
+    rc = training.rslrl_config(cfg, 4096)
+    alg = rc["algorithm"]
+    assert rc["num_steps_per_env"] == 32 and rc["check_for_nan"] is False
+    assert alg["learning_rate"] == 3e-5 and alg["clip_param"] == 0.2 and alg["entropy_coef"] == 0.0
+    assert alg["gamma"] == 0.99 and alg["lam"] == 0.95 and alg["num_learning_epochs"] == 4
+    assert alg["desired_kl"] == 0.008 and alg["schedule"] == "adaptive"
+    assert alg["num_mini_batches"] == 4  # 4096 * 32 / 32768
+    assert training.num_mini_batches(cfg, 8) == 1 and training.num_mini_batches(cfg, 16384) == 16
+    for m in ("actor", "critic"):
+        assert rc[m]["hidden_dims"] == [256, 128, 64] and rc[m]["activation"] == "elu"
+        assert rc[m]["obs_normalization"] is True
+    assert cfg.max_iterations == 2250
+    assert training.rslrl_config(training.compose(["schedule=fixed"]), 4096)["algorithm"]["schedule"] == "fixed"
+    over = training.compose(["reward=reference", "board_attach=none", "num_envs=8", "seed=7", "scene.substeps=2"])
+    kw = training.env_overrides(over)
+    assert kw["reward"] == "reference" and kw["scene"]["board_attach"] == "none" and kw["seed"] == 7
+    assert kw["scene"]["substeps"] == 2
+    EnvConfig.from_dict({"mode": "PLS-R", "num_envs": 8, **kw})  # every key is an EnvConfig field
+
+
+def test_default_run_dir_and_device():
+    cfg = training.compose(["mode=PL", "seed=5"])
+    d = training.default_run_dir(cfg)
+    assert d.parent == ROOT / "runs" / "PL" and re.fullmatch(r"\d{8}-\d{6}_s5", d.name)
+    if not torch.cuda.is_available():
+        assert training.resolve_device(None) == "cpu"
+        with pytest.raises(training.UsageError, match="not available"):
+            training.resolve_device("cuda:0")
+
+
+def test_atomic_write_keeps_the_old_file_when_a_save_dies(tmp_path):
+    p = tmp_path / "model_0.pt"
+    training.atomic_write(p, lambda tmp: torch.save({"a": 1}, tmp))
+
+    def dying(tmp):
+        with open(tmp, "wb") as f:
+            f.write(b"half a checkpoint")
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        training.atomic_write(p, dying)
+    assert torch.load(p) == {"a": 1}
+    assert [f.name for f in tmp_path.iterdir()] == ["model_0.pt"]
+
+
+# ---------------------------------------------------------------------------------------------------- a tiny run
+def test_train_writes_config_checkpoints_metrics_and_events(run_dir):
+    files = {f.name for f in run_dir.iterdir()}
+    assert {"config.yaml", "metrics.csv", "model_0.pt", "model_1.pt"} <= files
+    assert any(f.startswith("events.out.tfevents.") for f in files)
+    assert not any(f.startswith(".") and "tmp" in f for f in files)  # no stray temp files
+    cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
+    assert cfg["mode"] == "PLS-RP" and cfg["num_envs"] == 4 and cfg["device"] in ("cpu", "cuda:0")
+    assert cfg["num_mini_batches"] == 1 and cfg["run_dir"] == str(run_dir.resolve()) and cfg["seed"] == 3
+    ckpt = torch.load(run_dir / "model_1.pt", weights_only=False)
+    assert ckpt["iter"] == 1 and ckpt["infos"]["config"] == cfg
+    assert ckpt["infos"]["env_cfg"]["mode"] == "PLS-RP" and ckpt["infos"]["env_steps"] == 2 * 4 * 8
+    rows = _rows(run_dir / "metrics.csv")
+    assert [int(r["iteration"]) for r in rows] == [0, 1]
+    assert list(rows[0]) == training.METRIC_COLUMNS
+    assert [int(r["env_steps"]) for r in rows] == [32, 64]
+    for r in rows:
+        assert float(r["steps_per_s"]) > 0 and float(r["wall_time_s"]) > 0
+        assert int(r["episodes"]) == int(r["failures"]) + int(r["time_outs"])
+        assert math.isfinite(float(r["reward_board_level"]))
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    ea = EventAccumulator(str(run_dir))
+    ea.Reload()
+    tags = set(ea.Tags()["scalars"])
+    assert {"Loss/value", "Perf/total_fps", "Episode_Reward/total", "Episode_Termination/board_ground"} <= tags
+
+
+def test_resume_continues_the_run(run_dir, tmp_path):
+    import shutil
+
+    d = tmp_path / "resumed"
+    shutil.copytree(run_dir, d)
+    before = torch.load(d / "model_1.pt", weights_only=False)
+    out = training.main([f"resume={d}", "max_iterations=4"])
+    assert out == d
+    rows = _rows(d / "metrics.csv")
+    assert [int(r["iteration"]) for r in rows] == [0, 1, 2, 3]  # appended, not restarted
+    assert [int(r["env_steps"]) for r in rows] == [32, 64, 96, 128]
+    assert float(rows[2]["wall_time_s"]) >= float(rows[1]["wall_time_s"])
+    after = torch.load(d / "model_3.pt", weights_only=False)
+    assert after["iter"] == 3 and after["infos"]["config"]["max_iterations"] == 4
+    assert after["infos"]["config"]["resume"] == str(d / "model_1.pt")
+    # the normalizer kept its statistics (its count grew from the resumed value)
+    key = "obs_normalizer.count"
+    assert int(after["actor_state_dict"][key]) > int(before["actor_state_dict"][key]) > 0
+    saved = yaml.safe_load((d / "config.yaml").read_text())
+    assert saved["max_iterations"] == 4 and saved["run_dir"] == str(d.resolve()) and saved["num_envs"] == 4
+    # a resume that has nothing left to do is a no-op
+    training.main([f"resume={d / 'model_3.pt'}", "max_iterations=4"])
+    assert len(_rows(d / "metrics.csv")) == 4
+
+
+# ---------------------------------------------------------------------------------------------------- subprocesses
+def test_train_script_runs_without_writing_into_the_cwd(tmp_path, cpu):
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    run = tmp_path / "sub_run"
+    r = _script("train.py", "task=balance", "mode=PLS-R", "num_envs=2", "num_steps_per_env=4", "max_iterations=1",
+                "board_attach=none", f"run_dir={run}", cwd=cwd)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "steps/s" in r.stdout and "ETA" in r.stdout
+    assert re.search(r"^it +0/0 ", r.stdout, re.M)
+    assert list(cwd.iterdir()) == []  # no outputs/, .hydra/ or log file
+    assert (run / "model_0.pt").is_file()
+    assert yaml.safe_load((run / "config.yaml").read_text())["board_attach"] == "none"
+
+
+@pytest.mark.parametrize("args, message", [
+    (["mode=XX"], r"mode/XX.*FA, FL, PA, PL, PLS-R, PLS-RP"),
+    (["foo=1"], r"foo"),
+    (["resume=/nonexistent/model_9.pt"], r"does not exist"),
+    (["reward=bad", "num_envs=1"], r"reward='bad' is not allowed"),
+])
+def test_train_script_bad_input(args, message, tmp_path):
+    r = _script("train.py", *args, cwd=tmp_path)
+    assert r.returncode == 2
+    errors = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
+    assert len(errors) == 1 and re.search(message, errors[0]), r.stderr
+    assert "Traceback" not in r.stderr

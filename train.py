@@ -1,0 +1,43 @@
+"""Train a balance policy with PPO (rsl-rl): ``python train.py [task=balance] [mode=PLS-RP] [key=value ...]``.
+
+Config: ``configs/config.yaml`` with the groups ``task/``, ``mode/`` (FA, FL, PA, PL, PLS-R, PLS-RP) and
+``train/``; ``python train.py --cfg job`` prints it. Common overrides: ``num_envs=``, ``seed=``, ``max_iterations=``,
+``device=``, ``reward=reference``, ``board_attach=none``, ``schedule=fixed``, ``num_steps_per_env=``,
+``run_dir=``, ``resume=<checkpoint or run dir>``. Bad input prints one ``error: ...`` line and exits 2.
+The logic lives in :mod:`balance.training`.
+"""
+
+import sys
+
+import hydra
+from omegaconf import DictConfig
+
+
+@hydra.main(version_base="1.3", config_path="configs", config_name="config")
+def hydra_main(cfg: DictConfig) -> None:
+    from hydra.core.hydra_config import HydraConfig
+
+    from balance import training
+
+    try:
+        training.run(cfg, list(HydraConfig.get().overrides.task))
+    except training.UsageError as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)
+
+
+def main() -> None:
+    args = sys.argv[1:]
+    if not any(a.startswith("-") for a in args):  # Hydra's own flags (--cfg, --help, -m) go straight to Hydra
+        from balance import training
+
+        try:  # compose once up front so that a bad override is one clear line, not Hydra's report
+            training.compose([a for a in args if not a.lstrip("+~").startswith("hydra.")])
+        except training.UsageError as e:
+            print(f"error: {e}", file=sys.stderr)
+            sys.exit(2)
+    hydra_main()
+
+
+if __name__ == "__main__":
+    main()
