@@ -24,6 +24,8 @@ def hydra_main(cfg: DictConfig) -> None:
     except training.UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)
+    except KeyboardInterrupt:
+        sys.exit(130)
 
 
 def main() -> None:

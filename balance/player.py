@@ -40,7 +40,7 @@ class PlayConfig:
     push_increment: float = 10.0  # [N] per push
     tolerance_max_steps: int = 24000  # safety cap on the disturbance test's length (censors what is still up)
     video: bool = False  # MP4 + GIF of a few episodes (software renderer, headless)
-    video_frames: int = 600
+    video_frames: int = 1200  # 20 s at 60 Hz: a full 1000-step episode and the start of the next
     video_width: int = 640
     video_height: int = 480
     record_usd: bool = False  # time-sampled USD of a rollout (usdview)

@@ -254,8 +254,9 @@ class SoftwareRenderer:
 
 
 def write_video(frames, mp4_path: Path, fps: int = 60, gif_path: Path | None = None, gif_width: int = 320,
-                gif_fps: int = 20) -> None:
-    """Frames ((H, W, 3) uint8) to an H.264 MP4 and, optionally, a small looping GIF."""
+                gif_fps: int = 15, gif_seconds: float = 8.0) -> None:
+    """Frames ((H, W, 3) uint8) to an H.264 MP4 and, optionally, a small looping GIF (the first ``gif_seconds``
+    at ``gif_fps``, ``gif_width`` pixels wide)."""
     import imageio
 
     mp4_path = Path(mp4_path)
@@ -273,7 +274,7 @@ def write_video(frames, mp4_path: Path, fps: int = 60, gif_path: Path | None = N
 
         step = max(1, round(fps / gif_fps))
         imgs = []
-        for f in frames[::step]:
+        for f in frames[: int(gif_seconds * fps)][::step]:
             im = Image.fromarray(np.asarray(f))
             h = round(im.height * gif_width / im.width)
             imgs.append(im.resize((gif_width, h), Image.BILINEAR).quantize(colors=128))

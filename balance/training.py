@@ -491,7 +491,14 @@ def run(cfg, overrides=()) -> Path:
     if remaining <= 0:
         print(f"nothing to do: the run has {start_it} iterations and max_iterations={cfg.max_iterations}")
         return run_dir
-    runner.learn(remaining, init_at_random_ep_len=bool(cfg.init_at_random_ep_len) and resume_ckpt is None)
+    try:
+        runner.learn(remaining, init_at_random_ep_len=bool(cfg.init_at_random_ep_len) and resume_ckpt is None)
+    except KeyboardInterrupt:
+        done = sorted(int(m.group(1)) for f in run_dir.iterdir() if (m := CHECKPOINT_RE.match(f.name)))
+        last = f"model_{done[-1]}.pt" if done else "none yet"
+        print(f"\ninterrupted; latest checkpoint: {last}; continue with: python train.py resume={run_dir}",
+              file=sys.stderr, flush=True)
+        raise
     print(f"done: {runner.current_learning_iteration + 1} iterations, checkpoint "
           f"{run_dir / f'model_{runner.current_learning_iteration}.pt'}", flush=True)
     return run_dir

@@ -111,6 +111,17 @@ def test_atomic_write_keeps_the_old_file_when_a_save_dies(tmp_path):
     assert [f.name for f in tmp_path.iterdir()] == ["model_0.pt"]
 
 
+def test_resume_from_an_earlier_checkpoint_drops_the_later_rows(tmp_path):
+    p = tmp_path / "metrics.csv"
+    p.write_text("iteration,env_steps\n0,32\n1,64\n2,96\n3,128\n")
+    training._truncate_metrics(p, 2)
+    assert p.read_text().split() == ["iteration,env_steps", "0,32", "1,64"]
+    assert training.find_checkpoint(tmp_path / "metrics.csv") == tmp_path / "metrics.csv"
+    for it in (2, 10, 9):
+        (tmp_path / f"model_{it}.pt").write_bytes(b"")
+    assert training.find_checkpoint(tmp_path).name == "model_10.pt"  # by number, not by name
+
+
 # ---------------------------------------------------------------------------------------------------- a tiny run
 def test_train_writes_config_checkpoints_metrics_and_events(run_dir):
     files = {f.name for f in run_dir.iterdir()}
