@@ -104,17 +104,20 @@ def main(argv=None) -> int:
     ap.add_argument("--env", action="store_true", help="also time the full env step (random actions)")
     ap.add_argument("--mode", default="PLS-R")
     ap.add_argument("--json", default=None, help="write the rows to this JSON file")
+    ap.add_argument("--md", default=None, help="write the table to this Markdown file")
     args = ap.parse_args(argv)
 
     import warp as wp
 
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING
     wp.init()
     device = args.device or ("cuda:0" if wp.is_cuda_available() else "cpu")
     name = _device_name(device)
     rows = []
-    print(f"| device | kind | worlds | substeps | control steps/s | ms/step | peak GPU mem [GiB] |")
-    print(f"|---|---|---|---|---|---|---|")
+    header = ["| device | kind | worlds | substeps | control steps/s | ms/step | peak GPU mem [GiB] |",
+              "|---|---|---|---|---|---|---|"]
+    lines = list(header)
+    print("\n".join(header))
     for sub in args.substeps:
         for n in args.worlds:
             todo = [("physics", bench_physics)] + ([("env", bench_env)] if args.env else [])
@@ -128,9 +131,13 @@ def main(argv=None) -> int:
                 row["device"] = name
                 row["mem_gib"] = _mem_gib(device)
                 rows.append(row)
-                print(f"| {name} | {row['kind']} | {n} | {sub} | {row['steps_per_s']:,.0f} | "
-                      f"{row['ms_per_step']:.2f} | {row['mem_gib']:.2f} |" + (f" {row['error']}" if "error" in row else ""),
-                      flush=True)
+                line = (f"| {name} | {row['kind']} | {n} | {sub} | {row['steps_per_s']:,.0f} | "
+                        f"{row['ms_per_step']:.2f} | {row['mem_gib']:.2f} |" + (f" {row['error']}" if "error" in row else ""))
+                lines.append(line)
+                print(line, flush=True)
+    if args.md:
+        with open(args.md, "w") as f:
+            f.write("\n".join(lines) + "\n")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=1)

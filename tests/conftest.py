@@ -6,7 +6,7 @@ os.environ.setdefault("WARP_CACHE_PATH", os.path.join(os.path.dirname(os.path.di
 import pytest  # noqa: E402
 import warp as wp  # noqa: E402
 
-wp.config.quiet = True
+wp.config.log_level = wp.LOG_WARNING
 warnings.filterwarnings("ignore", message="Joint order is not in depth-first")
 
 
