@@ -3,9 +3,9 @@
     python -m balance.bench --worlds 1024 4096 16384 --substeps 2 4 [--env] [--device cuda:0] [--json out.json]
 
 Physics-only: one control step = ``substeps`` SolverMuJoCo steps of the full scene (robot + board + roller),
-captured in a CUDA graph (a Warp CPU graph on CPU) and replayed. With ``--env`` a second row per setting times
+captured in a CUDA graph (a Warp CPU graph on CPU) and replayed. With ``--env`` the rows come from one env build per setting:
 ``BalanceEnv.step`` with random actions (action mapping, physics, observations, rewards, terminations and the
-masked reset, all captured). Rates are control steps x worlds per second of wall time, synchronised.
+masked reset, all captured), then the physics-only graph of the same scene. Rates are control steps x worlds per second of wall time, synchronised.
 """
 
 from __future__ import annotations
@@ -73,7 +73,8 @@ def bench_physics(worlds: int, substeps: int, device: str, steps: int, warmup: i
                 ms_per_step=1e3 * dt / steps)
 
 
-def bench_env(worlds: int, substeps: int, device: str, steps: int, warmup: int, mode: str = "PLS-R") -> dict:
+def bench_env(worlds: int, substeps: int, device: str, steps: int, warmup: int, mode: str = "PLS-R") -> list[dict]:
+    """Full env step with random actions, then physics-only on the same scene (one build for both rows)."""
     import torch
     import warp as wp
 
@@ -81,17 +82,23 @@ def bench_env(worlds: int, substeps: int, device: str, steps: int, warmup: int, 
 
     env = make_env(mode=mode, num_envs=worlds, device=device, scene={"substeps": substeps})
     gen = torch.Generator(device=env.device).manual_seed(0)
-    acts = torch.rand((steps + warmup, worlds, env.num_actions), generator=gen, device=env.device) * 2 - 1
+    acts = torch.rand((64, worlds, env.num_actions), generator=gen, device=env.device) * 2 - 1
     k = [0]
 
     def step():
         env.step(acts[k[0] % len(acts)])
         k[0] += 1
 
-    dt = _timeit(step, lambda: wp.synchronize_device(device), steps, warmup)
+    sync = lambda: wp.synchronize_device(device)  # noqa: E731
+    dt_env = _timeit(step, sync, steps, warmup)
     env.scene.check_capacity()
-    return dict(kind=f"env ({mode})", worlds=worlds, substeps=substeps, steps_per_s=steps * worlds / dt,
-                ms_per_step=1e3 * dt / steps)
+    env.scene.capture()
+    dt_phys = _timeit(env.scene.step, sync, steps, warmup)
+    env.scene.check_capacity()
+    return [dict(kind="physics", worlds=worlds, substeps=substeps, steps_per_s=steps * worlds / dt_phys,
+                 ms_per_step=1e3 * dt_phys / steps),
+            dict(kind=f"env ({mode})", worlds=worlds, substeps=substeps, steps_per_s=steps * worlds / dt_env,
+                 ms_per_step=1e3 * dt_env / steps)]
 
 
 def main(argv=None) -> int:
@@ -120,14 +127,15 @@ def main(argv=None) -> int:
     print("\n".join(header))
     for sub in args.substeps:
         for n in args.worlds:
-            todo = [("physics", bench_physics)] + ([("env", bench_env)] if args.env else [])
-            for kind, fn in todo:
-                kw = dict(mode=args.mode) if kind == "env" else {}
-                try:
-                    row = fn(n, sub, device, args.steps, args.warmup, **kw)
-                except Exception as e:  # report and go on: one row failing (e.g. memory) is a result too
-                    row = dict(kind=kind, worlds=n, substeps=sub, steps_per_s=float("nan"), ms_per_step=float("nan"),
-                               error=f"{type(e).__name__}: {e}"[:300])
+            try:
+                if args.env:
+                    got = bench_env(n, sub, device, args.steps, args.warmup, mode=args.mode)
+                else:
+                    got = [bench_physics(n, sub, device, args.steps, args.warmup)]
+            except Exception as e:  # report and go on: one row failing (e.g. memory) is a result too
+                got = [dict(kind="env" if args.env else "physics", worlds=n, substeps=sub, steps_per_s=float("nan"),
+                            ms_per_step=float("nan"), error=f"{type(e).__name__}: {e}"[:300])]
+            for row in got:
                 row["device"] = name
                 row["mem_gib"] = _mem_gib(device)
                 rows.append(row)
