@@ -50,6 +50,10 @@ class EnvConfig:
     capture: bool = True  # run each step as one captured graph (CUDA graph / Warp CPU graph)
     capacity_check_every: int = 250  # control steps between buffer-overflow checks (one host sync)
     scene: dict = field(default_factory=dict)  # SceneConfig overrides
+    # None: the per-world RNG streams come from ``seed``. A list of K seeds splits the worlds into K equal blocks;
+    # world w of block k gets the stream that world w of a standalone env with ``seed=seeds[k]`` and
+    # ``num_envs // K`` worlds gets (seed-batched training, balance/batched.py). ``seed`` is then unused.
+    seeds: list[int] | None = None
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -66,6 +70,11 @@ class EnvConfig:
                 raise ValueError(f"{name}={getattr(self, name)!r} is not allowed; it must be (lo, hi) with 0 < lo <= hi")
         self.mass_range, self.kp_range, self.kd_range = (tuple(map(float, getattr(self, n)))
                                                          for n in ("mass_range", "kp_range", "kd_range"))
+        if self.seeds is not None:
+            self.seeds = [int(v) for v in self.seeds]
+            if not self.seeds or self.num_envs % len(self.seeds):
+                raise ValueError(f"seeds={self.seeds!r} is not allowed with num_envs={self.num_envs}; "
+                                 "it must be a non-empty list whose length divides num_envs")
         self.scene = SceneConfig.from_dict(self.scene).to_dict() if not isinstance(self.scene, SceneConfig) \
             else self.scene.to_dict()
 
@@ -150,9 +159,11 @@ class BalanceEnv(VecEnv):
         self._board_center, self._board_half = wp.vec3(*b.com), wp.vec3(*b.half_extents)
         self._ideal = wp.vec3(*spec.IDEAL_LEFT_FOOT_IN_BOARD)
         self.default_q = wp.array(self.scene.model.joint_q.numpy()[: lay.coords_per_world], dtype=float, device=d)
-        # per-world RNG streams, seeded from the env seed
-        self.rng = wp.array(np.random.default_rng(self.cfg.seed).integers(1, 2**32 - 1, n, dtype=np.uint32),
-                            dtype=wp.uint32, device=d)
+        # per-world RNG streams, seeded from the env seed (or per block of worlds from cfg.seeds)
+        seeds, block = ([self.cfg.seed], n) if self.cfg.seeds is None else (self.cfg.seeds, n // len(self.cfg.seeds))
+        streams = np.concatenate([np.random.default_rng(s).integers(1, 2**32 - 1, block, dtype=np.uint32)
+                                  for s in seeds])
+        self.rng = wp.array(streams, dtype=wp.uint32, device=d)
         z = lambda *shape, dtype=float: wp.zeros(shape, dtype=dtype, device=d)  # noqa: E731
         self.actions = z(n, self.num_actions)
         self.prev_target = z(n, m.num_controlled)

@@ -9,6 +9,8 @@ A run directory ``runs/<mode>/<YYYYmmdd-HHMMSS>_s<seed>/`` holds
   ``iter`` is the index of the last finished iteration, so a resume starts at ``iter + 1``;
 * ``metrics.csv``: one row per iteration (see :data:`METRIC_COLUMNS`), appended on resume;
 * TensorBoard event files and rsl-rl's ``git/`` diffs.
+
+``seeds=[...]`` (seed-batched training, :mod:`balance.batched`) writes one such directory per seed.
 """
 
 from __future__ import annotations
@@ -174,6 +176,8 @@ def _validate(cfg) -> None:
         v = cfg.get(key)
         if not isinstance(v, int) or isinstance(v, bool) or v < 1:
             raise UsageError(f"{key}={v!r} is not allowed; it must be an integer >= 1")
+    if (cfg.get("env") or {}).get("seeds") is not None:
+        raise UsageError("env.seeds is set only by seed-batched training; pass seeds=[...] instead")
     if not isinstance(cfg.max_iterations, int) or cfg.max_iterations < 0:
         raise UsageError(f"max_iterations={cfg.max_iterations!r} is not allowed; it must be an integer >= 0")
 
@@ -274,6 +278,7 @@ class RunLogger(Logger):
         self._iter_times = []
         self._dones = None
         self._time_outs = None
+        self.label = ""  # console-line prefix (seed-batched training: "s<seed> ")
 
     @property
     def wall_time(self) -> float:
@@ -335,8 +340,8 @@ class RunLogger(Logger):
         if self.console == "line":
             done = it + 1 - start_it
             eta = statistics.mean(self._iter_times) * (total_it - start_it - done)
-            print(f"it {it:>5}/{total_it - 1}  {sps:>9,.0f} steps/s  reward {mean_rew:8.2f}  len {mean_len:7.1f}  "
-                  f"fail {episodes - time_outs:>4} t/o {time_outs:>4}  lr {learning_rate:.2e}  "
+            print(f"{self.label}it {it:>5}/{total_it - 1}  {sps:>9,.0f} steps/s  reward {mean_rew:8.2f}  "
+                  f"len {mean_len:7.1f}  fail {episodes - time_outs:>4} t/o {time_outs:>4}  lr {learning_rate:.2e}  "
                   f"value {row['loss_value']:.3g}  {_hms(self.wall_time)} elapsed  ETA {_hms(eta)}", flush=True)
 
     def _append_row(self, row: dict) -> None:
@@ -397,8 +402,8 @@ class BalanceRunner(OnPolicyRunner):
 
 
 # ---------------------------------------------------------------------------------------------------- run
-def default_run_dir(cfg) -> Path:
-    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+def default_run_dir(cfg, stamp: str | None = None) -> Path:
+    stamp = stamp or datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     return REPO_ROOT / "runs" / str(cfg.mode) / f"{stamp}_s{cfg.seed}"
 
 
@@ -432,9 +437,14 @@ def apply_overrides(saved: dict, overrides) -> "DictConfig":  # noqa: F821
 
 def run(cfg, overrides=()) -> Path:
     """Train (or resume) per ``cfg``; returns the run directory. ``overrides`` are the user's ``key=value``
-    strings, re-applied to a resumed run's saved config."""
+    strings, re-applied to a resumed run's saved config. With ``seeds=[...]`` it hands over to
+    :func:`balance.batched.run_batched` and returns that list of run directories, one per seed."""
     from omegaconf import OmegaConf
 
+    if cfg.get("seeds") is not None:
+        from .batched import run_batched
+
+        return run_batched(cfg, overrides)
     quiet()
     resume_ckpt = None
     start_it, env_steps, wall_time = 0, 0, 0.0

@@ -10,6 +10,8 @@ defaults:
   - override hydra/hydra_logging: none
 
 seed: 42  # seeds torch, numpy, python's random and the env (before the env is built)
+seeds: null  # a list, e.g. [1,2,3]: seed-batched training, one policy and num_envs worlds per seed, one env
+             # (balance/batched.py); each seed's run equals seed=<that seed> trained alone
 device: null  # null: cuda:0 when there is one, else cpu (with a warning)
 num_envs: 4096
 run_dir: null  # null: runs/<mode>/<YYYYmmdd-HHMMSS>_s<seed>

@@ -24,6 +24,7 @@ env:
   kd_range: [0.9, 1.1]
   capture: true
   capacity_check_every: 250
+  seeds: null  # per-block world seeds: set only by seed-batched training (use the top-level seeds=[...])
 scene:
   roller_fixed: false
   control_dt: 0.016666666666666666

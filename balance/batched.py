@@ -1,0 +1,287 @@
+"""Seed-batched training: K independent PPO policies, one per seed, on ONE simulation of K x ``num_envs`` worlds.
+
+``python train.py mode=PLS-RP num_envs=4096 seeds=[1,2,3]`` trains three policies in one process: one
+:class:`~balance.env.BalanceEnv` of 3 x 4096 worlds (``EnvConfig.seeds``: block k holds the worlds of seed k), and
+per seed its own rsl-rl PPO (actor, critic, optimizer, observation normalizers, rollout storage), its own run
+directory, checkpoints and ``metrics.csv``, exactly as :mod:`balance.training` writes them. ``num_envs`` is the
+number of worlds *per seed*.
+
+The seeds are genuinely independent: seed s inside a batch gives the same result as ``seed=s`` trained alone.
+
+* Physics worlds never interact, and block k's worlds get the per-world RNG streams (mass and gain
+  randomization, action noise, reset noise) of a standalone env with ``seed=seeds[k]`` and ``num_envs`` worlds.
+* rsl-rl draws from the global torch RNG (network initialization, action sampling, mini-batch permutations,
+  ``init_at_random_ep_len``). Each policy keeps its own copy of the global RNG states (python, numpy, torch CPU and
+  the CUDA device), seeded as :func:`balance.training.run` seeds a standalone run, and swapped in around every call
+  into that policy (:class:`RngState`).
+
+Each seed's ``config.yaml`` is the config of the equivalent standalone run (``seed=<s>``, ``seeds: null``), so
+``python train.py resume=<that run dir>`` continues one seed on its own. Run directories: ``run_dir=D`` gives
+``D/s<seed>``; the default is ``runs/<mode>/<stamp>_s<seed>`` with one stamp for the batch.
+
+In ``metrics.csv`` and TensorBoard, ``collect_time_s`` is the batch's shared collection time (one env step for all
+seeds) and ``learn_time_s`` that policy's own update; ``steps_per_s`` counts that policy's steps only.
+
+Not supported: resuming a whole batch (resume each seed's run directory on its own) and multi-GPU.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime
+import os
+import random
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from rsl_rl.env import VecEnv
+
+from . import kernels as K
+from .training import (CHECKPOINT_RE, BalanceRunner, UsageError, _validate, _write_yaml, compose, default_run_dir,
+                       env_overrides, num_mini_batches, quiet, resolve_device, rslrl_config, seed_everything)
+
+
+class RngState:
+    """One policy's copy of the global RNGs: python's ``random``, numpy's legacy global, torch's CPU generator and
+    (on CUDA) the device's generator. Created as :func:`balance.training.seed_everything` leaves them."""
+
+    def __init__(self, seed: int, device: str):
+        self.cuda = torch.device(device) if str(device).startswith("cuda") else None
+        outer = self._get()
+        seed_everything(int(seed))
+        self.state = self._get()
+        self._set(outer)
+
+    def _get(self):
+        s = [random.getstate(), np.random.get_state(), torch.get_rng_state()]
+        if self.cuda is not None:
+            s.append(torch.cuda.get_rng_state(self.cuda))
+        return s
+
+    def _set(self, s) -> None:
+        random.setstate(s[0])
+        np.random.set_state(s[1])
+        torch.set_rng_state(s[2])
+        if self.cuda is not None:
+            torch.cuda.set_rng_state(s[3], self.cuda)
+
+    @contextlib.contextmanager
+    def active(self):
+        """Swap this policy's RNG states in for the block; afterwards store them and put the outer ones back."""
+        outer = self._get()
+        self._set(self.state)
+        try:
+            yield
+        finally:
+            self.state = self._get()
+            self._set(outer)
+
+
+class EnvSlice(VecEnv):
+    """A VecEnv view of block ``k`` (rows ``k*n .. (k+1)*n``) of a batched :class:`~balance.env.BalanceEnv`, as
+    one policy's runner sees it. ``cfg`` is the EnvConfig of the equivalent standalone env. It is never stepped on
+    its own: :class:`BatchedTrainer` steps the whole env once for all blocks."""
+
+    def __init__(self, env, k: int, n: int, cfg):
+        self.env = env
+        self.rows = slice(k * n, (k + 1) * n)
+        self.num_envs = n
+        self.num_actions = env.num_actions
+        self.num_obs = env.num_obs
+        self.max_episode_length = env.max_episode_length
+        self.step_dt = env.step_dt
+        self.device = env.device
+        self.cfg = cfg
+
+    @property
+    def episode_length_buf(self) -> torch.Tensor:
+        return self.env.episode_length_buf[self.rows]
+
+    @episode_length_buf.setter
+    def episode_length_buf(self, value: torch.Tensor) -> None:  # rsl-rl's init_at_random_ep_len rebinds it
+        self.env.episode_length_buf[self.rows] = value
+
+    def get_observations(self):
+        return self.env.get_observations()[self.rows].clone()
+
+    def step(self, actions):
+        raise RuntimeError("an EnvSlice is not stepped on its own; BatchedTrainer steps the whole env")
+
+    @property
+    def unwrapped(self):
+        return self
+
+
+def block_log(env, rows: slice) -> dict:
+    """``extras["log"]`` of :meth:`BalanceEnv.step` over the worlds ``rows`` only (read from the env's buffers
+    right after a step; the same keys and reductions)."""
+    last = env._last_t[rows].mean(0)
+    ended = (env._reason_t[rows].unsqueeze(1) & env._reason_bits) != 0
+    ends = ended.sum(0).to(torch.float32)
+    log = {f"Episode_Reward/{name}": last[k + 1] for k, name in enumerate(K.TERMS)}
+    log["Episode_Reward/total"] = last[0]
+    log["Episode/length_last"] = last[5]
+    for k, name in enumerate(K.REASONS.values()):
+        log[f"Episode_Termination/{name}"] = ends[k]
+    return log
+
+
+class BatchedTrainer:
+    """K :class:`~balance.training.BalanceRunner` s, one per block of ``env``, trained in lock step: per step each
+    policy acts on its block, the env steps once, and each PPO records its block; per iteration each policy
+    computes returns and updates on its own. Mirrors ``OnPolicyRunner.learn`` of rsl-rl 5.5.1."""
+
+    def __init__(self, env, runners: list[BalanceRunner], rngs: list[RngState]):
+        self.env, self.runners, self.rngs = env, runners, rngs
+
+    def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
+        env, runners, rngs = self.env, self.runners, self.rngs
+        for r, g in zip(runners, rngs):
+            if init_at_random_ep_len:
+                with g.active():
+                    r.env.episode_length_buf = torch.randint_like(r.env.episode_length_buf,
+                                                                  high=int(r.env.max_episode_length))
+        full = env.get_observations()
+        obs = [full[r.env.rows].clone().to(r.device) for r in runners]
+        for r in runners:
+            r.alg.train_mode()
+            r.logger.init_logging_writer()
+        cfg = runners[0].cfg
+        start_it = runners[0].current_learning_iteration
+        total_it = start_it + num_learning_iterations
+        for it in range(start_it, total_it):
+            start = time.time()
+            with torch.inference_mode():
+                for _ in range(cfg["num_steps_per_env"]):
+                    actions = []
+                    for r, g, o in zip(runners, rngs, obs):
+                        with g.active():
+                            actions.append(r.alg.act(o).to(env.device))
+                    full, rewards, dones, extras = env.step(torch.cat(actions))
+                    obs = []
+                    for r, g in zip(runners, rngs):
+                        rows = r.env.rows
+                        o = full[rows].clone().to(r.device)
+                        rew, done = rewards[rows].to(r.device), dones[rows].to(r.device)
+                        ex = {"time_outs": extras["time_outs"][rows], "log": block_log(env, rows)}
+                        with g.active():
+                            r.alg.process_env_step(o, rew, done, ex)
+                        r.logger.process_env_step(rew, done, ex, None)
+                        obs.append(o)
+                collect_time = time.time() - start
+                for r, g, o in zip(runners, rngs, obs):
+                    with g.active():
+                        r.alg.compute_returns(o)
+            for r, g in zip(runners, rngs):
+                t0 = time.time()
+                with g.active():
+                    loss_dict = r.alg.update()
+                learn_time = time.time() - t0
+                r.current_learning_iteration = it
+                r.logger.log(it=it, start_it=start_it, total_it=total_it, collect_time=collect_time,
+                             learn_time=learn_time, loss_dict=loss_dict, learning_rate=r.alg.learning_rate,
+                             action_std=r.alg.get_policy().output_std, rnd_weight=None)
+                if r.logger.writer is not None and it % r.cfg["save_interval"] == 0:
+                    r.save(os.path.join(r.logger.log_dir, f"model_{it}.pt"))
+        for r in runners:
+            if r.logger.writer is not None:
+                r.save(os.path.join(r.logger.log_dir, f"model_{r.current_learning_iteration}.pt"))
+                r.logger.stop_logging_writer()
+
+
+def _seed_list(value) -> list[int]:
+    from omegaconf import ListConfig
+
+    if not isinstance(value, (list, tuple, ListConfig)) or not value \
+            or any(not isinstance(s, int) or isinstance(s, bool) for s in value):
+        raise UsageError(f"seeds={value!r} is not allowed; it must be a non-empty list of integers, e.g. seeds=[1,2,3]")
+    seeds = [int(s) for s in value]
+    if len(set(seeds)) != len(seeds):
+        raise UsageError(f"seeds={seeds} is not allowed; the seeds must differ")
+    return seeds
+
+
+def run_batched(cfg, overrides=()) -> list[Path]:
+    """Train one policy per seed of ``cfg.seeds`` on one env; returns their run directories (in seed order).
+    ``overrides`` is accepted for symmetry with :func:`balance.training.run` (a batch cannot be resumed)."""
+    from omegaconf import OmegaConf
+
+    quiet()
+    if cfg.get("resume"):
+        raise UsageError("a seed-batched run cannot be resumed as a batch; resume each seed's run directory on its "
+                         "own (python train.py resume=<run dir>)")
+    base = OmegaConf.to_container(cfg, resolve=True)  # detach from Hydra
+    seeds = _seed_list(base["seeds"])
+    device = resolve_device(base.get("device"))
+    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    cfgs, configs = [], []
+    for s in seeds:
+        c = OmegaConf.create(dict(base, seed=s, seeds=None))  # the equivalent standalone run's config
+        run_dir = Path(base["run_dir"]).expanduser() / f"s{s}" if base.get("run_dir") else default_run_dir(c, stamp)
+        _validate(c)
+        c.device = device
+        c.run_dir = str(Path(run_dir).resolve())
+        c.num_mini_batches = num_mini_batches(c, c.num_envs)
+        cfgs.append(c)
+        configs.append(OmegaConf.to_container(c, resolve=True))
+    n, k_count = int(cfgs[0].num_envs), len(seeds)
+
+    from . import make_env
+    from .env import EnvConfig
+
+    seed_everything(seeds[0])  # building the env draws from none of the global RNGs; RngState seeds each policy
+    try:
+        env = make_env(mode=cfgs[0].mode, num_envs=n * k_count, device=device,
+                       **dict(env_overrides(cfgs[0]), seeds=seeds))
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+
+    runners, rngs = [], []
+    for k, (s, c, config) in enumerate(zip(seeds, cfgs, configs)):
+        run_dir = Path(c.run_dir)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        slice_cfg = EnvConfig.from_dict(dict(env.cfg.to_dict(), num_envs=n, seed=s, seeds=None))
+        rng = RngState(s, device)
+        with rng.active():  # the network initialization of a standalone run with this seed
+            runner = BalanceRunner(EnvSlice(env, k, n, slice_cfg), rslrl_config(c, n), log_dir=str(run_dir),
+                                   device=device, config=config, console=c.console)
+        runner.logger.label = f"s{s} "
+        _write_yaml(run_dir / "config.yaml", config)
+        runners.append(runner)
+        rngs.append(rng)
+    run_dirs = [Path(c.run_dir) for c in cfgs]
+
+    iters = int(cfgs[0].max_iterations)
+    print(f"batch of {k_count} seeds {seeds}: mode {cfgs[0].mode}, {env.num_envs} envs on {device} ({n} per seed), "
+          f"obs {env.num_obs}, actions {env.num_actions}, {runners[0].cfg['algorithm']['num_mini_batches']} "
+          f"mini-batches, iterations 0..{iters - 1}", flush=True)
+    for s, d in zip(seeds, run_dirs):
+        print(f"  s{s}: {d}", flush=True)
+    if iters <= 0:
+        print("nothing to do: max_iterations=0")
+        return run_dirs
+    trainer = BatchedTrainer(env, runners, rngs)
+    try:
+        trainer.learn(iters, init_at_random_ep_len=bool(cfgs[0].init_at_random_ep_len))
+    except KeyboardInterrupt:
+        print("\ninterrupted; continue a seed on its own with python train.py resume=<its run dir>:", file=sys.stderr)
+        for s, d in zip(seeds, run_dirs):
+            done = sorted(int(m.group(1)) for f in d.iterdir() if (m := CHECKPOINT_RE.match(f.name)))
+            print(f"  s{s}: {d} (latest checkpoint: {f'model_{done[-1]}.pt' if done else 'none yet'})",
+                  file=sys.stderr, flush=True)
+        raise
+    for s, r, d in zip(seeds, runners, run_dirs):
+        print(f"done s{s}: {r.current_learning_iteration + 1} iterations, checkpoint "
+              f"{d / f'model_{r.current_learning_iteration}.pt'}", flush=True)
+    return run_dirs
+
+
+def main(overrides=()) -> list[Path]:
+    """In-process entry point (tests): compose ``configs/`` with ``overrides`` (which include ``seeds=[...]``)."""
+    cfg = compose(overrides)
+    if cfg.get("seeds") is None:
+        raise UsageError("seed-batched training needs seeds=[...]")
+    return run_batched(cfg, overrides)
