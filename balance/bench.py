@@ -101,6 +101,14 @@ def bench_env(worlds: int, substeps: int, device: str, steps: int, warmup: int, 
                  ms_per_step=1e3 * dt_env / steps)]
 
 
+def _failed(kind, n, sub, e) -> dict:
+    import traceback
+
+    traceback.print_exc()
+    return dict(kind=kind, worlds=n, substeps=sub, steps_per_s=float("nan"), ms_per_step=float("nan"),
+                error=f"{type(e).__name__}: {e}"[:300])
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--worlds", type=int, nargs="+", default=[1024, 4096, 16384])
@@ -127,14 +135,17 @@ def main(argv=None) -> int:
     print("\n".join(header))
     for sub in args.substeps:
         for n in args.worlds:
-            try:
-                if args.env:
+            got = []
+            if args.env:
+                try:
                     got = bench_env(n, sub, device, args.steps, args.warmup, mode=args.mode)
-                else:
-                    got = [bench_physics(n, sub, device, args.steps, args.warmup)]
-            except Exception as e:  # report and go on: one row failing (e.g. memory) is a result too
-                got = [dict(kind="env" if args.env else "physics", worlds=n, substeps=sub, steps_per_s=float("nan"),
-                            ms_per_step=float("nan"), error=f"{type(e).__name__}: {e}"[:300])]
+                except Exception as e:  # report and go on: one row failing (e.g. memory) is a result too
+                    got = [_failed(f"env ({args.mode})", n, sub, e)]
+            if not args.env or "error" in got[0]:
+                try:
+                    got.insert(0, bench_physics(n, sub, device, args.steps, args.warmup))
+                except Exception as e:
+                    got.insert(0, _failed("physics", n, sub, e))
             for row in got:
                 row["device"] = name
                 row["mem_gib"] = _mem_gib(device)
