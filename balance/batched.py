@@ -39,7 +39,6 @@ import numpy as np
 import torch
 from rsl_rl.env import VecEnv
 
-from . import kernels as K
 from .training import (CHECKPOINT_RE, BalanceRunner, UsageError, _validate, _write_yaml, compose, default_run_dir,
                        env_overrides, num_mini_batches, quiet, resolve_device, rslrl_config, seed_everything)
 
@@ -115,20 +114,6 @@ class EnvSlice(VecEnv):
         return self
 
 
-def block_log(env, rows: slice) -> dict:
-    """``extras["log"]`` of :meth:`BalanceEnv.step` over the worlds ``rows`` only (read from the env's buffers
-    right after a step; the same keys and reductions)."""
-    last = env._last_t[rows].mean(0)
-    ended = (env._reason_t[rows].unsqueeze(1) & env._reason_bits) != 0
-    ends = ended.sum(0).to(torch.float32)
-    log = {f"Episode_Reward/{name}": last[k + 1] for k, name in enumerate(K.TERMS)}
-    log["Episode_Reward/total"] = last[0]
-    log["Episode/length_last"] = last[5]
-    for k, name in enumerate(K.REASONS.values()):
-        log[f"Episode_Termination/{name}"] = ends[k]
-    return log
-
-
 class BatchedTrainer:
     """K :class:`~balance.training.BalanceRunner` s, one per block of ``env``, trained in lock step: per step each
     policy acts on its block, the env steps once, and each PPO records its block; per iteration each policy
@@ -166,7 +151,7 @@ class BatchedTrainer:
                         rows = r.env.rows
                         o = full[rows].clone().to(r.device)
                         rew, done = rewards[rows].to(r.device), dones[rows].to(r.device)
-                        ex = {"time_outs": extras["time_outs"][rows], "log": block_log(env, rows)}
+                        ex = {"time_outs": extras["time_outs"][rows], "log": env.episode_log(rows)}
                         with g.active():
                             r.alg.process_env_step(o, rew, done, ex)
                         r.logger.process_env_step(rew, done, ex, None)

@@ -337,16 +337,22 @@ class BalanceEnv(VecEnv):
 
         obs = TensorDict({"policy": self._obs_t.clone()}, batch_size=[self.num_envs], device=self.device)
         dones = self._done_t.clone().to(torch.long)
-        ended = (self._reason_t.unsqueeze(1) & self._reason_bits) != 0
+        extras = {"time_outs": self._timeout_t.clone().to(torch.bool), "log": self.episode_log()}
+        return obs, self._rew_t.clone(), dones, extras
+
+    def episode_log(self, rows: slice = slice(None)) -> dict[str, torch.Tensor]:
+        """``extras["log"]`` of the last step over the worlds ``rows`` (0-d tensors, no host sync): each reward
+        term summed over each world's last finished episode (mean over worlds), that episode's length, and the
+        number of worlds whose episode ended this step, per reason."""
+        ended = (self._reason_t[rows].unsqueeze(1) & self._reason_bits) != 0
         ends = ended.sum(0).to(torch.float32)
-        last = self._last_t.mean(0)
+        last = self._last_t[rows].mean(0)
         log = {f"Episode_Reward/{name}": last[k + 1] for k, name in enumerate(K.TERMS)}
         log["Episode_Reward/total"] = last[0]
         log["Episode/length_last"] = last[5]
         for k, name in enumerate(K.REASONS.values()):
             log[f"Episode_Termination/{name}"] = ends[k]
-        extras = {"time_outs": self._timeout_t.clone().to(torch.bool), "log": log}
-        return obs, self._rew_t.clone(), dones, extras
+        return log
 
     # ------------------------------------------------------------------ helpers for tools and tests
     def termination_counts(self) -> dict[str, int]:
