@@ -466,7 +466,20 @@ def run(cfg, overrides=()) -> Path:
         cfg = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))  # detach from Hydra
         run_dir = Path(cfg.run_dir).expanduser() if cfg.get("run_dir") else default_run_dir(cfg)
     _validate(cfg)
-    device = resolve_device(cfg.device)
+    from . import distributed
+
+    import torch
+
+    try:
+        dist = distributed.dist_info()
+        device = resolve_device(distributed.rank_device(dist, cfg.device, torch.cuda.device_count()))
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    distributed.prepare(dist)
+    if dist.distributed:
+        cfg.world_size = dist.world_size
+        if not cfg.get("run_dir"):  # every rank must agree; rank 0 alone writes into it
+            run_dir = run_dir.parent / f"{os.environ.get('TORCHELASTIC_RUN_ID', 'ddp')}_s{cfg.seed}"
     cfg.device = device
     cfg.run_dir = str(Path(run_dir).resolve())
     cfg.num_mini_batches = num_mini_batches(cfg, cfg.num_envs)
@@ -474,15 +487,19 @@ def run(cfg, overrides=()) -> Path:
 
     from . import make_env
 
-    seed_everything(int(cfg.seed))
+    seed = distributed.rank_seed(int(cfg.seed), dist)
+    seed_everything(seed)
     try:
-        env = make_env(mode=cfg.mode, num_envs=int(cfg.num_envs), device=device, **env_overrides(cfg))
+        env = make_env(mode=cfg.mode, num_envs=int(cfg.num_envs), device=device,
+                       **{**env_overrides(cfg), "seed": seed})
     except ValueError as e:
         raise UsageError(str(e)) from None
 
     run_dir = Path(cfg.run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    runner = BalanceRunner(env, rslrl_config(cfg, env.num_envs), log_dir=str(run_dir), device=device, config=config,
+    log_dir = str(run_dir) if dist.is_main else None  # rank 0 alone writes logs, metrics and checkpoints
+    if dist.is_main:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    runner = BalanceRunner(env, rslrl_config(cfg, env.num_envs), log_dir=log_dir, device=device, config=config,
                            console=cfg.console, env_steps=env_steps, wall_time=wall_time)
     if resume_ckpt is not None:
         try:
@@ -490,16 +507,20 @@ def run(cfg, overrides=()) -> Path:
         except (RuntimeError, KeyError, ValueError) as e:
             raise UsageError(f"checkpoint {resume_ckpt} does not fit this config: {str(e).splitlines()[0]}") from None
         runner.current_learning_iteration = start_it
-        _truncate_metrics(run_dir / "metrics.csv", start_it)
-    _write_yaml(run_dir / "config.yaml", config)
+        if dist.is_main:
+            _truncate_metrics(run_dir / "metrics.csv", start_it)
+    if dist.is_main:
+        _write_yaml(run_dir / "config.yaml", config)
 
     remaining = int(cfg.max_iterations) - start_it
-    print(f"run {run_dir}: mode {cfg.mode}, {env.num_envs} envs on {device}, obs {env.num_obs}, "
+    say = print if dist.is_main else (lambda *a, **k: None)
+    say(f"run {run_dir}: mode {cfg.mode}, {env.num_envs} envs on {device}, obs {env.num_obs}, "
           f"actions {env.num_actions}, {runner.cfg['algorithm']['num_mini_batches']} mini-batches, "
           f"iterations {start_it}..{int(cfg.max_iterations) - 1}"
-          + (f" (resumed from {resume_ckpt.name})" if resume_ckpt else ""), flush=True)
+          + (f" (resumed from {resume_ckpt.name})" if resume_ckpt else "")
+          + (f"; rank {dist.rank} of {dist.world_size}, seed {seed}" if dist.distributed else ""), flush=True)
     if remaining <= 0:
-        print(f"nothing to do: the run has {start_it} iterations and max_iterations={cfg.max_iterations}")
+        say(f"nothing to do: the run has {start_it} iterations and max_iterations={cfg.max_iterations}")
         return run_dir
     try:
         runner.learn(remaining, init_at_random_ep_len=bool(cfg.init_at_random_ep_len) and resume_ckpt is None)
@@ -509,8 +530,9 @@ def run(cfg, overrides=()) -> Path:
         print(f"\ninterrupted; latest checkpoint: {last}; continue with: python train.py resume={run_dir}",
               file=sys.stderr, flush=True)
         raise
-    print(f"done: {runner.current_learning_iteration + 1} iterations, checkpoint "
-          f"{run_dir / f'model_{runner.current_learning_iteration}.pt'}", flush=True)
+    distributed.finish(dist)
+    say(f"done: {runner.current_learning_iteration + 1} iterations, checkpoint "
+        f"{run_dir / f'model_{runner.current_learning_iteration}.pt'}", flush=True)
     return run_dir
 
 
