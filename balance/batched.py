@@ -22,7 +22,9 @@ Each seed's ``config.yaml`` is the config of the equivalent standalone run (``se
 In ``metrics.csv`` and TensorBoard, ``collect_time_s`` is the batch's shared collection time (one env step for all
 seeds) and ``learn_time_s`` that policy's own update; ``steps_per_s`` counts that policy's steps only.
 
-Not supported: resuming a whole batch (resume each seed's run directory on its own) and multi-GPU.
+``train.py`` does not resume a whole batch (``resume=`` takes one seed's run directory); :func:`resume_batched`
+continues several seeds' runs together on one env (each as its standalone resume would), which
+:mod:`balance.sweep` uses. Not supported: multi-GPU.
 """
 
 from __future__ import annotations
@@ -39,8 +41,9 @@ import numpy as np
 import torch
 from rsl_rl.env import VecEnv
 
-from .training import (CHECKPOINT_RE, BalanceRunner, UsageError, _validate, _write_yaml, compose, default_run_dir,
-                       env_overrides, num_mini_batches, quiet, resolve_device, rslrl_config, seed_everything)
+from .training import (CHECKPOINT_RE, BalanceRunner, UsageError, _truncate_metrics, _validate, _write_yaml,
+                       apply_overrides, checkpoint_config, compose, default_run_dir, env_overrides, find_checkpoint,
+                       load_checkpoint, num_mini_batches, quiet, resolve_device, rslrl_config, seed_everything)
 
 
 class RngState:
@@ -191,7 +194,8 @@ def _seed_list(value) -> list[int]:
 
 def run_batched(cfg, overrides=()) -> list[Path]:
     """Train one policy per seed of ``cfg.seeds`` on one env; returns their run directories (in seed order).
-    ``overrides`` is accepted for symmetry with :func:`balance.training.run` (a batch cannot be resumed)."""
+    ``overrides`` is accepted for symmetry with :func:`balance.training.run` (a batch cannot be resumed through
+    ``resume=``; :func:`resume_batched` continues the seeds of a batch together)."""
     from omegaconf import OmegaConf
 
     quiet()
@@ -202,7 +206,7 @@ def run_batched(cfg, overrides=()) -> list[Path]:
     seeds = _seed_list(base["seeds"])
     device = resolve_device(base.get("device"))
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-    cfgs, configs = [], []
+    cfgs = []
     for s in seeds:
         c = OmegaConf.create(dict(base, seed=s, seeds=None))  # the equivalent standalone run's config
         run_dir = Path(base["run_dir"]).expanduser() / f"s{s}" if base.get("run_dir") else default_run_dir(c, stamp)
@@ -211,7 +215,65 @@ def run_batched(cfg, overrides=()) -> list[Path]:
         c.run_dir = str(Path(run_dir).resolve())
         c.num_mini_batches = num_mini_batches(c, c.num_envs)
         cfgs.append(c)
-        configs.append(OmegaConf.to_container(c, resolve=True))
+    return _train_batch(cfgs, device)
+
+
+#: config keys in which the seeds of one batch may differ (everything else builds the one shared env and loop)
+PER_SEED_KEYS = ("seed", "run_dir", "resume")
+
+
+def resume_batched(run_dirs, overrides=()) -> list[Path]:
+    """Continue the runs in ``run_dirs`` (one seed each, e.g. the seeds of one batch) together on one env, each from
+    its latest checkpoint, with ``overrides`` (``key=value``, e.g. ``max_iterations=N``) applied to every saved
+    config as ``train.py resume=`` applies them. Each seed continues exactly as ``python train.py resume=<its run
+    dir>`` would on its own: the same RNG seeding, network, optimizer and normalizer state, ``env_steps`` and
+    ``metrics.csv`` (rows after the checkpoint are dropped). The runs must share every config value but
+    :data:`PER_SEED_KEYS` and must stand at the same iteration. Returns the run directories."""
+    quiet()
+    if not run_dirs:
+        raise UsageError("resume_batched needs at least one run directory")
+    cfgs, resumes = [], []
+    for d in run_dirs:
+        ckpt_path = find_checkpoint(d)
+        ckpt = load_checkpoint(ckpt_path)
+        c = apply_overrides(checkpoint_config(ckpt, ckpt_path), overrides)
+        if c.get("seeds") is not None:
+            raise UsageError(f"{ckpt_path}: its config is a batch's (seeds={list(c.seeds)}), not one seed's")
+        c.resume = str(ckpt_path)
+        c.run_dir = str(ckpt_path.parent.resolve())
+        start_it = int(ckpt["iter"]) + 1
+        infos = ckpt.get("infos") or {}
+        env_steps = int(infos.get("env_steps", start_it * c.num_envs * c.num_steps_per_env))
+        resumes.append((ckpt_path, start_it, env_steps, float(infos.get("wall_time_s", 0.0))))
+        del ckpt
+        _validate(c)
+        cfgs.append(c)
+    _seed_list([int(c.seed) for c in cfgs])  # distinct seeds
+    shared = [{k: v for k, v in c.items() if k not in PER_SEED_KEYS} for c in cfgs]
+    for c, sh in zip(cfgs[1:], shared[1:]):
+        diff = sorted(k for k in set(sh) | set(shared[0]) if sh.get(k) != shared[0].get(k))
+        if diff:
+            k = diff[0]
+            raise UsageError(f"{c.run_dir} and {cfgs[0].run_dir} differ in {k} ({sh.get(k)!r} vs "
+                             f"{shared[0].get(k)!r}); only runs of one config resume together")
+    starts = sorted({r[1] for r in resumes})
+    if len(starts) > 1:
+        at = ", ".join(f"{c.run_dir}: {r[0].name}" for c, r in zip(cfgs, resumes))
+        raise UsageError(f"the runs stand at different iterations ({at}); resume runs of one iteration together")
+    device = resolve_device(cfgs[0].device)
+    for c in cfgs:
+        c.device = device
+        c.num_mini_batches = num_mini_batches(c, c.num_envs)
+    return _train_batch(cfgs, device, resumes)
+
+
+def _train_batch(cfgs, device: str, resumes=None) -> list[Path]:
+    """Build one env for the seeds of ``cfgs`` (one standalone config per seed), a runner per seed (loading
+    ``resumes[k] = (checkpoint, start_it, env_steps, wall_time)`` when given) and train them together."""
+    from omegaconf import OmegaConf
+
+    configs = [OmegaConf.to_container(c, resolve=True) for c in cfgs]
+    seeds = [int(c.seed) for c in cfgs]
     n, k_count = int(cfgs[0].num_envs), len(seeds)
 
     from . import make_env
@@ -225,14 +287,25 @@ def run_batched(cfg, overrides=()) -> list[Path]:
         raise UsageError(str(e)) from None
 
     runners, rngs = [], []
+    start_it = 0
     for k, (s, c, config) in enumerate(zip(seeds, cfgs, configs)):
         run_dir = Path(c.run_dir)
         run_dir.mkdir(parents=True, exist_ok=True)
         slice_cfg = EnvConfig.from_dict(dict(env.cfg.to_dict(), num_envs=n, seed=s, seeds=None))
+        ckpt_path, start_it, env_steps, wall_time = resumes[k] if resumes else (None, 0, 0, 0.0)
         rng = RngState(s, device)
         with rng.active():  # the network initialization of a standalone run with this seed
             runner = BalanceRunner(EnvSlice(env, k, n, slice_cfg), rslrl_config(c, n), log_dir=str(run_dir),
-                                   device=device, config=config, console=c.console)
+                                   device=device, config=config, console=c.console, env_steps=env_steps,
+                                   wall_time=wall_time)
+        if ckpt_path is not None:
+            try:
+                runner.load(str(ckpt_path), map_location=device)
+            except (RuntimeError, KeyError, ValueError) as e:
+                raise UsageError(f"checkpoint {ckpt_path} does not fit this config: {str(e).splitlines()[0]}") \
+                    from None
+            runner.current_learning_iteration = start_it
+            _truncate_metrics(run_dir / "metrics.csv", start_it)
         runner.logger.label = f"s{s} "
         _write_yaml(run_dir / "config.yaml", config)
         runners.append(runner)
@@ -242,15 +315,17 @@ def run_batched(cfg, overrides=()) -> list[Path]:
     iters = int(cfgs[0].max_iterations)
     print(f"batch of {k_count} seeds {seeds}: mode {cfgs[0].mode}, {env.num_envs} envs on {device} ({n} per seed), "
           f"obs {env.num_obs}, actions {env.num_actions}, {runners[0].cfg['algorithm']['num_mini_batches']} "
-          f"mini-batches, iterations 0..{iters - 1}", flush=True)
+          f"mini-batches, iterations {start_it}..{iters - 1}"
+          + (f" (resumed from model_{start_it - 1}.pt)" if resumes else ""), flush=True)
     for s, d in zip(seeds, run_dirs):
         print(f"  s{s}: {d}", flush=True)
-    if iters <= 0:
-        print("nothing to do: max_iterations=0")
+    if iters - start_it <= 0:
+        print(f"nothing to do: the runs have {start_it} iterations and max_iterations={iters}"
+              if resumes else "nothing to do: max_iterations=0")
         return run_dirs
     trainer = BatchedTrainer(env, runners, rngs)
     try:
-        trainer.learn(iters, init_at_random_ep_len=bool(cfgs[0].init_at_random_ep_len))
+        trainer.learn(iters - start_it, init_at_random_ep_len=bool(cfgs[0].init_at_random_ep_len) and not resumes)
     except KeyboardInterrupt:
         print("\ninterrupted; continue a seed on its own with python train.py resume=<its run dir>:", file=sys.stderr)
         for s, d in zip(seeds, run_dirs):

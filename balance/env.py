@@ -21,6 +21,10 @@ from .modes import MODES, get_mode
 from .scene import Scene, SceneConfig
 
 REWARDS = ("paper", "reference")
+OBS = ("paper", "deployable")
+#: sensor noise std of the deployable observation (sensor_noise=true): joint encoder position [rad], velocity
+#: [rad/s], gyro [rad/s], gravity direction [-], board IMU angle [rad], board IMU rate [rad/s]
+SENSOR_NOISE = (0.005, 0.05, 0.02, 0.01, 0.005, 0.02)
 
 
 @dataclass
@@ -47,6 +51,10 @@ class EnvConfig:
     mass_range: tuple[float, float] = (0.85, 1.15)  # robot links and board, drawn once at start-up
     kp_range: tuple[float, float] = (0.75, 1.25)  # PD stiffness, re-drawn at every reset of a world
     kd_range: tuple[float, float] = (0.9, 1.1)  # PD damping, re-drawn at every reset of a world
+    obs: str = "paper"  # actor observation: "paper" (Table III) or "deployable" (on-board sensors only)
+    board_imu: bool = True  # deployable: add an IMU on the board (roll angle and rate)
+    sensor_noise: bool = False  # deployable: Gaussian noise with the stds of SENSOR_NOISE
+    obs_latency: int = 0  # deployable: control steps of sensor latency (0 or 1)
     capture: bool = True  # run each step as one captured graph (CUDA graph / Warp CPU graph)
     capacity_check_every: int = 250  # control steps between buffer-overflow checks (one host sync)
     scene: dict = field(default_factory=dict)  # SceneConfig overrides
@@ -60,6 +68,10 @@ class EnvConfig:
             raise ValueError(f"unknown control mode {self.mode!r}; allowed: {', '.join(MODES)}")
         if self.reward not in REWARDS:
             raise ValueError(f"reward={self.reward!r} is not allowed; allowed: {', '.join(REWARDS)}")
+        if self.obs not in OBS:
+            raise ValueError(f"obs={self.obs!r} is not allowed; allowed: {', '.join(OBS)}")
+        if self.obs_latency not in (0, 1):
+            raise ValueError(f"obs_latency={self.obs_latency!r} is not allowed; allowed: 0, 1")
         if not isinstance(self.num_envs, (int, np.integer)) or self.num_envs < 1:
             raise ValueError(f"num_envs={self.num_envs!r} is not allowed; it must be an integer >= 1")
         if self.max_episode_length < 1:
@@ -90,6 +102,14 @@ class EnvConfig:
         return asdict(self)
 
 
+def policy_obs_size(cfg: EnvConfig) -> int:
+    """Size of the actor ("policy") observation for a config: 3 N + 24 (Table III) or the deployable 3 N + 6 (+2)."""
+    n = get_mode(cfg.mode).num_controlled
+    if cfg.obs == "paper":
+        return 3 * n + 24
+    return 3 * n + 6 + (2 if cfg.board_imu else 0)
+
+
 def _torch_device(device: wp.context.Device) -> torch.device:
     return torch.device(f"cuda:{device.ordinal}" if device.is_cuda else "cpu")
 
@@ -99,7 +119,8 @@ from rsl_rl.env import VecEnv  # noqa: E402
 
 class BalanceEnv(VecEnv):
     """rsl-rl ``VecEnv`` (5.5.1): ``get_observations() -> TensorDict``, ``step(a) -> (obs, rew, dones, extras)``
-    with auto-reset inside ``step``. Observation group ``policy`` (3 N + 24, Table III / V)."""
+    with auto-reset inside ``step``. Observation groups: ``policy`` for the actor (Table III, 3 N + 24, or the
+    deployable on-board-sensor set with ``obs="deployable"``) and ``critic``, the full privileged Table III state."""
 
     def __init__(self, cfg: EnvConfig, device: str | None = None):
         self.cfg = cfg
@@ -112,7 +133,8 @@ class BalanceEnv(VecEnv):
             raise ValueError("the balance task needs scene.contents='all'")
         self.num_envs = cfg.num_envs
         self.num_actions = self.mode.num_actions
-        self.num_obs = self.mode.num_obs
+        self.num_obs = policy_obs_size(cfg)
+        self.num_privileged_obs = self.mode.num_obs
         self.max_episode_length = cfg.max_episode_length
         self.step_dt = self.scene.cfg.control_dt
         self._build_buffers()
@@ -167,7 +189,12 @@ class BalanceEnv(VecEnv):
         z = lambda *shape, dtype=float: wp.zeros(shape, dtype=dtype, device=d)  # noqa: E731
         self.actions = z(n, self.num_actions)
         self.prev_target = z(n, m.num_controlled)
-        self.obs = z(n, self.num_obs)
+        self.obs = z(n, self.num_privileged_obs)  # the Table III state (the critic's, and the paper actor's)
+        cfg = self.cfg
+        self.deployable = cfg.obs == "deployable"
+        self.actor_obs = z(n, self.num_obs) if self.deployable else self.obs
+        self.held_obs = z(n, self.num_obs)
+        self.sensor_noise = floats(SENSOR_NOISE if cfg.sensor_noise else (0.0,) * 6)
         self.reward = z(n)
         self.terms = z(n, 4)
         self.reason = z(n, dtype=int)
@@ -183,6 +210,7 @@ class BalanceEnv(VecEnv):
         self.all_worlds = wp.array(np.ones(n, dtype=np.int32), dtype=int, device=d)
         t = wp.to_torch
         self._actions_t, self._obs_t, self._rew_t = t(self.actions), t(self.obs), t(self.reward)
+        self._actor_obs_t = t(self.actor_obs)
         self._done_t, self._timeout_t, self._reason_t = t(self.done), t(self.time_out), t(self.reason)
         self._eplen_t, self._last_t, self._terms_t = t(self.ep_len), t(self.last_sum), t(self.terms)
         self.push_force = t(self.scene.push_force)  # (N, 3) [N] at the torso COM, world frame; read every substep
@@ -264,13 +292,20 @@ class BalanceEnv(VecEnv):
             self._launch_gains(mask)
         newton.eval_fk(sc.model, sc.state_0.joint_q, sc.state_0.joint_qd, sc.state_0, mask=self.art_mask)
 
-    def _launch_obs(self):
+    def _launch_obs(self, reset):
         lay, s, m, b = self.scene.layout, self.scene.state_0, self._m, self.scene.layout.body
         wp.launch(K.compute_observations, dim=self.num_envs, device=self.wp_device,
                   inputs=[s.joint_q, s.joint_qd, s.body_q, s.body_qd, self.prev_target, m["ctrl_coord"],
                           m["ctrl_dof"], lay.coords_per_world, lay.dofs_per_world, lay.bodies_per_world,
                           b["torso_link"], b["l_foot_link"], b["r_foot_link"], b["board"], b["roller"], self._ideal],
                   outputs=[self.obs])
+        if self.deployable:
+            wp.launch(K.compute_deployable_observations, dim=self.num_envs, device=self.wp_device,
+                      inputs=[s.joint_q, s.joint_qd, s.body_q, s.body_qd, self.prev_target, m["ctrl_coord"],
+                              m["ctrl_dof"], lay.coords_per_world, lay.dofs_per_world, lay.bodies_per_world,
+                              b["torso_link"], b["board"], int(self.cfg.board_imu), self.sensor_noise, self.rng,
+                              int(self.cfg.obs_latency), reset, self.held_obs],
+                      outputs=[self.actor_obs])
 
     def _step_body(self):
         wp.launch(K.count_steps, dim=self.num_envs, inputs=[self.ep_len], device=self.wp_device)
@@ -278,7 +313,7 @@ class BalanceEnv(VecEnv):
         self.scene._simulate()
         self._launch_post()
         self._launch_reset(self.done)
-        self._launch_obs()
+        self._launch_obs(self.done)
 
     def _stream(self):
         if self.wp_device.is_cuda:
@@ -299,7 +334,7 @@ class BalanceEnv(VecEnv):
     def _snapshot(self):
         s = self.scene
         arrays = [s.state_0.joint_q, s.state_0.joint_qd, s.state_0.body_q, s.state_0.body_qd, self.rng,
-                  self.prev_target, self.obs, self.ep_len, s.model.joint_target_ke, s.model.joint_target_kd,
+                  self.prev_target, self.obs, self.actor_obs, self.held_obs, self.ep_len, s.model.joint_target_ke, s.model.joint_target_kd,
                   s.control.joint_target_q, self.ep_sum, self.last_sum, self.counts]
         return [(a, wp.clone(a)) for a in arrays]
 
@@ -313,13 +348,18 @@ class BalanceEnv(VecEnv):
         """Reset every world (start of training / evaluation)."""
         with self._stream():
             self._launch_reset(self.all_worlds)
-            self._launch_obs()
+            self._launch_obs(self.all_worlds)
         self.episode_length_buf.zero_()
 
-    def get_observations(self):
+    def _obs_dict(self):
         from tensordict import TensorDict
 
-        return TensorDict({"policy": self._obs_t.clone()}, batch_size=[self.num_envs], device=self.device)
+        critic = self._obs_t.clone()
+        policy = self._actor_obs_t.clone() if self.deployable else critic
+        return TensorDict({"policy": policy, "critic": critic}, batch_size=[self.num_envs], device=self.device)
+
+    def get_observations(self):
+        return self._obs_dict()
 
     def step(self, actions: torch.Tensor):
         self._actions_t.copy_(actions.reshape(self.num_envs, self.num_actions))
@@ -333,9 +373,7 @@ class BalanceEnv(VecEnv):
         self._steps += 1
         if self.cfg.capacity_check_every and self._steps % self.cfg.capacity_check_every == 0:
             self.scene.check_capacity()
-        from tensordict import TensorDict
-
-        obs = TensorDict({"policy": self._obs_t.clone()}, batch_size=[self.num_envs], device=self.device)
+        obs = self._obs_dict()
         dones = self._done_t.clone().to(torch.long)
         extras = {"time_outs": self._timeout_t.clone().to(torch.bool), "log": self.episode_log()}
         return obs, self._rew_t.clone(), dones, extras
@@ -362,6 +400,13 @@ class BalanceEnv(VecEnv):
 
     @property
     def obs_layout(self) -> dict[str, slice]:
+        """Named slices of the ``policy`` observation."""
+        if self.deployable:
+            return K.deployable_layout(self.mode.num_controlled, self.cfg.board_imu)
+        return K.obs_layout(self.mode.num_controlled)
+
+    @property
+    def critic_obs_layout(self) -> dict[str, slice]:
         return K.obs_layout(self.mode.num_controlled)
 
     @property

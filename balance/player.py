@@ -110,7 +110,10 @@ def build_actor(train_cfg: dict, device: str):
     rc = training.rslrl_config(OmegaConf.create(train_cfg), 1)
     kw = dict(rc["actor"])
     kw.pop("class_name")
-    obs = TensorDict({"policy": torch.zeros(1, mode.num_obs)}, batch_size=[1])
+    from .env import EnvConfig, policy_obs_size
+
+    env_cfg = EnvConfig.from_dict({"mode": mode.name, "num_envs": 1, **training.env_overrides(OmegaConf.create(train_cfg))})
+    obs = TensorDict({"policy": torch.zeros(1, policy_obs_size(env_cfg))}, batch_size=[1])
     return MLPModel(obs, rc["obs_groups"], "actor", mode.num_actions, **kw).to(device).eval()
 
 

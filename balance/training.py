@@ -114,7 +114,7 @@ def env_overrides(cfg) -> dict:
     env = dict(_plain(cfg.get("env", {})))
     scene = dict(_plain(cfg.get("scene", {})))
     scene["board_attach"] = cfg.board_attach
-    env.update(seed=int(cfg.seed), reward=cfg.reward, randomize=bool(cfg.randomize),
+    env.update(seed=int(cfg.seed), reward=cfg.reward, randomize=bool(cfg.randomize), obs=str(cfg.get("obs", "paper")),
                max_episode_length=int(cfg.max_episode_length), time_out=bool(cfg.time_out), scene=scene)
     return env
 
@@ -133,7 +133,7 @@ def rslrl_config(cfg, num_envs: int) -> dict:
     return {
         "num_steps_per_env": int(cfg.num_steps_per_env),
         "save_interval": int(cfg.save_interval),
-        "obs_groups": {"actor": ["policy"], "critic": ["policy"]},
+        "obs_groups": {"actor": ["policy"], "critic": ["critic"]},  # critic: the full Table III state
         "logger": "tensorboard",
         "run_name": f"{cfg.mode} s{cfg.seed}",
         "check_for_nan": False,  # the env has its own NaN guard (termination reason non_finite)

@@ -51,15 +51,15 @@ def test_config_groups_match_the_code():
     for k, v in cfg.env.items():  # every other EnvConfig field, with its default
         want = env_defaults[k]
         assert (list(v) if isinstance(want, tuple) else v) == (list(want) if isinstance(want, tuple) else want), k
-    for k in ("reward", "randomize", "max_episode_length", "time_out"):
+    for k in ("reward", "randomize", "max_episode_length", "time_out", "obs"):
         assert cfg[k] == env_defaults[k], k
     scene_defaults = SceneConfig().to_dict()
     assert cfg.board_attach == scene_defaults["board_attach"]
     for k, v in cfg.scene.items():
         assert v == pytest.approx(scene_defaults[k]) if isinstance(v, float) else v == scene_defaults[k], k
     # all EnvConfig fields are reachable from the config
-    covered = set(cfg.env) | {"reward", "randomize", "max_episode_length", "time_out", "mode", "num_envs", "seed",
-                              "scene"}
+    covered = set(cfg.env) | {"reward", "randomize", "max_episode_length", "time_out", "obs", "mode", "num_envs",
+                              "seed", "scene"}
     assert covered == set(env_defaults)
     assert set(cfg.scene) | {"board_attach", "contents"} == set(scene_defaults)
 

@@ -89,3 +89,93 @@ def compute_observations(
     obs[w, k + 20] = be[0]
     for c in range(3):
         obs[w, k + 21 + c] = rp[c]
+
+
+#: (name, size) of the deployable actor observation's terms after the 3 N joint terms (board IMU terms optional)
+DEPLOYABLE_TERMS = (
+    ("imu_ang_vel", 3),  # torso IMU gyro: angular velocity in the torso frame [rad/s]
+    ("imu_gravity", 3),  # torso IMU gravity direction in the torso frame (unit; no yaw information)
+)
+BOARD_IMU_TERMS = (
+    ("board_imu_angle", 1),  # board roll about the roller axis from an IMU on the board [rad]
+    ("board_imu_rate", 1),  # board angular velocity about its own x (roll) axis [rad/s]
+)
+
+
+def deployable_layout(n: int, board_imu: bool = True) -> dict[str, slice]:
+    """Named slices of the deployable actor observation for ``n`` controlled joints."""
+    out = {"joint_pos": slice(0, n), "joint_vel": slice(n, 2 * n), "prev_target": slice(2 * n, 3 * n)}
+    k = 3 * n
+    for name, size in DEPLOYABLE_TERMS + (BOARD_IMU_TERMS if board_imu else ()):
+        out[name] = slice(k, k + size)
+        k += size
+    return out
+
+
+@wp.kernel
+def compute_deployable_observations(
+    joint_q: wp.array(dtype=float),
+    joint_qd: wp.array(dtype=float),
+    body_q: wp.array(dtype=wp.transform),
+    body_qd: wp.array(dtype=wp.spatial_vector),
+    prev_target: wp.array2d(dtype=float),  # (worlds, N)
+    ctrl_coord: wp.array(dtype=int),
+    ctrl_dof: wp.array(dtype=int),
+    coords_per_world: int,
+    dofs_per_world: int,
+    bodies_per_world: int,
+    torso: int,
+    board: int,
+    board_imu: int,  # 1: append the board IMU terms
+    noise: wp.array(dtype=float),  # (6,) std: joint pos, joint vel, gyro, gravity, board angle, board rate (0: off)
+    rng: wp.array(dtype=wp.uint32),
+    latency: int,  # 0: current readings; 1: the readings of the previous control step
+    reset: wp.array(dtype=int),  # worlds just reset: no reading from the previous episode leaks in
+    held: wp.array2d(dtype=float),  # (worlds, dim) in/out: the previous step's readings
+    obs: wp.array2d(dtype=float),  # (worlds, dim) out: the actor observation
+):
+    """What the real robot's sensors give: joint encoders (positions, velocities) of the controlled joints, its own
+    previous joint targets, the torso IMU (gyro and gravity direction in the torso frame) and, optionally, an IMU
+    on the board (roll angle and roll rate). Gaussian sensor noise and one step of latency are options."""
+    w = wp.tid()
+    n = ctrl_coord.shape[0]
+    dim = obs.shape[1]
+    state = rng[w]
+    b = w * bodies_per_world
+    q = wp.transform_get_rotation(body_q[b + torso])
+    gyro = wp.quat_rotate_inv(q, wp.spatial_bottom(body_qd[b + torso]))
+    grav = wp.quat_rotate_inv(q, wp.vec3(0.0, 0.0, -1.0))
+    bq = wp.transform_get_rotation(body_q[b + board])
+    board_rate = wp.quat_rotate_inv(bq, wp.spatial_bottom(body_qd[b + board]))[0]
+    board_angle = euler_xyz(bq)[0]
+    for i in range(dim):
+        v = float(0.0)
+        s = float(0.0)
+        if i < n:
+            v = joint_q[w * coords_per_world + ctrl_coord[i]]
+            s = noise[0]
+        elif i < 2 * n:
+            v = joint_qd[w * dofs_per_world + ctrl_dof[i - n]]
+            s = noise[1]
+        elif i < 3 * n:
+            v = prev_target[w, i - 2 * n]
+        elif i < 3 * n + 3:
+            v = gyro[i - 3 * n]
+            s = noise[2]
+        elif i < 3 * n + 6:
+            v = grav[i - 3 * n - 3]
+            s = noise[3]
+        elif i == 3 * n + 6:
+            v = board_angle
+            s = noise[4]
+        else:
+            v = board_rate
+            s = noise[5]
+        if s > 0.0:
+            v = v + s * wp.randn(state)
+        if latency > 0 and reset[w] == 0:
+            obs[w, i] = held[w, i]
+        else:
+            obs[w, i] = v
+        held[w, i] = v
+    rng[w] = state

@@ -8,6 +8,7 @@ randomize: true  # domain randomization (Table IV)
 board_attach: right_foot  # right_foot: welded as in the reference code; none: a free board (the paper's text)
 max_episode_length: 1000  # control steps at 60 Hz (16.7 s)
 time_out: true
+obs: paper  # actor observation: paper (Table III) or deployable (on-board sensors; the critic keeps the full state)
 env:
   failure_reward: -1.0
   board_weight: 20.0
@@ -22,6 +23,9 @@ env:
   mass_range: [0.85, 1.15]
   kp_range: [0.75, 1.25]
   kd_range: [0.9, 1.1]
+  board_imu: true  # obs=deployable: an IMU on the board (roll angle and rate)
+  sensor_noise: false  # obs=deployable: Gaussian sensor noise (balance/env.py SENSOR_NOISE)
+  obs_latency: 0  # obs=deployable: control steps of sensor latency (0 or 1)
   capture: true
   capacity_check_every: 250
   seeds: null  # per-block world seeds: set only by seed-batched training (use the top-level seeds=[...])
