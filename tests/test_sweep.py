@@ -1,0 +1,263 @@
+"""balance.sweep on the CPU: a tiny sweep (2 modes x 2 seeds) writes Fig. 5, both tables and the README; a rerun
+skips what is done; a larger max_iterations resumes (a seed resumed in a batch equals the seed resumed alone); the
+aggregation on synthetic metrics.csv files (alignment, crossing step, mean ± std); clear errors."""
+
+import contextlib
+import csv
+import io
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from balance import sweep, training
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["modes=[PLS-R,PLS-RP]", "seeds=[1,2]", "num_envs=4", "num_steps_per_env=8", "max_iterations=2",
+        "save_interval=1", "eval.episodes=4", "eval.tolerance_episodes=2", "eval.num_envs=2"]
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _mtimes(runs: Path) -> dict:
+    return {str(p.relative_to(runs)): p.stat().st_mtime_ns for p in sorted(runs.rglob("*"))
+            if p.name.startswith("model_") or p.name == "eval.json"}
+
+
+def _script(*args, cwd):
+    env = dict(os.environ, WARP_CACHE_PATH=os.environ.get("WARP_CACHE_PATH", str(ROOT / ".warpcache")),
+               PYTHONPATH=str(ROOT))
+    return subprocess.run([sys.executable, "-m", "balance.sweep", *map(str, args)], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=300)
+
+
+# ---------------------------------------------------------------------------------------------------- a tiny sweep
+@pytest.fixture(scope="module")
+def first(tmp_path_factory, cpu):
+    base = tmp_path_factory.mktemp("sweep")
+    out, runs = base / "out", base / "runs"
+    args = TINY + [f"out={out}", f"runs={runs}"]
+    assert sweep.main(args) == 0
+    files = {n: (out / n).read_text() for n in ("README.md", "thresholds.md", "table_vi.md", "per_seed.csv")}
+    shutil.copytree(runs / "PLS-R" / "s1", base / "alone_s1")  # for the resume-alone comparison
+    return SimpleNamespace(out=out, runs=runs, args=args, files=files, mtimes=_mtimes(runs), base=base,
+                           manifest=json.loads((out / "sweep.json").read_text()))
+
+
+def test_a_tiny_sweep_writes_the_figure_the_tables_and_the_readme(first):
+    out, runs = first.out, first.runs
+    png = (out / "fig5.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+    for n in ("fig5_curves.csv", "thresholds.csv", "table_vi.csv", "summary.json", "sweep.json"):
+        assert (out / n).is_file(), n
+    man = first.manifest
+    assert sorted(map(tuple, man["members"])) == [("PLS-R", 1), ("PLS-R", 2), ("PLS-RP", 1), ("PLS-RP", 2)]
+    assert man["train_overrides"]["reward"] == "reward=reference"  # the sweep's default
+    assert [(c["mode"], c["seeds"], c["kind"], c["finished"]) for c in man["chunks"]] == \
+           [("PLS-R", [1, 2], "fresh", True), ("PLS-RP", [1, 2], "fresh", True)]  # one seed batch per mode
+    assert len(man["evaluations"]) == 4 and man["targets"] == {f"{m}/s{s}": 2 for m in ("PLS-R", "PLS-RP")
+                                                                for s in (1, 2)}
+    evals = {}
+    for m in ("PLS-R", "PLS-RP"):
+        for s in (1, 2):
+            d = runs / m / f"s{s}"
+            assert {"model_0.pt", "model_1.pt", "metrics.csv", "config.yaml"} <= {p.name for p in d.iterdir()}
+            cfg = yaml.safe_load((d / "config.yaml").read_text())
+            assert cfg["seed"] == s and cfg["reward"] == "reference" and cfg["num_envs"] == 4
+            e = json.loads((d / "sweep_eval" / "eval.json").read_text())
+            assert e["iteration"] == 1 and e["validation"]["episodes"] == 4 and e["tolerance"]["episodes"] == 2
+            evals[(m, s)] = e
+    # Table VI: mean ± std (ddof=0) over the seeds of each seed's eval.json means, beside the paper's numbers
+    table = first.files["table_vi.md"]
+    for m, paper in (("PLS-R", "922 ± 14"), ("PLS-RP", "900 ± 16")):
+        r = [evals[(m, s)]["validation"]["reward_mean"] for s in (1, 2)]
+        st = [evals[(m, s)]["validation"]["steps_mean"] for s in (1, 2)]
+        row = f"| {m} | 2 | {np.mean(r):.0f} ± {np.std(r):.0f} | {paper} | {np.mean(st):.0f} ± {np.std(st):.0f} |"
+        assert row in table, (row, table)
+    assert "| FA | – | not run | 765 ± 62 | not run | 852 ± 66 | not run | 90 ± 11 |" in table
+    thr = first.files["thresholds.md"]
+    assert re.search(r"^\| PLS-R \| 2 \| 64 \| not reached \(max -?\d+ at \d+\) \| ≈ 140 M \|", thr, re.M), thr
+    assert re.search(r"^\| PLS-RP \| 2 \| 64 \| .* \| ≈ 210 M \|", thr, re.M)
+    assert [r["mode"] for r in _rows(out / "per_seed.csv")] == ["PLS-R", "PLS-R", "PLS-RP", "PLS-RP"]
+    readme = first.files["README.md"]
+    for text in ("![Fig. 5 reproduction](fig5.png)", "`reward=reference`", "Modes not run: FA, FL, PA, PL",
+                 "2 seed(s), the paper averages 5", "the paper 300.0 M", "4 validation and 2 tolerance episodes",
+                 "python -m balance.sweep modes=[PLS-R,PLS-RP] seeds=[1,2] max_iterations=2", "CPU (", table, thr):
+        assert text in readme, text
+
+
+def test_rerun_skips_finished_runs(first, tmp_path):
+    stamp = _mtimes(first.runs)
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert sweep.main(first.args) == 0
+    log = buf.getvalue()
+    assert "PLS-R: s1 trained (2 it), evaluated, s2 trained (2 it), evaluated" in log
+    assert "batch of" not in log and "validation:" not in log  # neither trained nor evaluated again
+    assert _mtimes(first.runs) == stamp == first.mtimes  # checkpoints and evaluations untouched
+    man = json.loads((first.out / "sweep.json").read_text())
+    assert len(man["chunks"]) == 2 and len(man["evaluations"]) == 4
+
+
+def test_extending_max_iterations_resumes(first):
+    # a later command: only the mode and the new length; every other setting comes from the manifest
+    assert sweep.main([f"out={first.out}", "modes=[PLS-R]", "max_iterations=3"]) == 0
+    after = _mtimes(first.runs)
+    for s in (1, 2):
+        d = first.runs / "PLS-R" / f"s{s}"
+        assert (d / "model_2.pt").is_file()
+        for old in ("model_0.pt", "model_1.pt"):
+            assert after[f"PLS-R/s{s}/{old}"] == first.mtimes[f"PLS-R/s{s}/{old}"]
+        rows = _rows(d / "metrics.csv")
+        assert [int(r["iteration"]) for r in rows] == [0, 1, 2] and [int(r["env_steps"]) for r in rows] == [32, 64, 96]
+        ck = torch.load(d / "model_2.pt", weights_only=False)
+        assert ck["iter"] == 2 and ck["infos"]["env_steps"] == 96 and ck["infos"]["config"]["max_iterations"] == 3
+        assert json.loads((d / "sweep_eval" / "eval.json").read_text())["iteration"] == 2  # re-evaluated
+    for k, v in first.mtimes.items():  # PLS-RP: not part of this command, untouched
+        if k.startswith("PLS-RP/"):
+            assert after[k] == v, k
+    man = json.loads((first.out / "sweep.json").read_text())
+    c = man["chunks"][-1]
+    assert (c["mode"], c["seeds"], c["kind"], c["from_iteration"], c["to_iteration"]) == ("PLS-R", [1, 2], "resume",
+                                                                                         2, 2)
+    assert man["targets"]["PLS-R/s1"] == 3 and man["targets"]["PLS-RP/s1"] == 2
+    per = {(r["mode"], r["seed"]): r for r in _rows(first.out / "per_seed.csv")}
+    assert per[("PLS-R", "1")]["iterations"] == "3" and per[("PLS-RP", "1")]["iterations"] == "2"
+    assert per[("PLS-RP", "1")]["eval_iteration"] == "1"
+    # the seed resumed inside the batch is the seed resumed alone, bit for bit
+    alone = training.main([f"resume={first.base / 'alone_s1'}", "max_iterations=3"])
+    a = torch.load(alone / "model_2.pt", weights_only=False)
+    b = torch.load(first.runs / "PLS-R" / "s1" / "model_2.pt", weights_only=False)
+    for key in ("actor_state_dict", "critic_state_dict"):
+        for k in a[key]:
+            assert torch.equal(a[key][k], b[key][k]), (key, k)
+    assert _rows(alone / "metrics.csv")[-1]["loss_value"] == _rows(first.runs / "PLS-R" / "s1" / "metrics.csv")[-1][
+        "loss_value"]
+
+
+def test_a_rerun_may_not_change_the_protocol(first, capsys):
+    assert sweep.main([f"out={first.out}", "num_envs=8"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and re.match(r"error: num_envs=8 differs from this sweep's num_envs=4", err[0]), err
+
+
+def test_aggregate_script(first, tmp_path):
+    r = _script("aggregate", f"out={first.out}", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "| PLS-R | 2 |" in r.stdout and (first.out / "README.md").is_file()
+    r = _script("modes=[PLS-R,XX]", f"out={tmp_path / 'o'}", cwd=tmp_path)
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines() == ["error: mode 'XX' is not allowed; allowed: FA, FL, PA, PL, PLS-R, PLS-RP"]
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["modes=[FOO]"], r"mode 'FOO' is not allowed; allowed: FA, FL, PA, PL, PLS-R, PLS-RP"),
+    (["modes=[FA,FA]"], r"the modes must differ"),
+    (["seeds=[1,1]"], r"the seeds must differ"),
+    (["seeds=[a]"], r"non-empty list of integers"),
+    (["nosuchkey=3"], r"unknown option 'nosuchkey'"),
+    (["eval.episods=3"], r"unknown evaluation option 'eval.episods'; allowed: eval.episodes"),
+    (["eval.push_dir=up"], r"push_dir='up' is not allowed"),
+    (["mode=FA"], r"mode= is set by the sweep; use modes="),
+    (["run_dir=x"], r"run_dir= is set by the sweep; use runs="),
+    (["num_envs=0"], r"num_envs=0 is not allowed"),
+    (["reward=bad"], r"reward='bad' is not allowed"),
+    (["evaluate=maybe"], r"evaluate=maybe is not allowed"),
+    (["frobnicate"], r"unknown command 'frobnicate'"),
+    (["aggregate", "num_envs=4"], r"aggregate takes only out=, runs= and threshold="),
+    (["status"], r"no sweep in"),
+])
+def test_bad_input_is_one_error_line(args, message, tmp_path, capsys):
+    assert sweep.main(args + [f"out={tmp_path / 'out'}"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and re.search(message, err[0]), err
+    assert not (tmp_path / "out").exists()  # nothing written
+
+
+# ---------------------------------------------------------------------------------------------------- aggregation
+def _write_metrics(path: Path, steps, rewards):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=training.METRIC_COLUMNS, extrasaction="ignore")
+        w.writeheader()
+        for i, (x, y) in enumerate(zip(steps, rewards)):
+            w.writerow({"iteration": i, "env_steps": int(x), "mean_reward": y})
+
+
+def test_seed_average_aligns_on_env_steps_and_finds_the_crossing(tmp_path):
+    # two seeds logged on different step grids; their mean is 5 per million steps, crossing 800 at 160 M
+    x1 = np.arange(1, 301) * 1e6
+    x2 = np.arange(1, 151) * 2e6 + 0.5e6
+    y1 = 5 * x1 / 1e6 - 50
+    y2 = 5 * x2 / 1e6 + 50
+    _write_metrics(tmp_path / "a.csv", x1, ["nan"] + list(y1[1:]))  # rsl-rl logs nan before any episode ends
+    _write_metrics(tmp_path / "b.csv", x2, y2)
+    c1, c2 = sweep.read_metrics(tmp_path / "a.csv"), sweep.read_metrics(tmp_path / "b.csv")
+    assert len(c1[0]) == 299 and c1[0][0] == 2e6
+    grid, mean, std = sweep.seed_average([c1, c2])
+    assert grid[0] == 2.5e6 and grid[-1] == 300e6  # the range both seeds cover
+    np.testing.assert_allclose(mean, 5 * grid / 1e6, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(std, 50.0, atol=1e-9)  # population std of ±50
+    assert sweep.first_crossing(grid, mean, 800) == pytest.approx(160e6)
+    assert sweep.first_crossing(grid, mean, 2000) is None
+    assert sweep.first_crossing(np.array([1.0, 2.0]), np.array([900.0, 950.0]), 800) == 1.0
+    assert sweep.first_crossing(np.array([0.0, 10.0]), np.array([700.0, 900.0]), 800) == pytest.approx(5.0)
+    assert sweep.mean_std([910, 930]) == (920.0, 10.0) and sweep.mean_std([None]) is None
+
+
+def _fake_run(runs: Path, mode: str, seed: int, steps, rewards, evaluation=None, last_it=299):
+    d = runs / mode / f"s{seed}"
+    _write_metrics(d / "metrics.csv", steps, rewards)
+    (d / f"model_{last_it}.pt").write_bytes(b"")  # only its name matters here
+    (d / "config.yaml").write_text(yaml.safe_dump({"mode": mode, "seed": seed, "reward": "reference",
+                                                   "num_envs": 4096, "num_steps_per_env": 32}))
+    if evaluation:
+        r, st, t = evaluation
+        (d / "sweep_eval").mkdir()
+        (d / "sweep_eval" / "eval.json").write_text(json.dumps({
+            "iteration": last_it, "mode": mode, "device": "cuda:0", "randomize": False, "sampling": "quota",
+            "validation": {"episodes": 2048, "max_episode_length": 1000, "reward_mean": r, "reward_std": 1.0,
+                           "steps_mean": st, "steps_std": 1.0},
+            "tolerance": {"episodes": 2048, "tolerance_mean": t, "tolerance_std": 1.0, "push_dir": "horizontal",
+                          "push_interval_steps": 120, "push_increment_n": 10.0, "push_duration_steps": 1}}))
+
+
+def test_aggregate_on_synthetic_runs(tmp_path):
+    runs, out = tmp_path / "runs", tmp_path / "out"
+    x = np.arange(1, 301) * 131072 * 8.0  # 300 logged iterations up to 314.6 M steps
+    _fake_run(runs, "PLS-R", 1, x, 5 * x / 1e6 - 50, (910.0, 970.0, 100.0))
+    _fake_run(runs, "PLS-R", 2, x, 5 * x / 1e6 + 50, (930.0, 980.0, 110.0))
+    _fake_run(runs, "PL", 3, x, np.minimum(500.0, x / 1e5), (480.0, 600.0, 30.0))
+    _fake_run(runs, "FA", 1, x, x / 1e6)  # not evaluated
+    assert sweep.main(["aggregate", f"out={out}", f"runs={runs}"]) == 0
+    thr = (out / "thresholds.md").read_text()
+    assert "| PLS-R | 2 | 314.6 M | 160.0 M | ≈ 140 M | s1: 170.0 M, s2: 150.0 M |" in thr, thr
+    assert re.search(r"^\| PL \| 1 \| 314\.6 M \| not reached \(max 500 at 50\.3 M\) \| not stated \|", thr, re.M), thr
+    assert "| FL | – | not run |" in thr
+    tab = (out / "table_vi.md").read_text()
+    assert "| PLS-R | 2 | 920 ± 10 | 922 ± 14 | 975 ± 5 | 974 ± 13 | 105 ± 5 | 104 ± 3 |" in tab, tab
+    assert "| PL | 1 | 480 ± 0 | 533 ± 203 | 600 ± 0 | 665 ± 255 | 30 ± 0 | 37 ± 9 |" in tab
+    assert "| FA | 0 | not evaluated | 765 ± 62 |" in tab
+    assert "| PLS-RP | – | not run | 900 ± 16 |" in tab
+    curves = _rows(out / "fig5_curves.csv")
+    pr = [r for r in curves if r["mode"] == "PLS-R"]
+    assert len(pr) == 300 and float(pr[0]["reward_std"]) == pytest.approx(50.0)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["modes"]["PLS-R"]["crossing"] == pytest.approx(160e6) and s["modes"]["PL"]["crossing"] is None
+    assert (out / "fig5.png").read_bytes()[:4] == b"\x89PNG"
+    readme = (out / "README.md").read_text()
+    assert "no manifest: run folders scanned" in readme and "FA: seed(s) 1 not evaluated" in readme
+    assert "Training hardware**: not recorded" in readme
