@@ -1,0 +1,304 @@
+"""The balance scene as an MJCF model for MuJoCo's C engine (the ``mujoco`` package), from :mod:`balance.robot_spec`.
+
+The second simulator of the sim-to-sim check (:mod:`balance.sim2sim`). Nothing here is read from the USD assets or
+from Newton: bodies, joints, masses, inertias and collision primitives come from the spec, the physics settings from
+:class:`balance.scene.SceneConfig`. Where Newton's ``SolverMuJoCo`` makes a choice when it compiles its own MuJoCo
+model from the Newton model, this file makes the same one, so both simulators run the same equations:
+
+* **bodies**: one per link, placed at its joint origin (``xyz``, ``rpy``) in the parent link's frame; the grippers
+  are bodies without a joint (fixed); masses, centres of mass and the *full* inertia tensors (``fullinertia``) of
+  the spec; the torso (and the free board and the roller) carry a free joint.
+* **joints**: hinges with the spec's signed axes (in the child frame) and limits; armature ``SceneConfig.armature``;
+  limit softness as Newton's default joint limit gains (ke = 1e4, kd = 10) converted the way Newton converts them
+  ("force space": scaled by ``dof_invweight0 * (1 - solimp[1])``, then to a ``(timeconst, dampratio)`` solref),
+  which needs the compiled model's ``dof_invweight0``: :func:`build_model` compiles twice.
+* **PD**: one MuJoCo ``position`` actuator per joint, canonical order (actuator i drives joint ``JOINT_NAMES[i]``),
+  ``kp`` and ``kv`` the mode's gains (``Mode.gains()``); ``kv`` is the actuator's velocity gain, integrated
+  implicitly by ``implicitfast`` as Newton's ``joint_target_kd`` is. The effort limit clamps the joint's total
+  actuator force (``actuatorfrcrange`` on the joint), which is how Newton compiles ``joint_effort_limit``;
+  ``effort_limit="actuator"`` puts it on the actuator's ``forcerange`` instead (the same force with one actuator
+  per joint).
+* **contacts**: boxes, capsules (cylinder part along the link's local axis), a true cylinder roller along x, a box
+  board, an infinite ground plane; friction ``SceneConfig.friction`` (sliding; torsional 0.005, rolling 1e-4,
+  condim 3, as Newton's defaults); MuJoCo's default solref/solimp; margin 0 and gap ``SceneConfig.rigid_gap``
+  (contacts detected that far out, active only on touch), as Newton compiles them. Robot links never collide with
+  each other (``self_collisions=False``); with the right foot welded, foot and board do not collide.
+* **options**: timestep ``control_dt / substeps``, the solver, integrator, cone, iterations, line-search iterations
+  and tolerances of the Newton scene (tolerance 1e-6, Newton's), multi-CCD per ``multiccd``; MuJoCo's auto-reset
+  on a bad state is off (the caller checks for non-finite states, as the env's NaN guard does).
+
+``python -m balance.mjcf [--board-attach none] [--mode PLS-R] [--out scene.xml]`` writes the XML (it loads in
+MuJoCo's ``simulate`` viewer).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import robot_spec as spec
+
+#: Newton's default joint limit gains (``ModelBuilder.JointDofConfig.limit_ke / limit_kd``)
+LIMIT_KE = 1.0e4
+LIMIT_KD = 10.0
+SOLIMP = (0.9, 0.95, 0.001, 0.5, 2.0)  # MuJoCo's default, as Newton compiles it
+SOLREF = (0.02, 1.0)
+TORSIONAL, ROLLING = 0.005, 0.0001  # Newton's default torsional / rolling friction
+TOLERANCE, LS_TOLERANCE = 1e-6, 0.01
+EFFORT_LIMITS = ("joint", "actuator")
+CONTENTS = ("all", "robot")
+
+# contact filter bits: (contype, conaffinity); two geoms touch if (ct1 & ca2) or (ct2 & ca1)
+_GROUND = (2, 5)
+_ROBOT = (0, 7)
+_ROBOT_WELDED_FOOT = (0, 3)  # the right foot welded to the board: everything but the board
+_ROBOT_SELF = (8, 15)  # self_collisions=True
+_BOARD = (4, 3)
+_ROLLER = (1, 6)
+
+
+@dataclass(frozen=True)
+class MjcfOptions:
+    """What the MJCF needs to know beyond the spec: the scene settings and the PD gains per canonical joint."""
+
+    board_attach: str = "right_foot"
+    contents: str = "all"
+    roller_fixed: bool = False
+    control_dt: float = 1.0 / 60.0
+    substeps: int = 4
+    armature: float = 0.01
+    self_collisions: bool = False
+    friction: float = spec.FRICTION
+    rigid_gap: float = 0.005
+    clearance: float = 0.0005
+    iterations: int = 20
+    ls_iterations: int = 10
+    solver: str = "newton"
+    integrator: str = "implicitfast"
+    cone: str = "pyramidal"
+    multiccd: bool = True
+    kp: tuple[float, ...] = (spec.GAINS.kp_held,) * 23
+    kd: tuple[float, ...] = (spec.GAINS.kd_held,) * 23
+    effort_limit: str = "joint"
+
+    @classmethod
+    def from_scene(cls, scene: dict | None = None, kp=None, kd=None, effort_limit: str = "joint") -> MjcfOptions:
+        """From a :class:`balance.scene.SceneConfig` (or its dict; validated there) and gains per canonical joint.
+        Settings that only size Newton's buffers (``nconmax``, ``njmax``) have no MuJoCo counterpart here."""
+        from .scene import SceneConfig
+
+        sc = scene if isinstance(scene, SceneConfig) else SceneConfig.from_dict(scene)
+        d = {k: getattr(sc, k) for k in ("board_attach", "contents", "roller_fixed", "control_dt", "substeps",
+                                         "armature", "self_collisions", "friction", "rigid_gap", "clearance",
+                                         "iterations", "ls_iterations", "solver", "integrator", "cone", "multiccd")}
+        if d["contents"] not in CONTENTS:
+            raise ValueError(f"contents={d['contents']!r} is not supported by the MJCF model; allowed: "
+                             f"{', '.join(CONTENTS)}")
+        held = (spec.GAINS.kp_held,) * 23, (spec.GAINS.kd_held,) * 23
+        kp = held[0] if kp is None else tuple(float(v) for v in np.broadcast_to(kp, (23,)))
+        kd = held[1] if kd is None else tuple(float(v) for v in np.broadcast_to(kd, (23,)))
+        return cls(**d, kp=kp, kd=kd, effort_limit=effort_limit)
+
+    @property
+    def timestep(self) -> float:
+        return self.control_dt / self.substeps
+
+
+def _f(v) -> str:
+    return " ".join(repr(float(x)) for x in np.atleast_1d(v))
+
+
+def _quat_wxyz(q_xyzw) -> np.ndarray:
+    x, y, z, w = q_xyzw
+    return np.array([w, x, y, z], dtype=np.float64)
+
+
+# rotation taking a capsule's / cylinder's local z (MuJoCo's axis) onto the spec's local X / Y / Z axis
+_AXIS_QUAT = {"Z": (1.0, 0.0, 0.0, 0.0), "X": (math.sqrt(0.5), 0.0, math.sqrt(0.5), 0.0),
+              "Y": (math.sqrt(0.5), -math.sqrt(0.5), 0.0, 0.0)}
+
+
+def _geom_xml(shape: spec.Shape, name: str, contact: tuple[int, int]) -> str:
+    ct, ca = contact
+    if shape.kind == "box":
+        size = _f(0.5 * np.asarray(shape.size))
+        return f'<geom name="{name}" type="box" pos="{_f(shape.pos)}" size="{size}" contype="{ct}" conaffinity="{ca}"/>'
+    if shape.kind == "capsule":
+        r, length = shape.size
+        return (f'<geom name="{name}" type="capsule" pos="{_f(shape.pos)}" quat="{_f(_AXIS_QUAT[shape.axis])}" '
+                f'size="{_f([r, 0.5 * length])}" contype="{ct}" conaffinity="{ca}"/>')
+    raise ValueError(f"unknown shape kind {shape.kind!r}; allowed: box, capsule")  # pragma: no cover
+
+
+def _inertial_xml(mass, com, inertia6) -> str:
+    ixx, iyy, izz, ixy, ixz, iyz = inertia6
+    return (f'<inertial pos="{_f(com)}" mass="{_f(mass)}" '
+            f'fullinertia="{_f([ixx, iyy, izz, ixy, ixz, iyz])}"/>')
+
+
+def _board_xml(pos, free: bool, ind: str) -> list[str]:
+    b = spec.BOARD
+    ixx, iyy, izz = b.inertia
+    ct, ca = _BOARD
+    out = [f'{ind}<body name="board" pos="{_f(pos)}">']
+    if free:
+        out.append(f'{ind}  <freejoint name="board_root"/>')
+    out += [f'{ind}  {_inertial_xml(b.mass, b.com, (ixx, iyy, izz, 0, 0, 0))}',
+            f'{ind}  <geom name="board" type="box" pos="{_f(b.com)}" size="{_f(b.half_extents)}" contype="{ct}" '
+            f'conaffinity="{ca}"/>',
+            f'{ind}</body>']
+    return out
+
+
+def scene_xml(opts: MjcfOptions | None = None, limit_solref: dict[str, tuple[float, float]] | None = None) -> str:
+    """The MJCF text of the scene. ``limit_solref`` (joint name -> solref) is :func:`build_model`'s second pass;
+    without it every joint limit gets MuJoCo's default solref."""
+    o = opts or MjcfOptions()
+    if o.board_attach not in ("right_foot", "none"):
+        raise ValueError(f"board_attach={o.board_attach!r} is not allowed; allowed: right_foot, none")
+    if o.contents not in CONTENTS:
+        raise ValueError(f"contents={o.contents!r} is not allowed; allowed: {', '.join(CONTENTS)}")
+    if o.effort_limit not in EFFORT_LIMITS:
+        raise ValueError(f"effort_limit={o.effort_limit!r} is not allowed; allowed: {', '.join(EFFORT_LIMITS)}")
+    solver = {"newton": "Newton", "cg": "CG", "pgs": "PGS"}.get(str(o.solver).lower())
+    integ = {"euler": "Euler", "implicit": "implicit", "implicitfast": "implicitfast", "rk4": "RK4"}.get(
+        str(o.integrator).lower())
+    cone = str(o.cone).lower()
+    if solver is None or integ is None or cone not in ("pyramidal", "elliptic"):
+        raise ValueError(f"solver={o.solver!r}, integrator={o.integrator!r}, cone={o.cone!r}: not MuJoCo settings")
+    welded = o.contents == "all" and o.board_attach == "right_foot"
+    lay = spec.scene_layout(o.clearance)
+    robot_pos = lay["robot"] if o.contents == "all" else (0.0, 0.0, spec.standing_height() + o.clearance)
+    limit_solref = limit_solref or {}
+    children: dict[str, list[spec.Joint]] = {}
+    for j in spec.JOINTS:
+        children.setdefault(j.parent, []).append(j)
+
+    def link_contact(name):
+        if o.self_collisions:
+            return _ROBOT_SELF
+        return _ROBOT_WELDED_FOOT if (welded and name == "r_foot_link") else _ROBOT
+
+    def body(name: str, joint: spec.Joint | None, ind: str) -> list[str]:
+        lk = spec.link(name)
+        if joint is None:
+            out = [f'{ind}<body name="{name}" pos="{_f(robot_pos)}">', f'{ind}  <freejoint name="root"/>']
+        else:
+            quat = _quat_wxyz(spec.quat_from_rpy(*joint.rpy))
+            out = [f'{ind}<body name="{name}" pos="{_f(joint.xyz)}" quat="{_f(quat)}">']
+            if not joint.fixed:
+                sr = limit_solref.get(joint.name, SOLREF)
+                frc = (f' actuatorfrclimited="true" actuatorfrcrange="{_f([-joint.effort, joint.effort])}"'
+                       if o.effort_limit == "joint" else "")
+                out.append(f'{ind}  <joint name="{joint.name}" type="hinge" axis="{_f(joint.axis)}" '
+                           f'range="{_f([joint.lower, joint.upper])}" limited="true" armature="{_f(o.armature)}" '
+                           f'solreflimit="{_f(sr)}"{frc}/>')
+        out.append(f"{ind}  {_inertial_xml(lk.mass, lk.com, lk.inertia)}")
+        for k, s in enumerate(lk.shapes):
+            out.append(f"{ind}  {_geom_xml(s, f'{name}_{k}', link_contact(name))}")
+        if welded and name == "r_foot_link":
+            out += _board_xml(spec.BOARD_IN_RIGHT_FOOT, False, ind + "  ")
+        for cj in children.get(name, []):
+            out += body(cj.child, cj, ind + "  ")
+        out.append(f"{ind}</body>")
+        return out
+
+    flags = (f'<flag multiccd="{"enable" if o.multiccd else "disable"}" autoreset="disable"/>')
+    gct, gca = _GROUND
+    rct, rca = _ROLLER
+    lines = [
+        '<mujoco model="robinion2_balance">',
+        '  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>',
+        f'  <option timestep="{_f(o.timestep)}" integrator="{integ}" cone="{cone}" solver="{solver}" '
+        f'iterations="{int(o.iterations)}" ls_iterations="{int(o.ls_iterations)}" tolerance="{_f(TOLERANCE)}" '
+        f'ls_tolerance="{_f(LS_TOLERANCE)}" gravity="0 0 -9.81">',
+        f"    {flags}",
+        "  </option>",
+        "  <default>",
+        f'    <geom friction="{_f([o.friction, TORSIONAL, ROLLING])}" condim="3" solref="{_f(SOLREF)}" '
+        f'solimp="{_f(SOLIMP)}" margin="0" gap="{_f(o.rigid_gap)}"/>',
+        "  </default>",
+        "  <worldbody>",
+        f'    <geom name="ground" type="plane" size="0 0 1" contype="{gct}" conaffinity="{gca}"/>',
+    ]
+    lines += body(spec.ROOT_LINK, None, "    ")
+    if o.contents == "all":
+        if not welded:
+            lines += _board_xml(lay["board"], True, "    ")
+        r = spec.ROLLER
+        lines += [f'    <body name="roller" pos="{_f(lay["roller"])}">']
+        if not o.roller_fixed:
+            lines.append('      <freejoint name="roller_root"/>')
+        lines += [f'      {_inertial_xml(r.mass, (0, 0, 0), (*r.inertia, 0, 0, 0))}',
+                  f'      <geom name="roller" type="cylinder" quat="{_f(_AXIS_QUAT["X"])}" '
+                  f'size="{_f([r.radius, 0.5 * r.length])}" contype="{rct}" conaffinity="{rca}"/>',
+                  "    </body>"]
+    lines += ["  </worldbody>", "  <actuator>"]
+    for i, j in enumerate(spec.REVOLUTE_JOINTS):
+        frc = (f' forcelimited="true" forcerange="{_f([-j.effort, j.effort])}"'
+               if o.effort_limit == "actuator" else "")
+        lines.append(f'    <position name="{j.name}" joint="{j.name}" kp="{_f(o.kp[i])}" kv="{_f(o.kd[i])}"{frc}/>')
+    lines += ["  </actuator>", "</mujoco>", ""]
+    return "\n".join(lines)
+
+
+def limit_solrefs(model) -> dict[str, tuple[float, float]]:
+    """Newton's conversion of its joint limit gains (ke, kd) to a MuJoCo solref, per hinge of a compiled model:
+    stiffness = ke * f, damping = kd * f with f = dof_invweight0 * (1 - solimp[1]); timeconst = 2 / damping,
+    dampratio = damping / 2 * sqrt(1 / stiffness)."""
+    import mujoco
+
+    out = {}
+    for jid in range(model.njnt):
+        if model.jnt_type[jid] != mujoco.mjtJoint.mjJNT_HINGE:
+            continue
+        invw = float(model.dof_invweight0[model.jnt_dofadr[jid]])
+        dmax = float(model.jnt_solimp[jid][1])
+        f = invw * (1.0 - dmax) if invw > 0.0 and dmax < 1.0 else 1.0
+        k, c = LIMIT_KE * f, LIMIT_KD * f
+        out[mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, jid)] = (2.0 / c, c / 2.0 * math.sqrt(1.0 / k))
+    return out
+
+
+def build_xml(opts: MjcfOptions | None = None) -> str:
+    """The final MJCF text (joint limit solrefs from a first compile)."""
+    import mujoco
+
+    first = mujoco.MjModel.from_xml_string(scene_xml(opts))
+    return scene_xml(opts, limit_solrefs(first))
+
+
+def build_model(opts: MjcfOptions | None = None):
+    """The compiled ``mujoco.MjModel`` of the scene."""
+    import mujoco
+
+    return mujoco.MjModel.from_xml_string(build_xml(opts))
+
+
+def main(argv=None) -> int:
+    import argparse
+
+    from .modes import MODES, get_mode
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--board-attach", default="right_foot", choices=("right_foot", "none"))
+    ap.add_argument("--contents", default="all", choices=CONTENTS)
+    ap.add_argument("--mode", default="PLS-R", choices=MODES, help="PD gains of this control mode")
+    ap.add_argument("--out", default=None, help="output file (default: stdout)")
+    a = ap.parse_args(argv)
+    kp, kd = get_mode(a.mode).gains()
+    xml = build_xml(MjcfOptions.from_scene({"board_attach": a.board_attach, "contents": a.contents}, kp, kd))
+    if a.out:
+        with open(a.out, "w") as f:
+            f.write(xml)
+        print(f"wrote {a.out}")
+    else:
+        sys.stdout.write(xml)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,397 @@
+"""Sim-to-sim (balance.sim2sim, balance.mjcf) on the CPU: the MJCF model against the MuJoCo model Newton compiles
+from the USD assets; the numpy observation, action mapping, terminations and reward against the env's Warp kernels
+(all six modes, both observation variants); early-step agreement of MuJoCo C and Newton from the same state under
+the same open-loop actions; the CLI end to end on a tiny exported policy, and its errors."""
+
+import json
+import math
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from balance import robot_spec as spec
+from balance import sim2sim as S
+from balance.modes import MODES, get_mode
+
+from _tiny_run import tiny_run
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _env(mode="PLS-R", board_attach="right_foot", **kw):
+    import balance
+
+    return balance.make_env(mode, 1, device="cpu", randomize=False, capture=False, seed=1,
+                            scene={"board_attach": board_attach}, **kw)
+
+
+def _mirror(env):
+    """A MuJoCo env in the Newton env's current state (after its reset)."""
+    mj = S.MujocoBalanceEnv(env.cfg.to_dict())
+    qpos, qvel = S.state_from_newton(mj.model, mj.ids, env.scene)
+    obs = mj.set_state(qpos, qvel, env.prev_target.numpy()[0])
+    return mj, obs
+
+
+def _newton_name(name: str) -> str:
+    name = name.rsplit("_Robinion2_joints_", 1)[-1].rsplit("_Robinion2_", 1)[-1]
+    return {"_Board": "board", "_Roller": "roller"}.get(name, name)
+
+
+# ---------------------------------------------------------------------------------------------------- the model
+@pytest.mark.parametrize("board_attach", ["right_foot", "none"])
+def test_mjcf_matches_the_model_newton_compiles(board_attach, cpu):
+    """Body tree, inertia, joints, limits, PD, effort limits, geoms, contact filters and options of the MJCF equal
+    those of the MuJoCo model SolverMuJoCo builds from the USD assets (both from robot_spec)."""
+    import mujoco
+
+    env = _env("PLS-R", board_attach)
+    nm, nw = env.scene.solver.mj_model, env.scene.solver.mjw_model
+    m = S.MujocoBalanceEnv(env.cfg.to_dict()).model
+    name = lambda mod, obj, i: mujoco.mj_id2name(mod, obj, i)  # noqa: E731
+    nbody = {_newton_name(name(nm, mujoco.mjtObj.mjOBJ_BODY, i)): i for i in range(nm.nbody)}
+    assert m.nbody == nm.nbody and m.njnt == nm.njnt and m.nv == nm.nv and m.nu == nm.nu and m.ngeom == nm.ngeom
+
+    def full_inertia(mod, b):
+        r = np.zeros(9)
+        mujoco.mju_quat2Mat(r, mod.body_iquat[b])
+        r = r.reshape(3, 3)
+        return r @ np.diag(mod.body_inertia[b]) @ r.T
+
+    contact = {f: np.asarray(getattr(nw, f).numpy()).reshape(nm.ngeom, -1)
+               for f in ("geom_friction", "geom_solref", "geom_solimp", "geom_margin", "geom_gap")}
+    contact["geom_condim"] = nm.geom_condim.reshape(nm.ngeom, -1)
+    for b in range(m.nbody):
+        n = name(m, mujoco.mjtObj.mjOBJ_BODY, b)
+        k = nbody[n]
+        if b:
+            assert _newton_name(name(nm, 1, nm.body_parentid[k])) == name(m, 1, m.body_parentid[b])
+            np.testing.assert_allclose(m.body_mass[b], nm.body_mass[k], rtol=1e-6, err_msg=n)
+            np.testing.assert_allclose(m.body_ipos[b], nm.body_ipos[k], atol=1e-7, err_msg=n)
+            np.testing.assert_allclose(full_inertia(m, b), full_inertia(nm, k), atol=1e-9, err_msg=n)
+            np.testing.assert_allclose(m.body_pos[b], nm.body_pos[k], atol=1e-6, err_msg=n)
+            assert abs(abs(np.dot(m.body_quat[b], nm.body_quat[k])) - 1) < 1e-6, n
+        gm = [g for g in range(m.ngeom) if m.geom_bodyid[g] == b]
+        gn = [g for g in range(nm.ngeom) if nm.geom_bodyid[g] == k]
+        assert len(gm) == len(gn), n
+        for g, h in zip(gm, gn):
+            assert m.geom_type[g] == nm.geom_type[h], n
+            used = {int(mujoco.mjtGeom.mjGEOM_BOX): 3, int(mujoco.mjtGeom.mjGEOM_PLANE): 0}.get(int(m.geom_type[g]), 2)
+            np.testing.assert_allclose(m.geom_size[g][:used], nm.geom_size[h][:used], atol=1e-6, err_msg=n)
+            np.testing.assert_allclose(m.geom_pos[g], nm.geom_pos[h], atol=1e-6, err_msg=n)
+            assert abs(abs(np.dot(m.geom_quat[g], nm.geom_quat[h])) - 1) < 1e-6, n
+            for f, ref in contact.items():  # friction, softness, margin / gap, condim
+                np.testing.assert_allclose(np.ravel(getattr(m, f)[g]), ref[h], rtol=1e-6, err_msg=f"{n} {f}")
+    # which geom pairs may touch: contype / conaffinity and MuJoCo's own filters, less Newton's excluded pairs
+
+    def pairs(mod, rename):
+        out = set()
+        for a in range(mod.ngeom):
+            for b in range(a + 1, mod.ngeom):
+                ba, bb = mod.geom_bodyid[a], mod.geom_bodyid[b]
+                ct, ca = mod.geom_contype, mod.geom_conaffinity
+                if not ((ct[a] & ca[b]) or (ct[b] & ca[a])):
+                    continue
+                par = mod.body_parentid
+                if mod.body_weldid[ba] == mod.body_weldid[bb] or par[ba] == bb or par[bb] == ba:
+                    continue  # MuJoCo's own filters (same weld, parent-child)
+                out.add(frozenset((rename(name(mod, 1, ba)), rename(name(mod, 1, bb)))))
+        return out
+
+    excluded = {frozenset((_newton_name(name(nm, 1, s >> 16)), _newton_name(name(nm, 1, s & 0xFFFF))))
+                for s in nm.exclude_signature}
+    assert pairs(m, lambda s: s) == pairs(nm, _newton_name) - excluded
+    # joints, limits, armature, effort limits; actuators with the mode's gains
+    kp, kd = env.mode.gains()
+    gain, bias = nw.actuator_gainprm.numpy().reshape(nm.nu, -1), nw.actuator_biasprm.numpy().reshape(nm.nu, -1)
+    for j in range(1, m.njnt):
+        n = name(m, mujoco.mjtObj.mjOBJ_JOINT, j)
+        if m.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE:
+            continue
+        k = [i for i in range(nm.njnt) if _newton_name(name(nm, 3, i)) == n][0]
+        np.testing.assert_allclose(m.jnt_axis[j], nm.jnt_axis[k], atol=1e-7, err_msg=n)
+        np.testing.assert_allclose(m.jnt_range[j], nm.jnt_range[k], atol=1e-6, err_msg=n)
+        np.testing.assert_allclose(m.jnt_solref[j], nm.jnt_solref[k], rtol=1e-4, err_msg=n)
+        np.testing.assert_allclose(m.jnt_actfrcrange[j], nm.jnt_actfrcrange[k], rtol=1e-6, err_msg=n)
+        assert m.jnt_actfrclimited[j] and nm.jnt_actfrclimited[k]
+        assert m.dof_armature[m.jnt_dofadr[j]] == pytest.approx(nm.dof_armature[nm.jnt_dofadr[k]])
+        c = spec.JOINT_NAMES.index(n)
+        assert m.actuator_trnid[c][0] == j  # actuator i drives canonical joint i
+        a = [i for i in range(nm.nu) if nm.actuator_trnid[i][0] == k][0]
+        np.testing.assert_allclose([m.actuator_gainprm[c][0], *m.actuator_biasprm[c][:3]], [kp[c], 0, -kp[c], -kd[c]])
+        np.testing.assert_allclose([gain[a][0], *bias[a][:3]], [kp[c], 0, -kp[c], -kd[c]], rtol=1e-6)
+    o = nw.opt
+    assert m.opt.timestep == pytest.approx(env.scene.physics_dt)
+    assert (m.opt.integrator, m.opt.cone, m.opt.solver) == (int(o.integrator), int(o.cone), int(o.solver))
+    assert (m.opt.iterations, m.opt.ls_iterations) == (int(o.iterations), int(o.ls_iterations))
+    assert m.opt.tolerance == pytest.approx(float(o.tolerance.numpy()[0]))
+    assert not m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_MULTICCD
+
+
+# ---------------------------------------------------------------------------------------------------- kernels vs numpy
+@pytest.mark.parametrize("mode", MODES)
+def test_observation_matches_the_env_for_every_mode(mode, cpu):
+    """Size, named slices and values of the numpy observation equal the env's (Table III; kinematics only, so the
+    two simulators agree to float32 precision on the same state)."""
+    from balance import kernels as K
+
+    env = _env(mode)
+    n = get_mode(mode).num_controlled
+    assert S.TAIL_TERMS == K.TAIL_TERMS
+    assert S.obs_layout(n) == env.obs_layout
+    mj, obs = _mirror(env)
+    assert obs.shape == (env.num_obs,) == (mj.num_obs,) == (get_mode(mode).num_obs,)
+    ref = env.get_observations()["policy"][0].numpy()
+    for term, sl in env.obs_layout.items():
+        np.testing.assert_allclose(obs[sl], ref[sl], atol=2e-6, err_msg=term)
+
+
+@pytest.mark.parametrize("mode,board_imu", [("PLS-R", True), ("FL", False)])
+def test_deployable_observation_matches_the_env(mode, board_imu, cpu):
+    from balance import kernels as K
+
+    env = _env(mode, obs="deployable", board_imu=board_imu)
+    n = get_mode(mode).num_controlled
+    assert S.obs_layout(n, "deployable", board_imu) == env.obs_layout == K.deployable_layout(n, board_imu)
+    mj, obs = _mirror(env)
+    assert obs.shape == (env.num_obs,) == (mj.num_obs,)
+    np.testing.assert_allclose(obs, env.get_observations()["policy"][0].numpy(), atol=2e-6)
+
+
+def test_terminations_and_reward_match_the_kernels(cpu):
+    """Reason bits and reward of set states (free board: any pose and velocity of robot, board and roller)."""
+    env = _env("PLS-R", "none")
+    sc, lay = env.scene, env.scene.layout
+    mj = S.MujocoBalanceEnv(env.cfg.to_dict())
+    rng = np.random.default_rng(3)
+    q0 = sc.joint_q()[0].copy()
+
+    def quat(axis, deg):
+        a = math.radians(deg) / 2
+        return [*(np.asarray(axis, float) * math.sin(a)), math.cos(a)]
+
+    cases = {
+        "start": {},
+        "torso_low": {"robot_dz": -0.3},
+        "board_yaw": {"board_quat": quat([0, 0, 1], 6.0)},
+        "board_ground": {"board_quat": quat([1, 0, 0], 30.0)},
+        "body_ground": {"robot_quat": quat([0, 1, 0], 85.0), "robot_dz": -0.58},
+        "foot_far": {"robot_dx": 0.1},
+        "time_out": {"ep_len": 1000},
+    }
+    seen = 0
+    for case, c in cases.items():
+        q = q0.copy()
+        q[lay.robot_root_coord + 0] += c.get("robot_dx", 0.0)
+        q[lay.robot_root_coord + 2] += c.get("robot_dz", 0.0)
+        if "robot_quat" in c:
+            q[lay.robot_root_coord + 3:lay.robot_root_coord + 7] = c["robot_quat"]
+        if "board_quat" in c:
+            q[lay.board_root_coord + 3:lay.board_root_coord + 7] = c["board_quat"]
+        q[lay.joint_coord] += rng.uniform(-0.02, 0.02, 23)
+        qd = rng.uniform(-0.5, 0.5, lay.dofs_per_world)  # every body moves (COM velocity conversion)
+        sc.write_state(q[None], qd[None])
+        ep = c.get("ep_len", 5)
+        env.ep_len.assign(np.array([ep], dtype=np.int32))
+        env._launch_post()
+        qpos, qvel = S.state_from_newton(mj.model, mj.ids, sc)
+        mj.set_state(qpos, qvel, np.zeros(mj.mode.num_controlled))
+        reason = S.terminations(mj.data, mj.ids, ep, mj.cfg)
+        r, terms = S.reward(mj.model, mj.data, mj.ids, reason, mj.cfg)
+        assert reason == int(env.reason.numpy()[0]), case
+        np.testing.assert_allclose(terms, env.terms.numpy()[0], rtol=1e-4, atol=1e-5, err_msg=case)
+        assert r == pytest.approx(float(env.reward.numpy()[0]), rel=1e-4, abs=1e-5), case
+        seen |= reason
+        if case != "start":
+            assert reason & {"torso_low": 1, "board_ground": 2, "foot_far": 4, "board_yaw": 8, "body_ground": 16,
+                             "time_out": 32}[case], case
+    assert seen == 63
+
+
+def test_action_mapping_matches_the_kernel(cpu):
+    env = _env("PLS-RP")
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        a = rng.uniform(-1.5, 1.5, env.num_actions)  # beyond [-1, 1]: clipped
+        env.step(torch.tensor(a, dtype=torch.float32).reshape(1, -1))
+        target, prev = S.map_actions(a, env.mode)
+        np.testing.assert_allclose(target, env.scene.control.joint_target_q.numpy()[env.scene.layout.joint_coord],
+                                   atol=1e-6)
+        if not int(env.done.numpy()[0]):
+            np.testing.assert_allclose(prev, env.prev_target.numpy()[0], atol=1e-6)
+
+
+def test_push_schedule_is_the_evaluation_one():
+    from balance.evaluation import PushSchedule
+
+    for kw in ({}, {"interval": 10, "duration": 3, "increment": 5.0}):
+        p, ref = S.Push(**kw), PushSchedule(**kw)
+        t = np.arange(0, 500)
+        d = np.array([0.6, 0.8, 0.0])
+        f = np.stack([p.force(int(k), d) for k in t])
+        np.testing.assert_allclose(f, ref.force(torch.tensor(t), torch.tensor(d).expand(len(t), 3)).numpy(), atol=1e-6)
+        np.testing.assert_allclose([p.survived(int(k)) for k in t], ref.survived(torch.tensor(t)).numpy())
+    g = np.random.default_rng(0)
+    h = np.stack([S.Push().draw(g) for _ in range(200)])
+    assert np.allclose(np.linalg.norm(h, axis=1), 1) and (h[:, 2] == 0).all()
+
+
+# ---------------------------------------------------------------------------------------------------- two simulators
+def _max_diff(a, b, layout):
+    d = np.abs(a - b)
+    return {k: float(d[s].max()) for k, s in layout.items()}
+
+
+@pytest.mark.parametrize("board_attach", ["right_foot", "none"])
+def test_early_steps_agree_with_newton(board_attach, cpu):
+    """Same reset state, same open-loop actions: the observations of MuJoCo C and Newton (MuJoCo Warp) agree over the
+    first steps (contacts between the foot, board and roller make them drift apart later; measured on this CPU:
+    joint positions within ~4e-3 rad, body positions within ~1e-3 m, joint velocities within ~0.12 rad/s over
+    5 steps)."""
+    env = _env("PLS-R", board_attach)
+    mj, obs = _mirror(env)
+    lay = env.obs_layout
+    d0 = _max_diff(obs, env.get_observations()["policy"][0].numpy(), lay)
+    assert max(d0.values()) < 2e-6, d0
+    vel = ("joint_vel", "root_ang_vel")
+    for t in range(1, 6):
+        a = 0.5 * np.sin(0.7 * t + np.arange(env.num_actions))
+        on, rn, dn, _ = env.step(torch.tensor(a, dtype=torch.float32).reshape(1, -1))
+        om, rm, reason = mj.step(a)
+        assert not int(dn[0]) and not reason & (S.FAILURES | S.TIME_OUT)
+        d = _max_diff(om, on["policy"][0].numpy(), lay)
+        print(f"{board_attach} step {t}: " + ", ".join(f"{k} {v:.1e}" for k, v in d.items()))
+        assert d["prev_target"] < 1e-6
+        assert max(v for k, v in d.items() if k not in vel) < 1e-2, d
+        assert d["joint_vel"] < 0.5 and d["root_ang_vel"] < 0.2, d
+        assert abs(rm - float(rn[0])) < 0.3  # its board angular speed term follows the joint velocities
+
+
+def test_robot_alone_on_the_ground_agrees_for_20_steps(cpu):
+    """Without the board and roller (box and capsule contacts with the plane only) the two engines agree to float32
+    precision under vigorous PD motion: same dynamics, PD, effort limits and contacts."""
+    import mujoco
+
+    from balance.mjcf import MjcfOptions, build_model
+    from balance.scene import Scene, SceneConfig
+
+    mode = get_mode("PLS-R")
+    kp, kd = mode.gains()
+    sc = Scene(SceneConfig(contents="robot"), 1, cpu)
+    sc.set_gains(kp, kd)
+    m = build_model(MjcfOptions.from_scene({"contents": "robot"}, kp, kd))
+    d = mujoco.MjData(m)
+    ids = S.model_ids(m)
+    lay = sc.layout
+    rng = np.random.default_rng(0)
+    q = sc.joint_q()[0].copy()
+    q[lay.joint_coord] = np.clip(rng.uniform(-0.03, 0.03, 23), [j.lower for j in spec.REVOLUTE_JOINTS],
+                                 [j.upper for j in spec.REVOLUTE_JOINTS])
+    qd = np.zeros(lay.dofs_per_world)
+    qd[lay.joint_dof] = rng.uniform(-0.1, 0.1, 23)
+    sc.write_state(q[None], qd[None])
+    d.qpos[:], d.qvel[:] = S.state_from_newton(m, ids, sc)
+    tq = sc.control.joint_target_q.numpy()
+    body = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n) for n in spec.LINK_NAMES]
+    worst = 0.0
+    for t in range(1, 21):
+        target, _ = S.map_actions(0.6 * np.sin(0.3 * t + np.arange(mode.num_actions)), mode)
+        tq[lay.joint_coord] = target
+        sc.control.joint_target_q.assign(tq.astype(np.float32))
+        sc.step()
+        d.ctrl[:] = target
+        for _ in range(sc.cfg.substeps):
+            mujoco.mj_step(m, d)
+        S.refresh_kinematics(m, d)
+        dq = np.abs(sc.joint_q()[0][lay.joint_coord] - d.qpos[ids.qadr]).max()
+        dp = np.abs(sc.body_q()[0][[lay.body[n] for n in spec.LINK_NAMES], :3] - d.xpos[body]).max()
+        worst = max(worst, dq, dp)
+        assert dq < 1e-4 and dp < 1e-4, (t, dq, dp)
+    print(f"robot alone, 20 steps: max joint / body position difference {worst:.1e}")
+
+
+# ---------------------------------------------------------------------------------------------------- CLI
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory, cpu):
+    """The shared tiny run, exported by play.py into a folder of its own (eval.json there names the checkpoint)."""
+    from balance import player
+
+    ckpt = tiny_run(tmp_path_factory.getbasetemp()) / "model_1.pt"
+    out = tmp_path_factory.mktemp("sim2sim")
+    player.run(ckpt, player.PlayConfig(episodes=0, tolerance_episodes=0, export=True, out_dir=str(out)))
+    return ckpt, out / "exported"
+
+
+def test_cli_end_to_end_on_an_exported_policy(exported, tmp_path):
+    ckpt, exp = exported
+    env = dict(os.environ, PYTHONPATH=str(ROOT),
+               WARP_CACHE_PATH=os.environ.get("WARP_CACHE_PATH", str(ROOT / ".warpcache")))
+    r = subprocess.run([sys.executable, "-m", "balance.sim2sim", str(exp), "episodes=2", "tolerance_episodes=1"],
+                       cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    lines = r.stdout.strip().splitlines()
+    assert len(lines) == 1 and re.search(r"steps alive \d+\.\d ± \d+\.\d over 2 episodes; "
+                                         r"tolerance \d+\.\d ± \d+\.\d N over 1 episodes", lines[0]), r.stdout
+    data = json.loads((exp.parent / "sim2sim.json").read_text())
+    assert data["mode"] == "PLS-RP" and data["board_attach"] == "right_foot" and data["seed"] == 3
+    assert data["checkpoint"] == str(ckpt.resolve())
+    v, t = data["validation"], data["tolerance"]
+    assert v["episodes"] == 2 and t["episodes"] == 1
+    for x in (v["steps_mean"], v["steps_std"], v["reward_mean"], t["tolerance_mean"], t["tolerance_std"]):
+        assert math.isfinite(x)
+    assert 1 <= v["steps_mean"] <= 1000 and v["failures"] + v["time_outs"] + v["non_finite"] == 2
+
+
+def test_run_dir_input_and_deterministic_seed(exported, tmp_path):
+    ckpt, exp = exported
+    run = tmp_path / "run"
+    run.mkdir()
+    shutil.copy(ckpt, run / "model_1.pt")
+    shutil.copytree(exp, run / "exported")
+    args = ["episodes=2", "tolerance_episodes=0", "seed=5"]
+    assert S.main([str(run), *args]) == 0
+    first = json.loads((run / "sim2sim.json").read_text())
+    assert S.main([str(run / "model_1.pt"), *args]) == 0
+    again = json.loads((run / "sim2sim.json").read_text())
+    assert first["validation"]["steps"] == again["validation"]["steps"] and first["seed"] == 5
+    assert first["tolerance"] is None
+
+
+@pytest.mark.parametrize("case", ["none", "missing", "no_policy", "unknown", "value", "mode", "obs", "corrupt",
+                                  "no_config", "bad_config"])
+def test_cli_bad_input(case, exported, tmp_path, capsys):
+    ckpt, exp = exported
+    lone = tmp_path / "lone"
+    lone.mkdir()
+    (lone / "policy.onnx").write_bytes((exp / "policy.onnx").read_bytes())
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "policy.onnx").write_bytes(b"not onnx")
+    (tmp_path / "other.yaml").write_text("mode: PLS-R\nseed: 1\nboard_attach: right_foot\nreward: paper\n"
+                                         "randomize: true\nmax_episode_length: 1000\ntime_out: true\n")
+    (tmp_path / "partial.yaml").write_text("mode: PLS-RP\n")
+    args, pattern = {
+        "none": ([], r"missing checkpoint"),
+        "missing": ([tmp_path / "nope"], r"does not exist"),
+        "no_policy": ([tmp_path], r"neither an exported policy"),
+        "unknown": ([exp, "episods=3"], r"unknown option 'episods'; allowed: episodes"),
+        "value": ([exp, "push_dir=up"], r"push_dir='up' is not allowed"),
+        "mode": ([exp, "mode=FA"], r"mode=FA does not match the run's mode PLS-RP"),
+        "obs": ([exp, f"config={tmp_path / 'other.yaml'}"], r"takes 66 observations but .* gives 60"),
+        "corrupt": ([bad, f"config={tmp_path / 'other.yaml'}"], r"not a loadable ONNX model"),
+        "no_config": ([lone], r"no run config found"),
+        "bad_config": ([lone, f"config={tmp_path / 'partial.yaml'}"], r"not a training config.yaml"),
+    }[case]
+    capsys.readouterr()
+    assert S.main([str(a) for a in args]) == 2
+    err = capsys.readouterr().err
+    errors = [ln for ln in err.splitlines() if ln.startswith("error:")]
+    assert len(errors) == 1 and re.search(pattern, errors[0]), err
+    assert not list(tmp_path.rglob("sim2sim.json"))
