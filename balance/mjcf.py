@@ -40,6 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import robot_spec as spec
+from .scene import SceneConfig
 
 #: Newton's default joint limit gains (``ModelBuilder.JointDofConfig.limit_ke / limit_kd``)
 LIMIT_KE = 1.0e4
@@ -60,26 +61,29 @@ _BOARD = (4, 3)
 _ROLLER = (1, 6)
 
 
+_SCENE = SceneConfig()  # the defaults are the scene's: one source for both simulators
+
+
 @dataclass(frozen=True)
 class MjcfOptions:
     """What the MJCF needs to know beyond the spec: the scene settings and the PD gains per canonical joint."""
 
-    board_attach: str = "right_foot"
-    contents: str = "all"
-    roller_fixed: bool = False
-    control_dt: float = 1.0 / 60.0
-    substeps: int = 4
-    armature: float = 0.01
-    self_collisions: bool = False
-    friction: float = spec.FRICTION
-    rigid_gap: float = 0.005
-    clearance: float = 0.0005
-    iterations: int = 20
-    ls_iterations: int = 10
-    solver: str = "newton"
-    integrator: str = "implicitfast"
-    cone: str = "pyramidal"
-    multiccd: bool = True
+    board_attach: str = _SCENE.board_attach
+    contents: str = _SCENE.contents
+    roller_fixed: bool = _SCENE.roller_fixed
+    control_dt: float = _SCENE.control_dt
+    substeps: int = _SCENE.substeps
+    armature: float = _SCENE.armature
+    self_collisions: bool = _SCENE.self_collisions
+    friction: float = _SCENE.friction
+    rigid_gap: float = _SCENE.rigid_gap
+    clearance: float = _SCENE.clearance
+    iterations: int = _SCENE.iterations
+    ls_iterations: int = _SCENE.ls_iterations
+    solver: str = _SCENE.solver
+    integrator: str = _SCENE.integrator
+    cone: str = _SCENE.cone
+    multiccd: bool = _SCENE.multiccd
     kp: tuple[float, ...] = (spec.GAINS.kp_held,) * 23
     kd: tuple[float, ...] = (spec.GAINS.kd_held,) * 23
     effort_limit: str = "joint"
