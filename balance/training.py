@@ -435,6 +435,9 @@ def apply_overrides(saved: dict, overrides) -> "DictConfig":  # noqa: F821
     return cfg
 
 
+from .scene import CapacityError  # noqa: E402
+
+
 def run(cfg, overrides=()) -> Path:
     """Train (or resume) per ``cfg``; returns the run directory. ``overrides`` are the user's ``key=value``
     strings, re-applied to a resumed run's saved config. With ``seeds=[...]`` it hands over to
@@ -525,15 +528,22 @@ def run(cfg, overrides=()) -> Path:
     try:
         runner.learn(remaining, init_at_random_ep_len=bool(cfg.init_at_random_ep_len) and resume_ckpt is None)
     except KeyboardInterrupt:
-        done = sorted(int(m.group(1)) for f in run_dir.iterdir() if (m := CHECKPOINT_RE.match(f.name)))
-        last = f"model_{done[-1]}.pt" if done else "none yet"
-        print(f"\ninterrupted; latest checkpoint: {last}; continue with: python train.py resume={run_dir}",
-              file=sys.stderr, flush=True)
+        print(f"\ninterrupted; latest checkpoint: {_latest(run_dir)}; continue with: python train.py "
+              f"resume={run_dir}", file=sys.stderr, flush=True)
         raise
+    except CapacityError as e:  # lost contacts would corrupt the physics: stop, say what to raise
+        raise UsageError(f"{e}; latest checkpoint: {_latest(run_dir)}; continue with: python train.py "
+                         f"resume={run_dir} scene.nconmax=<larger> scene.njmax=<larger>") from None
     distributed.finish(dist)
     say(f"done: {runner.current_learning_iteration + 1} iterations, checkpoint "
         f"{run_dir / f'model_{runner.current_learning_iteration}.pt'}", flush=True)
     return run_dir
+
+
+def _latest(run_dir: Path) -> str:
+    done = sorted(int(m.group(1)) for f in run_dir.iterdir() if (m := CHECKPOINT_RE.match(f.name))) \
+        if run_dir.is_dir() else []
+    return f"model_{done[-1]}.pt" if done else "none yet"
 
 
 def _truncate_metrics(path: Path, start_it: int) -> None:

@@ -202,3 +202,16 @@ def test_train_script_bad_input(args, message, tmp_path):
     errors = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
     assert len(errors) == 1 and re.search(message, errors[0]), r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_buffer_overflow_stops_training_with_one_clear_line(tmp_path):
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "train.py", "num_envs=2", "max_iterations=2", "num_steps_per_env=8",
+                        "device=cpu", "scene.njmax=4", "env.capacity_check_every=4", f"run_dir={tmp_path / 'r'}"],
+                       capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert r.returncode == 2, r.stderr[-2000:]
+    err = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
+    assert len(err) == 1 and "raise scene.njmax" in err[0] and "resume=" in err[0]
+    assert "Traceback" not in r.stderr
