@@ -19,15 +19,19 @@ TAIL_TERMS = (
 )
 
 
-def obs_layout(n: int) -> dict[str, slice]:
-    """Named slices of the observation vector for ``n`` controlled joints."""
+def _layout(n: int, tail) -> dict[str, slice]:
+    """Named slices: the 3 n joint terms, then ``tail`` ((name, size), ...)."""
     out = {"joint_pos": slice(0, n), "joint_vel": slice(n, 2 * n), "prev_target": slice(2 * n, 3 * n)}
     k = 3 * n
-    for name, size in TAIL_TERMS:
+    for name, size in tail:
         out[name] = slice(k, k + size)
         k += size
-    assert k == 3 * n + 24
     return out
+
+
+def obs_layout(n: int) -> dict[str, slice]:
+    """Named slices of the observation vector (Table III) for ``n`` controlled joints; 3 n + 24 in all."""
+    return _layout(n, TAIL_TERMS)
 
 
 @wp.func
@@ -104,12 +108,7 @@ BOARD_IMU_TERMS = (
 
 def deployable_layout(n: int, board_imu: bool = True) -> dict[str, slice]:
     """Named slices of the deployable actor observation for ``n`` controlled joints."""
-    out = {"joint_pos": slice(0, n), "joint_vel": slice(n, 2 * n), "prev_target": slice(2 * n, 3 * n)}
-    k = 3 * n
-    for name, size in DEPLOYABLE_TERMS + (BOARD_IMU_TERMS if board_imu else ()):
-        out[name] = slice(k, k + size)
-        k += size
-    return out
+    return _layout(n, DEPLOYABLE_TERMS + (BOARD_IMU_TERMS if board_imu else ()))
 
 
 @wp.kernel
