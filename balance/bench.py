@@ -1,11 +1,18 @@
-"""Throughput benchmark: physics-only and full env steps per second, step captured in one graph.
+"""Throughput benchmark: physics-only, full env step and end-to-end PPO steps per second, with a profile.
 
-    python -m balance.bench --worlds 1024 4096 16384 --substeps 2 4 [--env] [--device cuda:0] [--json out.json]
+    python -m balance.bench --worlds 1024 4096 16384 --substeps 2 4 [--env] [--ppo 5] [--profile 4096]
+                            [--device cuda:0] [--json out.json] [--md out.md]
 
 Physics-only: one control step = ``substeps`` SolverMuJoCo steps of the full scene (robot + board + roller),
 captured in a CUDA graph (a Warp CPU graph on CPU) and replayed. With ``--env`` the rows come from one env build per setting:
 ``BalanceEnv.step`` with random actions (action mapping, physics, observations, rewards, terminations and the
-masked reset, all captured), then the physics-only graph of the same scene. Rates are control steps x worlds per second of wall time, synchronised.
+masked reset, all captured), then the physics-only graph of the same scene. With ``--ppo K`` two more rows on
+the same env: rsl-rl's ``OnPolicyRunner.learn`` (the training config of ``train.py``: policy inference, storage,
+GAE, 4 epochs of updates, logging) over K timed iterations after one warm-up, once with our sync-free logger
+(what ``train.py`` uses) and once with rsl-rl's stock per-step bookkeeping (two host syncs per step).
+``--profile N`` splits one training iteration at N worlds into its phases (each phase synchronised, so the sum
+is a little above the free-running iteration). Rates are control steps x worlds per second of wall time,
+synchronised. Memory is what the device has in use at the end of the row (cudaMemGetInfo), earlier rows freed.
 """
 
 from __future__ import annotations
@@ -24,26 +31,31 @@ def _device_name(device) -> str:
 
 
 def _mem_gib(device) -> float:
+    """GPU memory in use on the whole device [GiB] (NaN on CPU)."""
     import warp as wp
 
     d = wp.get_device(device)
     if not d.is_cuda:
         return float("nan")
-    try:
-        import torch
+    import torch
 
-        return torch.cuda.max_memory_allocated(d.ordinal) / 2**30 + _warp_mem(d)
-    except Exception:  # pragma: no cover
-        return _warp_mem(d)
+    free, total = torch.cuda.mem_get_info(d.ordinal)
+    return (total - free) / 2**30
 
 
-def _warp_mem(d) -> float:
+def _release(device) -> None:
+    """Give freed Warp and torch memory back to the device, so the next row's memory is its own."""
+    import gc
+
     import warp as wp
 
-    try:
-        return wp.get_mempool_used_mem_high(d) / 2**30
-    except Exception:  # pragma: no cover
-        return float("nan")
+    gc.collect()
+    d = wp.get_device(device)
+    if d.is_cuda:
+        import torch
+
+        wp.synchronize_device(d)
+        torch.cuda.empty_cache()
 
 
 def _timeit(step, sync, steps: int, warmup: int) -> float:
@@ -73,8 +85,10 @@ def bench_physics(worlds: int, substeps: int, device: str, steps: int, warmup: i
                 ms_per_step=1e3 * dt / steps)
 
 
-def bench_env(worlds: int, substeps: int, device: str, steps: int, warmup: int, mode: str = "PLS-R") -> list[dict]:
-    """Full env step with random actions, then physics-only on the same scene (one build for both rows)."""
+def bench_env(worlds: int, substeps: int, device: str, steps: int, warmup: int, mode: str = "PLS-R",
+              ppo_iterations: int = 0, profile: bool = False) -> list[dict]:
+    """Full env step with random actions, then physics-only on the same scene (one build for both rows), then
+    (``ppo_iterations`` > 0) end-to-end PPO on the same env and (``profile``) the phase split of one iteration."""
     import torch
     import warp as wp
 
@@ -95,10 +109,112 @@ def bench_env(worlds: int, substeps: int, device: str, steps: int, warmup: int, 
     env.scene.capture()
     dt_phys = _timeit(env.scene.step, sync, steps, warmup)
     env.scene.check_capacity()
-    return [dict(kind="physics", worlds=worlds, substeps=substeps, steps_per_s=steps * worlds / dt_phys,
+    env.scene.graph = None  # the physics rows are done; free their graph
+    rows = [dict(kind="physics", worlds=worlds, substeps=substeps, steps_per_s=steps * worlds / dt_phys,
                  ms_per_step=1e3 * dt_phys / steps),
             dict(kind=f"env ({mode})", worlds=worlds, substeps=substeps, steps_per_s=steps * worlds / dt_env,
                  ms_per_step=1e3 * dt_env / steps)]
+    if ppo_iterations > 0 or profile:
+        env.reset_all()
+        if ppo_iterations > 0:
+            for sync_free in (True, False):
+                rows.append(bench_ppo(env, ppo_iterations, sync_free=sync_free))
+        if profile:
+            rows[-1]["profile"] = profile_iteration(env)
+    return rows
+
+
+def _runner(env, sync_free: bool, log_dir: str):
+    from . import training
+
+    cfg = training.compose([f"mode={env.cfg.mode}", f"num_envs={env.num_envs}"])
+    runner = training.BalanceRunner(env, training.rslrl_config(cfg, env.num_envs), log_dir=log_dir,
+                                    device=str(env.device))
+    runner.logger.sync_free = sync_free
+    return runner
+
+
+def _sync(env):
+    import torch
+
+    if env.device.type == "cuda":
+        torch.cuda.synchronize(env.device)
+
+
+def bench_ppo(env, iterations: int, sync_free: bool = True, warmup: int = 1) -> dict:
+    """End-to-end PPO: ``runner.learn`` wall time over ``iterations`` after ``warmup`` (env steps per second)."""
+    import contextlib
+    import io
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d, contextlib.redirect_stdout(io.StringIO()):
+        runner = _runner(env, sync_free, d)
+        runner.learn(warmup)
+        _sync(env)
+        t = time.perf_counter()
+        runner.learn(iterations)
+        _sync(env)
+        dt = time.perf_counter() - t
+        n_steps = iterations * runner.cfg["num_steps_per_env"] * env.num_envs
+        row = dict(kind="ppo" + ("" if sync_free else " (rsl-rl logger)"), worlds=env.num_envs,
+                   substeps=env.scene.cfg.substeps, steps_per_s=n_steps / dt,
+                   ms_per_step=1e3 * dt / (iterations * runner.cfg["num_steps_per_env"]),
+                   iteration_s=dt / iterations)
+        import csv
+
+        with open(f"{d}/metrics.csv") as f:
+            m = list(csv.DictReader(f))[warmup:]
+        row["collect_s"] = sum(float(r["collect_time_s"]) for r in m) / max(len(m), 1)
+        row["learn_s"] = sum(float(r["learn_time_s"]) for r in m) / max(len(m), 1)
+        del runner
+    return row
+
+
+def profile_iteration(env, iterations: int = 2) -> dict:
+    """Milliseconds per training iteration in each phase (every phase synchronised), mean over ``iterations``
+    after one warm-up: policy inference (``alg.act``), env step, rollout storage (``alg.process_env_step``),
+    logger bookkeeping, returns (GAE) and the PPO update."""
+    import contextlib
+    import io
+    import tempfile
+
+    import torch
+
+    phases = ("inference", "env_step", "storage", "logger", "returns", "update", "log")
+    tot = dict.fromkeys(phases, 0.0)
+    with tempfile.TemporaryDirectory() as d, contextlib.redirect_stdout(io.StringIO()):
+        runner = _runner(env, True, d)
+        runner.logger.init_logging_writer()
+        alg, lg = runner.alg, runner.logger
+        obs = env.get_observations().to(runner.device)
+        alg.train_mode()
+
+        def timed(name, fn, *a):
+            _sync(env)
+            t = time.perf_counter()
+            out = fn(*a)
+            _sync(env)
+            if rec[0]:
+                tot[name] += time.perf_counter() - t
+            return out
+
+        rec = [False]
+        for it in range(iterations + 1):
+            rec[0] = it > 0
+            with torch.inference_mode():
+                for _ in range(runner.cfg["num_steps_per_env"]):
+                    actions = timed("inference", alg.act, obs)
+                    obs, rew, dones, extras = timed("env_step", env.step, actions)
+                    timed("storage", alg.process_env_step, obs, rew, dones, extras)
+                    timed("logger", lg.process_env_step, rew, dones, extras, None)
+                timed("returns", alg.compute_returns, obs)
+            loss = timed("update", alg.update)
+            timed("log", lg.log, it, 0, iterations + 1, 1.0, 1.0, loss, alg.learning_rate,
+                  alg.get_policy().output_std, None)
+        del runner
+    ms = {k: 1e3 * v / iterations for k, v in tot.items()}
+    ms["total"] = sum(ms.values())
+    return ms
 
 
 def _failed(kind, n, sub, e) -> dict:
@@ -117,10 +233,18 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=200, help="timed control steps per row")
     ap.add_argument("--warmup", type=int, default=20)
     ap.add_argument("--env", action="store_true", help="also time the full env step (random actions)")
+    ap.add_argument("--ppo", type=int, default=0, metavar="K",
+                    help="with --env: also time end-to-end PPO training over K iterations (0: off)")
+    ap.add_argument("--profile", type=int, default=None, metavar="N",
+                    help="with --env: split one training iteration at N worlds (one of --worlds) into its phases")
     ap.add_argument("--mode", default="PLS-R")
     ap.add_argument("--json", default=None, help="write the rows to this JSON file")
     ap.add_argument("--md", default=None, help="write the table to this Markdown file")
     args = ap.parse_args(argv)
+    if (args.ppo or args.profile is not None) and not args.env:
+        ap.error("--ppo and --profile need --env")
+    if args.profile is not None and args.profile not in args.worlds:
+        ap.error(f"--profile {args.profile} must be one of --worlds {args.worlds}")
 
     import warp as wp
 
@@ -129,7 +253,7 @@ def main(argv=None) -> int:
     device = args.device or ("cuda:0" if wp.is_cuda_available() else "cpu")
     name = _device_name(device)
     rows = []
-    header = ["| device | kind | worlds | substeps | control steps/s | ms/step | peak GPU mem [GiB] |",
+    header = ["| device | kind | worlds | substeps | env steps/s | ms/step | GPU mem used [GiB] |",
               "|---|---|---|---|---|---|---|"]
     lines = list(header)
     print("\n".join(header))
@@ -138,7 +262,8 @@ def main(argv=None) -> int:
             got = []
             if args.env:
                 try:
-                    got = bench_env(n, sub, device, args.steps, args.warmup, mode=args.mode)
+                    got = bench_env(n, sub, device, args.steps, args.warmup, mode=args.mode,
+                                    ppo_iterations=args.ppo, profile=args.profile == n)
                 except Exception as e:  # report and go on: one row failing (e.g. memory) is a result too
                     got = [_failed(f"env ({args.mode})", n, sub, e)]
             if not args.env or "error" in got[0]:
@@ -146,14 +271,26 @@ def main(argv=None) -> int:
                     got.insert(0, bench_physics(n, sub, device, args.steps, args.warmup))
                 except Exception as e:
                     got.insert(0, _failed("physics", n, sub, e))
+            mem = _mem_gib(device)
             for row in got:
                 row["device"] = name
-                row["mem_gib"] = _mem_gib(device)
+                row["mem_gib"] = mem
                 rows.append(row)
                 line = (f"| {name} | {row['kind']} | {n} | {sub} | {row['steps_per_s']:,.0f} | "
                         f"{row['ms_per_step']:.2f} | {row['mem_gib']:.2f} |" + (f" {row['error']}" if "error" in row else ""))
                 lines.append(line)
                 print(line, flush=True)
+            del got
+            _release(device)
+    prof = [r for r in rows if "profile" in r]
+    if prof:
+        r = prof[0]
+        p = r["profile"]
+        lines += ["", f"One PPO iteration at {r['worlds']} worlds ({r['substeps']} substeps) on {name}, "
+                  "each phase synchronised [ms]:", "", "| phase | ms per iteration | share |", "|---|---|---|"]
+        lines += [f"| {k} | {v:.1f} | {100 * v / p['total']:.0f} % |" for k, v in p.items() if k != "total"]
+        lines.append(f"| total | {p['total']:.1f} | 100 % |")
+        print("\n".join(lines[-len(p) - 5:]), flush=True)
     if args.md:
         with open(args.md, "w") as f:
             f.write("\n".join(lines) + "\n")

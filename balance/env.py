@@ -140,6 +140,7 @@ class BalanceEnv(VecEnv):
         self._build_buffers()
         self._init_randomization()
         self._graph = None
+        self._side_stream = None
         self._steps = 0
         if cfg.capture:
             self._capture()  # restores every state it touched, so capturing changes no result
@@ -316,20 +317,28 @@ class BalanceEnv(VecEnv):
         self._launch_obs(self.done)
 
     def _stream(self):
-        if self.wp_device.is_cuda:
-            return wp.ScopedStream(wp.stream_from_torch(torch.cuda.current_stream(self.device)))
+        """Where the env's Warp work runs: Warp's own stream of the device, which is a *blocking* CUDA stream and
+        so is ordered with torch's legacy default stream both ways without any event or host sync. Only when torch
+        runs on a side stream (``torch.cuda.stream(s)``) does the work move onto that stream. (CUDA cannot capture
+        on the legacy default stream, so the graph is always recorded on Warp's stream; it replays on any.)"""
         import contextlib
 
+        if self.wp_device.is_cuda:
+            ts = torch.cuda.current_stream(self.device)
+            if ts.cuda_stream != 0:
+                if self._side_stream is None or self._side_stream._torch_stream != ts:
+                    self._side_stream = wp.stream_from_torch(ts)
+                return wp.ScopedStream(self._side_stream)
         return contextlib.nullcontext()
 
     def _capture(self):
         saved = self._snapshot()
-        with self._stream():
-            self._step_body()  # warm-up: compile and allocate outside the capture
-            with wp.ScopedCapture(device=self.wp_device) as cap:
-                self._step_body()
+        self._step_body()  # warm-up: compile and allocate outside the capture
+        with wp.ScopedCapture(device=self.wp_device) as cap:
+            self._step_body()
         self._graph = cap.graph
         self._restore(saved)
+        wp.synchronize_device(self.wp_device)
 
     def _snapshot(self):
         s = self.scene

@@ -36,6 +36,10 @@ GROUPS = {"task": "task", "mode": "mode", "train": "algo"}  # Hydra group -> the
 CHECKPOINT_RE = re.compile(r"^model_(\d+)\.pt$")
 
 
+class StopTraining(Exception):
+    """Raised by :class:`RunLogger` after the iteration that passes ``stop_after_s``."""
+
+
 class UsageError(Exception):
     """A bad option, path or checkpoint: the front ends print ``error: <message>`` and exit 2."""
 
@@ -178,6 +182,9 @@ def _validate(cfg) -> None:
             raise UsageError(f"{key}={v!r} is not allowed; it must be an integer >= 1")
     if (cfg.get("env") or {}).get("seeds") is not None:
         raise UsageError("env.seeds is set only by seed-batched training; pass seeds=[...] instead")
+    stop = cfg.get("stop_after_s")
+    if stop is not None and (isinstance(stop, bool) or not isinstance(stop, (int, float)) or stop <= 0):
+        raise UsageError(f"stop_after_s={stop!r} is not allowed; it must be a number of seconds > 0 or null")
     if not isinstance(cfg.max_iterations, int) or cfg.max_iterations < 0:
         raise UsageError(f"max_iterations={cfg.max_iterations!r} is not allowed; it must be an integer >= 0")
 
@@ -279,13 +286,43 @@ class RunLogger(Logger):
         self._dones = None
         self._time_outs = None
         self.label = ""  # console-line prefix (seed-batched training: "s<seed> ")
+        self.stop_at = None  # time.time() after which the run stops at the end of an iteration (stop_after_s)
 
     @property
     def wall_time(self) -> float:
         return self.wall_time_offset + (time.time() - self._t0)
 
+    RING = 100  # finished episodes behind "mean reward" / "mean episode length" (rsl-rl's deque length)
+    sync_free = True  # False: rsl-rl's own per-step bookkeeping (two host syncs per step; the bench compares)
+
     def process_env_step(self, rewards, dones, extras, intrinsic_rewards=None):
-        super().process_env_step(rewards, dones, extras, intrinsic_rewards)
+        """rsl-rl's bookkeeping without its two host syncs per step (``nonzero()`` and ``.cpu()``): the returns and
+        lengths of finished episodes go into a device ring of the last :attr:`RING` episodes, read once per
+        iteration in :meth:`log`. That lets the CPU queue a whole rollout ahead of the GPU."""
+        if self.writer is None or intrinsic_rewards is not None or not self.sync_free:
+            super().process_env_step(rewards, dones, extras, intrinsic_rewards)
+        else:
+            import torch
+
+            if "episode" in extras:
+                self.ep_extras.append(extras["episode"])
+            elif "log" in extras:
+                self.ep_extras.append(extras["log"])
+            self.cur_reward_sum += rewards
+            self.cur_episode_length += 1
+            if getattr(self, "_ring", None) is None:
+                self._ring = torch.zeros(2, self.RING + 1, device=rewards.device)  # last column: the discard slot
+                self._ring_head = torch.zeros((), dtype=torch.long, device=rewards.device)
+                self._ring_count = torch.zeros((), dtype=torch.long, device=rewards.device)
+            done = dones > 0
+            n = done.to(torch.long)
+            slot = torch.where(done, (self._ring_head + torch.cumsum(n, 0) - 1) % self.RING, self.RING)
+            self._ring.scatter_(1, slot.expand(2, -1), torch.stack([self.cur_reward_sum, self.cur_episode_length]))
+            k = n.sum()
+            self._ring_head = (self._ring_head + k) % self.RING
+            self._ring_count = torch.clamp(self._ring_count + k, max=self.RING)
+            self.cur_reward_sum.masked_fill_(done, 0.0)
+            self.cur_episode_length.masked_fill_(done, 0.0)
         d = dones.sum()
         t = extras["time_outs"].sum() if "time_outs" in extras else d * 0
         self._dones = d if self._dones is None else self._dones + d  # stays on device: no sync per step
@@ -299,6 +336,14 @@ class RunLogger(Logger):
 
         if self.writer is None:
             return
+        if getattr(self, "_ring", None) is not None:  # one host sync per iteration: the finished-episode ring
+            count = int(self._ring_count)
+            if count:
+                ring = self._ring[:, :count].cpu().numpy()
+                self.rewbuffer.clear()
+                self.rewbuffer.extend(ring[0].tolist())
+                self.lenbuffer.clear()
+                self.lenbuffer.extend(ring[1].tolist())
         # per-iteration sums and means of the env's log entries (before rsl-rl's log consumes them)
         sums = {}
         for ep in self.ep_extras:
@@ -343,6 +388,8 @@ class RunLogger(Logger):
             print(f"{self.label}it {it:>5}/{total_it - 1}  {sps:>9,.0f} steps/s  reward {mean_rew:8.2f}  "
                   f"len {mean_len:7.1f}  fail {episodes - time_outs:>4} t/o {time_outs:>4}  lr {learning_rate:.2e}  "
                   f"value {row['loss_value']:.3g}  {_hms(self.wall_time)} elapsed  ETA {_hms(eta)}", flush=True)
+        if self.stop_at is not None and time.time() >= self.stop_at:
+            raise StopTraining(it)
 
     def _append_row(self, row: dict) -> None:
         new = not self.csv_path.exists() or self.csv_path.stat().st_size == 0
@@ -449,6 +496,7 @@ def run(cfg, overrides=()) -> Path:
 
         return run_batched(cfg, overrides)
     quiet()
+    t_start = time.time()
     resume_ckpt = None
     start_it, env_steps, wall_time = 0, 0, 0.0
     if cfg.get("resume"):
@@ -525,8 +573,19 @@ def run(cfg, overrides=()) -> Path:
     if remaining <= 0:
         say(f"nothing to do: the run has {start_it} iterations and max_iterations={cfg.max_iterations}")
         return run_dir
+    if cfg.get("stop_after_s") is not None:
+        if dist.distributed:
+            raise UsageError("stop_after_s is not supported with torchrun (the ranks would stop at different "
+                             "iterations); use max_iterations")
+        runner.logger.stop_at = t_start + float(cfg.stop_after_s)
     try:
         runner.learn(remaining, init_at_random_ep_len=bool(cfg.init_at_random_ep_len) and resume_ckpt is None)
+    except StopTraining as e:
+        it = int(e.args[0])
+        runner.save(str(run_dir / f"model_{it}.pt"))
+        say(f"stopped after iteration {it} (stop_after_s={cfg.stop_after_s}); checkpoint "
+            f"{run_dir / f'model_{it}.pt'}; continue with: python train.py resume={run_dir}", flush=True)
+        return run_dir
     except KeyboardInterrupt:
         print(f"\ninterrupted; latest checkpoint: {_latest(run_dir)}; continue with: python train.py "
               f"resume={run_dir}", file=sys.stderr, flush=True)

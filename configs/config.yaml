@@ -17,6 +17,8 @@ num_envs: 4096
 run_dir: null  # null: runs/<mode>/<YYYYmmdd-HHMMSS>_s<seed>
 resume: null  # a checkpoint (model_<it>.pt) or a run directory (its latest checkpoint); reuses that run's config
 console: line  # line: one console line per iteration; full: rsl-rl's block as well
+stop_after_s: null  # wall seconds: after the iteration that passes it, save a checkpoint and stop (exit 0);
+                    # `resume=` continues. Kept in the run's config (a resume stops again; stop_after_s=null not)
 
 # Hydra must not chdir nor write outputs/, .hydra/ or log files into the working directory.
 hydra:

@@ -2,14 +2,31 @@
 
 import json
 
+import pytest
+
 from balance import bench
 
 
 def test_bench_writes_table(tmp_path, capsys):
     out_json, out_md = tmp_path / "b.json", tmp_path / "b.md"
-    assert bench.main(["--worlds", "2", "--substeps", "2", "--env", "--steps", "3", "--warmup", "1", "--device",
-                       "cpu", "--json", str(out_json), "--md", str(out_md)]) == 0
+    assert bench.main(["--worlds", "2", "--substeps", "2", "--env", "--ppo", "1", "--profile", "2", "--steps", "3",
+                       "--warmup", "1", "--device", "cpu", "--json", str(out_json), "--md", str(out_md)]) == 0
     rows = json.loads(out_json.read_text())
-    assert [r["kind"] for r in rows] == ["physics", "env (PLS-R)"]
+    assert [r["kind"] for r in rows] == ["physics", "env (PLS-R)", "ppo", "ppo (rsl-rl logger)"]
     assert all(r["steps_per_s"] > 0 and "error" not in r for r in rows)
-    assert "| physics | 2 | 2 |" in out_md.read_text()
+    ppo = rows[2]
+    assert ppo["collect_s"] > 0 and ppo["learn_s"] > 0 and ppo["iteration_s"] >= ppo["collect_s"]
+    prof = rows[-1]["profile"]
+    assert set(prof) == {"inference", "env_step", "storage", "logger", "returns", "update", "log", "total"}
+    assert all(v > 0 for v in prof.values()) and prof["env_step"] > prof["returns"]
+    md = out_md.read_text()
+    assert "| physics | 2 | 2 |" in md and "| ppo | 2 | 2 |" in md and "| env_step |" in md
+
+
+def test_bench_rejects_bad_options(capsys):
+    with pytest.raises(SystemExit):
+        bench.main(["--worlds", "2", "--ppo", "1"])  # --ppo without --env
+    assert "--ppo and --profile need --env" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        bench.main(["--worlds", "2", "--env", "--profile", "3"])
+    assert "must be one of --worlds" in capsys.readouterr().err

@@ -150,6 +150,22 @@ def test_train_writes_config_checkpoints_metrics_and_events(run_dir):
     assert {"Loss/value", "Perf/total_fps", "Episode_Reward/total", "Episode_Termination/board_ground"} <= tags
 
 
+def test_stop_after_s_checkpoints_and_stops(run_dir, tmp_path, capsys):
+    import shutil
+
+    d = tmp_path / "stopped"
+    shutil.copytree(run_dir, d)
+    out = training.main([f"resume={d}", "max_iterations=10", "save_interval=50", "stop_after_s=0.001"])
+    assert out == d
+    assert "stopped after iteration 2 (stop_after_s=0.001)" in capsys.readouterr().out
+    ckpt = torch.load(d / "model_2.pt", weights_only=False)  # saved though 2 is no multiple of save_interval
+    assert ckpt["iter"] == 2 and ckpt["infos"]["env_steps"] == 3 * 4 * 8
+    assert [int(r["iteration"]) for r in _rows(d / "metrics.csv")] == [0, 1, 2]
+    assert not (d / "model_3.pt").exists()
+    with pytest.raises(training.UsageError, match=r"stop_after_s='soon' is not allowed"):
+        training.main([f"resume={d}", "stop_after_s=soon"])
+
+
 def test_resume_continues_the_run(run_dir, tmp_path):
     import shutil
 
@@ -215,3 +231,42 @@ def test_buffer_overflow_stops_training_with_one_clear_line(tmp_path):
     err = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
     assert len(err) == 1 and "raise scene.njmax" in err[0] and "resume=" in err[0]
     assert "Traceback" not in r.stderr
+
+
+def test_sync_free_logger_keeps_the_last_episodes(tmp_path):
+    """The device ring behind mean reward / episode length holds what rsl-rl's deque of the last 100 episodes
+    holds (same multiset), and the per-env sums restart at each episode end; random rewards and dones."""
+    from collections import deque
+
+    import numpy as np
+
+    from balance.training import RunLogger
+
+    n, steps = 16, 400
+    cfg = {"algorithm": {}, "num_steps_per_env": 8}
+    lg = RunLogger(log_dir=str(tmp_path), cfg=cfg, env_cfg={}, num_envs=n, is_distributed=False, gpu_world_size=1,
+                   gpu_global_rank=0, device="cpu", csv_path=tmp_path / "m.csv")
+    lg.writer = object()  # as after init_logging_writer
+    gen = torch.Generator().manual_seed(3)
+    ref_r, ref_l = deque(maxlen=RunLogger.RING), deque(maxlen=RunLogger.RING)
+    cur_r, cur_l = torch.zeros(n), torch.zeros(n)
+    total = 0
+    for _ in range(steps):
+        rew = torch.randn(n, generator=gen)
+        dones = (torch.rand(n, generator=gen) < 0.1).long()
+        lg.process_env_step(rew, dones, {"time_outs": torch.zeros(n, dtype=torch.bool), "log": {}})
+        cur_r += rew
+        cur_l += 1
+        for i in torch.nonzero(dones).flatten().tolist():
+            ref_r.append(float(cur_r[i]))
+            ref_l.append(float(cur_l[i]))
+        total += int(dones.sum())
+        cur_r[dones > 0] = 0
+        cur_l[dones > 0] = 0
+    count = int(lg._ring_count)
+    assert count == RunLogger.RING == len(ref_r)
+    got_r, got_l = lg._ring[0, :count].numpy(), lg._ring[1, :count].numpy()
+    np.testing.assert_allclose(np.sort(got_r), np.sort(np.asarray(ref_r)), rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(np.sort(got_l), np.sort(np.asarray(ref_l)))
+    np.testing.assert_allclose(lg.cur_reward_sum.numpy(), cur_r.numpy(), rtol=1e-5, atol=1e-4)
+    assert int(lg._dones) == total
