@@ -46,6 +46,9 @@ class SceneConfig:
     board_attach: str = "right_foot"
     contents: str = "all"  # one of CONTENTS
     roller_fixed: bool = False  # weld the roller to the ground (a plank on a fixed cylinder: a stable rocker)
+    # the roller's rotational inertia x this factor (1: the true solid cylinder). The reference's roller URDF has
+    # its symmetry axis mis-oriented, ~12x the true inertia about the rolling axis (reference facts section 4).
+    roller_inertia_scale: float = 1.0
     control_dt: float = 1.0 / 60.0  # [s] one policy step (paper: 60 Hz)
     substeps: int = 4  # physics steps per control step
     armature: float = 0.01  # [kg m^2] added to every revolute joint (reflected rotor inertia)
@@ -87,7 +90,7 @@ def validate(cfg: SceneConfig) -> None:
         v = getattr(cfg, name)
         if not isinstance(v, (int, np.integer)) or v < 1:
             raise ValueError(f"{name}={v!r} is not allowed; it must be an integer >= 1")
-    for name in ("control_dt", "friction"):
+    for name in ("control_dt", "friction", "roller_inertia_scale"):
         if not getattr(cfg, name) > 0:
             raise ValueError(f"{name}={getattr(cfg, name)!r} is not allowed; it must be > 0")
     for name in ("armature", "rigid_gap", "clearance"):
@@ -237,6 +240,13 @@ class Scene:
         b.replicate(world, num_worlds)
         b.add_ground_plane()
         self.model = model = b.finalize(device=self.device)
+        if cfg.roller_inertia_scale != 1.0 and "roller" in self.layout.body:
+            k = np.arange(num_worlds) * self.layout.bodies_per_world + self.layout.body["roller"]
+            inertia, inv = model.body_inertia.numpy(), model.body_inv_inertia.numpy()
+            inertia[k] *= cfg.roller_inertia_scale
+            inv[k] /= cfg.roller_inertia_scale
+            model.body_inertia.assign(inertia)
+            model.body_inv_inertia.assign(inv)
         self.solver = newton.solvers.SolverMuJoCo(
             model, solver=cfg.solver, integrator=cfg.integrator, cone=cfg.cone, iterations=cfg.iterations,
             ls_iterations=cfg.ls_iterations, enable_multiccd=cfg.multiccd, njmax=cfg.njmax, nconmax=cfg.nconmax,

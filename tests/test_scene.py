@@ -209,3 +209,20 @@ def test_bad_config_is_one_clear_error():
         SceneConfig(substeps=0)
     with pytest.raises(ValueError, match="unknown scene setting"):
         SceneConfig.from_dict({"substep": 2})
+
+
+def test_roller_inertia_scale(cpu):
+    """scene.roller_inertia_scale multiplies the roller's inertia (and divides its inverse) in every world,
+    leaving the other bodies alone; a scale <= 0 is refused with one line."""
+    base = Scene(SceneConfig(), num_worlds=2, device="cpu")
+    heavy = Scene(SceneConfig(roller_inertia_scale=12.0), num_worlds=2, device="cpu")
+    lay = base.layout
+    I0 = base.model.body_inertia.numpy().reshape(2, lay.bodies_per_world, 3, 3)
+    I1 = heavy.model.body_inertia.numpy().reshape(2, lay.bodies_per_world, 3, 3)
+    r = lay.body["roller"]
+    np.testing.assert_allclose(I1[:, r], 12.0 * I0[:, r], rtol=1e-6)
+    np.testing.assert_allclose(np.delete(I1, r, axis=1), np.delete(I0, r, axis=1))
+    inv = heavy.model.body_inv_inertia.numpy().reshape(2, lay.bodies_per_world, 3, 3)[:, r]
+    np.testing.assert_allclose(inv @ I1[:, r], np.broadcast_to(np.eye(3), (2, 3, 3)), atol=1e-4)
+    with pytest.raises(ValueError, match="roller_inertia_scale=0.0 is not allowed"):
+        SceneConfig(roller_inertia_scale=0.0)
