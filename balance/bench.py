@@ -86,7 +86,7 @@ def bench_physics(worlds: int, substeps: int, device: str, steps: int, warmup: i
 
 
 def bench_env(worlds: int, substeps: int, device: str, steps: int, warmup: int, mode: str = "PLS-R",
-              ppo_iterations: int = 0, profile: bool = False) -> list[dict]:
+              ppo_iterations: int = 0, profile: bool = False, scene: dict | None = None) -> list[dict]:
     """Full env step with random actions, then physics-only on the same scene (one build for both rows), then
     (``ppo_iterations`` > 0) end-to-end PPO on the same env and (``profile``) the phase split of one iteration."""
     import torch
@@ -94,7 +94,7 @@ def bench_env(worlds: int, substeps: int, device: str, steps: int, warmup: int, 
 
     from . import make_env
 
-    env = make_env(mode=mode, num_envs=worlds, device=device, scene={"substeps": substeps})
+    env = make_env(mode=mode, num_envs=worlds, device=device, scene={**(scene or {}), "substeps": substeps})
     gen = torch.Generator(device=env.device).manual_seed(0)
     acts = torch.rand((64, worlds, env.num_actions), generator=gen, device=env.device) * 2 - 1
     k = [0]
@@ -225,6 +225,27 @@ def _failed(kind, n, sub, e) -> dict:
                 error=f"{type(e).__name__}: {e}"[:300])
 
 
+def _scene_overrides(ap, items: list[str]) -> dict:
+    """``key=value`` strings -> SceneConfig overrides (values parsed as YAML scalars), checked by SceneConfig."""
+    import yaml
+
+    from .scene import SceneConfig
+
+    out = {}
+    for it in items:
+        if "=" not in it:
+            ap.error(f"--scene {it!r}: expected key=value")
+        k, v = it.split("=", 1)
+        if k == "substeps":
+            ap.error("--scene substeps=...: use --substeps")
+        out[k] = yaml.safe_load(v)
+    try:
+        SceneConfig.from_dict(out)
+    except (ValueError, TypeError) as e:
+        ap.error(f"--scene: {e}")
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--worlds", type=int, nargs="+", default=[1024, 4096, 16384])
@@ -238,6 +259,8 @@ def main(argv=None) -> int:
     ap.add_argument("--profile", type=int, default=None, metavar="N",
                     help="with --env: split one training iteration at N worlds (one of --worlds) into its phases")
     ap.add_argument("--mode", default="PLS-R")
+    ap.add_argument("--scene", nargs="+", default=[], metavar="KEY=VALUE",
+                    help="scene settings for every row, e.g. --scene iterations=10 ls_iterations=20 cone=elliptic")
     ap.add_argument("--json", default=None, help="write the rows to this JSON file")
     ap.add_argument("--md", default=None, help="write the table to this Markdown file")
     args = ap.parse_args(argv)
@@ -245,6 +268,7 @@ def main(argv=None) -> int:
         ap.error("--ppo and --profile need --env")
     if args.profile is not None and args.profile not in args.worlds:
         ap.error(f"--profile {args.profile} must be one of --worlds {args.worlds}")
+    scene = _scene_overrides(ap, args.scene)
 
     import warp as wp
 
@@ -255,6 +279,8 @@ def main(argv=None) -> int:
     rows = []
     header = ["| device | kind | worlds | substeps | env steps/s | ms/step | GPU mem used [GiB] |",
               "|---|---|---|---|---|---|---|"]
+    if scene:
+        header = [f"Scene settings: {' '.join(f'{k}={v}' for k, v in scene.items())}", ""] + header
     lines = list(header)
     print("\n".join(header))
     for sub in args.substeps:
@@ -263,18 +289,19 @@ def main(argv=None) -> int:
             if args.env:
                 try:
                     got = bench_env(n, sub, device, args.steps, args.warmup, mode=args.mode,
-                                    ppo_iterations=args.ppo, profile=args.profile == n)
+                                    ppo_iterations=args.ppo, profile=args.profile == n, scene=scene)
                 except Exception as e:  # report and go on: one row failing (e.g. memory) is a result too
                     got = [_failed(f"env ({args.mode})", n, sub, e)]
             if not args.env or "error" in got[0]:
                 try:
-                    got.insert(0, bench_physics(n, sub, device, args.steps, args.warmup))
+                    got.insert(0, bench_physics(n, sub, device, args.steps, args.warmup, **scene))
                 except Exception as e:
                     got.insert(0, _failed("physics", n, sub, e))
             mem = _mem_gib(device)
             for row in got:
                 row["device"] = name
                 row["mem_gib"] = mem
+                row["scene"] = scene
                 rows.append(row)
                 line = (f"| {name} | {row['kind']} | {n} | {sub} | {row['steps_per_s']:,.0f} | "
                         f"{row['ms_per_step']:.2f} | {row['mem_gib']:.2f} |" + (f" {row['error']}" if "error" in row else ""))

@@ -30,3 +30,15 @@ def test_bench_rejects_bad_options(capsys):
     with pytest.raises(SystemExit):
         bench.main(["--worlds", "2", "--env", "--profile", "3"])
     assert "must be one of --worlds" in capsys.readouterr().err
+
+
+def test_bench_scene_settings(tmp_path, capsys):
+    out_json = tmp_path / "b.json"
+    assert bench.main(["--worlds", "2", "--substeps", "2", "--steps", "2", "--warmup", "1", "--device", "cpu",
+                       "--scene", "iterations=5", "cone=elliptic", "--json", str(out_json)]) == 0
+    rows = json.loads(out_json.read_text())
+    assert rows[0]["scene"] == {"iterations": 5, "cone": "elliptic"} and rows[0]["steps_per_s"] > 0
+    assert "Scene settings: iterations=5 cone=elliptic" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        bench.main(["--worlds", "2", "--scene", "warp_speed=9"])
+    assert "unknown scene setting(s) warp_speed" in capsys.readouterr().err
