@@ -86,7 +86,8 @@ def bench_physics(worlds: int, substeps: int, device: str, steps: int, warmup: i
 
 
 def bench_env(worlds: int, substeps: int, device: str, steps: int, warmup: int, mode: str = "PLS-R",
-              ppo_iterations: int = 0, profile: bool = False, scene: dict | None = None) -> list[dict]:
+              ppo_iterations: int = 0, profile: bool = False, scene: dict | None = None,
+              ppo_compile: str | None = None) -> list[dict]:
     """Full env step with random actions, then physics-only on the same scene (one build for both rows), then
     (``ppo_iterations`` > 0) end-to-end PPO on the same env and (``profile``) the phase split of one iteration."""
     import torch
@@ -119,15 +120,18 @@ def bench_env(worlds: int, substeps: int, device: str, steps: int, warmup: int, 
         if ppo_iterations > 0:
             for sync_free in (True, False):
                 rows.append(bench_ppo(env, ppo_iterations, sync_free=sync_free))
+            if ppo_compile:
+                rows.append(bench_ppo(env, ppo_iterations, compile_mode=ppo_compile))
         if profile:
             rows[-1]["profile"] = profile_iteration(env)
     return rows
 
 
-def _runner(env, sync_free: bool, log_dir: str):
+def _runner(env, sync_free: bool, log_dir: str, compile_mode: str | None = None):
     from . import training
 
-    cfg = training.compose([f"mode={env.cfg.mode}", f"num_envs={env.num_envs}"])
+    cfg = training.compose([f"mode={env.cfg.mode}", f"num_envs={env.num_envs}"]
+                           + ([f"torch_compile_mode={compile_mode}"] if compile_mode else []))
     runner = training.BalanceRunner(env, training.rslrl_config(cfg, env.num_envs), log_dir=log_dir,
                                     device=str(env.device))
     runner.logger.sync_free = sync_free
@@ -141,14 +145,15 @@ def _sync(env):
         torch.cuda.synchronize(env.device)
 
 
-def bench_ppo(env, iterations: int, sync_free: bool = True, warmup: int = 1) -> dict:
-    """End-to-end PPO: ``runner.learn`` wall time over ``iterations`` after ``warmup`` (env steps per second)."""
+def bench_ppo(env, iterations: int, sync_free: bool = True, warmup: int = 1, compile_mode: str | None = None) -> dict:
+    """End-to-end PPO: ``runner.learn`` wall time over ``iterations`` after ``warmup`` (env steps per second);
+    ``compile_mode``: torch.compile actor and critic (the compilation happens in the warm-up)."""
     import contextlib
     import io
     import tempfile
 
     with tempfile.TemporaryDirectory() as d, contextlib.redirect_stdout(io.StringIO()):
-        runner = _runner(env, sync_free, d)
+        runner = _runner(env, sync_free, d, compile_mode)
         runner.learn(warmup)
         _sync(env)
         t = time.perf_counter()
@@ -156,7 +161,9 @@ def bench_ppo(env, iterations: int, sync_free: bool = True, warmup: int = 1) -> 
         _sync(env)
         dt = time.perf_counter() - t
         n_steps = iterations * runner.cfg["num_steps_per_env"] * env.num_envs
-        row = dict(kind="ppo" + ("" if sync_free else " (rsl-rl logger)"), worlds=env.num_envs,
+        kind = "ppo" + ("" if sync_free else " (rsl-rl logger)") + (f" (torch.compile {compile_mode})"
+                                                                    if compile_mode else "")
+        row = dict(kind=kind, worlds=env.num_envs,
                    substeps=env.scene.cfg.substeps, steps_per_s=n_steps / dt,
                    ms_per_step=1e3 * dt / (iterations * runner.cfg["num_steps_per_env"]),
                    iteration_s=dt / iterations)
@@ -256,6 +263,8 @@ def main(argv=None) -> int:
     ap.add_argument("--env", action="store_true", help="also time the full env step (random actions)")
     ap.add_argument("--ppo", type=int, default=0, metavar="K",
                     help="with --env: also time end-to-end PPO training over K iterations (0: off)")
+    ap.add_argument("--ppo-compile", default=None, choices=["default", "max-autotune-no-cudagraphs"],
+                    help="with --ppo: one more PPO row with torch.compile'd actor and critic")
     ap.add_argument("--profile", type=int, default=None, metavar="N",
                     help="with --env: split one training iteration at N worlds (one of --worlds) into its phases")
     ap.add_argument("--mode", default="PLS-R")
@@ -264,6 +273,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=None, help="write the rows to this JSON file")
     ap.add_argument("--md", default=None, help="write the table to this Markdown file")
     args = ap.parse_args(argv)
+    if args.ppo_compile and not args.ppo:
+        ap.error("--ppo-compile needs --ppo")
     if (args.ppo or args.profile is not None) and not args.env:
         ap.error("--ppo and --profile need --env")
     if args.profile is not None and args.profile not in args.worlds:
@@ -289,7 +300,8 @@ def main(argv=None) -> int:
             if args.env:
                 try:
                     got = bench_env(n, sub, device, args.steps, args.warmup, mode=args.mode,
-                                    ppo_iterations=args.ppo, profile=args.profile == n, scene=scene)
+                                    ppo_iterations=args.ppo, profile=args.profile == n, scene=scene,
+                                    ppo_compile=args.ppo_compile)
                 except Exception as e:  # report and go on: one row failing (e.g. memory) is a result too
                     got = [_failed(f"env ({args.mode})", n, sub, e)]
             if not args.env or "error" in got[0]:

@@ -141,6 +141,7 @@ def rslrl_config(cfg, num_envs: int) -> dict:
         "logger": "tensorboard",
         "run_name": f"{cfg.mode} s{cfg.seed}",
         "check_for_nan": False,  # the env has its own NaN guard (termination reason non_finite)
+        "torch_compile_mode": cfg.get("torch_compile_mode"),
         "algorithm": {
             "class_name": "PPO",
             "learning_rate": float(cfg.learning_rate),
@@ -171,6 +172,9 @@ def _plain(node):
     return node
 
 
+COMPILE_MODES = (None, "default", "max-autotune-no-cudagraphs")  # rsl-rl rejects the CUDA-graph modes
+
+
 def _validate(cfg) -> None:
     if cfg.schedule not in ("adaptive", "fixed"):
         raise UsageError(f"schedule={cfg.schedule!r} is not allowed; allowed: adaptive, fixed")
@@ -182,6 +186,9 @@ def _validate(cfg) -> None:
             raise UsageError(f"{key}={v!r} is not allowed; it must be an integer >= 1")
     if (cfg.get("env") or {}).get("seeds") is not None:
         raise UsageError("env.seeds is set only by seed-batched training; pass seeds=[...] instead")
+    if cfg.get("torch_compile_mode") not in COMPILE_MODES:
+        raise UsageError(f"torch_compile_mode={cfg.get('torch_compile_mode')!r} is not allowed; allowed: null, "
+                         + ", ".join(m for m in COMPILE_MODES if m))
     stop = cfg.get("stop_after_s")
     if stop is not None and (isinstance(stop, bool) or not isinstance(stop, (int, float)) or stop <= 0):
         raise UsageError(f"stop_after_s={stop!r} is not allowed; it must be a number of seconds > 0 or null")

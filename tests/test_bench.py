@@ -42,3 +42,13 @@ def test_bench_scene_settings(tmp_path, capsys):
     with pytest.raises(SystemExit):
         bench.main(["--worlds", "2", "--scene", "warp_speed=9"])
     assert "unknown scene setting(s) warp_speed" in capsys.readouterr().err
+
+
+def test_bench_ppo_compiled_row(tmp_path):
+    """--ppo-compile adds a PPO row with torch.compile'd actor and critic (compiled in the warm-up)."""
+    out_json = tmp_path / "b.json"
+    assert bench.main(["--worlds", "2", "--substeps", "2", "--env", "--ppo", "1", "--ppo-compile", "default",
+                       "--steps", "2", "--warmup", "1", "--device", "cpu", "--json", str(out_json)]) == 0
+    rows = json.loads(out_json.read_text())
+    assert [r["kind"] for r in rows][-1] == "ppo (torch.compile default)"
+    assert rows[-1]["steps_per_s"] > 0

@@ -86,6 +86,14 @@ def test_ppo_settings_follow_table_ii():
     EnvConfig.from_dict({"mode": "PLS-R", "num_envs": 8, **kw})  # every key is an EnvConfig field
 
 
+def test_torch_compile_mode_reaches_rsl_rl():
+    assert training.rslrl_config(training.compose([]), 8)["torch_compile_mode"] is None
+    cfg = training.compose(["torch_compile_mode=default"])
+    assert training.rslrl_config(cfg, 8)["torch_compile_mode"] == "default"
+    with pytest.raises(training.UsageError, match="torch_compile_mode='reduce-overhead' is not allowed"):
+        training._validate(training.compose(["torch_compile_mode=reduce-overhead"]))
+
+
 def test_default_run_dir_and_device():
     cfg = training.compose(["mode=PL", "seed=5"])
     d = training.default_run_dir(cfg)
