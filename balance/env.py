@@ -34,7 +34,8 @@ class EnvConfig:
     mode: str = "PLS-R"
     num_envs: int = 4096
     seed: int = 42
-    reward: str = "paper"  # "paper": eq. 2-6 as printed; "reference": the sum the reference code computes
+    reward: str = "reference"  # "reference": the sum the reference code computes (behind the paper's numbers;
+    # it learns, results/pls_r/NOTES.md); "paper": eq. 2-6 as printed
     failure_reward: float = -1.0  # replaces the reward of a failure step
     board_weight: float = 20.0
     foot_weight: float = 20.0

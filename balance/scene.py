@@ -62,6 +62,9 @@ class SceneConfig:
     integrator: str = "implicitfast"
     cone: str = "pyramidal"
     multiccd: bool = True
+    # MuJoCo Warp's console notes "solver / linesearch iteration limit reached" (printed from the kernels, often
+    # many per step at thousands of worlds; they flag slow convergence, not lost data). Off by default.
+    solver_warnings: bool = False
     nconmax: int = 48  # contacts per world
     njmax: int = 256  # constraint rows per world
 
@@ -258,6 +261,11 @@ class Scene:
         newton.eval_fk(model, model.joint_q, model.joint_qd, self.state_0)
         self.state_1.assign(self.state_0)
         self.physics_dt = cfg.control_dt / cfg.substeps
+        if not cfg.solver_warnings:  # read as a compile-time constant: must be set before the first step
+            import mujoco_warp as mjw
+
+            opt = self.solver.mjw_model.opt
+            opt.warn_overflow = int(opt.warn_overflow) & ~int(mjw.OverflowType.ITERATIONS | mjw.OverflowType.LS_ITERATIONS)
         self._observables = self.solver.observables({self.solver.ObservableKind.OVERFLOW})
         self.overflow = wp.zeros(num_worlds, dtype=wp.int32, device=self.device)
         self.push_force = wp.zeros(num_worlds, dtype=wp.vec3, device=self.device)  # [N] at the torso COM

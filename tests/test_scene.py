@@ -226,3 +226,18 @@ def test_roller_inertia_scale(cpu):
     np.testing.assert_allclose(inv @ I1[:, r], np.broadcast_to(np.eye(3), (2, 3, 3)), atol=1e-4)
     with pytest.raises(ValueError, match="roller_inertia_scale=0.0 is not allowed"):
         SceneConfig(roller_inertia_scale=0.0)
+
+
+def test_solver_warnings_switch(cpu, capfd):
+    """MuJoCo Warp's 'iteration limit reached' console notes are off by default and on with
+    scene.solver_warnings=true (starved solver: 2 iterations, 1 line-search step, so the limits are hit)."""
+    import warp as wp
+
+    for on in (False, True):
+        sc = Scene(SceneConfig(iterations=2, ls_iterations=1, solver_warnings=on), num_worlds=2, device="cpu")
+        capfd.readouterr()
+        for _ in range(5):
+            sc.step()
+        wp.synchronize_device("cpu")
+        out = capfd.readouterr().out
+        assert ("limit reached" in out) == on, out[:300]

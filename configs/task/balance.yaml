@@ -3,7 +3,8 @@
 # The keys at the top level are the common switches; env: and scene: hold every other EnvConfig / SceneConfig
 # field with its default (tests/test_train.py checks they match the dataclasses).
 task: balance
-reward: paper  # paper: eq. 2-6 as printed; reference: the sum the reference code computes
+reward: reference  # reference: the sum the reference code computes (behind the paper's numbers; the default
+                   # because it learns, results/pls_r/NOTES.md); paper: eq. 2-6 as printed
 randomize: true  # domain randomization (Table IV)
 board_attach: right_foot  # right_foot: welded as in the reference code; none: a free board (the paper's text)
 max_episode_length: 1000  # control steps at 60 Hz (16.7 s)
@@ -45,5 +46,6 @@ scene:
   integrator: implicitfast
   cone: pyramidal
   multiccd: true
+  solver_warnings: false  # MuJoCo Warp's "(linesearch) iteration limit reached" console notes
   nconmax: 48
   njmax: 256

@@ -10,11 +10,12 @@ run() {
     stop_after_s=$STOP save_interval=50 "$@" 2>&1 \
     | grep --line-buffered -v -e '^Module' -e linesearch -e 'To disable the print' > $OUT/$name.log
 }
-run heavy_roller scene.roller_inertia_scale=12 &
+# reward=paper was the default when these ran (2026-12-12); it is spelled out so the script reproduces them
+run heavy_roller reward=paper scene.roller_inertia_scale=12 &
 sleep 60  # the first process compiles the kernels into the shared cache
-run init_std_05 init_std=0.5 &
+run init_std_05 reward=paper init_std=0.5 &
 run reference scene.roller_inertia_scale=12 reward=reference &
-run elliptic scene.cone=elliptic &
+run elliptic reward=paper scene.cone=elliptic &
 wait
 for d in runs/PLS-R/*/; do
   n=$(basename $d); mkdir -p /tmp/keep/$n
