@@ -241,3 +241,28 @@ def test_solver_warnings_switch(cpu, capfd):
         wp.synchronize_device("cpu")
         out = capfd.readouterr().out
         assert ("limit reached" in out) == on, out[:300]
+
+
+def test_mujoco_and_newton_kinematics_agree(cpu):
+    """Newton warns that our joint order is not depth-first (the board weld comes after the arms). Check that this
+    is harmless: after random PD motion, MuJoCo Warp's own forward kinematics of the current joint state puts every
+    body where Newton's eval_fk (which feeds observations, rewards and terminations) puts it."""
+    import mujoco_warp as mjw
+
+    sc = Scene(SceneConfig(), num_worlds=2, device="cpu")
+    rng = np.random.default_rng(0)
+    lay = sc.layout
+    q = sc.joint_q().copy()
+    q[:, lay.joint_coord] += rng.uniform(-0.3, 0.3, (2, len(lay.joint_coord)))
+    sc.write_state(q)
+    for _ in range(10):
+        sc.step()
+    sol = sc.solver
+    sol._update_mjc_data(sol.mjw_data, sc.model, sc.state_0)
+    mjw.kinematics(sol.mjw_model, sol.mjw_data)
+    m2n = sol.mjc_body_to_newton.numpy()
+    xpos, bq = sol.mjw_data.xpos.numpy(), sc.state_0.body_q.numpy()
+    pairs = [(w, b) for w in range(2) for b in range(xpos.shape[1]) if m2n[w, b] >= 0]
+    assert len(pairs) == 2 * lay.bodies_per_world
+    err = max(np.abs(xpos[w, b] - bq[m2n[w, b], :3]).max() for w, b in pairs)
+    assert err < 1e-5, err
