@@ -18,6 +18,7 @@ synchronised. Memory is what the device has in use at the end of the row (cudaMe
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import sys
 import time
@@ -167,8 +168,6 @@ def bench_ppo(env, iterations: int, sync_free: bool = True, warmup: int = 1, com
                    substeps=env.scene.cfg.substeps, steps_per_s=n_steps / dt,
                    ms_per_step=1e3 * dt / (iterations * runner.cfg["num_steps_per_env"]),
                    iteration_s=dt / iterations)
-        import csv
-
         with open(f"{d}/metrics.csv") as f:
             m = list(csv.DictReader(f))[warmup:]
         row["collect_s"] = sum(float(r["collect_time_s"]) for r in m) / max(len(m), 1)

@@ -10,8 +10,7 @@ from __future__ import annotations
 
 import datetime
 import json
-import sys
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
@@ -64,15 +63,9 @@ def parse_args(argv: list[str]) -> tuple[Path, PlayConfig]:
     ckpt, rest = argv[0], argv[1:]
     if "=" in ckpt:
         raise UsageError(f"the first argument must be the checkpoint, got {ckpt!r}; {USAGE}")
-    allowed = [f.name for f in fields(PlayConfig)]
-    items = []
-    for a in rest:
-        if "=" not in a:
-            raise UsageError(f"unknown argument {a!r}: options are key=value; allowed keys: {', '.join(allowed)}")
-        key = a.split("=", 1)[0].lstrip("+")
-        if key not in allowed:
-            raise UsageError(f"unknown option {key!r}; allowed: {', '.join(allowed)}")
-        items.append(a.lstrip("+"))
+    from .cli import split_options
+
+    items = [f"{k}={v}" for k, v in split_options(rest, PlayConfig)]
     try:
         cfg = OmegaConf.merge(OmegaConf.structured(PlayConfig), OmegaConf.from_dotlist(items))
         opts = PlayConfig(**OmegaConf.to_container(cfg))
@@ -254,15 +247,6 @@ def _video(env, actor, opts: PlayConfig, out_dir: Path, mode: str, ckpt_path: Pa
 
 def main(argv: list[str] | None = None) -> int:
     """``play.py``'s entry point: returns the exit code (2 with ``error: ...`` on stderr for bad input)."""
-    argv = sys.argv[1:] if argv is None else list(argv)
-    if argv and argv[0] in ("-h", "--help"):
-        print(USAGE)
-        print("options (defaults): " + ", ".join(f"{f.name}={f.default}" for f in fields(PlayConfig)))
-        return 0
-    try:
-        ckpt, opts = parse_args(argv)
-        run(ckpt, opts)
-    except UsageError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    return 0
+    from . import cli
+
+    return cli.main(argv, USAGE, PlayConfig, lambda args: run(*parse_args(args)))

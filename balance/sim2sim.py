@@ -60,8 +60,7 @@ BOARD_IMU_TERMS = (("board_imu_angle", 1), ("board_imu_rate", 1))
 SENSOR_NOISE = (0.005, 0.05, 0.02, 0.01, 0.005, 0.02)
 
 
-class UsageError(Exception):
-    """Bad option, path, config or policy: ``error: <message>``, exit 2."""
+from .cli import UsageError, split_options  # noqa: E402
 
 
 # ---------------------------------------------------------------------------------------------------- math
@@ -571,13 +570,7 @@ def parse_args(argv: list[str]) -> tuple[Path, Sim2SimConfig]:
                          f"{USAGE}")
     types = {f.name: f.type for f in fields(Sim2SimConfig)}
     vals = {}
-    for a in rest:
-        if "=" not in a:
-            raise UsageError(f"unknown argument {a!r}: options are key=value; allowed keys: {', '.join(types)}")
-        k, v = a.split("=", 1)
-        k = k.lstrip("+")
-        if k not in types:
-            raise UsageError(f"unknown option {k!r}; allowed: {', '.join(types)}")
+    for k, v in split_options(rest, Sim2SimConfig):
         typ = str(types[k])
         try:
             if v.lower() in ("null", "none") and "Optional" in typ:
@@ -784,19 +777,12 @@ def summary_line(res: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
-    if argv and argv[0] in ("-h", "--help"):
-        print(USAGE)
-        print("options (defaults): " + ", ".join(f"{f.name}={f.default}" for f in fields(Sim2SimConfig)))
-        return 0
-    try:
-        path, opts = parse_args(argv)
-        res = run(path, opts)
-    except UsageError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    print(summary_line(res), flush=True)
-    return 0
+    from . import cli
+
+    def body(args):
+        print(summary_line(run(*parse_args(args))), flush=True)
+
+    return cli.main(argv, USAGE, Sim2SimConfig, body)
 
 
 if __name__ == "__main__":

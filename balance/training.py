@@ -40,8 +40,7 @@ class StopTraining(Exception):
     """Raised by :class:`RunLogger` after the iteration that passes ``stop_after_s``."""
 
 
-class UsageError(Exception):
-    """A bad option, path or checkpoint: the front ends print ``error: <message>`` and exit 2."""
+from .cli import UsageError  # noqa: E402,F401  (the front ends' error type, re-exported)
 
 
 def quiet() -> None:
@@ -294,6 +293,12 @@ class RunLogger(Logger):
         self._time_outs = None
         self.label = ""  # console-line prefix (seed-batched training: "s<seed> ")
         self.stop_at = None  # time.time() after which the run stops at the end of an iteration (stop_after_s)
+        import torch
+
+        dev = self.cur_reward_sum.device  # the device ring of finished episodes (process_env_step)
+        self._ring = torch.zeros(2, self.RING + 1, device=dev)  # last column: the discard slot
+        self._ring_head = torch.zeros((), dtype=torch.long, device=dev)
+        self._ring_count = torch.zeros((), dtype=torch.long, device=dev)
 
     @property
     def wall_time(self) -> float:
@@ -308,6 +313,7 @@ class RunLogger(Logger):
         iteration in :meth:`log`. That lets the CPU queue a whole rollout ahead of the GPU."""
         if self.writer is None or intrinsic_rewards is not None or not self.sync_free:
             super().process_env_step(rewards, dones, extras, intrinsic_rewards)
+            d = dones.sum()
         else:
             import torch
 
@@ -317,20 +323,15 @@ class RunLogger(Logger):
                 self.ep_extras.append(extras["log"])
             self.cur_reward_sum += rewards
             self.cur_episode_length += 1
-            if getattr(self, "_ring", None) is None:
-                self._ring = torch.zeros(2, self.RING + 1, device=rewards.device)  # last column: the discard slot
-                self._ring_head = torch.zeros((), dtype=torch.long, device=rewards.device)
-                self._ring_count = torch.zeros((), dtype=torch.long, device=rewards.device)
             done = dones > 0
             n = done.to(torch.long)
             slot = torch.where(done, (self._ring_head + torch.cumsum(n, 0) - 1) % self.RING, self.RING)
             self._ring.scatter_(1, slot.expand(2, -1), torch.stack([self.cur_reward_sum, self.cur_episode_length]))
-            k = n.sum()
-            self._ring_head = (self._ring_head + k) % self.RING
-            self._ring_count = torch.clamp(self._ring_count + k, max=self.RING)
+            d = n.sum()  # episodes ended this step (dones are 0/1)
+            self._ring_head = (self._ring_head + d) % self.RING
+            self._ring_count = torch.clamp(self._ring_count + d, max=self.RING)
             self.cur_reward_sum.masked_fill_(done, 0.0)
             self.cur_episode_length.masked_fill_(done, 0.0)
-        d = dones.sum()
         t = extras["time_outs"].sum() if "time_outs" in extras else d * 0
         self._dones = d if self._dones is None else self._dones + d  # stays on device: no sync per step
         self._time_outs = t if self._time_outs is None else self._time_outs + t
@@ -343,7 +344,7 @@ class RunLogger(Logger):
 
         if self.writer is None:
             return
-        if getattr(self, "_ring", None) is not None:  # one host sync per iteration: the finished-episode ring
+        if self.sync_free:  # one host sync per iteration: the finished-episode ring
             count = int(self._ring_count)
             if count:
                 ring = self._ring[:, :count].cpu().numpy()
