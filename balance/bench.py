@@ -223,6 +223,58 @@ def profile_iteration(env, iterations: int = 2) -> dict:
     return ms
 
 
+def aggregate_timing(results) -> list[dict]:
+    """Warp activity timings (``wp.timing_end()`` results: ``.name``, ``.elapsed`` [ms]) -> one row per name,
+    ``calls``, ``ms`` (sum) and ``share`` of the total, largest first."""
+    tot: dict[str, list] = {}
+    for r in results:
+        t = tot.setdefault(r.name, [0, 0.0])
+        t[0] += 1
+        t[1] += float(r.elapsed)
+    total = sum(t[1] for t in tot.values()) or 1.0
+    rows = [dict(name=k, calls=c, ms=ms, share=ms / total) for k, (c, ms) in tot.items()]
+    return sorted(rows, key=lambda r: -r["ms"])
+
+
+def kernel_profile(worlds: int, substeps: int, device: str, steps: int, warmup: int, **scene_kw) -> dict:
+    """GPU time per kernel of the physics-only control step (eager, not captured, so every launch is timed by
+    Warp's CUDA activity timing): ``{"ms_per_step": kernel ms per control step, "kernels": aggregate_timing rows
+    with ms per control step}``. CUDA only."""
+    import warp as wp
+
+    from .scene import Scene, SceneConfig
+    from . import robot_spec as spec
+    import numpy as np
+
+    if not wp.get_device(device).is_cuda:
+        raise ValueError(f"--kernels needs a CUDA device, got {device!r}")
+    scene = Scene(SceneConfig(substeps=substeps, **scene_kw), num_worlds=worlds, device=device)
+    scene.set_gains(np.full(23, spec.GAINS.kp_held), np.full(23, spec.GAINS.kd_held))
+    for _ in range(warmup):
+        scene.step()
+    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
+    for _ in range(steps):
+        scene.step()
+    rows = aggregate_timing(wp.timing_end())
+    for r in rows:
+        r["ms"] /= steps
+        r["calls"] /= steps
+    return dict(worlds=worlds, substeps=substeps, ms_per_step=sum(r["ms"] for r in rows), kernels=rows)
+
+
+def kernel_table(prof: dict, name: str, top: int = 25) -> list[str]:
+    lines = ["", f"GPU time per kernel, physics-only control step at {prof['worlds']} worlds "
+             f"({prof['substeps']} substeps, eager) on {name}: {prof['ms_per_step']:.2f} ms of kernels per step", "",
+             "| kernel | launches per step | ms per step | share |", "|---|---|---|---|"]
+    for r in prof["kernels"][:top]:
+        lines.append(f"| {r['name']} | {r['calls']:.0f} | {r['ms']:.3f} | {100 * r['share']:.1f} % |")
+    rest = prof["kernels"][top:]
+    if rest:
+        lines.append(f"| ({len(rest)} others) | {sum(r['calls'] for r in rest):.0f} | "
+                     f"{sum(r['ms'] for r in rest):.3f} | {100 * sum(r['share'] for r in rest):.1f} % |")
+    return lines
+
+
 def _failed(kind, n, sub, e) -> dict:
     import traceback
 
@@ -266,6 +318,9 @@ def main(argv=None) -> int:
                     help="with --ppo: one more PPO row with torch.compile'd actor and critic")
     ap.add_argument("--profile", type=int, default=None, metavar="N",
                     help="with --env: split one training iteration at N worlds (one of --worlds) into its phases")
+    ap.add_argument("--kernels", type=int, default=0, metavar="STEPS",
+                    help="CUDA: also time every physics kernel over STEPS eager control steps at the first --worlds "
+                         "and --substeps (0: off)")
     ap.add_argument("--mode", default="PLS-R")
     ap.add_argument("--scene", nargs="+", default=[], metavar="KEY=VALUE",
                     help="scene settings for every row, e.g. --scene iterations=10 ls_iterations=20 cone=elliptic")
@@ -285,6 +340,8 @@ def main(argv=None) -> int:
     wp.config.log_level = wp.LOG_WARNING
     wp.init()
     device = args.device or ("cuda:0" if wp.is_cuda_available() else "cpu")
+    if args.kernels and not wp.get_device(device).is_cuda:
+        ap.error(f"--kernels needs a CUDA device (Warp's CUDA activity timing), got {device!r}")
     name = _device_name(device)
     rows = []
     header = ["| device | kind | worlds | substeps | env steps/s | ms/step | GPU mem used [GiB] |",
@@ -329,6 +386,15 @@ def main(argv=None) -> int:
         lines += [f"| {k} | {v:.1f} | {100 * v / p['total']:.0f} % |" for k, v in p.items() if k != "total"]
         lines.append(f"| total | {p['total']:.1f} | 100 % |")
         print("\n".join(lines[-len(p) - 5:]), flush=True)
+    if args.kernels:
+        try:
+            kp = kernel_profile(args.worlds[0], args.substeps[0], device, args.kernels, args.warmup, **scene)
+        except ValueError as e:
+            ap.error(str(e))
+        rows.append(dict(kind="kernel profile", device=name, scene=scene, **kp))
+        tab = kernel_table(kp, name)
+        lines += tab
+        print("\n".join(tab), flush=True)
     if args.md:
         with open(args.md, "w") as f:
             f.write("\n".join(lines) + "\n")

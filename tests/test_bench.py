@@ -52,3 +52,28 @@ def test_bench_ppo_compiled_row(tmp_path):
     rows = json.loads(out_json.read_text())
     assert [r["kind"] for r in rows][-1] == "ppo (torch.compile default)"
     assert rows[-1]["steps_per_s"] > 0
+
+
+def test_kernel_timing_aggregate_against_hand_sums():
+    """The per-kernel table: launches and milliseconds summed per kernel name, shares of the total, largest first."""
+    import numpy as np
+    from types import SimpleNamespace as R
+
+    rng = np.random.default_rng(3)
+    names = rng.choice(["solve", "collide", "fk", "obs"], size=200)
+    ms = rng.uniform(0.001, 0.5, size=200)
+    rows = bench.aggregate_timing([R(name=n, elapsed=e) for n, e in zip(names, ms)])
+    ref = {n: (int((names == n).sum()), float(ms[names == n].sum())) for n in set(names)}
+    assert {r["name"]: (r["calls"], round(r["ms"], 9)) for r in rows} == {k: (c, round(m, 9)) for k, (c, m) in ref.items()}
+    assert [r["ms"] for r in rows] == sorted((r["ms"] for r in rows), reverse=True)
+    np.testing.assert_allclose(sum(r["share"] for r in rows), 1.0)
+    np.testing.assert_allclose(rows[0]["share"], rows[0]["ms"] / ms.sum())
+    assert bench.aggregate_timing([]) == []
+    lines = bench.kernel_table(dict(worlds=8, substeps=4, ms_per_step=ms.sum(), kernels=rows), "gpu", top=2)
+    assert lines[-1].startswith("| (2 others) |") and f"| {rows[0]['name']} |" in lines[5]
+
+
+def test_bench_kernels_needs_cuda(capsys):
+    with pytest.raises(SystemExit):
+        bench.main(["--worlds", "2", "--kernels", "3", "--device", "cpu"])
+    assert "--kernels needs a CUDA device" in capsys.readouterr().err
