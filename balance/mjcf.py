@@ -71,6 +71,7 @@ class MjcfOptions:
     board_attach: str = _SCENE.board_attach
     contents: str = _SCENE.contents
     roller_fixed: bool = _SCENE.roller_fixed
+    roller_inertia_scale: float = _SCENE.roller_inertia_scale
     control_dt: float = _SCENE.control_dt
     substeps: int = _SCENE.substeps
     armature: float = _SCENE.armature
@@ -95,7 +96,8 @@ class MjcfOptions:
         from .scene import SceneConfig
 
         sc = scene if isinstance(scene, SceneConfig) else SceneConfig.from_dict(scene)
-        d = {k: getattr(sc, k) for k in ("board_attach", "contents", "roller_fixed", "control_dt", "substeps",
+        d = {k: getattr(sc, k) for k in ("board_attach", "contents", "roller_fixed", "roller_inertia_scale",
+                                         "control_dt", "substeps",
                                          "armature", "self_collisions", "friction", "rigid_gap", "clearance",
                                          "iterations", "ls_iterations", "solver", "integrator", "cone", "multiccd")}
         if d["contents"] not in CONTENTS:
@@ -236,7 +238,8 @@ def scene_xml(opts: MjcfOptions | None = None, limit_solref: dict[str, tuple[flo
         lines += [f'    <body name="roller" pos="{_f(lay["roller"])}">']
         if not o.roller_fixed:
             lines.append('      <freejoint name="roller_root"/>')
-        lines += [f'      {_inertial_xml(r.mass, (0, 0, 0), (*r.inertia, 0, 0, 0))}',
+        inertia = tuple(o.roller_inertia_scale * v for v in r.inertia)
+        lines += [f'      {_inertial_xml(r.mass, (0, 0, 0), (*inertia, 0, 0, 0))}',
                   f'      <geom name="roller" type="cylinder" quat="{_f(_AXIS_QUAT["X"])}" '
                   f'size="{_f([r.radius, 0.5 * r.length])}" contype="{rct}" conaffinity="{rca}"/>',
                   "    </body>"]

@@ -47,8 +47,10 @@ class SceneConfig:
     contents: str = "all"  # one of CONTENTS
     roller_fixed: bool = False  # weld the roller to the ground (a plank on a fixed cylinder: a stable rocker)
     # the roller's rotational inertia x this factor (1: the true solid cylinder). The reference's roller URDF has
-    # its symmetry axis mis-oriented, ~12x the true inertia about the rolling axis (reference facts section 4).
-    roller_inertia_scale: float = 1.0
+    # its symmetry axis mis-oriented: 0.0296 kg m^2 about the rolling axis, ~12x the true 0.0024 (reference facts
+    # section 4). 12 is the default: the roller the paper's numbers were trained on, and with the true roller PLS-R
+    # training collapses after ~25 M steps (results/pls_r/NOTES.md).
+    roller_inertia_scale: float = 12.0
     control_dt: float = 1.0 / 60.0  # [s] one policy step (paper: 60 Hz)
     substeps: int = 4  # physics steps per control step
     armature: float = 0.01  # [kg m^2] added to every revolute joint (reflected rotor inertia)

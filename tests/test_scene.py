@@ -213,9 +213,11 @@ def test_bad_config_is_one_clear_error():
 
 def test_roller_inertia_scale(cpu):
     """scene.roller_inertia_scale multiplies the roller's inertia (and divides its inverse) in every world,
-    leaving the other bodies alone; a scale <= 0 is refused with one line."""
-    base = Scene(SceneConfig(), num_worlds=2, device="cpu")
-    heavy = Scene(SceneConfig(roller_inertia_scale=12.0), num_worlds=2, device="cpu")
+    leaving the other bodies alone (12, the reference's roller, is the default); a scale <= 0 is refused with one
+    line."""
+    assert SceneConfig().roller_inertia_scale == 12.0
+    base = Scene(SceneConfig(roller_inertia_scale=1.0), num_worlds=2, device="cpu")
+    heavy = Scene(SceneConfig(), num_worlds=2, device="cpu")
     lay = base.layout
     I0 = base.model.body_inertia.numpy().reshape(2, lay.bodies_per_world, 3, 3)
     I1 = heavy.model.body_inertia.numpy().reshape(2, lay.bodies_per_world, 3, 3)

@@ -32,7 +32,7 @@ env:
   seeds: null  # per-block world seeds: set only by seed-batched training (use the top-level seeds=[...])
 scene:
   roller_fixed: false
-  roller_inertia_scale: 1.0  # x the true solid-cylinder inertia (the reference URDF has ~12x about the rolling axis)
+  roller_inertia_scale: 12.0  # x the true solid-cylinder inertia: 12 ~ the reference URDF's roller (1: the true one)
   control_dt: 0.016666666666666666
   substeps: 4
   armature: 0.01
