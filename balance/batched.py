@@ -22,6 +22,7 @@ Each seed's ``config.yaml`` is the config of the equivalent standalone run (``se
 In ``metrics.csv`` and TensorBoard, ``collect_time_s`` is the batch's shared collection time (one env step for all
 seeds) and ``learn_time_s`` that policy's own update; ``steps_per_s`` counts that policy's steps only.
 
+``stop_after_s=N`` stops all seeds together after the iteration that passes N seconds, each with a checkpoint.
 ``train.py`` does not resume a whole batch (``resume=`` takes one seed's run directory); :func:`resume_batched`
 continues several seeds' runs together on one env (each as its standalone resume would), which
 :mod:`balance.sweep` uses. Not supported: multi-GPU.
@@ -122,8 +123,10 @@ class BatchedTrainer:
     policy acts on its block, the env steps once, and each PPO records its block; per iteration each policy
     computes returns and updates on its own. Mirrors ``OnPolicyRunner.learn`` of rsl-rl 5.5.1."""
 
-    def __init__(self, env, runners: list[BalanceRunner], rngs: list[RngState]):
+    def __init__(self, env, runners: list[BalanceRunner], rngs: list[RngState], stop_at: float | None = None):
         self.env, self.runners, self.rngs = env, runners, rngs
+        self.stop_at = stop_at  # time.time() after which training stops at the end of an iteration (all seeds)
+        self.stopped_after = None  # the iteration it stopped after, when stop_at cut it short
 
     def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
         env, runners, rngs = self.env, self.runners, self.rngs
@@ -174,6 +177,9 @@ class BatchedTrainer:
                              action_std=r.alg.get_policy().output_std, rnd_weight=None)
                 if r.logger.writer is not None and it % r.cfg["save_interval"] == 0:
                     r.save(os.path.join(r.logger.log_dir, f"model_{it}.pt"))
+            if self.stop_at is not None and time.time() >= self.stop_at and it + 1 < total_it:
+                self.stopped_after = it  # every seed has finished this iteration; the loop below saves it
+                break
         for r in runners:
             if r.logger.writer is not None:
                 r.save(os.path.join(r.logger.log_dir, f"model_{r.current_learning_iteration}.pt"))
@@ -192,12 +198,15 @@ def _seed_list(value) -> list[int]:
     return seeds
 
 
-def run_batched(cfg, overrides=()) -> list[Path]:
+def run_batched(cfg, overrides=(), stop_at: float | None = None) -> list[Path]:
     """Train one policy per seed of ``cfg.seeds`` on one env; returns their run directories (in seed order).
     ``overrides`` is accepted for symmetry with :func:`balance.training.run` (a batch cannot be resumed through
-    ``resume=``; :func:`resume_batched` continues the seeds of a batch together)."""
+    ``resume=``; :func:`resume_batched` continues the seeds of a batch together). The seeds stop together, each
+    with a checkpoint, after the iteration that passes ``stop_at`` (a ``time.time()``) or, without it, the
+    config's ``stop_after_s`` counted from this call."""
     from omegaconf import OmegaConf
 
+    t_start = time.time()
     quiet()
     if cfg.get("resume"):
         raise UsageError("a seed-batched run cannot be resumed as a batch; resume each seed's run directory on its "
@@ -215,20 +224,25 @@ def run_batched(cfg, overrides=()) -> list[Path]:
         c.run_dir = str(Path(run_dir).resolve())
         c.num_mini_batches = num_mini_batches(c, c.num_envs)
         cfgs.append(c)
-    return _train_batch(cfgs, device)
+    stop = base.get("stop_after_s")
+    if stop_at is None and stop is not None:
+        stop_at = t_start + float(stop)
+    return _train_batch(cfgs, device, stop_at=stop_at)
 
 
 #: config keys in which the seeds of one batch may differ (everything else builds the one shared env and loop)
 PER_SEED_KEYS = ("seed", "run_dir", "resume")
 
 
-def resume_batched(run_dirs, overrides=()) -> list[Path]:
+def resume_batched(run_dirs, overrides=(), stop_at: float | None = None) -> list[Path]:
     """Continue the runs in ``run_dirs`` (one seed each, e.g. the seeds of one batch) together on one env, each from
     its latest checkpoint, with ``overrides`` (``key=value``, e.g. ``max_iterations=N``) applied to every saved
     config as ``train.py resume=`` applies them. Each seed continues exactly as ``python train.py resume=<its run
     dir>`` would on its own: the same RNG seeding, network, optimizer and normalizer state, ``env_steps`` and
     ``metrics.csv`` (rows after the checkpoint are dropped). The runs must share every config value but
-    :data:`PER_SEED_KEYS` and must stand at the same iteration. Returns the run directories."""
+    :data:`PER_SEED_KEYS` and must stand at the same iteration. ``stop_at``: a ``time.time()`` after which the
+    seeds stop together at the end of an iteration, with a checkpoint each (a rerun continues). Returns the run
+    directories."""
     quiet()
     if not run_dirs:
         raise UsageError("resume_batched needs at least one run directory")
@@ -264,10 +278,10 @@ def resume_batched(run_dirs, overrides=()) -> list[Path]:
     for c in cfgs:
         c.device = device
         c.num_mini_batches = num_mini_batches(c, c.num_envs)
-    return _train_batch(cfgs, device, resumes)
+    return _train_batch(cfgs, device, resumes, stop_at=stop_at)
 
 
-def _train_batch(cfgs, device: str, resumes=None) -> list[Path]:
+def _train_batch(cfgs, device: str, resumes=None, stop_at: float | None = None) -> list[Path]:
     """Build one env for the seeds of ``cfgs`` (one standalone config per seed), a runner per seed (loading
     ``resumes[k] = (checkpoint, start_it, env_steps, wall_time)`` when given) and train them together."""
     from omegaconf import OmegaConf
@@ -323,7 +337,7 @@ def _train_batch(cfgs, device: str, resumes=None) -> list[Path]:
         print(f"nothing to do: the runs have {start_it} iterations and max_iterations={iters}"
               if resumes else "nothing to do: max_iterations=0")
         return run_dirs
-    trainer = BatchedTrainer(env, runners, rngs)
+    trainer = BatchedTrainer(env, runners, rngs, stop_at=stop_at)
     try:
         trainer.learn(iters - start_it, init_at_random_ep_len=bool(cfgs[0].init_at_random_ep_len) and not resumes)
     except KeyboardInterrupt:
@@ -334,8 +348,12 @@ def _train_batch(cfgs, device: str, resumes=None) -> list[Path]:
                   file=sys.stderr, flush=True)
         raise
     for s, r, d in zip(seeds, runners, run_dirs):
-        print(f"done s{s}: {r.current_learning_iteration + 1} iterations, checkpoint "
-              f"{d / f'model_{r.current_learning_iteration}.pt'}", flush=True)
+        it = r.current_learning_iteration
+        if trainer.stopped_after is not None:
+            print(f"stopped s{s} after iteration {it} (time budget); checkpoint {d / f'model_{it}.pt'}; continue "
+                  f"with: python train.py resume={d}", flush=True)
+        else:
+            print(f"done s{s}: {it + 1} iterations, checkpoint {d / f'model_{it}.pt'}", flush=True)
     return run_dirs
 
 

@@ -13,7 +13,9 @@ Commands: ``run`` (the default), ``aggregate``, ``status``. Options (``key=value
 * ``modes=[...]`` (default: the sweep's recorded modes, else all six), ``seeds=[...]`` (default: each mode's
   recorded seeds, else ``[1,2,3,4,5]``, the paper's count), ``out=`` (default ``results/repro``), ``runs=``
   (default ``runs/sweep``; run dirs are ``<runs>/<mode>/s<seed>``), ``evaluate=false`` (train only),
-  ``threshold=`` (default 800);
+  ``threshold=`` (default 800), ``stop_after_s=N`` (this command's time budget: after N s the batch in training
+  stops with a checkpoint per seed and nothing new starts but the command's first batch; an evaluation under way
+  finishes; rerun to continue);
 * ``eval.<key>=``: play.py's options for the evaluation of each final policy (``eval.episodes=``,
   ``eval.tolerance_episodes=``, ``eval.num_envs=``, ``eval.push_dir=``, ...; defaults: play.py's, 2048 + 2048);
 * every other ``key=value`` is a train.py override (``num_envs=``, ``max_iterations=``, ``num_steps_per_env=``,
@@ -70,14 +72,14 @@ DEFAULT_RUNS = "runs/sweep"
 DEFAULT_SEEDS = [1, 2, 3, 4, 5]
 DEFAULT_REWARD = "reference"
 THRESHOLD = 800.0
-SWEEP_KEYS = ("modes", "seeds", "out", "runs", "evaluate", "threshold")
+SWEEP_KEYS = ("modes", "seeds", "out", "runs", "evaluate", "threshold", "stop_after_s")
 RESERVED_KEYS = {"mode": "modes=[...]", "seed": "seeds=[...]", "run_dir": "runs=<folder>",
                  "resume": "rerunning the sweep command"}
 #: train.py keys a rerun may change without changing the sweep's training protocol
 FREE_KEYS = ("max_iterations", "device", "console", "save_interval")
 #: config keys that are not part of the protocol (per-seed, per-machine, derived or bookkeeping)
 NON_PROTOCOL = {"seed", "seeds", "run_dir", "resume", "device", "console", "max_iterations", "num_mini_batches",
-                "world_size", "save_interval"}
+                "world_size", "save_interval", "stop_after_s"}
 EVAL_EXCLUDED = ("mode", "out_dir")  # set by the sweep
 EVAL_NON_PROTOCOL = ("device",)  # evaluating on another device does not make an evaluation stale
 
@@ -108,6 +110,7 @@ class Args:
     runs: Path | None = None
     evaluate: bool = True
     threshold: float = THRESHOLD
+    stop_after_s: float | None = None  # this command's time budget [s] (not part of the sweep's settings)
     train: dict = field(default_factory=dict)  # train.py key -> "key=value"
     eval: dict = field(default_factory=dict)  # PlayConfig key -> "key=value"
 
@@ -180,6 +183,11 @@ def parse_args(argv: list[str]) -> Args:
             if not isinstance(value, bool):
                 raise UsageError(f"evaluate={raw} is not allowed; allowed: true, false")
             args.evaluate = value
+        elif key == "stop_after_s":
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0 \
+                    or not math.isfinite(value):
+                raise UsageError(f"stop_after_s={raw} is not allowed; it must be a number of seconds > 0")
+            args.stop_after_s = float(value)
         elif key == "threshold":
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise UsageError(f"threshold={raw} is not allowed; it must be a number")
@@ -495,9 +503,26 @@ def _release(device: str) -> None:
         torch.cuda.empty_cache()
 
 
-def train_mode(st: Settings, man: Manifest, mode: str, device: str, card: str) -> None:
+class Budget:
+    """A command's time budget (``stop_after_s``): a batch under way stops at ``stop_at`` (a ``time.time()``) with
+    a checkpoint per seed, and no new batch starts after it, except the command's first (so that every command
+    makes progress)."""
+
+    def __init__(self, seconds: float | None, t0: float):
+        self.stop_at = None if seconds is None else t0 + seconds
+        self.started = False
+
+    def expired(self) -> bool:
+        return self.stop_at is not None and time.time() >= self.stop_at
+
+    def may_start(self) -> bool:
+        return not self.started or not self.expired()
+
+
+def train_mode(st: Settings, man: Manifest, mode: str, device: str, card: str, budget: Budget | None = None) -> bool:
     """Bring every seed of ``mode`` to its target iterations: fresh seeds in one batch, resumed seeds in batches
-    of one starting iteration."""
+    of one starting iteration, within ``budget``. Returns whether every seed reached its target."""
+    budget = budget or Budget(None, 0.0)
     from . import batched, training
 
     groups: dict[tuple[int, int], list[int]] = {}
@@ -511,6 +536,9 @@ def train_mode(st: Settings, man: Manifest, mode: str, device: str, card: str) -
         groups.setdefault((state["iterations"], target), []).append(s)
     free = [v for k, v in st.train_overrides.items() if k in FREE_KEYS]
     for (start, target), seeds in sorted(groups.items()):
+        if not budget.may_start():
+            return False
+        budget.started = True
         chunk = {"mode": mode, "seeds": seeds, "from_iteration": start, "to_iteration": target - 1,
                  "kind": "fresh" if start == 0 else "resume", "device": device, "card": card,
                  "num_envs_per_seed": int(st.configs[mode]["num_envs"]), "started": _now(), "finished": False,
@@ -522,16 +550,18 @@ def train_mode(st: Settings, man: Manifest, mode: str, device: str, card: str) -
             if start == 0:
                 over = (list(st.train_overrides.values()) + [f"max_iterations={target}", f"device={device}",
                         f"mode={mode}", f"seeds=[{','.join(map(str, seeds))}]", f"run_dir={st.runs / mode}"])
-                batched.run_batched(training.compose(over), over)
+                batched.run_batched(training.compose(over), over, stop_at=budget.stop_at)
             else:
                 over = free + [f"max_iterations={target}", f"device={device}"]
-                batched.resume_batched([run_dir_of(st.runs, mode, s) for s in seeds], over)
-            chunk["finished"] = True
+                batched.resume_batched([run_dir_of(st.runs, mode, s) for s in seeds], over, stop_at=budget.stop_at)
         finally:
             chunk["wall_time_s"] = round(time.time() - t0, 1)
-            chunk["reached"] = {f"s{s}": (latest_iteration(run_dir_of(st.runs, mode, s)) or -1) + 1 for s in seeds}
+            reached = {s: latest_iteration(run_dir_of(st.runs, mode, s)) for s in seeds}
+            chunk["reached"] = {f"s{s}": 0 if it is None else it + 1 for s, it in reached.items()}
+            chunk["finished"] = all(v >= target for v in chunk["reached"].values())
             man.save()
             _release(device)
+    return all(run_state(st.runs, mode, s, st.targets[(mode, s)])["finished"] for s in st.plan[mode])
 
 
 def evaluate_mode(st: Settings, man: Manifest, mode: str, device: str, card: str) -> None:
@@ -560,6 +590,7 @@ def evaluate_mode(st: Settings, man: Manifest, mode: str, device: str, card: str
 def run_sweep(args: Args) -> Path:
     from . import training
 
+    t_start = time.time()
     man = Manifest(args.out)
     st = resolve_settings(args, man)
     training.quiet()
@@ -585,8 +616,15 @@ def run_sweep(args: Args) -> Path:
     for m in st.modes:
         states = [run_state(st.runs, m, s, st.targets[(m, s)], opts) for s in st.plan[m]]
         print(f"  {m}: " + ", ".join(f"s{x['seed']} {_describe(x, st.evaluate)}" for x in states), flush=True)
+    budget = Budget(args.stop_after_s, t_start)
     for m in st.modes:
-        train_mode(st, man, m, device, card)
+        done = train_mode(st, man, m, device, card, budget)
+        if budget.expired():
+            if done and st.evaluate:
+                print(f"  {m}: trained; its evaluation waits for the next command", flush=True)
+            print(f"time budget reached (stop_after_s={args.stop_after_s:g}): every run has its checkpoint; rerun "
+                  "the same command to continue", flush=True)
+            break
         if st.evaluate:
             evaluate_mode(st, man, m, device, card)
     return aggregate(st.out, threshold=st.threshold)

@@ -463,10 +463,14 @@ def default_run_dir(cfg, stamp: str | None = None) -> Path:
 
 
 def apply_overrides(saved: dict, overrides) -> "DictConfig":  # noqa: F821
-    """The saved config of a resumed run with the user's explicit overrides applied on top."""
+    """The saved config of a resumed run with the user's explicit overrides applied on top. A saved
+    ``stop_after_s`` is dropped: a time budget belongs to the command that gave it, not to the run."""
     from hydra.core.override_parser.overrides_parser import OverridesParser
     from omegaconf import OmegaConf
 
+    saved = dict(saved)
+    if "stop_after_s" in saved:
+        saved["stop_after_s"] = None
     cfg = OmegaConf.create(saved)
     try:
         parsed = OverridesParser.create().parse_overrides(list(overrides))

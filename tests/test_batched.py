@@ -119,3 +119,21 @@ def test_train_script_takes_a_seed_list(tmp_path, cpu):
     assert re.search(r"^s1 it +0/0 ", r.stdout, re.M) and re.search(r"^s2 it +0/0 ", r.stdout, re.M)
     for s in (1, 2):
         assert (tmp_path / "b" / f"s{s}" / "model_0.pt").is_file()
+
+
+def test_a_batch_stops_together_at_its_time_budget(tmp_path, cpu, capsys):
+    """stop_after_s: every seed stops after the same iteration with a checkpoint; resuming the seeds together
+    (with no budget: it belonged to that command) continues them."""
+    base = [a for a in TINY if not a.startswith(("seed=", "save_interval="))]
+    dirs = batched.main(base + ["seeds=[1,2]", "max_iterations=5", "save_interval=50", "stop_after_s=0.001",
+                                f"run_dir={tmp_path}"])
+    out = capsys.readouterr().out
+    for s, d in zip((1, 2), dirs):
+        assert f"stopped s{s} after iteration 0 (time budget)" in out
+        assert [int(r["iteration"]) for r in _rows(d / "metrics.csv")] == [0]
+        assert (d / "model_0.pt").is_file() and not (d / "model_1.pt").exists()
+    batched.resume_batched(dirs, ["max_iterations=2"])
+    assert "stopped" not in capsys.readouterr().out
+    for d in dirs:
+        assert [int(r["iteration"]) for r in _rows(d / "metrics.csv")] == [0, 1]
+        assert _ckpt(d / "model_1.pt")["iter"] == 1

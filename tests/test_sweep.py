@@ -176,6 +176,8 @@ def test_aggregate_script(first, tmp_path):
     (["num_envs=0"], r"num_envs=0 is not allowed"),
     (["reward=bad"], r"reward='bad' is not allowed"),
     (["evaluate=maybe"], r"evaluate=maybe is not allowed"),
+    (["stop_after_s=0"], r"stop_after_s=0 is not allowed; it must be a number of seconds > 0"),
+    (["status", "stop_after_s=5"], r"status takes only out=, runs= and threshold="),
     (["frobnicate"], r"unknown command 'frobnicate'"),
     (["aggregate", "num_envs=4"], r"aggregate takes only out=, runs= and threshold="),
     (["status"], r"no sweep in"),
@@ -261,3 +263,25 @@ def test_aggregate_on_synthetic_runs(tmp_path):
     readme = (out / "README.md").read_text()
     assert "no manifest: run folders scanned" in readme and "FA: seed(s) 1 not evaluated" in readme
     assert "Training hardware**: not recorded" in readme
+
+
+def test_a_time_budget_stops_the_sweep_and_a_rerun_finishes_it(tmp_path, cpu, capsys):
+    """stop_after_s=: the batch in progress stops with checkpoints, nothing else starts (no evaluation, no later
+    mode), the chunk is recorded as unfinished; the same command without the budget finishes and evaluates."""
+    args = [a for a in TINY if not a.startswith("modes=")] + ["modes=[PLS-R,PLS-RP]", f"out={tmp_path / 'out'}",
+                                                              f"runs={tmp_path / 'runs'}"]
+    assert sweep.main(args + ["stop_after_s=0.001"]) == 0
+    log = capsys.readouterr().out
+    assert "time budget reached (stop_after_s=0.001)" in log and "validation:" not in log
+    runs = tmp_path / "runs"
+    for s in (1, 2):
+        assert [int(r["iteration"]) for r in _rows(runs / "PLS-R" / f"s{s}" / "metrics.csv")] == [0]
+    assert not (runs / "PLS-RP").exists()
+    man = json.loads((tmp_path / "out" / "sweep.json").read_text())
+    assert len(man["chunks"]) == 1 and man["chunks"][0]["finished"] is False
+    assert man["chunks"][0]["reached"] == {"s1": 1, "s2": 1} and "stop_after_s" not in json.dumps(man)
+    assert sweep.main(args) == 0
+    man = json.loads((tmp_path / "out" / "sweep.json").read_text())
+    assert [(c["mode"], c["kind"], c["finished"]) for c in man["chunks"]] == [
+        ("PLS-R", "fresh", False), ("PLS-R", "resume", True), ("PLS-RP", "fresh", True)]
+    assert len(man["evaluations"]) == 4

@@ -170,8 +170,13 @@ def test_stop_after_s_checkpoints_and_stops(run_dir, tmp_path, capsys):
     assert ckpt["iter"] == 2 and ckpt["infos"]["env_steps"] == 3 * 4 * 8
     assert [int(r["iteration"]) for r in _rows(d / "metrics.csv")] == [0, 1, 2]
     assert not (d / "model_3.pt").exists()
+    assert yaml.safe_load((d / "config.yaml").read_text())["stop_after_s"] == 0.001
     with pytest.raises(training.UsageError, match=r"stop_after_s='soon' is not allowed"):
         training.main([f"resume={d}", "stop_after_s=soon"])
+    # the budget was that command's: a plain resume runs to max_iterations
+    training.main([f"resume={d}", "max_iterations=4"])
+    assert "stopped after" not in capsys.readouterr().out
+    assert [int(r["iteration"]) for r in _rows(d / "metrics.csv")] == [0, 1, 2, 3]
 
 
 def test_resume_continues_the_run(run_dir, tmp_path):
