@@ -2,19 +2,25 @@
 # One training command on the GPU machine (device tool), resumable across commands:
 #   bash results/gpu_train.sh RUN_DIR STOP_S [train.py overrides ...]
 # Starts RUN_DIR with the overrides, or resumes it when RUN_DIR/config.yaml exists (the overrides are then
-# ignored); stops after STOP_S s of wall time (stop_after_s, with a checkpoint). The log, metrics.csv,
-# config.yaml and the last checkpoint go to $OUT/<run name>/ (what comes back from the machine).
+# ignored); stops after STOP_S s of wall time (stop_after_s, with a checkpoint). Four files come back in
+# $OUT/<run name>/: train.log (card, command, console, Warp compile summary), metrics.csv, config.yaml and the
+# last checkpoint (the device tool returns at most 8 files per call).
 set -o pipefail
 RUN=$1; STOP=$2; shift 2
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 WARP_CACHE_PATH=/tmp/wc
-NAME=$(basename "$RUN"); mkdir -p "$OUT/$NAME"
+NAME=$(basename "$RUN"); D="$OUT/$NAME"; mkdir -p "$D"
 if [ -f "$RUN/config.yaml" ]; then args=(resume="$RUN" stop_after_s="$STOP")
 else args=(task=balance run_dir="$RUN" stop_after_s="$STOP" "$@"); fi
-echo "python train.py ${args[*]}" | tee "$OUT/$NAME/command.txt"
-python train.py "${args[@]}" 2>&1 | grep --line-buffered -v -e '^Module' -e linesearch -e 'To disable the print' \
-  >> "$OUT/$NAME/train.log"
-echo "exit $?" >> "$OUT/$NAME/train.log"
-cp "$RUN/metrics.csv" "$RUN/config.yaml" "$OUT/$NAME/" 2>/dev/null
-last=$(ls -v "$RUN"/model_*.pt 2>/dev/null | tail -1); [ -n "$last" ] && cp "$last" "$OUT/$NAME/"
-nvidia-smi --query-gpu=name --format=csv,noheader > "$OUT/$NAME/gpu.txt"
-tail -4 "$OUT/$NAME/train.log"
+{ echo "# card: $(nvidia-smi --query-gpu=name --format=csv,noheader)"; echo "# python train.py ${args[*]}"
+  echo "# warp cache: $(ls /tmp/wc 2>/dev/null | wc -l) entries before the run"; } > "$D/train.log"
+python train.py "${args[@]}" 2>&1 | tee "/tmp/raw_$NAME.log" \
+  | grep --line-buffered -v -e '^Module' -e linesearch -e 'To disable the print' >> "$D/train.log"
+echo "# exit $?" >> "$D/train.log"
+# Warp prints one 'Module ... took X ms (compiled|cached)' line per module load
+awk '/^Module .* took .* ms/ { for (i = 1; i <= NF; i++) if ($i == "took") ms = $(i + 1);
+       if ($0 ~ /compiled/) { n++; t += ms } else { c++; u += ms } }
+     END { printf "# warp: %d modules compiled (%.0f s), %d loaded from the cache (%.1f s)\n", n, t / 1e3, c, u / 1e3 }' \
+  "/tmp/raw_$NAME.log" >> "$D/train.log"
+cp "$RUN/metrics.csv" "$RUN/config.yaml" "$D/" 2>/dev/null
+last=$(ls -v "$RUN"/model_*.pt 2>/dev/null | tail -1); [ -n "$last" ] && cp "$last" "$D/"
+tail -3 "$D/train.log"
