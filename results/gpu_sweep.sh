@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# One share of the #6 sweep on the GPU machine, within the device tool's limits (10 min a command, at most
+# 8 files of <= 16 MiB back):
+#   bash results/gpu_sweep.sh STOP_S [balance.sweep options ...]
+# runs `python -m balance.sweep out=results/repro runs=runs/sweep stop_after_s=STOP_S <options>` (it resumes
+# whatever is on disk), then packs what the sweep needs to go on -- per run its config.yaml, metrics.csv, latest
+# checkpoint and evaluation, plus results/repro -- into $OUT/sweep/sweep.tgz.NN (15 MB pieces) and the log.
+# Here: `bash results/gpu_sweep.sh unpack <folder with the pieces>` restores runs/sweep and results/repro; the
+# next call carries runs/sweep and results/repro back (`carry: ["runs/sweep"]`; results/repro is tracked).
+set -o pipefail
+if [ "$1" = unpack ]; then
+  cat "$2"/sweep.tgz.* | tar xzf - && echo "unpacked: $(ls -d runs/sweep/*/* | wc -l) runs" && exit 0
+  exit 1
+fi
+STOP=$1; shift
+export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 WARP_CACHE_PATH=/tmp/wc
+D="$OUT/sweep"; mkdir -p "$D"
+{ echo "# card: $(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null)"
+  echo "# python -m balance.sweep out=results/repro runs=runs/sweep stop_after_s=$STOP $*"; } > "$D/sweep.log"
+python -m balance.sweep out=results/repro runs=runs/sweep stop_after_s="$STOP" "$@" 2>&1 \
+  | grep --line-buffered -v -e '^Module' -e linesearch -e 'To disable the print' >> "$D/sweep.log"
+echo "# exit $?" >> "$D/sweep.log"
+keep=(results/repro)
+for r in runs/sweep/*/*/; do
+  r=${r%/}; keep+=("$r/config.yaml" "$r/metrics.csv")
+  last=$(ls -v "$r"/model_*.pt 2>/dev/null | tail -1); [ -n "$last" ] && keep+=("$last")
+  [ -d "$r/sweep_eval" ] && keep+=("$r/sweep_eval")
+done
+tar czf - --ignore-failed-read "${keep[@]}" 2>/dev/null | split -b 15m -d - "$D/sweep.tgz."
+ls -la "$D"; tail -5 "$D/sweep.log"
