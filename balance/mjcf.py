@@ -18,7 +18,8 @@ model from the Newton model, this file makes the same one, so both simulators ru
   actuator force (``actuatorfrcrange`` on the joint), which is how Newton compiles ``joint_effort_limit``;
   ``effort_limit="actuator"`` puts it on the actuator's ``forcerange`` instead (the same force with one actuator
   per joint).
-* **contacts**: boxes, capsules (cylinder part along the link's local axis), a true cylinder roller along x, a box
+* **contacts**: boxes, capsules (cylinder part along the link's local axis), a true cylinder roller along x (or,
+  with ``roller_shape="capsule"``, a capsule of the same radius and overall length), a box
   board, an infinite ground plane; friction ``SceneConfig.friction`` (sliding; torsional 0.005, rolling 1e-4,
   condim 3, as Newton's defaults); MuJoCo's default solref/solimp; margin 0 and gap ``SceneConfig.rigid_gap``
   (contacts detected that far out, active only on touch), as Newton compiles them. Robot links never collide with
@@ -72,6 +73,7 @@ class MjcfOptions:
     contents: str = _SCENE.contents
     roller_fixed: bool = _SCENE.roller_fixed
     roller_inertia_scale: float = _SCENE.roller_inertia_scale
+    roller_shape: str = _SCENE.roller_shape
     control_dt: float = _SCENE.control_dt
     substeps: int = _SCENE.substeps
     armature: float = _SCENE.armature
@@ -97,6 +99,7 @@ class MjcfOptions:
 
         sc = scene if isinstance(scene, SceneConfig) else SceneConfig.from_dict(scene)
         d = {k: getattr(sc, k) for k in ("board_attach", "contents", "roller_fixed", "roller_inertia_scale",
+                                         "roller_shape",
                                          "control_dt", "substeps",
                                          "armature", "self_collisions", "friction", "rigid_gap", "clearance",
                                          "iterations", "ls_iterations", "solver", "integrator", "cone", "multiccd")}
@@ -240,8 +243,9 @@ def scene_xml(opts: MjcfOptions | None = None, limit_solref: dict[str, tuple[flo
             lines.append('      <freejoint name="roller_root"/>')
         inertia = tuple(o.roller_inertia_scale * v for v in r.inertia)
         lines += [f'      {_inertial_xml(r.mass, (0, 0, 0), (*inertia, 0, 0, 0))}',
-                  f'      <geom name="roller" type="cylinder" quat="{_f(_AXIS_QUAT["X"])}" '
-                  f'size="{_f([r.radius, 0.5 * r.length])}" contype="{rct}" conaffinity="{rca}"/>',
+                  f'      <geom name="roller" type="{o.roller_shape}" quat="{_f(_AXIS_QUAT["X"])}" '
+                  f'size="{_f([r.radius, 0.5 * r.length - (r.radius if o.roller_shape == "capsule" else 0.0)])}" '
+                  f'contype="{rct}" conaffinity="{rca}"/>',
                   "    </body>"]
     lines += ["  </worldbody>", "  <actuator>"]
     for i, j in enumerate(spec.REVOLUTE_JOINTS):

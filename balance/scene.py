@@ -25,6 +25,10 @@ from . import robot_spec as spec
 BOARD_ATTACH = ("right_foot", "none")
 #: What a world holds: the full task, or parts of it (for tests and physics studies).
 CONTENTS = ("all", "robot", "roller", "board_roller")
+#: collision shape of the roller: the true cylinder, or a capsule of the same radius and overall length (the
+#: reference's Isaac Gym loads its cylinder as a capsule; MuJoCo collides capsules with boxes and the ground by
+#: closed-form primitives instead of the convex (GJK/EPA) path a cylinder-box pair takes)
+ROLLER_SHAPES = ("cylinder", "capsule")
 
 # mujoco_warp.OverflowType bits that mean lost contacts or constraints (ITERATIONS / LS_ITERATIONS only say the
 # solver hit its iteration cap, which is not an error), plus Newton's SOLVER_NCONMAX bit.
@@ -51,6 +55,7 @@ class SceneConfig:
     # section 4). 12 is the default: the roller the paper's numbers were trained on, and with the true roller PLS-R
     # training collapses after ~25 M steps (results/pls_r/NOTES.md).
     roller_inertia_scale: float = 12.0
+    roller_shape: str = "cylinder"  # one of ROLLER_SHAPES (collision only; mass and inertia stay the cylinder's)
     control_dt: float = 1.0 / 60.0  # [s] one policy step (paper: 60 Hz)
     substeps: int = 4  # physics steps per control step
     armature: float = 0.01  # [kg m^2] added to every revolute joint (reflected rotor inertia)
@@ -91,6 +96,8 @@ def validate(cfg: SceneConfig) -> None:
         raise ValueError(f"board_attach={cfg.board_attach!r} is not allowed; allowed: {', '.join(BOARD_ATTACH)}")
     if cfg.contents not in CONTENTS:
         raise ValueError(f"contents={cfg.contents!r} is not allowed; allowed: {', '.join(CONTENTS)}")
+    if cfg.roller_shape not in ROLLER_SHAPES:
+        raise ValueError(f"roller_shape={cfg.roller_shape!r} is not allowed; allowed: {', '.join(ROLLER_SHAPES)}")
     for name in ("substeps", "iterations", "ls_iterations", "nconmax", "njmax"):
         v = getattr(cfg, name)
         if not isinstance(v, (int, np.integer)) or v < 1:
@@ -175,12 +182,28 @@ def _world_builder(cfg: SceneConfig):
     if cfg.contents != "robot":
         w.add_usd(assets.asset_path("roller.usda"), xform=wp.transform(lay["roller"], ident),
                   floating=not cfg.roller_fixed)
+        if cfg.roller_shape == "capsule":
+            _roller_as_capsule(w)
     for d in range(len(w.joint_armature)):
         w.joint_armature[d] = 0.0
     for j, jtype in enumerate(w.joint_type):
         if int(jtype) == int(newton.JointType.REVOLUTE):
             w.joint_armature[w.joint_qd_start[j]] = cfg.armature
     return w
+
+
+def _roller_as_capsule(w) -> None:
+    """Turn the roller's cylinder collision shape into a capsule of the same radius, axis and overall length
+    (cylindrical part = length - 2 radius); its mass and inertia (set explicitly by the USD) are unchanged."""
+    import newton
+
+    i = w.shape_label.index("/Roller/collision_0")
+    if int(w.shape_type[i]) != int(newton.GeoType.CYLINDER):
+        raise ValueError(f"the roller's collision shape is {w.shape_type[i]!r}, expected a cylinder")
+    r, half = spec.ROLLER.radius, 0.5 * spec.ROLLER.length - spec.ROLLER.radius
+    w.shape_type[i] = newton.GeoType.CAPSULE
+    w.shape_scale[i] = (r, half, 0.0)
+    w.shape_collision_radius[i] = r + half  # bounding sphere (broad phase)
 
 
 def _find_layout(builder, cfg: SceneConfig) -> Layout:

@@ -106,8 +106,9 @@ def test_roller_rests_at_its_radius_and_does_not_drift(cpu):
     assert np.abs(p[:, :2]).max() < 0.002
 
 
-def _tilted_board(cpu, roller_fixed):
-    sc = Scene(SceneConfig(contents="board_roller", roller_fixed=roller_fixed), num_worlds=2, device=cpu)
+def _tilted_board(cpu, roller_fixed, roller_shape="cylinder"):
+    sc = Scene(SceneConfig(contents="board_roller", roller_fixed=roller_fixed, roller_shape=roller_shape),
+               num_worlds=2, device=cpu)
     lay = sc.layout
     q = sc.joint_q().copy()
     # tilted by 5 deg about the roller axis as if rolled there from level: the contact point has moved by the
@@ -158,6 +159,32 @@ def test_board_on_free_roller_stays_on_it_for_3s(cpu):
     assert lowest.min() > -0.005  # resting on its end at worst, never through the ground
     # the plank rests on the roller: it is higher than the roller's top at the roller's position
     assert board[2] > spec.ROLLER.radius
+
+
+def test_capsule_roller_collides_as_a_capsule_and_rocks_the_board_like_the_cylinder(cpu):
+    """scene.roller_shape=capsule: the roller's collision shape (Newton and the MuJoCo model it compiles) is a
+    capsule of the same radius and overall length, mass and inertia unchanged; under the board (contact in the
+    roller's middle) the fixed-roller rocker moves as on the cylinder."""
+    import mujoco
+    import newton
+
+    cyl, ang_cyl, _ = _tilted_board(cpu, roller_fixed=True)
+    cap, ang_cap, low_cap = _tilted_board(cpu, roller_fixed=True, roller_shape="capsule")
+    r = spec.ROLLER
+    k = [i for i in range(cap.layout.shapes_per_world) if int(cap.model.shape_body.numpy()[i]) ==
+         cap.layout.body["roller"]]
+    assert len(k) == 1
+    assert int(cap.model.shape_type.numpy()[k[0]]) == int(newton.GeoType.CAPSULE)
+    np.testing.assert_allclose(cap.model.shape_scale.numpy()[k[0]][:2], (r.radius, r.length / 2 - r.radius), rtol=1e-6)
+    assert int(cyl.model.shape_type.numpy()[k[0]]) == int(newton.GeoType.CYLINDER)
+    types = {int(t) for t in cap.solver.mj_model.geom_type}
+    assert int(mujoco.mjtGeom.mjGEOM_CAPSULE) in types and int(mujoco.mjtGeom.mjGEOM_CYLINDER) not in types
+    for f in ("body_mass", "body_inertia"):
+        np.testing.assert_array_equal(getattr(cap.model, f).numpy(), getattr(cyl.model, f).numpy())
+    assert low_cap.min() > 0.0 and ang_cap.min() < math.radians(-4)
+    assert np.abs(ang_cap - ang_cyl).max() < math.radians(0.2), np.degrees(np.abs(ang_cap - ang_cyl).max())
+    with pytest.raises(ValueError, match="roller_shape='box' is not allowed; allowed: cylinder, capsule"):
+        SceneConfig(roller_shape="box")
 
 
 @pytest.mark.parametrize("attach", ["right_foot", "none"])

@@ -25,11 +25,11 @@ from _tiny_run import tiny_run
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _env(mode="PLS-R", board_attach="right_foot", **kw):
+def _env(mode="PLS-R", board_attach="right_foot", roller_shape="cylinder", **kw):
     import balance
 
     return balance.make_env(mode, 1, device="cpu", randomize=False, capture=False, seed=1,
-                            scene={"board_attach": board_attach}, **kw)
+                            scene={"board_attach": board_attach, "roller_shape": roller_shape}, **kw)
 
 
 def _mirror(env):
@@ -46,13 +46,14 @@ def _newton_name(name: str) -> str:
 
 
 # ---------------------------------------------------------------------------------------------------- the model
-@pytest.mark.parametrize("board_attach", ["right_foot", "none"])
-def test_mjcf_matches_the_model_newton_compiles(board_attach, cpu):
+@pytest.mark.parametrize("board_attach,roller_shape", [("right_foot", "cylinder"), ("none", "cylinder"),
+                                                       ("right_foot", "capsule")])
+def test_mjcf_matches_the_model_newton_compiles(board_attach, roller_shape, cpu):
     """Body tree, inertia, joints, limits, PD, effort limits, geoms, contact filters and options of the MJCF equal
     those of the MuJoCo model SolverMuJoCo builds from the USD assets (both from robot_spec)."""
     import mujoco
 
-    env = _env("PLS-R", board_attach)
+    env = _env("PLS-R", board_attach, roller_shape)
     nm, nw = env.scene.solver.mj_model, env.scene.solver.mjw_model
     m = S.MujocoBalanceEnv(env.cfg.to_dict()).model
     name = lambda mod, obj, i: mujoco.mj_id2name(mod, obj, i)  # noqa: E731
