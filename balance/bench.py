@@ -9,7 +9,9 @@ captured in a CUDA graph (a Warp CPU graph on CPU) and replayed. With ``--env`` 
 masked reset, all captured), then the physics-only graph of the same scene. With ``--ppo K`` two more rows on
 the same env: rsl-rl's ``OnPolicyRunner.learn`` (the training config of ``train.py``: policy inference, storage,
 GAE, 4 epochs of updates, logging) over K timed iterations after one warm-up, once with our sync-free logger
-(what ``train.py`` uses) and once with rsl-rl's stock per-step bookkeeping (two host syncs per step).
+(what ``train.py`` uses) and once with rsl-rl's stock per-step bookkeeping (two host syncs per step);
+``--ppo-compile MODE`` and ``--ppo-sync-free`` add a row each (torch.compile'd networks; ``ppo_update=sync_free``).
+``--kernels N`` (CUDA) times every physics kernel over N eager control steps.
 ``--profile N`` splits one training iteration at N worlds into its phases (each phase synchronised, so the sum
 is a little above the free-running iteration). Rates are control steps x worlds per second of wall time,
 synchronised. Memory is what the device has in use at the end of the row (cudaMemGetInfo), earlier rows freed.
@@ -88,7 +90,7 @@ def bench_physics(worlds: int, substeps: int, device: str, steps: int, warmup: i
 
 def bench_env(worlds: int, substeps: int, device: str, steps: int, warmup: int, mode: str = "PLS-R",
               ppo_iterations: int = 0, profile: bool = False, scene: dict | None = None,
-              ppo_compile: str | None = None) -> list[dict]:
+              ppo_compile: str | None = None, ppo_sync_free: bool = False) -> list[dict]:
     """Full env step with random actions, then physics-only on the same scene (one build for both rows), then
     (``ppo_iterations`` > 0) end-to-end PPO on the same env and (``profile``) the phase split of one iteration."""
     import torch
@@ -123,15 +125,17 @@ def bench_env(worlds: int, substeps: int, device: str, steps: int, warmup: int, 
                 rows.append(bench_ppo(env, ppo_iterations, sync_free=sync_free))
             if ppo_compile:
                 rows.append(bench_ppo(env, ppo_iterations, compile_mode=ppo_compile))
+            if ppo_sync_free:
+                rows.append(bench_ppo(env, ppo_iterations, update="sync_free"))
         if profile:
             rows[-1]["profile"] = profile_iteration(env)
     return rows
 
 
-def _runner(env, sync_free: bool, log_dir: str, compile_mode: str | None = None):
+def _runner(env, sync_free: bool, log_dir: str, compile_mode: str | None = None, update: str = "rsl_rl"):
     from . import training
 
-    cfg = training.compose([f"mode={env.cfg.mode}", f"num_envs={env.num_envs}"]
+    cfg = training.compose([f"mode={env.cfg.mode}", f"num_envs={env.num_envs}", f"ppo_update={update}"]
                            + ([f"torch_compile_mode={compile_mode}"] if compile_mode else []))
     runner = training.BalanceRunner(env, training.rslrl_config(cfg, env.num_envs), log_dir=log_dir,
                                     device=str(env.device))
@@ -146,15 +150,17 @@ def _sync(env):
         torch.cuda.synchronize(env.device)
 
 
-def bench_ppo(env, iterations: int, sync_free: bool = True, warmup: int = 1, compile_mode: str | None = None) -> dict:
+def bench_ppo(env, iterations: int, sync_free: bool = True, warmup: int = 1, compile_mode: str | None = None,
+              update: str = "rsl_rl") -> dict:
     """End-to-end PPO: ``runner.learn`` wall time over ``iterations`` after ``warmup`` (env steps per second);
-    ``compile_mode``: torch.compile actor and critic (the compilation happens in the warm-up)."""
+    ``compile_mode``: torch.compile actor and critic (the compilation happens in the warm-up); ``update``: the
+    ``ppo_update`` (rsl_rl or sync_free)."""
     import contextlib
     import io
     import tempfile
 
     with tempfile.TemporaryDirectory() as d, contextlib.redirect_stdout(io.StringIO()):
-        runner = _runner(env, sync_free, d, compile_mode)
+        runner = _runner(env, sync_free, d, compile_mode, update)
         runner.learn(warmup)
         _sync(env)
         t = time.perf_counter()
@@ -163,7 +169,8 @@ def bench_ppo(env, iterations: int, sync_free: bool = True, warmup: int = 1, com
         dt = time.perf_counter() - t
         n_steps = iterations * runner.cfg["num_steps_per_env"] * env.num_envs
         kind = "ppo" + ("" if sync_free else " (rsl-rl logger)") + (f" (torch.compile {compile_mode})"
-                                                                    if compile_mode else "")
+                                                                    if compile_mode else "") \
+            + (" (sync-free update)" if update == "sync_free" else "")
         row = dict(kind=kind, worlds=env.num_envs,
                    substeps=env.scene.cfg.substeps, steps_per_s=n_steps / dt,
                    ms_per_step=1e3 * dt / (iterations * runner.cfg["num_steps_per_env"]),
@@ -316,6 +323,8 @@ def main(argv=None) -> int:
                     help="with --env: also time end-to-end PPO training over K iterations (0: off)")
     ap.add_argument("--ppo-compile", default=None, choices=["default", "max-autotune-no-cudagraphs"],
                     help="with --ppo: one more PPO row with torch.compile'd actor and critic")
+    ap.add_argument("--ppo-sync-free", action="store_true",
+                    help="with --ppo: one more PPO row with ppo_update=sync_free (balance/fast_ppo.py)")
     ap.add_argument("--profile", type=int, default=None, metavar="N",
                     help="with --env: split one training iteration at N worlds (one of --worlds) into its phases")
     ap.add_argument("--kernels", type=int, default=0, metavar="STEPS",
@@ -327,8 +336,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=None, help="write the rows to this JSON file")
     ap.add_argument("--md", default=None, help="write the table to this Markdown file")
     args = ap.parse_args(argv)
-    if args.ppo_compile and not args.ppo:
-        ap.error("--ppo-compile needs --ppo")
+    if (args.ppo_compile or args.ppo_sync_free) and not args.ppo:
+        ap.error("--ppo-compile and --ppo-sync-free need --ppo")
     if (args.ppo or args.profile is not None) and not args.env:
         ap.error("--ppo and --profile need --env")
     if args.profile is not None and args.profile not in args.worlds:
@@ -357,7 +366,7 @@ def main(argv=None) -> int:
                 try:
                     got = bench_env(n, sub, device, args.steps, args.warmup, mode=args.mode,
                                     ppo_iterations=args.ppo, profile=args.profile == n, scene=scene,
-                                    ppo_compile=args.ppo_compile)
+                                    ppo_compile=args.ppo_compile, ppo_sync_free=args.ppo_sync_free)
                 except Exception as e:  # report and go on: one row failing (e.g. memory) is a result too
                     got = [_failed(f"env ({args.mode})", n, sub, e)]
             if not args.env or "error" in got[0]:

@@ -142,7 +142,7 @@ def rslrl_config(cfg, num_envs: int) -> dict:
         "check_for_nan": False,  # the env has its own NaN guard (termination reason non_finite)
         "torch_compile_mode": cfg.get("torch_compile_mode"),
         "algorithm": {
-            "class_name": "PPO",
+            "class_name": PPO_UPDATES[cfg.get("ppo_update") or "rsl_rl"],
             "learning_rate": float(cfg.learning_rate),
             "schedule": str(cfg.schedule),
             "desired_kl": float(cfg.desired_kl),
@@ -172,6 +172,8 @@ def _plain(node):
 
 
 COMPILE_MODES = (None, "default", "max-autotune-no-cudagraphs")  # rsl-rl rejects the CUDA-graph modes
+#: ppo_update -> the rsl-rl algorithm class
+PPO_UPDATES = {"rsl_rl": "PPO", "sync_free": "balance.fast_ppo:SyncFreePPO"}
 
 
 def _validate(cfg) -> None:
@@ -188,6 +190,8 @@ def _validate(cfg) -> None:
     if cfg.get("torch_compile_mode") not in COMPILE_MODES:
         raise UsageError(f"torch_compile_mode={cfg.get('torch_compile_mode')!r} is not allowed; allowed: null, "
                          + ", ".join(m for m in COMPILE_MODES if m))
+    if (cfg.get("ppo_update") or "rsl_rl") not in PPO_UPDATES:
+        raise UsageError(f"ppo_update={cfg.get('ppo_update')!r} is not allowed; allowed: {', '.join(PPO_UPDATES)}")
     stop = cfg.get("stop_after_s")
     if stop is not None and (isinstance(stop, bool) or not isinstance(stop, (int, float)) or stop <= 0):
         raise UsageError(f"stop_after_s={stop!r} is not allowed; it must be a number of seconds > 0 or null")

@@ -1,0 +1,121 @@
+"""rsl-rl's PPO with a mini-batch loop that never waits for the GPU (``ppo_update: sync_free``).
+
+rsl-rl 5.5.1's ``PPO.update`` synchronises the host with the device at least twice per mini-batch: the adaptive
+learning-rate schedule compares the mini-batch's KL divergence with ``desired_kl`` in Python (a ``.item()``-like
+read) before the optimizer step, and every loss is read back with ``.item()`` after it. Each read drains the
+GPU's queue, so the CPU launches the next mini-batch's ~hundreds of small kernels onto an idle GPU.
+
+:class:`SyncFreePPO` runs the same update with the schedule on the device: the learning rate is a float64 tensor
+(the same arithmetic as rsl-rl's Python floats: ``/ 1.5`` or ``* 1.5``, clamped to [1e-5, 1e-2]) handed to a
+*fused* Adam, which takes a tensor learning rate; the losses are summed on the device. The host reads the
+learning rate and the three mean losses once, at the end of the update. The mini-batches are those of
+``RolloutStorage.mini_batch_generator`` (one ``torch.randperm`` per update, as rsl-rl draws it), the losses,
+clipping and normalizer updates rsl-rl's. What differs is rounding only: fused Adam orders its arithmetic
+differently from the default (foreach) Adam (``tests/test_fast_ppo.py`` bounds the difference).
+
+Configurations this does not cover (RND, symmetry, recurrent models, multi-GPU) fall back to rsl-rl's update.
+Checkpoints are rsl-rl's: the optimizer is an ``torch.optim.Adam`` whose learning rate is a float between
+updates, so runs resume with either update.
+"""
+
+from __future__ import annotations
+
+from itertools import chain
+
+import torch
+from rsl_rl.algorithms import PPO
+
+#: rsl-rl's bounds and factor of the adaptive schedule (rsl_rl/algorithms/ppo.py, PPO.update)
+LR_MIN, LR_MAX, LR_FACTOR = 1e-5, 1e-2, 1.5
+
+
+class SyncFreePPO(PPO):
+    """:class:`rsl_rl.algorithms.PPO` whose :meth:`update` reads from the device once, at its end."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        params = list(chain(self.actor.parameters(), self.critic.parameters()))
+        if type(self.optimizer) is not torch.optim.Adam:
+            raise ValueError(f"ppo_update=sync_free needs rsl-rl's Adam optimizer, got {type(self.optimizer).__name__}")
+        self.optimizer = torch.optim.Adam(params, lr=self.learning_rate, fused=True)
+
+    def _covered(self) -> bool:
+        return not (self.rnd or self.symmetry or self.is_multi_gpu or self.actor.is_recurrent
+                    or self.critic.is_recurrent)
+
+    def update(self) -> dict[str, float]:
+        if not self._covered():
+            return super().update()
+        st = self.storage
+        batch_size = st.num_envs * st.num_transitions_per_env
+        mbs = batch_size // self.num_mini_batches
+        indices = torch.randperm(self.num_mini_batches * mbs, requires_grad=False, device=self.device)
+        observations = st.observations.flatten(0, 1)
+        actions = st.actions.flatten(0, 1)
+        old_values = st.values.flatten(0, 1)
+        returns = st.returns.flatten(0, 1)
+        old_log_prob = st.actions_log_prob.flatten(0, 1)
+        advantages = st.advantages.flatten(0, 1)
+        old_params = tuple(p.flatten(0, 1) for p in st.distribution_params)
+
+        adaptive = self.desired_kl is not None and self.schedule == "adaptive"
+        lr = torch.tensor(self.learning_rate, dtype=torch.float64, device=self.device)
+        groups = self.optimizer.param_groups
+        for g in groups:
+            g["lr"] = lr  # fused Adam reads the tensor at every step: the schedule below changes it in place
+        sums = torch.zeros(3, dtype=torch.float32, device=self.device)  # value, surrogate, entropy
+        try:
+            for _ in range(self.num_learning_epochs):
+                for i in range(self.num_mini_batches):
+                    idx = indices[i * mbs:(i + 1) * mbs]
+                    obs = observations[idx]
+                    adv = advantages[idx]
+                    if self.normalize_advantage_per_mini_batch:
+                        with torch.no_grad():
+                            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+                    with torch.amp.autocast(device_type=torch.device(self.device).type,
+                                            enabled=self.use_mixed_precision, dtype=torch.bfloat16):
+                        self.actor(obs, stochastic_output=True)
+                        log_prob = self.actor.get_output_log_prob(actions[idx])
+                        values = self.critic(obs)
+                        params = self.actor.output_distribution_params
+                        entropy = self.actor.output_entropy
+                        if adaptive:
+                            with torch.no_grad():
+                                kl = self.actor.get_kl_divergence(tuple(p[idx] for p in old_params), params)
+                                kl_mean = torch.mean(kl)
+                                up = kl_mean > self.desired_kl * 2.0
+                                down = (kl_mean < self.desired_kl / 2.0) & (kl_mean > 0.0)
+                                lr.copy_(torch.where(up, torch.clamp(lr / LR_FACTOR, min=LR_MIN),
+                                                     torch.where(down, torch.clamp(lr * LR_FACTOR, max=LR_MAX), lr)))
+                        ratio = torch.exp(log_prob - torch.squeeze(old_log_prob[idx]))
+                        a = torch.squeeze(adv)
+                        surrogate_loss = torch.max(-a * ratio, -a * torch.clamp(ratio, 1.0 - self.clip_param,
+                                                                                 1.0 + self.clip_param)).mean()
+                        if self.use_clipped_value_loss:
+                            v_old = old_values[idx]
+                            v_clipped = v_old + (values - v_old).clamp(-self.clip_param, self.clip_param)
+                            value_loss = torch.max((values - returns[idx]).pow(2),
+                                                   (v_clipped - returns[idx]).pow(2)).mean()
+                        else:
+                            value_loss = (returns[idx] - values).pow(2).mean()
+                        loss = surrogate_loss + self.value_loss_coef * value_loss - self.entropy_coef * entropy.mean()
+                    self.optimizer.zero_grad()
+                    loss.backward()
+                    torch.nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)
+                    torch.nn.utils.clip_grad_norm_(self.critic.parameters(), self.max_grad_norm)
+                    self.optimizer.step()
+                    with torch.no_grad():
+                        sums += torch.stack([value_loss.detach(), surrogate_loss.detach(),
+                                             entropy.mean().detach()]).float()
+        finally:
+            self.learning_rate = float(lr)  # the one read of the update (with the losses just below)
+            for g in groups:
+                g["lr"] = self.learning_rate
+        obs_all = st.observations.flatten(0, 1)
+        self.actor.update_normalization(obs_all)
+        self.critic.update_normalization(obs_all)
+        n = self.num_learning_epochs * self.num_mini_batches
+        value, surrogate, ent = (sums / n).tolist()
+        st.clear()
+        return {"value": value, "surrogate": surrogate, "entropy": ent}

@@ -1,0 +1,98 @@
+"""ppo_update=sync_free (balance/fast_ppo.py) against rsl-rl's own PPO.update on the same rollout: the same
+mini-batches, the same learning-rate schedule decisions (exactly), and losses and weights equal to rounding
+(fused vs foreach Adam); end to end through train.py, and checkpoints resume with either update."""
+
+import copy
+import csv
+
+import pytest
+import torch
+
+from balance import fast_ppo, training
+
+from _tiny_run import TINY
+
+
+def _rollout_alg(env_dir, desired_kl, schedule):
+    """A BalanceRunner's PPO with one rollout of a tiny env in its storage (returns computed)."""
+    from balance import make_env
+
+    cfg = training.compose(["mode=PLS-R", "num_envs=4", "num_steps_per_env=8", "num_mini_batches=4",
+                            f"desired_kl={desired_kl}", f"schedule={schedule}", "learning_rate=3e-5"])
+    env = make_env(mode="PLS-R", num_envs=4, device="cpu", seed=1)
+    torch.manual_seed(0)
+    runner = training.BalanceRunner(env, training.rslrl_config(cfg, 4), log_dir=str(env_dir), device="cpu")
+    alg = runner.alg
+    alg.train_mode()
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for _ in range(8):
+            actions = alg.act(obs)
+            obs, rew, dones, extras = env.step(actions)
+            alg.process_env_step(obs, rew, dones, extras)
+        alg.compute_returns(obs)
+    return alg
+
+
+def _as_sync_free(alg):
+    fast = copy.deepcopy(alg)
+    fast.__class__ = fast_ppo.SyncFreePPO
+    params = list(fast.actor.parameters()) + list(fast.critic.parameters())
+    fast.optimizer = torch.optim.Adam(params, lr=alg.learning_rate, fused=True)
+    return fast
+
+
+@pytest.mark.parametrize("desired_kl,schedule", [(0.008, "adaptive"), (10.0, "adaptive"), (1e-9, "adaptive"),
+                                                (0.008, "fixed")])
+def test_sync_free_update_matches_rsl_rl(tmp_path, cpu, desired_kl, schedule):
+    ref = _rollout_alg(tmp_path, desired_kl, schedule)
+    fast = _as_sync_free(ref)
+    lrs = []  # rsl-rl's learning rate after every mini-batch (it sets it on the optimizer before each step)
+    step = ref.optimizer.step
+
+    def logged_step(*a, **k):
+        lrs.append(ref.optimizer.param_groups[0]["lr"])
+        return step(*a, **k)
+
+    ref.optimizer.step = logged_step
+    torch.manual_seed(11)
+    loss_ref = ref.update()
+    torch.manual_seed(11)
+    loss_fast = fast.update()
+    assert len(lrs) == 16  # 4 epochs x 4 mini-batches
+    if schedule == "fixed":
+        assert set(lrs) == {3e-5}
+    elif desired_kl == 10.0:
+        assert lrs[-1] == 1e-2  # every KL is far below 5: the rate climbs to rsl-rl's cap
+    elif desired_kl == 1e-9:
+        assert lrs[-1] == 1e-5  # every KL is far above 2e-9: the rate falls to rsl-rl's floor
+    else:
+        assert len(set(lrs)) > 2, lrs  # a mix of steps up, down and none
+    assert fast.learning_rate == ref.learning_rate == lrs[-1]  # the same decisions, the same float64 arithmetic
+    assert isinstance(fast.learning_rate, float)
+    assert all(isinstance(g["lr"], float) for g in fast.optimizer.param_groups)  # checkpoints stay plain
+    for k in ("value", "surrogate", "entropy"):
+        assert loss_fast[k] == pytest.approx(loss_ref[k], rel=1e-4, abs=1e-6), k
+    for (n, a), b in zip(ref.actor.state_dict().items(), fast.actor.state_dict().values()):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6, msg=n)
+    for (n, a), b in zip(ref.critic.state_dict().items(), fast.critic.state_dict().values()):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6, msg=n)
+    moved = max((a - b).abs().max().item() for a, b in zip(ref.actor.parameters(), _rollout_alg(
+        tmp_path / "fresh", desired_kl, schedule).actor.parameters()))
+    assert moved > 1e-6  # the update did change the weights (the comparison above is not vacuous)
+
+
+def test_train_with_the_sync_free_update_and_resume_with_rsl_rl(tmp_path, cpu):
+    d = tmp_path / "sf"
+    base = [a for a in TINY if not a.startswith("max_iterations=")]
+    out = training.main(base + ["max_iterations=2", "ppo_update=sync_free", f"run_dir={d}"])
+    ck = torch.load(out / "model_1.pt", weights_only=False)
+    assert ck["infos"]["config"]["ppo_update"] == "sync_free"
+    assert all(isinstance(g["lr"], float) for g in ck["optimizer_state_dict"]["param_groups"])
+    training.main([f"resume={d}", "max_iterations=3", "ppo_update=rsl_rl"])
+    with open(d / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["iteration"]) for r in rows] == [0, 1, 2]
+    assert all(float(r["learning_rate"]) > 0 for r in rows)
+    with pytest.raises(training.UsageError, match=r"ppo_update='fast' is not allowed; allowed: rsl_rl, sync_free"):
+        training.main(base + ["ppo_update=fast", f"run_dir={tmp_path / 'bad'}"])
