@@ -39,6 +39,18 @@ class SyncFreePPO(PPO):
             raise ValueError(f"ppo_update=sync_free needs rsl-rl's Adam optimizer, got {type(self.optimizer).__name__}")
         self.optimizer = torch.optim.Adam(params, lr=self.learning_rate, fused=True)
 
+    def load(self, loaded_dict: dict, load_cfg: dict | None, strict: bool) -> bool:
+        """rsl-rl's load; a loaded optimizer state takes the saved run's Adam flags (foreach, fused), so set them
+        back to fused Adam (the one that takes a tensor learning rate) with its step counters on the device."""
+        out = super().load(loaded_dict, load_cfg, strict)
+        for g in self.optimizer.param_groups:
+            g["fused"], g["foreach"], g["capturable"] = True, None, False
+            for p in g["params"]:
+                state = self.optimizer.state.get(p) or {}
+                if "step" in state:
+                    state["step"] = state["step"].to(device=p.device, dtype=torch.float32)
+        return out
+
     def _covered(self) -> bool:
         return not (self.rnd or self.symmetry or self.is_multi_gpu or self.actor.is_recurrent
                     or self.critic.is_recurrent)

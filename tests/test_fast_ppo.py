@@ -94,5 +94,23 @@ def test_train_with_the_sync_free_update_and_resume_with_rsl_rl(tmp_path, cpu):
         rows = list(csv.DictReader(f))
     assert [int(r["iteration"]) for r in rows] == [0, 1, 2]
     assert all(float(r["learning_rate"]) > 0 for r in rows)
+    # and the other way: a run of rsl-rl's update continued with the sync-free one
+    d2 = tmp_path / "rr"
+    training.main(base + ["max_iterations=1", f"run_dir={d2}"])
+    training.main([f"resume={d2}", "max_iterations=2", "ppo_update=sync_free"])
+    with open(d2 / "metrics.csv") as f:
+        assert [int(r["iteration"]) for r in csv.DictReader(f)] == [0, 1]
+    # loading an rsl-rl optimizer state keeps the Adam fused (a foreach Adam refuses a tensor lr on CUDA)
+    from balance import make_env
+
+    cfg = training.compose(base + ["ppo_update=sync_free"])
+    env = make_env(mode=cfg.mode, num_envs=cfg.num_envs, device="cpu", seed=1)
+    runner = training.BalanceRunner(env, training.rslrl_config(cfg, cfg.num_envs), log_dir=str(tmp_path / "l"),
+                                    device="cpu")
+    runner.load(str(d2 / "model_0.pt"), map_location="cpu")
+    groups = runner.alg.optimizer.param_groups
+    assert all(g["fused"] is True and not g["foreach"] for g in groups)
+    steps = [s["step"] for s in runner.alg.optimizer.state.values()]
+    assert steps and all(s.dtype == torch.float32 and float(s) == 4.0 for s in steps)  # 4 epochs x 1 mini-batch
     with pytest.raises(training.UsageError, match=r"ppo_update='fast' is not allowed; allowed: rsl_rl, sync_free"):
         training.main(base + ["ppo_update=fast", f"run_dir={tmp_path / 'bad'}"])
