@@ -10,7 +10,8 @@ masked reset, all captured), then the physics-only graph of the same scene. With
 the same env: rsl-rl's ``OnPolicyRunner.learn`` (the training config of ``train.py``: policy inference, storage,
 GAE, 4 epochs of updates, logging) over K timed iterations after one warm-up, once with our sync-free logger
 (what ``train.py`` uses) and once with rsl-rl's stock per-step bookkeeping (two host syncs per step);
-``--ppo-compile MODE`` and ``--ppo-sync-free`` add a row each (torch.compile'd networks; ``ppo_update=sync_free``).
+``--ppo-compile MODE`` and ``--ppo-update sync_free graph`` add a row each (torch.compile'd networks; each
+``ppo_update``).
 ``--kernels N`` (CUDA) times every physics kernel over N eager control steps.
 ``--profile N`` splits one training iteration at N worlds into its phases (each phase synchronised, so the sum
 is a little above the free-running iteration). Rates are control steps x worlds per second of wall time,
@@ -90,7 +91,7 @@ def bench_physics(worlds: int, substeps: int, device: str, steps: int, warmup: i
 
 def bench_env(worlds: int, substeps: int, device: str, steps: int, warmup: int, mode: str = "PLS-R",
               ppo_iterations: int = 0, profile: bool = False, scene: dict | None = None,
-              ppo_compile: str | None = None, ppo_sync_free: bool = False) -> list[dict]:
+              ppo_compile: str | None = None, ppo_updates: tuple = ()) -> list[dict]:
     """Full env step with random actions, then physics-only on the same scene (one build for both rows), then
     (``ppo_iterations`` > 0) end-to-end PPO on the same env and (``profile``) the phase split of one iteration."""
     import torch
@@ -123,10 +124,13 @@ def bench_env(worlds: int, substeps: int, device: str, steps: int, warmup: int, 
         if ppo_iterations > 0:
             for sync_free in (True, False):
                 rows.append(bench_ppo(env, ppo_iterations, sync_free=sync_free))
-            if ppo_compile:
-                rows.append(bench_ppo(env, ppo_iterations, compile_mode=ppo_compile))
-            if ppo_sync_free:
-                rows.append(bench_ppo(env, ppo_iterations, update="sync_free"))
+            extra = ([dict(compile_mode=ppo_compile)] if ppo_compile else []) + [dict(update=u) for u in ppo_updates]
+            for kw in extra:  # a variant that fails is a row with its error, not the end of the benchmark
+                try:
+                    rows.append(bench_ppo(env, ppo_iterations, **kw))
+                except Exception as e:
+                    rows.append(_failed(_ppo_kind(True, kw.get("compile_mode"), kw.get("update", "rsl_rl")),
+                                        worlds, substeps, e))
         if profile:
             rows[-1]["profile"] = profile_iteration(env)
     return rows
@@ -168,10 +172,7 @@ def bench_ppo(env, iterations: int, sync_free: bool = True, warmup: int = 1, com
         _sync(env)
         dt = time.perf_counter() - t
         n_steps = iterations * runner.cfg["num_steps_per_env"] * env.num_envs
-        kind = "ppo" + ("" if sync_free else " (rsl-rl logger)") + (f" (torch.compile {compile_mode})"
-                                                                    if compile_mode else "") \
-            + (" (sync-free update)" if update == "sync_free" else "")
-        row = dict(kind=kind, worlds=env.num_envs,
+        row = dict(kind=_ppo_kind(sync_free, compile_mode, update), worlds=env.num_envs,
                    substeps=env.scene.cfg.substeps, steps_per_s=n_steps / dt,
                    ms_per_step=1e3 * dt / (iterations * runner.cfg["num_steps_per_env"]),
                    iteration_s=dt / iterations)
@@ -181,6 +182,12 @@ def bench_ppo(env, iterations: int, sync_free: bool = True, warmup: int = 1, com
         row["learn_s"] = sum(float(r["learn_time_s"]) for r in m) / max(len(m), 1)
         del runner
     return row
+
+
+def _ppo_kind(sync_free: bool, compile_mode: str | None, update: str) -> str:
+    return ("ppo" + ("" if sync_free else " (rsl-rl logger)") + (f" (torch.compile {compile_mode})" if compile_mode
+                                                                  else "")
+            + {"rsl_rl": "", "sync_free": " (sync-free update)", "graph": " (CUDA-graph update)"}[update])
 
 
 def profile_iteration(env, iterations: int = 2) -> dict:
@@ -323,8 +330,8 @@ def main(argv=None) -> int:
                     help="with --env: also time end-to-end PPO training over K iterations (0: off)")
     ap.add_argument("--ppo-compile", default=None, choices=["default", "max-autotune-no-cudagraphs"],
                     help="with --ppo: one more PPO row with torch.compile'd actor and critic")
-    ap.add_argument("--ppo-sync-free", action="store_true",
-                    help="with --ppo: one more PPO row with ppo_update=sync_free (balance/fast_ppo.py)")
+    ap.add_argument("--ppo-update", nargs="+", default=[], choices=["sync_free", "graph"],
+                    help="with --ppo: one more PPO row per ppo_update (balance/fast_ppo.py)")
     ap.add_argument("--profile", type=int, default=None, metavar="N",
                     help="with --env: split one training iteration at N worlds (one of --worlds) into its phases")
     ap.add_argument("--kernels", type=int, default=0, metavar="STEPS",
@@ -336,8 +343,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=None, help="write the rows to this JSON file")
     ap.add_argument("--md", default=None, help="write the table to this Markdown file")
     args = ap.parse_args(argv)
-    if (args.ppo_compile or args.ppo_sync_free) and not args.ppo:
-        ap.error("--ppo-compile and --ppo-sync-free need --ppo")
+    if (args.ppo_compile or args.ppo_update) and not args.ppo:
+        ap.error("--ppo-compile and --ppo-update need --ppo")
     if (args.ppo or args.profile is not None) and not args.env:
         ap.error("--ppo and --profile need --env")
     if args.profile is not None and args.profile not in args.worlds:
@@ -366,7 +373,7 @@ def main(argv=None) -> int:
                 try:
                     got = bench_env(n, sub, device, args.steps, args.warmup, mode=args.mode,
                                     ppo_iterations=args.ppo, profile=args.profile == n, scene=scene,
-                                    ppo_compile=args.ppo_compile, ppo_sync_free=args.ppo_sync_free)
+                                    ppo_compile=args.ppo_compile, ppo_updates=tuple(args.ppo_update))
                 except Exception as e:  # report and go on: one row failing (e.g. memory) is a result too
                     got = [_failed(f"env ({args.mode})", n, sub, e)]
             if not args.env or "error" in got[0]:

@@ -6,8 +6,8 @@ read) before the optimizer step, and every loss is read back with ``.item()`` af
 GPU's queue, so the CPU launches the next mini-batch's ~hundreds of small kernels onto an idle GPU.
 
 :class:`SyncFreePPO` runs the same update with the schedule on the device: the learning rate is a float64 tensor
-(the same arithmetic as rsl-rl's Python floats: ``/ 1.5`` or ``* 1.5``, clamped to [1e-5, 1e-2]) handed to a
-*fused* Adam, which takes a tensor learning rate; the losses are summed on the device. The host reads the
+(the same arithmetic as rsl-rl's Python floats: ``/ 1.5`` or ``* 1.5``, clamped to [1e-5, 1e-2]) whose float32
+copy drives a *fused* Adam, which takes a tensor learning rate; the losses are summed on the device. The host reads the
 learning rate and the three mean losses once, at the end of the update. The mini-batches are those of
 ``RolloutStorage.mini_batch_generator`` (one ``torch.randperm`` per update, as rsl-rl draws it), the losses,
 clipping and normalizer updates rsl-rl's. What differs is rounding only: fused Adam orders its arithmetic
@@ -71,10 +71,11 @@ class SyncFreePPO(PPO):
         old_params = tuple(p.flatten(0, 1) for p in st.distribution_params)
 
         adaptive = self.desired_kl is not None and self.schedule == "adaptive"
-        lr = torch.tensor(self.learning_rate, dtype=torch.float64, device=self.device)
+        lr = torch.tensor(self.learning_rate, dtype=torch.float64, device=self.device)  # the schedule's value
+        lr32 = lr.float()  # what Adam reads at every step (fused CUDA Adam takes a float32 tensor)
         groups = self.optimizer.param_groups
         for g in groups:
-            g["lr"] = lr  # fused Adam reads the tensor at every step: the schedule below changes it in place
+            g["lr"] = lr32
         sums = torch.zeros(3, dtype=torch.float32, device=self.device)  # value, surrogate, entropy
         try:
             for _ in range(self.num_learning_epochs):
@@ -100,6 +101,7 @@ class SyncFreePPO(PPO):
                                 down = (kl_mean < self.desired_kl / 2.0) & (kl_mean > 0.0)
                                 lr.copy_(torch.where(up, torch.clamp(lr / LR_FACTOR, min=LR_MIN),
                                                      torch.where(down, torch.clamp(lr * LR_FACTOR, max=LR_MAX), lr)))
+                                lr32.copy_(lr)
                         ratio = torch.exp(log_prob - torch.squeeze(old_log_prob[idx]))
                         a = torch.squeeze(adv)
                         surrogate_loss = torch.max(-a * ratio, -a * torch.clamp(ratio, 1.0 - self.clip_param,
@@ -131,3 +133,175 @@ class SyncFreePPO(PPO):
         value, surrogate, ent = (sums / n).tolist()
         st.clear()
         return {"value": value, "surrogate": surrogate, "entropy": ent}
+
+
+class GraphPPO(SyncFreePPO):
+    """``ppo_update: graph``: the sync-free update with one mini-batch step (forward, losses, backward, gradient
+    clipping, the adaptive learning rate, a capturable fused Adam step) recorded once as a CUDA graph and replayed
+    ``num_learning_epochs x num_mini_batches`` times per update, the mini-batch indices copied into the graph's
+    index buffer before each replay. CUDA only; elsewhere (and for what :class:`SyncFreePPO` does not cover) it
+    is :class:`SyncFreePPO`.
+
+    The first update runs eagerly (it creates the optimizer state and the gradients); the second records the
+    graph. The graph reads the rollout from static copies of the storage (refreshed every update) and the
+    observation normalizers' ``_std`` buffers, which rsl-rl replaces by new tensors on every normalizer update:
+    their values are copied back into the recorded tensors after each update. Unlike rsl-rl's update, the
+    recorded step does not draw the (unused) action sample, so it leaves the CUDA RNG to the rollout.
+    """
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._graph = None
+        self._eager_updates = 0
+
+    def _graphable(self) -> bool:
+        return torch.device(self.device).type == "cuda" and self._covered()
+
+    def update(self) -> dict[str, float]:
+        if not self._graphable():
+            return super().update()
+        if self._graph is None and self._eager_updates == 0:
+            self._eager_updates += 1
+            return super().update()
+        st = self.storage
+        src = self._flat_storage()
+        if self._graph is None:
+            self._capture(src)
+        else:
+            self._refresh(src)
+        mbs = self._idx.numel()
+        indices = torch.randperm(self.num_mini_batches * mbs, requires_grad=False, device=self.device)
+        self._lr.fill_(self.learning_rate)
+        self._lr32.fill_(self.learning_rate)
+        self._sums.zero_()
+        for _ in range(self.num_learning_epochs):
+            for i in range(self.num_mini_batches):
+                self._idx.copy_(indices[i * mbs:(i + 1) * mbs])
+                self._graph.replay()
+        self.learning_rate = float(self._lr)
+        obs_all = st.observations.flatten(0, 1)
+        self.actor.update_normalization(obs_all)
+        self.critic.update_normalization(obs_all)
+        self._restore_normalizer_buffers()
+        n = self.num_learning_epochs * self.num_mini_batches
+        value, surrogate, ent = (self._sums / n).tolist()
+        st.clear()
+        return {"value": value, "surrogate": surrogate, "entropy": ent}
+
+    # ------------------------------------------------------------------ the recorded step
+    def _flat_storage(self) -> dict:
+        st = self.storage
+        return {"obs": st.observations.flatten(0, 1), "actions": st.actions.flatten(0, 1),
+                "values": st.values.flatten(0, 1), "returns": st.returns.flatten(0, 1),
+                "log_prob": st.actions_log_prob.flatten(0, 1), "advantages": st.advantages.flatten(0, 1),
+                "params": tuple(p.flatten(0, 1) for p in st.distribution_params)}
+
+    def _refresh(self, src: dict) -> None:
+        s = self._static
+        for k in s["obs"].keys():
+            s["obs"][k].copy_(src["obs"][k])
+        for k in ("actions", "values", "returns", "log_prob", "advantages"):
+            s[k].copy_(src[k])
+        for a, b in zip(s["params"], src["params"]):
+            a.copy_(b)
+
+    def _normalizers(self):
+        return [m.obs_normalizer for m in (self._raw_actor, self._raw_critic)
+                if hasattr(getattr(m, "obs_normalizer", None), "_std")]
+
+    def _restore_normalizer_buffers(self) -> None:
+        for norm, std in zip(self._normalizers(), self._norm_std):
+            if norm._std is not std:
+                std.copy_(norm._std)
+                norm._std = std
+
+    def _step(self) -> None:
+        """One mini-batch of the update on the static buffers (recorded; no host reads, no RNG)."""
+        s, idx = self._static, self._idx
+        actor, critic = self._raw_actor, self._raw_critic
+        obs = s["obs"][idx]
+        adv = s["advantages"][idx]
+        if self.normalize_advantage_per_mini_batch:
+            with torch.no_grad():
+                adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        actor.distribution.update(actor.mlp(actor.get_latent(obs)))
+        log_prob = actor.get_output_log_prob(s["actions"][idx])
+        values = critic(obs)
+        params = actor.output_distribution_params
+        entropy = actor.output_entropy
+        lr = self._lr
+        if self.desired_kl is not None and self.schedule == "adaptive":
+            with torch.no_grad():
+                kl_mean = torch.mean(actor.get_kl_divergence(tuple(p[idx] for p in s["params"]), params))
+                up = kl_mean > self.desired_kl * 2.0
+                down = (kl_mean < self.desired_kl / 2.0) & (kl_mean > 0.0)
+                lr.copy_(torch.where(up, torch.clamp(lr / LR_FACTOR, min=LR_MIN),
+                                     torch.where(down, torch.clamp(lr * LR_FACTOR, max=LR_MAX), lr)))
+                self._lr32.copy_(lr)
+        ratio = torch.exp(log_prob - torch.squeeze(s["log_prob"][idx]))
+        a = torch.squeeze(adv)
+        surrogate_loss = torch.max(-a * ratio, -a * torch.clamp(ratio, 1.0 - self.clip_param, 1.0 + self.clip_param)
+                                   ).mean()
+        ret = s["returns"][idx]
+        if self.use_clipped_value_loss:
+            v_old = s["values"][idx]
+            v_clipped = v_old + (values - v_old).clamp(-self.clip_param, self.clip_param)
+            value_loss = torch.max((values - ret).pow(2), (v_clipped - ret).pow(2)).mean()
+        else:
+            value_loss = (ret - values).pow(2).mean()
+        loss = surrogate_loss + self.value_loss_coef * value_loss - self.entropy_coef * entropy.mean()
+        self.optimizer.zero_grad(set_to_none=False)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(actor.parameters(), self.max_grad_norm)
+        torch.nn.utils.clip_grad_norm_(critic.parameters(), self.max_grad_norm)
+        self.optimizer.step()
+        with torch.no_grad():
+            self._sums += torch.stack([value_loss.detach(), surrogate_loss.detach(), entropy.mean().detach()]).float()
+
+    def _capture(self, src: dict) -> None:
+        """Static buffers, a warm-up of the step on a side stream (its effect on weights and optimizer undone),
+        then the recording."""
+        self._static = {"obs": src["obs"].clone(), "params": tuple(p.clone() for p in src["params"]),
+                        **{k: src[k].clone() for k in ("actions", "values", "returns", "log_prob", "advantages")}}
+        mbs = (self.storage.num_envs * self.storage.num_transitions_per_env) // self.num_mini_batches
+        self._idx = torch.arange(mbs, device=self.device)
+        self._lr = torch.tensor(self.learning_rate, dtype=torch.float64, device=self.device)
+        self._lr32 = self._lr.float()
+        self._sums = torch.zeros(3, dtype=torch.float32, device=self.device)
+        self._norm_std = [n._std for n in self._normalizers()]
+        opt = self.optimizer
+        for g in opt.param_groups:
+            g["lr"], g["capturable"] = self._lr32, True
+        params = [p for g in opt.param_groups for p in g["params"]]
+        for p in params:
+            if p.grad is None:
+                p.grad = torch.zeros_like(p)
+        keep_p = [p.detach().clone() for p in params]
+        keep_s = {p: {k: v.clone() for k, v in opt.state[p].items()} for p in params if p in opt.state}
+        side = torch.cuda.Stream(device=self.device)
+        side.wait_stream(torch.cuda.current_stream(self.device))
+        with torch.cuda.stream(side):
+            for _ in range(2):
+                self._step()
+        torch.cuda.current_stream(self.device).wait_stream(side)
+        with torch.no_grad():  # undo the warm-up
+            for p, k in zip(params, keep_p):
+                p.copy_(k)
+            for p, st in keep_s.items():
+                for k, v in st.items():
+                    opt.state[p][k].copy_(v)
+        self._graph = torch.cuda.CUDAGraph()
+        with torch.cuda.graph(self._graph):
+            self._step()
+        for g in opt.param_groups:  # checkpoints keep a float; the recorded step reads self._lr
+            g["lr"] = self.learning_rate
+
+    def save(self) -> dict:
+        """rsl-rl's save with the optimizer state as a plain (non-capturable) Adam's, so that any update loads it."""
+        out = super().save()
+        sd = out["optimizer_state_dict"]
+        for g in sd["param_groups"]:
+            g["capturable"] = False
+            if isinstance(g["lr"], torch.Tensor):
+                g["lr"] = float(g["lr"])
+        return out

@@ -173,7 +173,7 @@ def _plain(node):
 
 COMPILE_MODES = (None, "default", "max-autotune-no-cudagraphs")  # rsl-rl rejects the CUDA-graph modes
 #: ppo_update -> the rsl-rl algorithm class
-PPO_UPDATES = {"rsl_rl": "PPO", "sync_free": "balance.fast_ppo:SyncFreePPO"}
+PPO_UPDATES = {"rsl_rl": "PPO", "sync_free": "balance.fast_ppo:SyncFreePPO", "graph": "balance.fast_ppo:GraphPPO"}
 
 
 def _validate(cfg) -> None:

@@ -48,11 +48,12 @@ def test_bench_ppo_compiled_row(tmp_path):
     """--ppo-compile adds a PPO row with torch.compile'd actor and critic (compiled in the warm-up)."""
     out_json = tmp_path / "b.json"
     assert bench.main(["--worlds", "2", "--substeps", "2", "--env", "--ppo", "1", "--ppo-compile", "default",
-                       "--ppo-sync-free", "--steps", "2", "--warmup", "1", "--device", "cpu",
+                       "--ppo-update", "sync_free", "graph", "--steps", "2", "--warmup", "1", "--device", "cpu",
                        "--json", str(out_json)]) == 0
     rows = json.loads(out_json.read_text())
-    assert [r["kind"] for r in rows][-2:] == ["ppo (torch.compile default)", "ppo (sync-free update)"]
-    assert rows[-1]["steps_per_s"] > 0 and rows[-2]["steps_per_s"] > 0
+    assert [r["kind"] for r in rows][-3:] == ["ppo (torch.compile default)", "ppo (sync-free update)",
+                                             "ppo (CUDA-graph update)"]
+    assert all(r["steps_per_s"] > 0 and "error" not in r for r in rows[-3:])
 
 
 def test_kernel_timing_aggregate_against_hand_sums():

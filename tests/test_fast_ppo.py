@@ -112,5 +112,89 @@ def test_train_with_the_sync_free_update_and_resume_with_rsl_rl(tmp_path, cpu):
     assert all(g["fused"] is True and not g["foreach"] for g in groups)
     steps = [s["step"] for s in runner.alg.optimizer.state.values()]
     assert steps and all(s.dtype == torch.float32 and float(s) == 4.0 for s in steps)  # 4 epochs x 1 mini-batch
-    with pytest.raises(training.UsageError, match=r"ppo_update='fast' is not allowed; allowed: rsl_rl, sync_free"):
+    with pytest.raises(training.UsageError, match=r"ppo_update='fast' is not allowed; allowed: rsl_rl, sync_free, graph"):
         training.main(base + ["ppo_update=fast", f"run_dir={tmp_path / 'bad'}"])
+
+
+# ---------------------------------------------------------------------------------------------------- ppo_update=graph
+def _synthetic(cls, device, n=64, steps=8):
+    """A PPO of class ``cls`` (small actor/critic with normalizers) and a seeded synthetic rollout source."""
+    from rsl_rl.models import MLPModel
+    from rsl_rl.storage import RolloutStorage
+    from tensordict import TensorDict
+
+    gen = torch.Generator().manual_seed(5)
+
+    def obs():
+        return TensorDict({"policy": torch.randn(n, 12, generator=gen), "critic": torch.randn(n, 16, generator=gen)},
+                          batch_size=[n]).to(device)
+
+    torch.manual_seed(0)
+    o = obs()
+    groups = {"actor": ["policy"], "critic": ["critic"]}
+    actor = MLPModel(o, groups, "actor", 4, hidden_dims=[32, 16], obs_normalization=True,
+                     distribution_cfg={"class_name": "GaussianDistribution", "init_std": 1.0, "std_type": "scalar"})
+    critic = MLPModel(o, groups, "critic", 1, hidden_dims=[32, 16], obs_normalization=True)
+    storage = RolloutStorage("rl", n, steps, o, [4], device)
+    alg = cls(actor.to(device), critic.to(device), storage, num_learning_epochs=2, num_mini_batches=4,
+              learning_rate=3e-4, schedule="adaptive", desired_kl=0.01, entropy_coef=0.0, device=device)
+    alg.train_mode()
+
+    def rollout(seed):
+        torch.manual_seed(seed)
+        x = obs()
+        with torch.inference_mode():
+            for _ in range(steps):
+                alg.act(x)
+                x = obs()
+                rew = torch.randn(n, generator=gen).to(device)
+                alg.process_env_step(x, rew, (torch.rand(n, generator=gen) < 0.05).to(device),
+                                     {"time_outs": torch.zeros(n, device=device)})
+            alg.compute_returns(x)
+
+    return alg, rollout
+
+
+def _cycles(cls, device, k=3):
+    alg, rollout = _synthetic(cls, device)
+    out = []
+    for c in range(k):
+        rollout(100 + c)
+        torch.manual_seed(200 + c)
+        loss = alg.update()
+        out.append((loss, alg.learning_rate, [p.detach().clone() for p in alg.actor.parameters()],
+                    alg.actor.obs_normalizer._std.clone()))
+    return alg, out
+
+
+def _same(a, b, exact: bool):
+    for (la, ra, pa, sa), (lb, rb, pb, sb) in zip(a, b):
+        assert ra == rb  # the schedule's decisions, exactly
+        for k in la:
+            assert la[k] == (lb[k] if exact else pytest.approx(lb[k], rel=1e-4, abs=1e-6)), k
+        for x, y in zip(pa + [sa], pb + [sb]):
+            if exact:
+                assert torch.equal(x, y)
+            else:
+                torch.testing.assert_close(x, y, rtol=1e-4, atol=1e-6)
+
+
+def test_graph_update_is_the_sync_free_update_off_cuda(cpu):
+    """On the CPU ppo_update=graph is the sync-free update, bit for bit over three rollout/update cycles."""
+    _, ref = _cycles(fast_ppo.SyncFreePPO, "cpu")
+    alg, got = _cycles(fast_ppo.GraphPPO, "cpu")
+    assert alg._graph is None
+    _same(ref, got, exact=True)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA graphs need a CUDA device (run on the GPU machine)")
+def test_graph_update_matches_the_sync_free_update_on_cuda():
+    """On CUDA: the first update eager, the second records the graph, the third replays it; losses, weights, the
+    learning rate and the (re-pinned) normalizer buffers equal the eager sync-free update's to rounding."""
+    _, ref = _cycles(fast_ppo.SyncFreePPO, "cuda")
+    alg, got = _cycles(fast_ppo.GraphPPO, "cuda")
+    assert alg._graph is not None
+    assert alg.actor.obs_normalizer._std is alg._norm_std[0]  # the recorded tensor, with the new values
+    _same(ref, got, exact=False)
+    saved = alg.save()["optimizer_state_dict"]["param_groups"]
+    assert all(isinstance(g["lr"], float) and g["capturable"] is False for g in saved)
