@@ -155,7 +155,7 @@ class GraphPPO(SyncFreePPO):
         self._eager_updates = 0
 
     def _graphable(self) -> bool:
-        return torch.device(self.device).type == "cuda" and self._covered()
+        return torch.device(self.device).type == "cuda" and self._covered() and not self.use_mixed_precision
 
     def update(self) -> dict[str, float]:
         if not self._graphable():
