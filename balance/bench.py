@@ -126,8 +126,9 @@ def bench_env(worlds: int, substeps: int, device: str, steps: int, warmup: int, 
                 rows.append(bench_ppo(env, ppo_iterations, sync_free=sync_free))
             extra = ([dict(compile_mode=ppo_compile)] if ppo_compile else []) + [dict(update=u) for u in ppo_updates]
             for kw in extra:  # a variant that fails is a row with its error, not the end of the benchmark
-                try:
-                    rows.append(bench_ppo(env, ppo_iterations, **kw))
+                try:  # the CUDA-graph update records its graph in its second update: warm up with two
+                    rows.append(bench_ppo(env, ppo_iterations, warmup=2 if kw.get("update") == "graph" else 1,
+                                          **kw))
                 except Exception as e:
                     rows.append(_failed(_ppo_kind(True, kw.get("compile_mode"), kw.get("update", "rsl_rl")),
                                         worlds, substeps, e))

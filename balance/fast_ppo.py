@@ -143,10 +143,11 @@ class GraphPPO(SyncFreePPO):
     is :class:`SyncFreePPO`.
 
     The first update runs eagerly (it creates the optimizer state and the gradients); the second records the
-    graph. The graph reads the rollout from static copies of the storage (refreshed every update) and the
+    graph (a checkpoint load makes the next update record anew). The graph reads the rollout from static copies of the storage (refreshed every update) and the
     observation normalizers' ``_std`` buffers, which rsl-rl replaces by new tensors on every normalizer update:
     their values are copied back into the recorded tensors after each update. Unlike rsl-rl's update, the
-    recorded step does not draw the (unused) action sample, so it leaves the CUDA RNG to the rollout.
+    recorded step does not draw the (unused) action sample, so runs with one seed take another random stream from
+    the second update on than sync_free's and rsl-rl's (same statistics, not the same numbers).
     """
 
     def __init__(self, *args, **kwargs):
@@ -157,12 +158,21 @@ class GraphPPO(SyncFreePPO):
     def _graphable(self) -> bool:
         return torch.device(self.device).type == "cuda" and self._covered() and not self.use_mixed_precision
 
+    def load(self, loaded_dict: dict, load_cfg: dict | None, strict: bool) -> bool:
+        """Loading replaces the optimizer's state tensors, which a recorded step would go on writing: record anew."""
+        self._graph, self._eager_updates = None, 0
+        return super().load(loaded_dict, load_cfg, strict)
+
     def update(self) -> dict[str, float]:
         if not self._graphable():
             return super().update()
         if self._graph is None and self._eager_updates == 0:
             self._eager_updates += 1
             return super().update()
+        with torch.cuda.device(self.device):  # torch.cuda.graph records on the current device's streams
+            return self._graph_update()
+
+    def _graph_update(self) -> dict[str, float]:
         st = self.storage
         src = self._flat_storage()
         if self._graph is None:
@@ -179,6 +189,11 @@ class GraphPPO(SyncFreePPO):
                 self._idx.copy_(indices[i * mbs:(i + 1) * mbs])
                 self._graph.replay()
         self.learning_rate = float(self._lr)
+        for g in self.optimizer.param_groups:  # what a checkpoint stores (the recorded step reads self._lr32)
+            g["lr"] = self.learning_rate
+        with torch.no_grad():  # the distribution the runner logs (action std): from the last mini-batch, as rsl-rl's
+            actor = self._raw_actor
+            actor.distribution.update(actor.mlp(actor.get_latent(self._static["obs"][self._idx])))
         obs_all = st.observations.flatten(0, 1)
         self.actor.update_normalization(obs_all)
         self.critic.update_normalization(obs_all)
@@ -272,7 +287,7 @@ class GraphPPO(SyncFreePPO):
         opt = self.optimizer
         for g in opt.param_groups:
             g["lr"], g["capturable"] = self._lr32, True
-        params = [p for g in opt.param_groups for p in g["params"]]
+        params = [p for g in opt.param_groups for p in g["params"] if p.requires_grad]
         for p in params:
             if p.grad is None:
                 p.grad = torch.zeros_like(p)

@@ -197,4 +197,7 @@ def test_graph_update_matches_the_sync_free_update_on_cuda():
     assert alg.actor.obs_normalizer._std is alg._norm_std[0]  # the recorded tensor, with the new values
     _same(ref, got, exact=False)
     saved = alg.save()["optimizer_state_dict"]["param_groups"]
-    assert all(isinstance(g["lr"], float) and g["capturable"] is False for g in saved)
+    assert all(g["lr"] == alg.learning_rate and g["capturable"] is False for g in saved)  # the current rate
+    ck = alg.save()
+    alg.load(ck, None, True)
+    assert alg._graph is None  # recorded anew after a load
