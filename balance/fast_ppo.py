@@ -51,6 +51,35 @@ class SyncFreePPO(PPO):
                     state["step"] = state["step"].to(device=p.device, dtype=torch.float32)
         return out
 
+    def _schedule(self, kl_mean: torch.Tensor, lr: torch.Tensor, lr32: torch.Tensor) -> None:
+        """rsl-rl's adaptive learning-rate step on the device: ``lr`` (float64) in place, ``lr32`` its copy."""
+        up = kl_mean > self.desired_kl * 2.0
+        down = (kl_mean < self.desired_kl / 2.0) & (kl_mean > 0.0)
+        lr.copy_(torch.where(up, torch.clamp(lr / LR_FACTOR, min=LR_MIN),
+                             torch.where(down, torch.clamp(lr * LR_FACTOR, max=LR_MAX), lr)))
+        lr32.copy_(lr)
+
+    def _losses(self, log_prob, old_log_prob, adv, values, old_values, returns, entropy):
+        """rsl-rl's PPO losses of one mini-batch: (total, value, surrogate)."""
+        ratio = torch.exp(log_prob - torch.squeeze(old_log_prob))
+        a = torch.squeeze(adv)
+        c = self.clip_param
+        surrogate_loss = torch.max(-a * ratio, -a * torch.clamp(ratio, 1.0 - c, 1.0 + c)).mean()
+        if self.use_clipped_value_loss:
+            v_clipped = old_values + (values - old_values).clamp(-c, c)
+            value_loss = torch.max((values - returns).pow(2), (v_clipped - returns).pow(2)).mean()
+        else:
+            value_loss = (returns - values).pow(2).mean()
+        loss = surrogate_loss + self.value_loss_coef * value_loss - self.entropy_coef * entropy.mean()
+        return loss, value_loss, surrogate_loss
+
+    def _step_optimizer(self, loss, actor, critic, set_to_none: bool) -> None:
+        self.optimizer.zero_grad(set_to_none=set_to_none)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(actor.parameters(), self.max_grad_norm)
+        torch.nn.utils.clip_grad_norm_(critic.parameters(), self.max_grad_norm)
+        self.optimizer.step()
+
     def _covered(self) -> bool:
         return not (self.rnd or self.symmetry or self.is_multi_gpu or self.actor.is_recurrent
                     or self.critic.is_recurrent)
@@ -96,29 +125,10 @@ class SyncFreePPO(PPO):
                         if adaptive:
                             with torch.no_grad():
                                 kl = self.actor.get_kl_divergence(tuple(p[idx] for p in old_params), params)
-                                kl_mean = torch.mean(kl)
-                                up = kl_mean > self.desired_kl * 2.0
-                                down = (kl_mean < self.desired_kl / 2.0) & (kl_mean > 0.0)
-                                lr.copy_(torch.where(up, torch.clamp(lr / LR_FACTOR, min=LR_MIN),
-                                                     torch.where(down, torch.clamp(lr * LR_FACTOR, max=LR_MAX), lr)))
-                                lr32.copy_(lr)
-                        ratio = torch.exp(log_prob - torch.squeeze(old_log_prob[idx]))
-                        a = torch.squeeze(adv)
-                        surrogate_loss = torch.max(-a * ratio, -a * torch.clamp(ratio, 1.0 - self.clip_param,
-                                                                                 1.0 + self.clip_param)).mean()
-                        if self.use_clipped_value_loss:
-                            v_old = old_values[idx]
-                            v_clipped = v_old + (values - v_old).clamp(-self.clip_param, self.clip_param)
-                            value_loss = torch.max((values - returns[idx]).pow(2),
-                                                   (v_clipped - returns[idx]).pow(2)).mean()
-                        else:
-                            value_loss = (returns[idx] - values).pow(2).mean()
-                        loss = surrogate_loss + self.value_loss_coef * value_loss - self.entropy_coef * entropy.mean()
-                    self.optimizer.zero_grad()
-                    loss.backward()
-                    torch.nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)
-                    torch.nn.utils.clip_grad_norm_(self.critic.parameters(), self.max_grad_norm)
-                    self.optimizer.step()
+                                self._schedule(torch.mean(kl), lr, lr32)
+                        loss, value_loss, surrogate_loss = self._losses(
+                            log_prob, old_log_prob[idx], adv, values, old_values[idx], returns[idx], entropy)
+                    self._step_optimizer(loss, self.actor, self.critic, set_to_none=True)
                     with torch.no_grad():
                         sums += torch.stack([value_loss.detach(), surrogate_loss.detach(),
                                              entropy.mean().detach()]).float()
@@ -244,32 +254,13 @@ class GraphPPO(SyncFreePPO):
         values = critic(obs)
         params = actor.output_distribution_params
         entropy = actor.output_entropy
-        lr = self._lr
         if self.desired_kl is not None and self.schedule == "adaptive":
             with torch.no_grad():
-                kl_mean = torch.mean(actor.get_kl_divergence(tuple(p[idx] for p in s["params"]), params))
-                up = kl_mean > self.desired_kl * 2.0
-                down = (kl_mean < self.desired_kl / 2.0) & (kl_mean > 0.0)
-                lr.copy_(torch.where(up, torch.clamp(lr / LR_FACTOR, min=LR_MIN),
-                                     torch.where(down, torch.clamp(lr * LR_FACTOR, max=LR_MAX), lr)))
-                self._lr32.copy_(lr)
-        ratio = torch.exp(log_prob - torch.squeeze(s["log_prob"][idx]))
-        a = torch.squeeze(adv)
-        surrogate_loss = torch.max(-a * ratio, -a * torch.clamp(ratio, 1.0 - self.clip_param, 1.0 + self.clip_param)
-                                   ).mean()
-        ret = s["returns"][idx]
-        if self.use_clipped_value_loss:
-            v_old = s["values"][idx]
-            v_clipped = v_old + (values - v_old).clamp(-self.clip_param, self.clip_param)
-            value_loss = torch.max((values - ret).pow(2), (v_clipped - ret).pow(2)).mean()
-        else:
-            value_loss = (ret - values).pow(2).mean()
-        loss = surrogate_loss + self.value_loss_coef * value_loss - self.entropy_coef * entropy.mean()
-        self.optimizer.zero_grad(set_to_none=False)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(actor.parameters(), self.max_grad_norm)
-        torch.nn.utils.clip_grad_norm_(critic.parameters(), self.max_grad_norm)
-        self.optimizer.step()
+                kl = actor.get_kl_divergence(tuple(p[idx] for p in s["params"]), params)
+                self._schedule(torch.mean(kl), self._lr, self._lr32)
+        loss, value_loss, surrogate_loss = self._losses(log_prob, s["log_prob"][idx], adv, values, s["values"][idx],
+                                                        s["returns"][idx], entropy)
+        self._step_optimizer(loss, actor, critic, set_to_none=False)  # the recorded gradients stay in place
         with torch.no_grad():
             self._sums += torch.stack([value_loss.detach(), surrogate_loss.detach(), entropy.mean().detach()]).float()
 
