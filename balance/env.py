@@ -9,6 +9,7 @@ launches the graph and hands fresh torch tensors out; nothing on the hot path sy
 from __future__ import annotations
 
 import math
+from collections.abc import MutableMapping
 from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
@@ -116,6 +117,42 @@ def _torch_device(device: wp.context.Device) -> torch.device:
 
 
 from rsl_rl.env import VecEnv  # noqa: E402
+
+
+#: the entries of extras["log"], in the order of their vector: the last finished episode's total and per-term
+#: rewards and its length (``last_sum`` columns), then the episode ends of the step per reason
+_LOG_NAMES = (("Episode_Reward/total",) + tuple(f"Episode_Reward/{t}" for t in K.TERMS) + ("Episode/length_last",)
+              + tuple(f"Episode_Termination/{r}" for r in K.REASONS.values()))
+
+
+class PackedLog(MutableMapping):
+    """``extras["log"]``: named 0-d entries that are views of one device vector, made by one ``torch.cat`` per
+    step. rsl-rl reads (and rewrites: it unsqueezes 0-d entries in place) it as the dict of tensors it expects;
+    :class:`balance.training.RunLogger` sums :attr:`vector` on the device instead of keeping a dict per step."""
+
+    __slots__ = ("names", "vector", "_index", "_set")
+
+    def __init__(self, names: tuple[str, ...], vector: torch.Tensor):
+        self.names, self.vector = names, vector
+        self._index = {n: i for i, n in enumerate(names)}
+        self._set = {}  # entries written by a reader
+
+    def __getitem__(self, name: str) -> torch.Tensor:
+        return self._set[name] if name in self._set else self.vector[self._index[name]]
+
+    def __setitem__(self, name: str, value) -> None:
+        if name not in self._index:
+            raise KeyError(f"{name!r} is not an entry of this log")
+        self._set[name] = value
+
+    def __delitem__(self, name: str) -> None:
+        raise TypeError("the entries of a PackedLog cannot be removed")
+
+    def __iter__(self):
+        return iter(self.names)
+
+    def __len__(self) -> int:
+        return len(self.names)
 
 
 class BalanceEnv(VecEnv):
@@ -388,19 +425,13 @@ class BalanceEnv(VecEnv):
         extras = {"time_outs": self._timeout_t.clone().to(torch.bool), "log": self.episode_log()}
         return obs, self._rew_t.clone(), dones, extras
 
-    def episode_log(self, rows: slice = slice(None)) -> dict[str, torch.Tensor]:
+    def episode_log(self, rows: slice = slice(None)) -> PackedLog:
         """``extras["log"]`` of the last step over the worlds ``rows`` (0-d tensors, no host sync): each reward
         term summed over each world's last finished episode (mean over worlds), that episode's length, and the
         number of worlds whose episode ended this step, per reason."""
         ended = (self._reason_t[rows].unsqueeze(1) & self._reason_bits) != 0
-        ends = ended.sum(0).to(torch.float32)
-        last = self._last_t[rows].mean(0)
-        log = {f"Episode_Reward/{name}": last[k + 1] for k, name in enumerate(K.TERMS)}
-        log["Episode_Reward/total"] = last[0]
-        log["Episode/length_last"] = last[5]
-        for k, name in enumerate(K.REASONS.values()):
-            log[f"Episode_Termination/{name}"] = ends[k]
-        return log
+        vector = torch.cat([self._last_t[rows].mean(0), ended.sum(0).to(torch.float32)])
+        return PackedLog(_LOG_NAMES, vector)
 
     # ------------------------------------------------------------------ helpers for tools and tests
     def termination_counts(self) -> dict[str, int]:

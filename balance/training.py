@@ -303,6 +303,23 @@ class RunLogger(Logger):
         self._ring = torch.zeros(2, self.RING + 1, device=dev)  # last column: the discard slot
         self._ring_head = torch.zeros((), dtype=torch.long, device=dev)
         self._ring_count = torch.zeros((), dtype=torch.long, device=dev)
+        self._log_keys = None  # the env's extras["log"] keys (0-d tensors), summed on the device per iteration
+        self._log_sum = None
+        self._log_steps = 0
+
+    def _accumulate_log(self, log: dict) -> None:
+        """Add one step's ``extras["log"]`` to the iteration's device sums: the env's
+        :class:`~balance.env.PackedLog` brings one vector, so a step costs one add instead of rsl-rl's list of dicts
+        that :meth:`log` would concatenate key by key. Any other log goes to rsl-rl's list."""
+        from .env import PackedLog
+
+        if not isinstance(log, PackedLog) or (self._log_keys is not None and log.names != self._log_keys):
+            self.ep_extras.append(log)
+            return
+        self._log_keys = log.names
+        vec = log.vector
+        self._log_sum = vec if self._log_sum is None else self._log_sum + vec
+        self._log_steps += 1
 
     @property
     def wall_time(self) -> float:
@@ -322,9 +339,9 @@ class RunLogger(Logger):
             import torch
 
             if "episode" in extras:
-                self.ep_extras.append(extras["episode"])
+                self._accumulate_log(extras["episode"])
             elif "log" in extras:
-                self.ep_extras.append(extras["log"])
+                self._accumulate_log(extras["log"])
             self.cur_reward_sum += rewards
             self.cur_episode_length += 1
             done = dones > 0
@@ -357,8 +374,14 @@ class RunLogger(Logger):
                 self.lenbuffer.clear()
                 self.lenbuffer.extend(ring[1].tolist())
         # per-iteration sums and means of the env's log entries (before rsl-rl's log consumes them)
-        sums = {}
-        for ep in self.ep_extras:
+        sums, listed = {}, list(self.ep_extras)
+        if self._log_steps:  # the device sums of the sync-free path: one read
+            total = self._log_sum.double().cpu().tolist()
+            sums = {k: [v, self._log_steps] for k, v in zip(self._log_keys, total)}
+            # rsl-rl's log then writes each key's mean over the iteration's steps: hand it those means
+            self.ep_extras.insert(0, {k: torch.tensor(v / self._log_steps) for k, v in zip(self._log_keys, total)})
+            self._log_sum, self._log_steps = None, 0
+        for ep in listed:
             for k, v in ep.items():
                 v = torch.as_tensor(v, dtype=torch.float32).reshape(-1).double()
                 s = sums.setdefault(k, [0.0, 0])

@@ -283,3 +283,55 @@ def test_sync_free_logger_keeps_the_last_episodes(tmp_path):
     np.testing.assert_allclose(np.sort(got_l), np.sort(np.asarray(ref_l)))
     np.testing.assert_allclose(lg.cur_reward_sum.numpy(), cur_r.numpy(), rtol=1e-5, atol=1e-4)
     assert int(lg._dones) == total
+
+
+def test_sync_free_logger_sums_the_env_log_on_the_device(tmp_path):
+    """The per-iteration reward-term means and termination counts in metrics.csv (and the TensorBoard scalars
+    rsl-rl writes) are the same whether the env's PackedLog entries are summed on the device (sync-free path) or
+    kept as rsl-rl's list of dicts (stock path), over random logs of two iterations."""
+    import numpy as np
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from balance.env import _LOG_NAMES, PackedLog
+    from balance.training import RunLogger
+
+    n = 8
+    cfg = {"algorithm": {}, "num_steps_per_env": 8, "logger": "tensorboard"}
+    gen = torch.Generator().manual_seed(4)
+    logs = [PackedLog(_LOG_NAMES, torch.cat([torch.randn(6, generator=gen) * 10,
+                                             torch.randint(0, 5, (7,), generator=gen).float()])) for _ in range(16)]
+    rows, scalars = {}, {}
+    for free in (True, False):
+        d = tmp_path / str(free)
+        lg = RunLogger(log_dir=str(d), cfg=cfg, env_cfg={}, num_envs=n, is_distributed=False, gpu_world_size=1,
+                       gpu_global_rank=0, device="cpu", csv_path=d / "m.csv")
+        lg.init_logging_writer()
+        lg.sync_free = free
+        for it in range(2):
+            for k in range(8):
+                log = logs[8 * it + k]
+                lg.process_env_step(torch.zeros(n), torch.zeros(n, dtype=torch.long),
+                                    {"time_outs": torch.zeros(n, dtype=torch.bool),
+                                     "log": PackedLog(log.names, log.vector.clone())})
+            lg.log(it, 0, 2, 1.0, 1.0, {"value": 1.0, "surrogate": 0.0, "entropy": 0.0}, 1e-3, torch.ones(2), None)
+        lg.writer.flush()
+        with open(d / "m.csv") as f:
+            rows[free] = list(csv.DictReader(f))
+        ea = EventAccumulator(str(d))
+        ea.Reload()
+        scalars[free] = {t: [e.value for e in ea.Scalars(t)] for t in ea.Tags()["scalars"] if t.startswith("Episode")}
+    vec = torch.stack([l.vector for l in logs]).double()
+    for it in range(2):
+        a, b = rows[True][it], rows[False][it]
+        part = vec[8 * it:8 * it + 8]
+        for k, name in enumerate(_LOG_NAMES):
+            if name.startswith("Episode_Termination/"):
+                col = "ends_" + name.split("/")[1]
+                assert int(a[col]) == int(b[col]) == int(part[:, k].sum()), col
+            elif name.startswith("Episode_Reward/") and name != "Episode_Reward/total":
+                col = "reward_" + name.split("/")[1]
+                assert float(a[col]) == pytest.approx(float(b[col]), rel=1e-5)
+                assert float(a[col]) == pytest.approx(float(part[:, k].mean()), rel=1e-5)
+    assert scalars[True].keys() == scalars[False].keys() and len(scalars[True]) == len(_LOG_NAMES)
+    for t in scalars[True]:
+        np.testing.assert_allclose(scalars[True][t], scalars[False][t], rtol=1e-5, atol=1e-6, err_msg=t)
