@@ -73,15 +73,22 @@ def _timeit(step, sync, steps: int, warmup: int) -> float:
     return time.perf_counter() - t
 
 
-def bench_physics(worlds: int, substeps: int, device: str, steps: int, warmup: int, **scene_kw) -> dict:
-    import warp as wp
-
-    from .scene import Scene, SceneConfig
-    from . import robot_spec as spec
+def _held_scene(worlds: int, substeps: int, device: str, **scene_kw):
+    """The full scene with every joint PD-held (the physics-only rows)."""
     import numpy as np
+
+    from . import robot_spec as spec
+    from .scene import Scene, SceneConfig
 
     scene = Scene(SceneConfig(substeps=substeps, **scene_kw), num_worlds=worlds, device=device)
     scene.set_gains(np.full(23, spec.GAINS.kp_held), np.full(23, spec.GAINS.kd_held))
+    return scene
+
+
+def bench_physics(worlds: int, substeps: int, device: str, steps: int, warmup: int, **scene_kw) -> dict:
+    import warp as wp
+
+    scene = _held_scene(worlds, substeps, device, **scene_kw)
     scene.capture()
     dt = _timeit(scene.step, lambda: wp.synchronize_device(device), steps, warmup)
     scene.check_capacity()
@@ -257,14 +264,9 @@ def kernel_profile(worlds: int, substeps: int, device: str, steps: int, warmup: 
     with ms per control step}``. CUDA only."""
     import warp as wp
 
-    from .scene import Scene, SceneConfig
-    from . import robot_spec as spec
-    import numpy as np
-
     if not wp.get_device(device).is_cuda:
         raise ValueError(f"--kernels needs a CUDA device, got {device!r}")
-    scene = Scene(SceneConfig(substeps=substeps, **scene_kw), num_worlds=worlds, device=device)
-    scene.set_gains(np.full(23, spec.GAINS.kp_held), np.full(23, spec.GAINS.kd_held))
+    scene = _held_scene(worlds, substeps, device, **scene_kw)
     for _ in range(warmup):
         scene.step()
     wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)

@@ -60,7 +60,8 @@ class SyncFreePPO(PPO):
         lr32.copy_(lr)
 
     def _losses(self, log_prob, old_log_prob, adv, values, old_values, returns, entropy):
-        """rsl-rl's PPO losses of one mini-batch: (total, value, surrogate)."""
+        """rsl-rl's PPO losses of one mini-batch: the total, and (value, surrogate, entropy) detached for the
+        update's device sums."""
         ratio = torch.exp(log_prob - torch.squeeze(old_log_prob))
         a = torch.squeeze(adv)
         c = self.clip_param
@@ -71,7 +72,7 @@ class SyncFreePPO(PPO):
         else:
             value_loss = (returns - values).pow(2).mean()
         loss = surrogate_loss + self.value_loss_coef * value_loss - self.entropy_coef * entropy.mean()
-        return loss, value_loss, surrogate_loss
+        return loss, torch.stack([value_loss, surrogate_loss, entropy.mean()]).detach().float()
 
     def _step_optimizer(self, loss, actor, critic, set_to_none: bool) -> None:
         self.optimizer.zero_grad(set_to_none=set_to_none)
@@ -84,20 +85,33 @@ class SyncFreePPO(PPO):
         return not (self.rnd or self.symmetry or self.is_multi_gpu or self.actor.is_recurrent
                     or self.critic.is_recurrent)
 
+    def _mini_batch_size(self) -> int:
+        return self.storage.num_envs * self.storage.num_transitions_per_env // self.num_mini_batches
+
+    def _flat_storage(self) -> dict:
+        """The rollout as ``RolloutStorage.mini_batch_generator`` flattens it (steps x envs in one axis)."""
+        st = self.storage
+        return {"obs": st.observations.flatten(0, 1), "actions": st.actions.flatten(0, 1),
+                "values": st.values.flatten(0, 1), "returns": st.returns.flatten(0, 1),
+                "log_prob": st.actions_log_prob.flatten(0, 1), "advantages": st.advantages.flatten(0, 1),
+                "params": tuple(p.flatten(0, 1) for p in st.distribution_params)}
+
+    def _finish(self, sums: torch.Tensor) -> dict[str, float]:
+        """rsl-rl's end of an update: the normalizers learn the rollout, the mean losses (the update's one read
+        of them), the storage is cleared."""
+        obs_all = self.storage.observations.flatten(0, 1)
+        self.actor.update_normalization(obs_all)
+        self.critic.update_normalization(obs_all)
+        value, surrogate, ent = (sums / (self.num_learning_epochs * self.num_mini_batches)).tolist()
+        self.storage.clear()
+        return {"value": value, "surrogate": surrogate, "entropy": ent}
+
     def update(self) -> dict[str, float]:
         if not self._covered():
             return super().update()
-        st = self.storage
-        batch_size = st.num_envs * st.num_transitions_per_env
-        mbs = batch_size // self.num_mini_batches
+        mbs = self._mini_batch_size()
         indices = torch.randperm(self.num_mini_batches * mbs, requires_grad=False, device=self.device)
-        observations = st.observations.flatten(0, 1)
-        actions = st.actions.flatten(0, 1)
-        old_values = st.values.flatten(0, 1)
-        returns = st.returns.flatten(0, 1)
-        old_log_prob = st.actions_log_prob.flatten(0, 1)
-        advantages = st.advantages.flatten(0, 1)
-        old_params = tuple(p.flatten(0, 1) for p in st.distribution_params)
+        b = self._flat_storage()
 
         adaptive = self.desired_kl is not None and self.schedule == "adaptive"
         lr = torch.tensor(self.learning_rate, dtype=torch.float64, device=self.device)  # the schedule's value
@@ -110,39 +124,31 @@ class SyncFreePPO(PPO):
             for _ in range(self.num_learning_epochs):
                 for i in range(self.num_mini_batches):
                     idx = indices[i * mbs:(i + 1) * mbs]
-                    obs = observations[idx]
-                    adv = advantages[idx]
+                    obs = b["obs"][idx]
+                    adv = b["advantages"][idx]
                     if self.normalize_advantage_per_mini_batch:
                         with torch.no_grad():
                             adv = (adv - adv.mean()) / (adv.std() + 1e-8)
                     with torch.amp.autocast(device_type=torch.device(self.device).type,
                                             enabled=self.use_mixed_precision, dtype=torch.bfloat16):
                         self.actor(obs, stochastic_output=True)
-                        log_prob = self.actor.get_output_log_prob(actions[idx])
+                        log_prob = self.actor.get_output_log_prob(b["actions"][idx])
                         values = self.critic(obs)
                         params = self.actor.output_distribution_params
                         entropy = self.actor.output_entropy
                         if adaptive:
                             with torch.no_grad():
-                                kl = self.actor.get_kl_divergence(tuple(p[idx] for p in old_params), params)
+                                kl = self.actor.get_kl_divergence(tuple(p[idx] for p in b["params"]), params)
                                 self._schedule(torch.mean(kl), lr, lr32)
-                        loss, value_loss, surrogate_loss = self._losses(
-                            log_prob, old_log_prob[idx], adv, values, old_values[idx], returns[idx], entropy)
+                        loss, stats = self._losses(log_prob, b["log_prob"][idx], adv, values, b["values"][idx],
+                                                   b["returns"][idx], entropy)
                     self._step_optimizer(loss, self.actor, self.critic, set_to_none=True)
-                    with torch.no_grad():
-                        sums += torch.stack([value_loss.detach(), surrogate_loss.detach(),
-                                             entropy.mean().detach()]).float()
+                    sums += stats
         finally:
-            self.learning_rate = float(lr)  # the one read of the update (with the losses just below)
+            self.learning_rate = float(lr)  # the one read of the update (with the losses in _finish)
             for g in groups:
                 g["lr"] = self.learning_rate
-        obs_all = st.observations.flatten(0, 1)
-        self.actor.update_normalization(obs_all)
-        self.critic.update_normalization(obs_all)
-        n = self.num_learning_epochs * self.num_mini_batches
-        value, surrogate, ent = (sums / n).tolist()
-        st.clear()
-        return {"value": value, "surrogate": surrogate, "entropy": ent}
+        return self._finish(sums)
 
 
 class GraphPPO(SyncFreePPO):
@@ -153,8 +159,8 @@ class GraphPPO(SyncFreePPO):
     is :class:`SyncFreePPO`.
 
     The first update runs eagerly (it creates the optimizer state and the gradients); the second records the
-    graph (a checkpoint load makes the next update record anew). The graph reads the rollout from static copies of the storage (refreshed every update) and the
-    observation normalizers' ``_std`` buffers, which rsl-rl replaces by new tensors on every normalizer update:
+    graph (a checkpoint load makes the next update record anew). The graph reads the rollout from static copies
+    of the storage (refreshed every update) and the observation normalizers' ``_std`` buffers, which rsl-rl replaces by new tensors on every normalizer update:
     their values are copied back into the recorded tensors after each update. Unlike rsl-rl's update, the
     recorded step does not draw the (unused) action sample, so runs with one seed take another random stream from
     the second update on than sync_free's and rsl-rl's (same statistics, not the same numbers).
@@ -183,7 +189,6 @@ class GraphPPO(SyncFreePPO):
             return self._graph_update()
 
     def _graph_update(self) -> dict[str, float]:
-        st = self.storage
         src = self._flat_storage()
         if self._graph is None:
             self._capture(src)
@@ -204,23 +209,11 @@ class GraphPPO(SyncFreePPO):
         with torch.no_grad():  # the distribution the runner logs (action std): from the last mini-batch, as rsl-rl's
             actor = self._raw_actor
             actor.distribution.update(actor.mlp(actor.get_latent(self._static["obs"][self._idx])))
-        obs_all = st.observations.flatten(0, 1)
-        self.actor.update_normalization(obs_all)
-        self.critic.update_normalization(obs_all)
+        out = self._finish(self._sums)
         self._restore_normalizer_buffers()
-        n = self.num_learning_epochs * self.num_mini_batches
-        value, surrogate, ent = (self._sums / n).tolist()
-        st.clear()
-        return {"value": value, "surrogate": surrogate, "entropy": ent}
+        return out
 
     # ------------------------------------------------------------------ the recorded step
-    def _flat_storage(self) -> dict:
-        st = self.storage
-        return {"obs": st.observations.flatten(0, 1), "actions": st.actions.flatten(0, 1),
-                "values": st.values.flatten(0, 1), "returns": st.returns.flatten(0, 1),
-                "log_prob": st.actions_log_prob.flatten(0, 1), "advantages": st.advantages.flatten(0, 1),
-                "params": tuple(p.flatten(0, 1) for p in st.distribution_params)}
-
     def _refresh(self, src: dict) -> None:
         s = self._static
         for k in s["obs"].keys():
@@ -258,19 +251,17 @@ class GraphPPO(SyncFreePPO):
             with torch.no_grad():
                 kl = actor.get_kl_divergence(tuple(p[idx] for p in s["params"]), params)
                 self._schedule(torch.mean(kl), self._lr, self._lr32)
-        loss, value_loss, surrogate_loss = self._losses(log_prob, s["log_prob"][idx], adv, values, s["values"][idx],
-                                                        s["returns"][idx], entropy)
+        loss, stats = self._losses(log_prob, s["log_prob"][idx], adv, values, s["values"][idx], s["returns"][idx],
+                                   entropy)
         self._step_optimizer(loss, actor, critic, set_to_none=False)  # the recorded gradients stay in place
-        with torch.no_grad():
-            self._sums += torch.stack([value_loss.detach(), surrogate_loss.detach(), entropy.mean().detach()]).float()
+        self._sums += stats
 
     def _capture(self, src: dict) -> None:
         """Static buffers, a warm-up of the step on a side stream (its effect on weights and optimizer undone),
         then the recording."""
         self._static = {"obs": src["obs"].clone(), "params": tuple(p.clone() for p in src["params"]),
                         **{k: src[k].clone() for k in ("actions", "values", "returns", "log_prob", "advantages")}}
-        mbs = (self.storage.num_envs * self.storage.num_transitions_per_env) // self.num_mini_batches
-        self._idx = torch.arange(mbs, device=self.device)
+        self._idx = torch.arange(self._mini_batch_size(), device=self.device)
         self._lr = torch.tensor(self.learning_rate, dtype=torch.float64, device=self.device)
         self._lr32 = self._lr.float()
         self._sums = torch.zeros(3, dtype=torch.float32, device=self.device)
