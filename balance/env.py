@@ -22,6 +22,9 @@ from .modes import MODES, get_mode
 from .scene import Scene, SceneConfig
 
 REWARDS = ("paper", "reference")
+#: the env's own Warp modules, compiled with the physics' in one parallel batch (:func:`balance.scene.preload`)
+TASK_MODULES = tuple(f"balance.kernels.{m}" for m in
+                     ("actions", "observations", "randomization", "reset", "rewards", "terminations"))
 OBS = ("paper", "deployable")
 #: sensor noise std of the deployable observation (sensor_noise=true): joint encoder position [rad], velocity
 #: [rad/s], gyro [rad/s], gravity direction [-], board IMU angle [rad], board IMU rate [rad/s]
@@ -166,7 +169,8 @@ class BalanceEnv(VecEnv):
         wp.init()
         self.wp_device = wp.get_device(device or ("cuda:0" if wp.is_cuda_available() else "cpu"))
         self.device = _torch_device(self.wp_device)
-        self.scene = Scene(SceneConfig.from_dict(cfg.scene), num_worlds=cfg.num_envs, device=self.wp_device)
+        self.scene = Scene(SceneConfig.from_dict(cfg.scene), num_worlds=cfg.num_envs, device=self.wp_device,
+                           preload_modules=TASK_MODULES)
         if self.scene.layout.robot_root_coord < 0 or "board" not in self.scene.layout.body:
             raise ValueError("the balance task needs scene.contents='all'")
         self.num_envs = cfg.num_envs

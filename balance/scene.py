@@ -42,6 +42,32 @@ _OVERFLOW_SETTINGS = {
 }
 OVERFLOW_MASK = sum(_OVERFLOW_SETTINGS)
 
+#: The Warp modules (named after their Python modules) whose kernels one scene step runs, compiled together by
+#: :func:`preload` before the first launch. Warp compiles a module on its first launch, one after the other; on
+#: an empty kernel cache that is most of a first run's start-up. The procedural kernels that mujoco_warp and Newton
+#: build per model (``..._locals__...``) cannot be named in advance and still compile on first use.
+#: tests/test_scene.py checks that this list is exactly the named modules a default env step loads.
+PHYSICS_MODULES = (
+    "balance.scene", "newton._src.geometry.bvh", "newton._src.sim.articulation", "newton._src.solvers.mujoco.kernels",
+    "mujoco_warp._src.constraint", "mujoco_warp._src.derivative", "mujoco_warp._src.forward",
+    "mujoco_warp._src.passive", "mujoco_warp._src.set_const", "mujoco_warp._src.smooth", "mujoco_warp._src.solver",
+    "mujoco_warp._src.support",
+)
+
+
+def preload(device, names, max_workers: int | None = None) -> dict:
+    """Compile and load the Warp modules ``names`` on ``device`` in parallel (``max_workers`` threads, default one
+    per CPU core up to 16); modules already loaded or cached cost a hash each. Returns ``{name: [module hash of
+    each variant loaded on the device]}``."""
+    import importlib
+    import os
+
+    device = wp.get_device(device)
+    modules = [wp.get_module(importlib.import_module(n).__name__) for n in names]
+    workers = max_workers if max_workers is not None else min(os.cpu_count() or 1, 16)
+    wp.force_load(device=device, modules=modules, max_workers=workers)
+    return {m.name: [e.module_hash for (ctx, _), e in m.execs.items() if ctx == device.context] for m in modules}
+
 
 @dataclass
 class SceneConfig:
@@ -250,7 +276,8 @@ class Scene:
     :class:`CapacityError` if any contact or constraint buffer overflowed since the last check.
     """
 
-    def __init__(self, cfg: SceneConfig | None = None, num_worlds: int = 1, device: str | None = None):
+    def __init__(self, cfg: SceneConfig | None = None, num_worlds: int = 1, device: str | None = None,
+                 preload_modules: tuple = ()):
         import newton
 
         self.cfg = cfg = cfg or SceneConfig()
@@ -258,6 +285,8 @@ class Scene:
         if num_worlds < 1:
             raise ValueError(f"num_worlds={num_worlds} is not allowed; it must be >= 1")
         self.device = wp.get_device(device)
+        #: {module name: hash} of what :func:`preload` compiled (PHYSICS_MODULES + the caller's, e.g. the env's kernels)
+        self.preloaded = preload(self.device, PHYSICS_MODULES + tuple(preload_modules))
         self.num_worlds = num_worlds
         world = _world_builder(cfg)
         self.layout = _find_layout(world, cfg)

@@ -608,7 +608,8 @@ def run(cfg, overrides=()) -> Path:
           f"actions {env.num_actions}, {runner.cfg['algorithm']['num_mini_batches']} mini-batches, "
           f"iterations {start_it}..{int(cfg.max_iterations) - 1}"
           + (f" (resumed from {resume_ckpt.name})" if resume_ckpt else "")
-          + (f"; rank {dist.rank} of {dist.world_size}, seed {seed}" if dist.distributed else ""), flush=True)
+          + (f"; rank {dist.rank} of {dist.world_size}, seed {seed}" if dist.distributed else "")
+          + f"; set up in {time.time() - t_start:.0f} s", flush=True)
     if remaining <= 0:
         say(f"nothing to do: the run has {start_it} iterations and max_iterations={cfg.max_iterations}")
         return run_dir

@@ -3,8 +3,8 @@
 #   bash results/gpu_train.sh RUN_DIR STOP_S [train.py overrides ...]
 # Starts RUN_DIR with the overrides, or resumes it when RUN_DIR/config.yaml exists (the overrides are then
 # ignored); stops after STOP_S s of wall time (stop_after_s, with a checkpoint). Four files come back in
-# $OUT/<run name>/: train.log (card, command, console, Warp compile summary), metrics.csv, config.yaml and the
-# last checkpoint (the device tool returns at most 8 files per call).
+# $OUT/<run name>/: train.log (card, command, console; its first line gives the set-up time, Warp's kernel
+# compilation included), metrics.csv, config.yaml and the last checkpoint (the device tool returns <= 8 files).
 set -o pipefail
 RUN=$1; STOP=$2; shift 2
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 WARP_CACHE_PATH=/tmp/wc
@@ -13,14 +13,9 @@ if [ -f "$RUN/config.yaml" ]; then args=(resume="$RUN" stop_after_s="$STOP")
 else args=(task=balance run_dir="$RUN" stop_after_s="$STOP" "$@"); fi
 { echo "# card: $(nvidia-smi --query-gpu=name --format=csv,noheader)"; echo "# python train.py ${args[*]}"
   echo "# warp cache: $(ls /tmp/wc 2>/dev/null | wc -l) entries before the run"; } > "$D/train.log"
-python train.py "${args[@]}" 2>&1 | tee "/tmp/raw_$NAME.log" \
+python train.py "${args[@]}" 2>&1 \
   | grep --line-buffered -v -e '^Module' -e linesearch -e 'To disable the print' >> "$D/train.log"
 echo "# exit $?" >> "$D/train.log"
-# Warp prints one 'Module ... took X ms (compiled|cached)' line per module load
-awk '/^Module .* took .* ms/ { for (i = 1; i <= NF; i++) if ($i == "took") ms = $(i + 1);
-       if ($0 ~ /compiled/) { n++; t += ms } else { c++; u += ms } }
-     END { printf "# warp: %d modules compiled (%.0f s), %d loaded from the cache (%.1f s)\n", n, t / 1e3, c, u / 1e3 }' \
-  "/tmp/raw_$NAME.log" >> "$D/train.log"
 cp "$RUN/metrics.csv" "$RUN/config.yaml" "$D/" 2>/dev/null
 last=$(ls -v "$RUN"/model_*.pt 2>/dev/null | tail -1); [ -n "$last" ] && cp "$last" "$D/"
 tail -3 "$D/train.log"

@@ -170,3 +170,42 @@ def test_time_out_after_1000_steps_is_reported_as_time_out(cpu):
     _, r, d, ex = env.step(act)
     assert d.all() and ex["time_outs"].all() and (r > -1).all()
     assert env.termination_counts()["time_out"] == 2
+
+
+_PRELOAD_PROBE = """
+import sys, json, torch, warp as wp
+wp.config.log_level = wp.LOG_WARNING
+from balance import make_env
+env = make_env("PLS-R", num_envs=2, device="cpu")
+for _ in range(3):
+    env.step(torch.zeros(2, env.num_actions))
+from warp._src.context import user_modules
+dev = wp.get_device("cpu").context
+loaded = {n: [e.module_hash.hex() for (ctx, _), e in m.execs.items() if ctx == dev] for n, m in user_modules.items()}
+named = sorted(n for n, e in loaded.items() if e and n in sys.modules)
+pre = {n: [h.hex() for h in hs] for n, hs in env.scene.preloaded.items()}
+print(json.dumps({"named": named, "preloaded": pre, "execs": {n: loaded[n] for n in pre}}))
+"""
+
+
+def test_preload_compiles_exactly_the_named_modules_a_step_loads(cpu):
+    """Scene.preload's list is the set of named (non-procedural) Warp modules an env step runs, each compiled
+    once, before the first launch: a module missing from the list compiles serially again, one too many is
+    compiled for nothing, a hash that changes after the preload would compile it twice. In a fresh process, so
+    that the other tests' modules do not count."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from balance.env import TASK_MODULES
+    from balance.scene import PHYSICS_MODULES
+
+    out = subprocess.run([sys.executable, "-c", _PRELOAD_PROBE], capture_output=True, text=True, env=os.environ,
+                         timeout=900)
+    assert out.returncode == 0, out.stderr[-2000:]
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    assert r["named"] == sorted(PHYSICS_MODULES + TASK_MODULES)
+    assert set(r["preloaded"]) == set(PHYSICS_MODULES + TASK_MODULES)
+    for name, h in r["preloaded"].items():
+        assert len(h) == 1 and r["execs"][name] == h, name  # one variant on the device, the one preloaded
