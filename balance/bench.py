@@ -133,26 +133,34 @@ def bench_env(worlds: int, substeps: int, device: str, steps: int, warmup: int, 
                 rows.append(bench_ppo(env, ppo_iterations, sync_free=sync_free))
             extra = ([dict(compile_mode=ppo_compile)] if ppo_compile else []) + [dict(update=u) for u in ppo_updates]
             for kw in extra:  # a variant that fails is a row with its error, not the end of the benchmark
-                try:  # the CUDA-graph update records its graph in its second update: warm up with two
-                    rows.append(bench_ppo(env, ppo_iterations, warmup=2 if kw.get("update") == "graph" else 1,
-                                          **kw))
+                try:
+                    rows.append(bench_ppo(env, ppo_iterations, **kw))
                 except Exception as e:
-                    rows.append(_failed(_ppo_kind(True, kw.get("compile_mode"), kw.get("update", "rsl_rl")),
+                    rows.append(_failed(_ppo_kind(True, kw.get("compile_mode"), kw.get("update")),
                                         worlds, substeps, e))
         if profile:
             rows[-1]["profile"] = profile_iteration(env)
     return rows
 
 
-def _runner(env, sync_free: bool, log_dir: str, compile_mode: str | None = None, update: str = "rsl_rl"):
+def _runner(env, sync_free: bool, log_dir: str, compile_mode: str | None = None, update: str | None = None):
+    """rsl-rl's runner with train.py's config on ``env``; ``update``: a ``ppo_update`` (None: train.py's default)."""
     from . import training
 
-    cfg = training.compose([f"mode={env.cfg.mode}", f"num_envs={env.num_envs}", f"ppo_update={update}"]
+    cfg = training.compose([f"mode={env.cfg.mode}", f"num_envs={env.num_envs}"]
+                           + ([f"ppo_update={update}"] if update else [])
                            + ([f"torch_compile_mode={compile_mode}"] if compile_mode else []))
     runner = training.BalanceRunner(env, training.rslrl_config(cfg, env.num_envs), log_dir=log_dir,
                                     device=str(env.device))
     runner.logger.sync_free = sync_free
     return runner
+
+
+def _close(runner) -> None:
+    """Close the run's TensorBoard writer before its temporary log folder goes (its thread may still write)."""
+    writer = getattr(runner.logger, "writer", None)
+    if writer is not None and hasattr(writer, "close"):
+        writer.close()
 
 
 def _sync(env):
@@ -162,17 +170,24 @@ def _sync(env):
         torch.cuda.synchronize(env.device)
 
 
-def bench_ppo(env, iterations: int, sync_free: bool = True, warmup: int = 1, compile_mode: str | None = None,
-              update: str = "rsl_rl") -> dict:
-    """End-to-end PPO: ``runner.learn`` wall time over ``iterations`` after ``warmup`` (env steps per second);
+def bench_ppo(env, iterations: int, sync_free: bool = True, warmup: int | None = None,
+              compile_mode: str | None = None, update: str | None = None) -> dict:
+    """End-to-end PPO: ``runner.learn`` wall time over ``iterations`` after ``warmup`` (env steps per second;
+    default 1, 2 for the CUDA-graph update, which records its graph in its second update);
     ``compile_mode``: torch.compile actor and critic (the compilation happens in the warm-up); ``update``: the
-    ``ppo_update`` (rsl_rl or sync_free)."""
+    ``ppo_update`` (rsl_rl, sync_free or graph; None: train.py's default)."""
     import contextlib
     import io
     import tempfile
 
-    with tempfile.TemporaryDirectory() as d, contextlib.redirect_stdout(io.StringIO()):
+    with tempfile.TemporaryDirectory(ignore_cleanup_errors=True) as d, contextlib.redirect_stdout(io.StringIO()):
         runner = _runner(env, sync_free, d, compile_mode, update)
+        update = runner.cfg["algorithm"]["class_name"]
+        graphable = getattr(runner.alg, "_graphable", None)
+        if graphable is not None and not graphable():
+            update = "graph_eager"  # ppo_update=graph off CUDA is the (eager) sync-free update
+        if warmup is None:
+            warmup = 2 if graphable is not None and graphable() else 1
         runner.learn(warmup)
         _sync(env)
         t = time.perf_counter()
@@ -188,14 +203,22 @@ def bench_ppo(env, iterations: int, sync_free: bool = True, warmup: int = 1, com
             m = list(csv.DictReader(f))[warmup:]
         row["collect_s"] = sum(float(r["collect_time_s"]) for r in m) / max(len(m), 1)
         row["learn_s"] = sum(float(r["learn_time_s"]) for r in m) / max(len(m), 1)
-        del runner
+        _close(runner)
     return row
 
 
-def _ppo_kind(sync_free: bool, compile_mode: str | None, update: str) -> str:
+_UPDATE_LABEL = {"rsl_rl": " (rsl-rl update)", "sync_free": " (sync-free update)", "graph": " (CUDA-graph update)",
+                 "graph_eager": " (CUDA-graph update: sync-free off CUDA)"}
+
+
+def _ppo_kind(sync_free: bool, compile_mode: str | None, update: str | None) -> str:
+    """Row label; ``update``: a ``ppo_update`` or the rsl-rl algorithm class it names (None: train.py's default)."""
+    from .training import PPO_UPDATES
+
+    update = {v: k for k, v in PPO_UPDATES.items()}.get(update, update)
     return ("ppo" + ("" if sync_free else " (rsl-rl logger)") + (f" (torch.compile {compile_mode})" if compile_mode
                                                                   else "")
-            + {"rsl_rl": "", "sync_free": " (sync-free update)", "graph": " (CUDA-graph update)"}[update])
+            + _UPDATE_LABEL.get(update, ""))
 
 
 def profile_iteration(env, iterations: int = 2) -> dict:
@@ -210,7 +233,7 @@ def profile_iteration(env, iterations: int = 2) -> dict:
 
     phases = ("inference", "env_step", "storage", "logger", "returns", "update", "log")
     tot = dict.fromkeys(phases, 0.0)
-    with tempfile.TemporaryDirectory() as d, contextlib.redirect_stdout(io.StringIO()):
+    with tempfile.TemporaryDirectory(ignore_cleanup_errors=True) as d, contextlib.redirect_stdout(io.StringIO()):
         runner = _runner(env, True, d)
         runner.logger.init_logging_writer()
         alg, lg = runner.alg, runner.logger
@@ -239,7 +262,7 @@ def profile_iteration(env, iterations: int = 2) -> dict:
             loss = timed("update", alg.update)
             timed("log", lg.log, it, 0, iterations + 1, 1.0, 1.0, loss, alg.learning_rate,
                   alg.get_policy().output_std, None)
-        del runner
+        _close(runner)
     ms = {k: 1e3 * v / iterations for k, v in tot.items()}
     ms["total"] = sum(ms.values())
     return ms
@@ -333,7 +356,7 @@ def main(argv=None) -> int:
                     help="with --env: also time end-to-end PPO training over K iterations (0: off)")
     ap.add_argument("--ppo-compile", default=None, choices=["default", "max-autotune-no-cudagraphs"],
                     help="with --ppo: one more PPO row with torch.compile'd actor and critic")
-    ap.add_argument("--ppo-update", nargs="+", default=[], choices=["sync_free", "graph"],
+    ap.add_argument("--ppo-update", nargs="+", default=[], choices=["rsl_rl", "sync_free", "graph"],
                     help="with --ppo: one more PPO row per ppo_update (balance/fast_ppo.py)")
     ap.add_argument("--profile", type=int, default=None, metavar="N",
                     help="with --env: split one training iteration at N worlds (one of --worlds) into its phases")

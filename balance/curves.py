@@ -60,7 +60,7 @@ def plot(runs: list[dict], labels: list[str], path: str | Path, target: float = 
     a2.set(xlabel="env steps [M]", ylabel="mean episode reward")
     for a in (a1, a2):
         a.grid(alpha=0.3)
-    a1.legend(fontsize=8)
+    a1.legend(fontsize=8, loc="center right")  # the curves rise from the lower left to the upper right
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()

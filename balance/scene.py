@@ -81,7 +81,7 @@ class SceneConfig:
     # section 4). 12 is the default: the roller the paper's numbers were trained on, and with the true roller PLS-R
     # training collapses after ~25 M steps (results/pls_r/NOTES.md).
     roller_inertia_scale: float = 12.0
-    roller_shape: str = "cylinder"  # one of ROLLER_SHAPES (collision only; mass and inertia stay the cylinder's)
+    roller_shape: str = "capsule"  # one of ROLLER_SHAPES (collision only; mass and inertia stay the cylinder's)
     control_dt: float = 1.0 / 60.0  # [s] one policy step (paper: 60 Hz)
     substeps: int = 4  # physics steps per control step
     armature: float = 0.01  # [kg m^2] added to every revolute joint (reflected rotor inertia)

@@ -112,11 +112,18 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
+#: scene settings whose default changed after they were introduced, with the value a saved training config that
+#: lacks the key was trained with (the cylinder roller was the only shape before ``scene.roller_shape``)
+LEGACY_SCENE = {"roller_shape": "cylinder"}
+
+
 def env_overrides(cfg) -> dict:
     """:func:`balance.make_env` keyword overrides (EnvConfig fields) from a training config."""
     env = dict(_plain(cfg.get("env", {})))
     scene = dict(_plain(cfg.get("scene", {})))
     scene["board_attach"] = cfg.board_attach
+    for key, trained_on in LEGACY_SCENE.items():  # a config saved before the setting existed
+        scene.setdefault(key, trained_on)
     env.update(seed=int(cfg.seed), reward=cfg.reward, randomize=bool(cfg.randomize), obs=str(cfg.get("obs", "paper")),
                max_episode_length=int(cfg.max_episode_length), time_out=bool(cfg.time_out), scene=scene)
     return env

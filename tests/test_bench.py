@@ -12,7 +12,9 @@ def test_bench_writes_table(tmp_path, capsys):
     assert bench.main(["--worlds", "2", "--substeps", "2", "--env", "--ppo", "1", "--profile", "2", "--steps", "3",
                        "--warmup", "1", "--device", "cpu", "--json", str(out_json), "--md", str(out_md)]) == 0
     rows = json.loads(out_json.read_text())
-    assert [r["kind"] for r in rows] == ["physics", "env (PLS-R)", "ppo", "ppo (rsl-rl logger)"]
+    # train.py's default update, ppo_update=graph, is the sync-free update off CUDA, and its rows say so
+    assert [r["kind"] for r in rows] == ["physics", "env (PLS-R)", "ppo (CUDA-graph update: sync-free off CUDA)",
+                                         "ppo (rsl-rl logger) (CUDA-graph update: sync-free off CUDA)"]
     assert all(r["steps_per_s"] > 0 and "error" not in r for r in rows)
     ppo = rows[2]
     assert ppo["collect_s"] > 0 and ppo["learn_s"] > 0 and ppo["iteration_s"] >= ppo["collect_s"]
@@ -20,7 +22,8 @@ def test_bench_writes_table(tmp_path, capsys):
     assert set(prof) == {"inference", "env_step", "storage", "logger", "returns", "update", "log", "total"}
     assert all(v > 0 for v in prof.values()) and prof["env_step"] > prof["returns"]
     md = out_md.read_text()
-    assert "| physics | 2 | 2 |" in md and "| ppo | 2 | 2 |" in md and "| env_step |" in md
+    assert "| physics | 2 | 2 |" in md and "| ppo (CUDA-graph update: sync-free off CUDA) | 2 | 2 |" in md
+    assert "| env_step |" in md
 
 
 def test_bench_rejects_bad_options(capsys):
@@ -48,12 +51,13 @@ def test_bench_ppo_compiled_row(tmp_path):
     """--ppo-compile adds a PPO row with torch.compile'd actor and critic (compiled in the warm-up)."""
     out_json = tmp_path / "b.json"
     assert bench.main(["--worlds", "2", "--substeps", "2", "--env", "--ppo", "1", "--ppo-compile", "default",
-                       "--ppo-update", "sync_free", "graph", "--steps", "2", "--warmup", "1", "--device", "cpu",
-                       "--json", str(out_json)]) == 0
+                       "--ppo-update", "rsl_rl", "sync_free", "graph", "--steps", "2", "--warmup", "1", "--device",
+                       "cpu", "--json", str(out_json)]) == 0
     rows = json.loads(out_json.read_text())
-    assert [r["kind"] for r in rows][-3:] == ["ppo (torch.compile default)", "ppo (sync-free update)",
-                                             "ppo (CUDA-graph update)"]
-    assert all(r["steps_per_s"] > 0 and "error" not in r for r in rows[-3:])
+    assert [r["kind"] for r in rows][-4:] == ["ppo (torch.compile default) (CUDA-graph update: sync-free off CUDA)",
+                                             "ppo (rsl-rl update)", "ppo (sync-free update)",
+                                             "ppo (CUDA-graph update: sync-free off CUDA)"]
+    assert all(r["steps_per_s"] > 0 and "error" not in r for r in rows[-4:])
 
 
 def test_kernel_timing_aggregate_against_hand_sums():

@@ -14,11 +14,13 @@ from _tiny_run import TINY
 
 
 def _rollout_alg(env_dir, desired_kl, schedule):
-    """A BalanceRunner's PPO with one rollout of a tiny env in its storage (returns computed)."""
+    """A BalanceRunner's rsl-rl PPO (``ppo_update=rsl_rl``, the reference here) with one rollout of a tiny env in
+    its storage (returns computed)."""
     from balance import make_env
 
     cfg = training.compose(["mode=PLS-R", "num_envs=4", "num_steps_per_env=8", "num_mini_batches=4",
-                            f"desired_kl={desired_kl}", f"schedule={schedule}", "learning_rate=3e-5"])
+                            f"desired_kl={desired_kl}", f"schedule={schedule}", "learning_rate=3e-5",
+                            "ppo_update=rsl_rl"])
     env = make_env(mode="PLS-R", num_envs=4, device="cpu", seed=1)
     torch.manual_seed(0)
     runner = training.BalanceRunner(env, training.rslrl_config(cfg, 4), log_dir=str(env_dir), device="cpu")
@@ -46,6 +48,9 @@ def _as_sync_free(alg):
                                                 (0.008, "fixed")])
 def test_sync_free_update_matches_rsl_rl(tmp_path, cpu, desired_kl, schedule):
     ref = _rollout_alg(tmp_path, desired_kl, schedule)
+    from rsl_rl.algorithms import PPO
+
+    assert type(ref) is PPO  # the reference is rsl-rl's own update, whatever train.py's default is
     fast = _as_sync_free(ref)
     lrs = []  # rsl-rl's learning rate after every mini-batch (it sets it on the optimizer before each step)
     step = ref.optimizer.step

@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 import yaml
+from omegaconf import OmegaConf
 
 from balance import training
 from balance.env import EnvConfig
@@ -84,6 +85,13 @@ def test_ppo_settings_follow_table_ii():
     assert kw["reward"] == "reference" and kw["scene"]["board_attach"] == "none" and kw["seed"] == 7
     assert kw["scene"]["substeps"] == 2
     EnvConfig.from_dict({"mode": "PLS-R", "num_envs": 8, **kw})  # every key is an EnvConfig field
+    assert kw["scene"]["roller_shape"] == "capsule"  # the default
+    old = OmegaConf.to_container(over)  # a config saved before scene.roller_shape existed: the cylinder
+    del old["scene"]["roller_shape"]
+    assert training.env_overrides(OmegaConf.create(old))["scene"]["roller_shape"] == "cylinder"
+    assert training.rslrl_config(over, 8)["algorithm"]["class_name"] == "balance.fast_ppo:GraphPPO"  # the default
+    del old["ppo_update"]  # ... and before ppo_update existed: rsl-rl's own update
+    assert training.rslrl_config(OmegaConf.create(old), 8)["algorithm"]["class_name"] == "PPO"
 
 
 def test_torch_compile_mode_reaches_rsl_rl():

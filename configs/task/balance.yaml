@@ -33,7 +33,7 @@ env:
 scene:
   roller_fixed: false
   roller_inertia_scale: 12.0  # x the true solid-cylinder inertia: 12 ~ the reference URDF's roller (1: the true one)
-  roller_shape: cylinder  # cylinder | capsule (collision shape; the reference's Isaac Gym loads a capsule)
+  roller_shape: capsule  # capsule | cylinder (collision shape; the reference's Isaac Gym loads its cylinder as a capsule)
   control_dt: 0.016666666666666666
   substeps: 4
   armature: 0.01

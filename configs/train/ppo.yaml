@@ -24,6 +24,7 @@ obs_normalization: true  # actor and critic (reference normalize_input)
 init_std: 1.0  # reference sigma_init 0 (log std) -> std 1
 init_at_random_ep_len: false  # the reference starts every episode at step 0
 torch_compile_mode: null  # null: eager; default | max-autotune-no-cudagraphs: torch.compile actor and critic
-ppo_update: rsl_rl  # rsl_rl: rsl-rl's PPO.update; sync_free: the same update without host syncs per mini-batch
-                    # (balance/fast_ppo.py; fused Adam, rounding-level differences); graph: sync_free with one
-                    # mini-batch step replayed from a CUDA graph (CUDA only; sync_free elsewhere)
+ppo_update: graph  # rsl_rl: rsl-rl's PPO.update; sync_free: the same update without host syncs per mini-batch
+                   # (balance/fast_ppo.py; fused Adam, rounding-level differences); graph: sync_free with one
+                   # mini-batch step replayed from a CUDA graph (CUDA only; sync_free elsewhere). graph: the
+                   # update 3.4x faster than rsl_rl's on an H200 (results/speed/)
