@@ -22,7 +22,7 @@ def split_options(args: list[str], options: type) -> list[tuple[str, str]]:
             raise UsageError(f"unknown argument {a!r}: options are key=value; allowed keys: {', '.join(allowed)}")
         key, value = a.split("=", 1)
         key = key.lstrip("+")
-        if key not in allowed:
+        if key.split(".", 1)[0] not in allowed:  # a dotted key sets an entry of a dict option (scene.x=...)
             raise UsageError(f"unknown option {key!r}; allowed: {', '.join(allowed)}")
         out.append((key, value))
     return out

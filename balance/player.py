@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import datetime
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Optional
+from typing import Any, Dict, Optional
 
 from . import training
 from .training import UsageError
@@ -46,11 +46,15 @@ class PlayConfig:
     usd_frames: int = 300
     export: bool = False  # exported/policy.onnx and exported/policy.pt (normalizer folded in), checked
     out_dir: Optional[str] = None  # None: the checkpoint's folder
+    # physics other than the run's, e.g. scene.roller_shape=cylinder scene.friction=0.8 (robustness checks; the
+    # keys of balance.scene.SceneConfig); empty: exactly the scene the policy was trained in
+    scene: Dict[str, Any] = field(default_factory=dict)
 
 
 #: the keys eval.json always has
 EVAL_FIELDS = ("checkpoint", "iteration", "run_dir", "mode", "board_attach", "reward", "train_seed", "seed",
-               "device", "num_envs", "randomize", "deterministic", "sampling", "validation", "tolerance",
+               "device", "num_envs", "randomize", "deterministic", "sampling", "scene_overrides", "validation",
+               "tolerance",
                "table_vi_row", "video", "usd", "export", "created", "versions")
 
 
@@ -87,6 +91,12 @@ def parse_args(argv: list[str]) -> tuple[Path, PlayConfig]:
         raise UsageError(f"push_duration={opts.push_duration} is not allowed; it must be in 1..{opts.push_interval}")
     if opts.video and opts.video_frames < 2:
         raise UsageError("video_frames must be >= 2")
+    from .scene import SceneConfig
+
+    unknown = sorted(set(opts.scene) - {f.name for f in fields(SceneConfig)})
+    if unknown:
+        raise UsageError(f"unknown scene setting(s) {', '.join(unknown)}; allowed: "
+                         f"{', '.join(sorted(f.name for f in fields(SceneConfig)))}")
     return Path(ckpt), opts
 
 
@@ -117,7 +127,7 @@ def _make_env(train_cfg: dict, opts: PlayConfig, num_envs: int, device: str, see
 
     over = training.env_overrides(OmegaConf.create(train_cfg))
     over.update(seed=seed, randomize=bool(opts.randomize), time_out=time_out,
-                max_episode_length=int(opts.max_episode_length))
+                max_episode_length=int(opts.max_episode_length), scene={**over["scene"], **opts.scene})
     try:
         return make_env(mode=train_cfg["mode"], num_envs=num_envs, device=device, **over)
     except ValueError as e:
@@ -165,14 +175,15 @@ def run(checkpoint, opts: PlayConfig) -> dict:
     num_envs = opts.num_envs or min(n_max, 2048 if device.startswith("cuda") else 64)
     mode = cfg["mode"]
     print(f"{ckpt_path}: mode {mode}, iteration {ckpt['iter']}, board_attach {cfg.get('board_attach')}, "
-          f"reward {cfg.get('reward')}; {num_envs} envs on {device}, randomize={opts.randomize}", flush=True)
+          f"reward {cfg.get('reward')}; {num_envs} envs on {device}, randomize={opts.randomize}"
+          + "".join(f", scene.{k}={v}" for k, v in opts.scene.items()), flush=True)
 
     result = {
         "checkpoint": str(ckpt_path.resolve()), "iteration": int(ckpt["iter"]),
         "run_dir": str(ckpt_path.parent.resolve()), "mode": mode, "board_attach": cfg.get("board_attach"),
         "reward": cfg.get("reward"), "train_seed": cfg.get("seed"), "seed": seed, "device": device,
         "num_envs": num_envs, "randomize": bool(opts.randomize), "deterministic": True, "sampling": opts.sampling,
-        "validation": None, "tolerance": None, "table_vi_row": None, "video": None, "usd": None, "export": None,
+        "scene_overrides": dict(opts.scene), "validation": None, "tolerance": None, "table_vi_row": None, "video": None, "usd": None, "export": None,
     }
     sample_obs = None
     if opts.episodes or opts.video or opts.record_usd:

@@ -225,6 +225,25 @@ def _play(*args, cwd):
                           capture_output=True, text=True, timeout=300)
 
 
+def test_play_in_other_physics(ckpt, tmp_path):
+    """scene.<key>=<value> evaluates the policy in a scene other than its training one (here the cylinder roller
+    for a run trained on the default capsule); eval.json records what was changed."""
+    from balance import training
+
+    cfg = training.checkpoint_config(training.load_checkpoint(ckpt), ckpt)
+    base = player.PlayConfig(episodes=2, tolerance_episodes=0, num_envs=2, out_dir=str(tmp_path))
+    assert player._make_env(cfg, base, 2, "cpu", 0, True).scene.cfg.roller_shape == "capsule"
+    _, opts = player.parse_args([str(ckpt), "episodes=2", "tolerance_episodes=0", "num_envs=2",
+                                 "scene.roller_shape=cylinder", "scene.friction=0.8", f"out_dir={tmp_path}"])
+    env = player._make_env(cfg, opts, 2, "cpu", 0, True)
+    assert (env.scene.cfg.roller_shape, env.scene.cfg.friction) == ("cylinder", 0.8)
+    del env
+    res = player.run(ckpt, opts)
+    assert res["scene_overrides"] == {"roller_shape": "cylinder", "friction": 0.8}
+    assert json.loads((tmp_path / "eval.json").read_text())["scene_overrides"] == res["scene_overrides"]
+    assert res["validation"]["episodes"] == 2
+
+
 def test_play_script_needs_only_the_checkpoint(ckpt, tmp_path):
     r = _play(ckpt.parent, "episodes=2", "tolerance_episodes=0", "num_envs=2", f"out_dir={tmp_path}", cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-2000:]
@@ -233,7 +252,8 @@ def test_play_script_needs_only_the_checkpoint(ckpt, tmp_path):
     assert data["iteration"] == 1 and data["validation"]["episodes"] == 2
 
 
-@pytest.mark.parametrize("case", ["missing", "corrupt", "truncated", "mode", "unknown", "value", "none"])
+@pytest.mark.parametrize("case", ["missing", "corrupt", "truncated", "mode", "unknown", "value", "none", "scene_key",
+                                  "scene_value"])
 def test_play_script_bad_input(case, ckpt, tmp_path):
     args, pattern = {
         "missing": ([tmp_path / "nope.pt"], r"does not exist"),
@@ -243,6 +263,9 @@ def test_play_script_bad_input(case, ckpt, tmp_path):
         "unknown": ([ckpt, "episods=3"], r"unknown option 'episods'; allowed: episodes"),
         "value": ([ckpt, "push_dir=up"], r"push_dir='up' is not allowed"),
         "none": ([], r"missing checkpoint"),
+        "scene_key": ([ckpt, "scene.warp=1"], r"unknown scene setting\(s\) warp; allowed: armature"),
+        "scene_value": ([ckpt, "episodes=1", "tolerance_episodes=0", "scene.roller_shape=box"],
+                        r"roller_shape='box' is not allowed; allowed: cylinder, capsule"),
     }[case]
     (tmp_path / "bad.pt").write_bytes(b"not a checkpoint")
     (tmp_path / "cut.pt").write_bytes(ckpt.read_bytes()[:50000])
