@@ -46,7 +46,7 @@ OVERFLOW_MASK = sum(_OVERFLOW_SETTINGS)
 #: :func:`preload` before the first launch. Warp compiles a module on its first launch, one after the other; on
 #: an empty kernel cache that is most of a first run's start-up. The procedural kernels that mujoco_warp and Newton
 #: build per model (``..._locals__...``) cannot be named in advance and still compile on first use.
-#: tests/test_scene.py checks that this list is exactly the named modules a default env step loads.
+#: tests/test_env.py checks that this list is exactly the named modules a default env step loads.
 PHYSICS_MODULES = (
     "balance.scene", "newton._src.geometry.bvh", "newton._src.sim.articulation", "newton._src.solvers.mujoco.kernels",
     "mujoco_warp._src.constraint", "mujoco_warp._src.derivative", "mujoco_warp._src.forward",
@@ -285,7 +285,7 @@ class Scene:
         if num_worlds < 1:
             raise ValueError(f"num_worlds={num_worlds} is not allowed; it must be >= 1")
         self.device = wp.get_device(device)
-        #: {module name: hash} of what :func:`preload` compiled (PHYSICS_MODULES + the caller's, e.g. the env's kernels)
+        #: {module name: [hash per loaded variant]} of what :func:`preload` compiled (PHYSICS_MODULES + the caller's)
         self.preloaded = preload(self.device, PHYSICS_MODULES + tuple(preload_modules))
         self.num_worlds = num_worlds
         world = _world_builder(cfg)
