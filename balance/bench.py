@@ -183,7 +183,7 @@ def bench_ppo(env, iterations: int, sync_free: bool = True, warmup: int | None =
     with tempfile.TemporaryDirectory(ignore_cleanup_errors=True) as d, contextlib.redirect_stdout(io.StringIO()):
         runner = _runner(env, sync_free, d, compile_mode, update)
         update = runner.cfg["algorithm"]["class_name"]
-        graphable = getattr(runner.alg, "_graphable", None)
+        graphable = getattr(runner.alg, "graphable", None)  # GraphPPO
         if graphable is not None and not graphable():
             update = "graph_eager"  # ppo_update=graph off CUDA is the (eager) sync-free update
         if warmup is None:

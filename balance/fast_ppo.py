@@ -160,8 +160,9 @@ class GraphPPO(SyncFreePPO):
 
     The first update runs eagerly (it creates the optimizer state and the gradients); the second records the
     graph (a checkpoint load makes the next update record anew). The graph reads the rollout from static copies
-    of the storage (refreshed every update) and the observation normalizers' ``_std`` buffers, which rsl-rl replaces by new tensors on every normalizer update:
-    their values are copied back into the recorded tensors after each update. Unlike rsl-rl's update, the
+    of the storage (refreshed every update) and the observation normalizers' ``_std`` buffers, which rsl-rl
+    replaces by new tensors on every normalizer update: their values are copied back into the recorded tensors
+    after each update. Unlike rsl-rl's update, the
     recorded step does not draw the (unused) action sample, so runs with one seed take another random stream from
     the second update on than sync_free's and rsl-rl's (same statistics, not the same numbers).
     """
@@ -171,7 +172,8 @@ class GraphPPO(SyncFreePPO):
         self._graph = None
         self._eager_updates = 0
 
-    def _graphable(self) -> bool:
+    def graphable(self) -> bool:
+        """Whether updates are replayed from a CUDA graph here (else they run as :class:`SyncFreePPO`'s)."""
         return torch.device(self.device).type == "cuda" and self._covered() and not self.use_mixed_precision
 
     def load(self, loaded_dict: dict, load_cfg: dict | None, strict: bool) -> bool:
@@ -180,7 +182,7 @@ class GraphPPO(SyncFreePPO):
         return super().load(loaded_dict, load_cfg, strict)
 
     def update(self) -> dict[str, float]:
-        if not self._graphable():
+        if not self.graphable():
             return super().update()
         if self._graph is None and self._eager_updates == 0:
             self._eager_updates += 1
