@@ -5,7 +5,7 @@ bad input into one ``error: ...`` line and exit code 2."""
 from __future__ import annotations
 
 import sys
-from dataclasses import fields
+from dataclasses import MISSING, fields
 from typing import Callable
 
 
@@ -28,13 +28,22 @@ def split_options(args: list[str], options: type) -> list[tuple[str, str]]:
     return out
 
 
+def _describe(f) -> str:
+    """``name=default`` for --help; a dict option (``default_factory=dict``) reads ``name.<key>=<value>``."""
+    if f.default is not MISSING:
+        return f"{f.name}={f.default}"
+    if f.default_factory is dict:
+        return f"{f.name}.<key>=<value>"
+    return f"{f.name}={f.default_factory()}" if f.default_factory is not MISSING else f.name
+
+
 def main(argv: list[str] | None, usage: str, options: type, body: Callable[[list[str]], object]) -> int:
     """Run ``body(argv)``; ``-h``/``--help`` prints ``usage`` and the options with their defaults. Returns the exit
     code: 0, or 2 with ``error: <message>`` on stderr for a :class:`UsageError`."""
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv and argv[0] in ("-h", "--help"):
         print(usage)
-        print("options (defaults): " + ", ".join(f"{f.name}={f.default}" for f in fields(options)))
+        print("options (defaults): " + ", ".join(_describe(f) for f in fields(options)))
         return 0
     try:
         body(argv)

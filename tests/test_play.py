@@ -275,3 +275,10 @@ def test_play_script_bad_input(case, ckpt, tmp_path):
     assert len(errors) == 1 and re.search(pattern, errors[0]), r.stderr
     assert "Traceback" not in r.stderr
     assert not (tmp_path / "eval.json").exists()
+
+
+def test_play_help_lists_every_option(capsys):
+    assert player.main(["--help"]) == 0
+    line = capsys.readouterr().out.splitlines()[-1]
+    assert line.startswith("options (defaults): episodes=2048, ")
+    assert line.endswith("scene.<key>=<value>") and "MISSING" not in line
