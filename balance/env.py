@@ -27,8 +27,11 @@ TASK_MODULES = tuple(f"balance.kernels.{m}" for m in
                      ("actions", "observations", "randomization", "reset", "rewards", "terminations"))
 OBS = ("paper", "deployable")
 #: sensor noise std of the deployable observation (sensor_noise=true): joint encoder position [rad], velocity
-#: [rad/s], gyro [rad/s], gravity direction [-], board IMU angle [rad], board IMU rate [rad/s]
-SENSOR_NOISE = (0.005, 0.05, 0.02, 0.01, 0.005, 0.02)
+#: [rad/s], gyro [rad/s], gravity direction [-], board IMU angle [rad], board IMU rate [rad/s], roller range
+#: finder [m]
+SENSOR_NOISE = (0.005, 0.05, 0.02, 0.01, 0.005, 0.02, 0.005)
+#: the longest observation history of the deployable actor (obs_history)
+MAX_OBS_HISTORY = 16
 
 
 @dataclass
@@ -60,6 +63,8 @@ class EnvConfig:
     board_imu: bool = True  # deployable: add an IMU on the board (roll angle and rate)
     sensor_noise: bool = False  # deployable: Gaussian noise with the stds of SENSOR_NOISE
     obs_latency: int = 0  # deployable: control steps of sensor latency (0 or 1)
+    roller_sensor: bool = False  # deployable: a range finder on the board: where the roller is along it [m]
+    obs_history: int = 1  # deployable: the actor sees this many consecutive readings, newest first
     capture: bool = True  # run each step as one captured graph (CUDA graph / Warp CPU graph)
     capacity_check_every: int = 250  # control steps between buffer-overflow checks (one host sync)
     scene: dict = field(default_factory=dict)  # SceneConfig overrides
@@ -77,6 +82,13 @@ class EnvConfig:
             raise ValueError(f"obs={self.obs!r} is not allowed; allowed: {', '.join(OBS)}")
         if self.obs_latency not in (0, 1):
             raise ValueError(f"obs_latency={self.obs_latency!r} is not allowed; allowed: 0, 1")
+        if isinstance(self.obs_history, bool) or not isinstance(self.obs_history, (int, np.integer)) \
+                or not 1 <= self.obs_history <= MAX_OBS_HISTORY:
+            raise ValueError(f"obs_history={self.obs_history!r} is not allowed; it must be an integer from 1 to "
+                             f"{MAX_OBS_HISTORY}")
+        for name in ("board_imu", "sensor_noise", "roller_sensor"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f"{name}={getattr(self, name)!r} is not allowed; allowed: true, false")
         if not isinstance(self.num_envs, (int, np.integer)) or self.num_envs < 1:
             raise ValueError(f"num_envs={self.num_envs!r} is not allowed; it must be an integer >= 1")
         if self.max_episode_length < 1:
@@ -108,11 +120,12 @@ class EnvConfig:
 
 
 def policy_obs_size(cfg: EnvConfig) -> int:
-    """Size of the actor ("policy") observation for a config: 3 N + 24 (Table III) or the deployable 3 N + 6 (+2)."""
+    """Size of the actor ("policy") observation for a config: 3 N + 24 (Table III) or the deployable
+    (3 N + 6, + 2 with the board IMU, + 1 with the roller range finder) x obs_history."""
     n = get_mode(cfg.mode).num_controlled
     if cfg.obs == "paper":
         return 3 * n + 24
-    return 3 * n + 6 + (2 if cfg.board_imu else 0)
+    return K.deployable_frame_size(n, cfg.board_imu, cfg.roller_sensor) * cfg.obs_history
 
 
 def _torch_device(device: wp.context.Device) -> torch.device:
@@ -236,8 +249,10 @@ class BalanceEnv(VecEnv):
         cfg = self.cfg
         self.deployable = cfg.obs == "deployable"
         self.actor_obs = z(n, self.num_obs) if self.deployable else self.obs
-        self.held_obs = z(n, self.num_obs)
-        self.sensor_noise = floats(SENSOR_NOISE if cfg.sensor_noise else (0.0,) * 6)
+        frame = K.deployable_frame_size(self.mode.num_controlled, cfg.board_imu, cfg.roller_sensor) \
+            if self.deployable else self.num_obs
+        self.held_obs = z(n, frame)  # the deployable sensors' last readings (one frame)
+        self.sensor_noise = floats(SENSOR_NOISE if cfg.sensor_noise else (0.0,) * len(SENSOR_NOISE))
         self.reward = z(n)
         self.terms = z(n, 4)
         self.reason = z(n, dtype=int)
@@ -346,8 +361,9 @@ class BalanceEnv(VecEnv):
             wp.launch(K.compute_deployable_observations, dim=self.num_envs, device=self.wp_device,
                       inputs=[s.joint_q, s.joint_qd, s.body_q, s.body_qd, self.prev_target, m["ctrl_coord"],
                               m["ctrl_dof"], lay.coords_per_world, lay.dofs_per_world, lay.bodies_per_world,
-                              b["torso_link"], b["board"], int(self.cfg.board_imu), self.sensor_noise, self.rng,
-                              int(self.cfg.obs_latency), reset, self.held_obs],
+                              b["torso_link"], b["board"], b["roller"], int(self.cfg.board_imu),
+                              int(self.cfg.roller_sensor), self.sensor_noise, self.rng, int(self.cfg.obs_latency),
+                              reset, self.held_obs],
                       outputs=[self.actor_obs])
 
     def _step_body(self):
@@ -447,7 +463,8 @@ class BalanceEnv(VecEnv):
     def obs_layout(self) -> dict[str, slice]:
         """Named slices of the ``policy`` observation."""
         if self.deployable:
-            return K.deployable_layout(self.mode.num_controlled, self.cfg.board_imu)
+            return K.deployable_layout(self.mode.num_controlled, self.cfg.board_imu, self.cfg.roller_sensor,
+                                       self.cfg.obs_history)
         return K.obs_layout(self.mode.num_controlled)
 
     @property

@@ -56,8 +56,9 @@ TAIL_TERMS = (("root_ang_vel", 3), ("root_euler", 3), ("root_pos", 3), ("l_foot_
               ("l_foot_dist", 1), ("up_proj", 1), ("board_pos", 3), ("board_angle", 1), ("roller_pos", 3))
 DEPLOYABLE_TERMS = (("imu_ang_vel", 3), ("imu_gravity", 3))
 BOARD_IMU_TERMS = (("board_imu_angle", 1), ("board_imu_rate", 1))
-#: balance/env.py SENSOR_NOISE: joint pos, joint vel, gyro, gravity, board angle, board rate
-SENSOR_NOISE = (0.005, 0.05, 0.02, 0.01, 0.005, 0.02)
+ROLLER_SENSOR_TERMS = (("roller_offset", 1),)
+#: balance/env.py SENSOR_NOISE: joint pos, joint vel, gyro, gravity, board angle, board rate, roller offset
+SENSOR_NOISE = (0.005, 0.05, 0.02, 0.01, 0.005, 0.02, 0.005)
 
 
 from .cli import UsageError, split_options  # noqa: E402
@@ -82,14 +83,21 @@ def _xyzw(q_wxyz) -> np.ndarray:
     return np.array([q_wxyz[1], q_wxyz[2], q_wxyz[3], q_wxyz[0]])
 
 
-def obs_layout(n: int, obs: str = "paper", board_imu: bool = True) -> dict[str, slice]:
-    """Named slices of the policy observation (kernels/observations.py obs_layout / deployable_layout)."""
+def obs_layout(n: int, obs: str = "paper", board_imu: bool = True, roller_sensor: bool = False,
+               history: int = 1) -> dict[str, slice]:
+    """Named slices of the policy observation (kernels/observations.py obs_layout / deployable_layout: the newest
+    deployable reading, then ``history - 1`` older ones as ``<name>[t-k]``)."""
     out = {"joint_pos": slice(0, n), "joint_vel": slice(n, 2 * n), "prev_target": slice(2 * n, 3 * n)}
-    terms = TAIL_TERMS if obs == "paper" else DEPLOYABLE_TERMS + (BOARD_IMU_TERMS if board_imu else ())
+    terms = TAIL_TERMS if obs == "paper" else \
+        DEPLOYABLE_TERMS + (BOARD_IMU_TERMS if board_imu else ()) + (ROLLER_SENSOR_TERMS if roller_sensor else ())
     k = 3 * n
     for name, size in terms:
         out[name] = slice(k, k + size)
         k += size
+    frame = dict(out)
+    for age in range(1, history if obs != "paper" else 1):
+        for name, sl in frame.items():
+            out[f"{name}[t-{age}]"] = slice(sl.start + age * k, sl.stop + age * k)
     return out
 
 
@@ -212,10 +220,12 @@ def observation(model, data, ids: Ids, mode, prev_target) -> np.ndarray:
     return obs
 
 
-def deployable_reading(model, data, ids: Ids, mode, prev_target, board_imu: bool = True) -> np.ndarray:
-    """The deployable actor observation before noise and latency (kernels/observations.py
+def deployable_reading(model, data, ids: Ids, mode, prev_target, board_imu: bool = True,
+                       roller_sensor: bool = False) -> np.ndarray:
+    """One deployable reading before noise, latency and history (kernels/observations.py
     compute_deployable_observations): encoders, previous targets, torso gyro and gravity direction in the torso
-    frame, and (board_imu) the board roll angle and its roll rate about the board's own x axis."""
+    frame, (board_imu) the board roll angle and its roll rate about the board's own x axis, and (roller_sensor)
+    the roller centre's offset along the board's y axis from the board's origin, board frame."""
     ctrl = mode.ctrl_joint
     _, _, rot = _pose(data, ids.torso)
     ang, _ = body_velocity(model, data, ids.torso)
@@ -225,6 +235,9 @@ def deployable_reading(model, data, ids: Ids, mode, prev_target, board_imu: bool
         _, bq, brot = _pose(data, ids.board)
         bang, _ = body_velocity(model, data, ids.board)
         out += [[euler_xyz(bq)[0]], [(brot.T @ bang)[0]]]
+    if roller_sensor:
+        bp, _, brot = _pose(data, ids.board)
+        out += [[(brot.T @ (data.xpos[ids.roller] - bp))[1]]]
     return np.concatenate([np.asarray(v, dtype=np.float64).reshape(-1) for v in out])
 
 
@@ -323,7 +336,7 @@ def state_from_newton(model, ids: Ids, scene, world: int = 0) -> tuple[np.ndarra
 #: EnvConfig fields this simulator reads (the rest configure Newton's buffers, randomization or training)
 ENV_KEYS = ("mode", "reward", "failure_reward", "board_weight", "foot_weight", "max_episode_length", "time_out",
             "torso_min_z", "foot_max_dist", "board_max_yaw_deg", "ground_eps", "joint_pos_noise", "joint_vel_noise",
-            "obs", "board_imu", "sensor_noise", "obs_latency", "scene")
+            "obs", "board_imu", "sensor_noise", "obs_latency", "roller_sensor", "obs_history", "scene")
 
 
 class MujocoBalanceEnv:
@@ -348,15 +361,18 @@ class MujocoBalanceEnv:
         self.substeps = int(self.opts.substeps)
         self.deployable = self.cfg["obs"] == "deployable"
         n = self.mode.num_controlled
-        self.num_obs = (3 * n + 6 + (2 if self.cfg["board_imu"] else 0)) if self.deployable else 3 * n + 24
+        self.frame = 3 * n + 6 + (2 if self.cfg["board_imu"] else 0) + (1 if self.cfg["roller_sensor"] else 0)
+        self.history = int(self.cfg["obs_history"]) if self.deployable else 1
+        self.num_obs = self.frame * self.history if self.deployable else 3 * n + 24
         self.num_actions = self.mode.num_actions
-        self.noise = np.asarray(SENSOR_NOISE if self.cfg["sensor_noise"] else (0.0,) * 6)
+        self.noise = np.asarray(SENSOR_NOISE if self.cfg["sensor_noise"] else (0.0,) * len(SENSOR_NOISE))
         self.lower = np.array([j.lower for j in spec.REVOLUTE_JOINTS])
         self.upper = np.array([j.upper for j in spec.REVOLUTE_JOINTS])
         self.prev_target = np.zeros(n)
         self.ep_len = 0
         self.rng = np.random.default_rng(0)
         self._held = None
+        self._frames = None  # (history, frame): the actor's readings, newest first
 
     # ------------------------------------------------------------------ state
     def reset(self, rng: np.random.Generator | None = None) -> np.ndarray:
@@ -392,16 +408,21 @@ class MujocoBalanceEnv:
         m, d, ids = self.model, self.data, self.ids
         if not self.deployable:
             return observation(m, d, ids, self.mode, self.prev_target)
-        v = deployable_reading(m, d, ids, self.mode, self.prev_target, bool(self.cfg["board_imu"]))
+        imu, roller = bool(self.cfg["board_imu"]), bool(self.cfg["roller_sensor"])
+        v = deployable_reading(m, d, ids, self.mode, self.prev_target, imu, roller)
         n = self.mode.num_controlled
         if self.noise.any():
             std = np.concatenate([np.full(n, self.noise[0]), np.full(n, self.noise[1]), np.zeros(n),
                                   np.full(3, self.noise[2]), np.full(3, self.noise[3]),
-                                  [self.noise[4], self.noise[5]][: len(v) - 3 * n - 6]])
+                                  [self.noise[4], self.noise[5]] if imu else [], [self.noise[6]] if roller else []])
             v = v + std * self.rng.standard_normal(len(v))
-        out = v if (reset or self._held is None or not int(self.cfg["obs_latency"])) else self._held
+        cur = v if (reset or self._held is None or not int(self.cfg["obs_latency"])) else self._held
         self._held = v
-        return out
+        if reset or self._frames is None:
+            self._frames = np.tile(cur, (self.history, 1))
+        else:
+            self._frames = np.concatenate([cur[None], self._frames[:-1]])
+        return self._frames.reshape(-1).copy()
 
     # ------------------------------------------------------------------ step
     def step(self, action, push=None) -> tuple[np.ndarray, float, int]:

@@ -1,5 +1,7 @@
 """The deployable observation (obs=deployable): on-board sensors for the actor, the full state for the critic."""
 
+import re
+
 import numpy as np
 import pytest
 import torch
@@ -17,32 +19,36 @@ def env(cpu):
     return make_env("PLS-R", num_envs=3, device=cpu, capture=False, obs="deployable")
 
 
-def _launch(env, cpu, state, noise=(0.0,) * 6, latency=0, reset=(1, 1, 1), held=None, board_imu=1):
+def _launch(env, cpu, state, noise=(0.0,) * 7, latency=0, reset=(1, 1, 1), held=None, board_imu=1, roller_sensor=0,
+            history=1, obs=None):
+    """One launch of the kernel on ``state``; ``held`` / ``obs``: the buffers it reads from the step before.
+    Returns (obs, held) as numpy arrays."""
     bq, bqd, jq, jqd, prev = state
     lay, m, n = env.scene.layout, env._m, env.num_envs
     b = lay.body
-    dim = 3 * env.mode.num_controlled + 6 + 2 * board_imu
+    dim = 3 * env.mode.num_controlled + 6 + 2 * board_imu + roller_sensor
     held = wp.array(np.zeros((n, dim), np.float32) if held is None else held, dtype=float, device=cpu)
-    out = wp.zeros((n, dim), dtype=float, device=cpu)
+    out = wp.array(np.zeros((n, dim * history), np.float32) if obs is None else obs, dtype=float, device=cpu)
     rng = wp.array(np.arange(1, n + 1, dtype=np.uint32), dtype=wp.uint32, device=cpu)
     wp.launch(K.compute_deployable_observations, dim=n, device=cpu,
               inputs=[wp.array(jq.reshape(-1), dtype=float, device=cpu), wp.array(jqd.reshape(-1), dtype=float, device=cpu),
                       wp.array(bq.reshape(-1, 7), dtype=wp.transform, device=cpu),
                       wp.array(bqd.reshape(-1, 6), dtype=wp.spatial_vector, device=cpu),
                       wp.array(prev, dtype=float, device=cpu), m["ctrl_coord"], m["ctrl_dof"], lay.coords_per_world,
-                      lay.dofs_per_world, lay.bodies_per_world, b["torso_link"], b["board"], board_imu,
-                      wp.array(np.asarray(noise, np.float32), dtype=float, device=cpu), rng, latency,
+                      lay.dofs_per_world, lay.bodies_per_world, b["torso_link"], b["board"], b["roller"], board_imu,
+                      roller_sensor, wp.array(np.asarray(noise, np.float32), dtype=float, device=cpu), rng, latency,
                       wp.array(np.asarray(reset, np.int32), dtype=int, device=cpu), held],
               outputs=[out])
     return out.numpy(), held.numpy()
 
 
-def test_deployable_observation_matches_reference(env, cpu):
+@pytest.mark.parametrize("board_imu,roller_sensor", [(1, 0), (1, 1), (0, 1)])
+def test_deployable_observation_matches_reference(env, cpu, board_imu, roller_sensor):
     state = random_state(env, 7)
     bq, bqd, jq, jqd, prev = state
-    o, _ = _launch(env, cpu, state)
+    o, _ = _launch(env, cpu, state, board_imu=board_imu, roller_sensor=roller_sensor)
     lay, b = env.scene.layout, env.scene.layout.body
-    L = K.deployable_layout(env.mode.num_controlled, True)
+    L = K.deployable_layout(env.mode.num_controlled, bool(board_imu), bool(roller_sensor))
     ctrl = env.mode.ctrl_joint
     np.testing.assert_allclose(o[:, L["joint_pos"]], jq[:, lay.joint_coord[ctrl]], atol=1e-6)
     np.testing.assert_allclose(o[:, L["joint_vel"]], jqd[:, lay.joint_dof[ctrl]], atol=1e-6)
@@ -52,11 +58,18 @@ def test_deployable_observation_matches_reference(env, cpu):
     np.testing.assert_allclose(o[:, L["imu_ang_vel"]], np.einsum("nji,nj->ni", r, w), atol=1e-5)
     np.testing.assert_allclose(o[:, L["imu_gravity"]], np.einsum("nji,j->ni", r, [0, 0, -1.0]), atol=1e-5)
     rb = np_rot(bq[:, b["board"], 3:])
-    np.testing.assert_allclose(o[:, L["board_imu_angle"]][:, 0], np_euler(bq[:, b["board"], 3:])[:, 0], atol=2e-4)
-    np.testing.assert_allclose(o[:, L["board_imu_rate"]][:, 0],
-                               np.einsum("nji,nj->ni", rb, bqd[:, b["board"], 3:])[:, 0], atol=1e-5)
+    if board_imu:
+        np.testing.assert_allclose(o[:, L["board_imu_angle"]][:, 0], np_euler(bq[:, b["board"], 3:])[:, 0],
+                                   atol=2e-4)
+        np.testing.assert_allclose(o[:, L["board_imu_rate"]][:, 0],
+                                   np.einsum("nji,nj->ni", rb, bqd[:, b["board"], 3:])[:, 0], atol=1e-5)
+    else:
+        assert "board_imu_angle" not in L
+    if roller_sensor:  # the roller centre in the board frame, along the board's long (y) axis
+        rel = bq[:, b["roller"], :3] - bq[:, b["board"], :3]
+        np.testing.assert_allclose(o[:, L["roller_offset"]][:, 0], np.einsum("nji,nj->ni", rb, rel)[:, 1], atol=1e-5)
     # nothing the real robot cannot sense: no world positions, no board or roller position, no ideal-foot distance
-    assert o.shape[1] == 3 * 12 + 8
+    assert o.shape[1] == 3 * 12 + 6 + 2 * board_imu + roller_sensor == max(sl.stop for sl in L.values())
 
 
 def test_latency_one_step_and_no_leak_across_reset(env, cpu):
@@ -69,6 +82,29 @@ def test_latency_one_step_and_no_leak_across_reset(env, cpu):
     np.testing.assert_allclose(held2, cur2)
 
 
+def test_history_ages_readings_and_a_reset_fills_it(env, cpu):
+    """history 3: slot 0 the newest reading, slot k the one k steps before; a world just reset holds its current
+    reading in every slot (nothing of the episode before); with latency the newest slot is one step old."""
+    h, kw = 3, dict(board_imu=1, roller_sensor=1)
+    states = [random_state(env, s) for s in (21, 22, 23, 24)]
+    cur = [_launch(env, cpu, s, **kw)[0] for s in states]  # the plain readings, one frame each
+    f = cur[0].shape[1]
+    obs, held = _launch(env, cpu, states[0], history=h, **kw)
+    for k in range(h):
+        np.testing.assert_allclose(obs[:, k * f:(k + 1) * f], cur[0])  # the first reading fills the history
+    obs, held = _launch(env, cpu, states[1], history=h, reset=(0, 0, 0), held=held, obs=obs, **kw)
+    obs, held = _launch(env, cpu, states[2], history=h, reset=(0, 1, 0), held=held, obs=obs, **kw)
+    for w, want in ((0, [cur[2], cur[1], cur[0]]), (2, [cur[2], cur[1], cur[0]]), (1, [cur[2]] * 3)):
+        np.testing.assert_allclose(obs[w], np.concatenate([x[w] for x in want]), err_msg=f"world {w}")
+    L = K.deployable_layout(env.mode.num_controlled, True, True, h)
+    np.testing.assert_allclose(obs[0, L["roller_offset[t-2]"]], cur[0][0, L["roller_offset"]])
+    assert len(L) == 3 * len(K.deployable_layout(env.mode.num_controlled, True, True))
+    # latency 1 with history: the newest slot is the reading of the step before
+    obs, held = _launch(env, cpu, states[3], history=h, latency=1, reset=(0, 0, 0), held=held, obs=obs, **kw)
+    np.testing.assert_allclose(obs[0], np.concatenate([cur[2][0], cur[2][0], cur[1][0]]))
+    np.testing.assert_allclose(held, cur[3])
+
+
 def test_sensor_noise_statistics(env, cpu):
     state = random_state(env, 10)
     clean, _ = _launch(env, cpu, state)
@@ -77,6 +113,11 @@ def test_sensor_noise_statistics(env, cpu):
     L = K.deployable_layout(env.mode.num_controlled, True)
     np.testing.assert_allclose(d[:, L["prev_target"]], 0.0)  # the robot knows its own commands exactly
     assert np.abs(d[:, L["joint_pos"]]).max() > 0
+    clean, _ = _launch(env, cpu, state, roller_sensor=1)
+    noisy, _ = _launch(env, cpu, state, roller_sensor=1, noise=SENSOR_NOISE)
+    L = K.deployable_layout(env.mode.num_controlled, True, True)
+    assert np.abs(noisy - clean)[:, L["roller_offset"]].min() > 0  # the range finder is noisy too
+    assert np.abs(noisy - clean)[:, L["roller_offset"]].max() < 6 * SENSOR_NOISE[6]
 
 
 def test_env_groups_and_sizes(cpu):
@@ -92,6 +133,21 @@ def test_env_groups_and_sizes(cpu):
     paper = make_env("PLS-R", num_envs=2, device=cpu, capture=False)
     o = paper.get_observations()
     assert torch.equal(o["policy"], o["critic"])
+    env = make_env("PLS-R", num_envs=2, device=cpu, capture=False, obs="deployable", roller_sensor=True, obs_history=4)
+    assert env.num_obs == 4 * 45 == max(s.stop for s in env.obs_layout.values())
+    o, *_ = env.step(torch.zeros(2, env.num_actions))
+    assert o["policy"].shape == (2, 180) and o["critic"].shape == (2, 60) and torch.isfinite(o["policy"]).all()
+
+
+@pytest.mark.parametrize("over,msg", [({"obs_history": 0}, "obs_history=0 is not allowed; it must be an integer from 1"),
+                                      ({"obs_history": 17}, "obs_history=17 is not allowed"),
+                                      ({"obs_history": 2.5}, "obs_history=2.5 is not allowed"),
+                                      ({"roller_sensor": "yes"}, "roller_sensor='yes' is not allowed; allowed: true")])
+def test_bad_deployable_options(over, msg):
+    from balance.env import EnvConfig
+
+    with pytest.raises(ValueError, match=re.escape(msg)):
+        EnvConfig(obs="deployable", **over)
 
 
 def test_train_and_play_with_deployable_actor(tmp_path):

@@ -154,16 +154,23 @@ def test_observation_matches_the_env_for_every_mode(mode, cpu):
         np.testing.assert_allclose(obs[sl], ref[sl], atol=2e-6, err_msg=term)
 
 
-@pytest.mark.parametrize("mode,board_imu", [("PLS-R", True), ("FL", False)])
-def test_deployable_observation_matches_the_env(mode, board_imu, cpu):
+@pytest.mark.parametrize("mode,board_imu,roller_sensor,history", [("PLS-R", True, False, 1), ("FL", False, False, 1),
+                                                                  ("PLS-R", True, True, 3), ("FL", False, True, 2)])
+def test_deployable_observation_matches_the_env(mode, board_imu, roller_sensor, history, cpu):
     from balance import kernels as K
 
-    env = _env(mode, obs="deployable", board_imu=board_imu)
+    env = _env(mode, obs="deployable", board_imu=board_imu, roller_sensor=roller_sensor, obs_history=history)
     n = get_mode(mode).num_controlled
-    assert S.obs_layout(n, "deployable", board_imu) == env.obs_layout == K.deployable_layout(n, board_imu)
+    assert S.obs_layout(n, "deployable", board_imu, roller_sensor, history) == env.obs_layout \
+        == K.deployable_layout(n, board_imu, roller_sensor, history)
     mj, obs = _mirror(env)
     assert obs.shape == (env.num_obs,) == (mj.num_obs,)
     np.testing.assert_allclose(obs, env.get_observations()["policy"][0].numpy(), atol=2e-6)
+    if history > 1:  # MuJoCo's history ages like the kernel's: the reading of the step before moves to slot 1
+        frame = mj.num_obs // history
+        obs2, _, _ = mj.step(np.zeros(mj.num_actions))
+        np.testing.assert_array_equal(obs2[frame:], obs[:-frame])
+        assert not np.array_equal(obs2[:frame], obs[:frame])
 
 
 def test_terminations_and_reward_match_the_kernels(cpu):

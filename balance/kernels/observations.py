@@ -1,4 +1,4 @@
-"""Observations (paper Table III; obs = 3 N + 24 for N controlled joints)."""
+"""Observations: paper Table III (3 N + 24 for N controlled joints) and the deployable on-board-sensor set."""
 
 import warp as wp
 
@@ -95,7 +95,7 @@ def compute_observations(
         obs[w, k + 21 + c] = rp[c]
 
 
-#: (name, size) of the deployable actor observation's terms after the 3 N joint terms (board IMU terms optional)
+#: (name, size) of the deployable actor observation's terms after the 3 N joint terms (board sensors optional)
 DEPLOYABLE_TERMS = (
     ("imu_ang_vel", 3),  # torso IMU gyro: angular velocity in the torso frame [rad/s]
     ("imu_gravity", 3),  # torso IMU gravity direction in the torso frame (unit; no yaw information)
@@ -104,11 +104,30 @@ BOARD_IMU_TERMS = (
     ("board_imu_angle", 1),  # board roll about the roller axis from an IMU on the board [rad]
     ("board_imu_rate", 1),  # board angular velocity about its own x (roll) axis [rad/s]
 )
+ROLLER_SENSOR_TERMS = (
+    ("roller_offset", 1),  # a range finder on the board: the roller's centre along the board's long (y) axis,
+                           # from the board's centre, board frame [m]
+)
 
 
-def deployable_layout(n: int, board_imu: bool = True) -> dict[str, slice]:
-    """Named slices of the deployable actor observation for ``n`` controlled joints."""
-    return _layout(n, DEPLOYABLE_TERMS + (BOARD_IMU_TERMS if board_imu else ()))
+def deployable_frame_size(n: int, board_imu: bool = True, roller_sensor: bool = False) -> int:
+    """Size of one deployable reading: 3 n + 6, + 2 with the board IMU, + 1 with the roller range finder."""
+    return 3 * n + 6 + (2 if board_imu else 0) + (1 if roller_sensor else 0)
+
+
+def deployable_layout(n: int, board_imu: bool = True, roller_sensor: bool = False,
+                      history: int = 1) -> dict[str, slice]:
+    """Named slices of the deployable actor observation for ``n`` controlled joints: the newest reading under the
+    terms' names, then (``history`` > 1) the ``history - 1`` readings before it, newest first, as
+    ``<name>[t-k]``."""
+    terms = DEPLOYABLE_TERMS + (BOARD_IMU_TERMS if board_imu else ()) + (ROLLER_SENSOR_TERMS if roller_sensor else ())
+    frame = _layout(n, terms)
+    size = deployable_frame_size(n, board_imu, roller_sensor)
+    out = dict(frame)
+    for k in range(1, history):
+        for name, sl in frame.items():
+            out[f"{name}[t-{k}]"] = slice(sl.start + k * size, sl.stop + k * size)
+    return out
 
 
 @wp.kernel
@@ -125,29 +144,39 @@ def compute_deployable_observations(
     bodies_per_world: int,
     torso: int,
     board: int,
-    board_imu: int,  # 1: append the board IMU terms
-    noise: wp.array(dtype=float),  # (6,) std: joint pos, joint vel, gyro, gravity, board angle, board rate (0: off)
+    roller: int,
+    board_imu: int,  # 1: the board IMU terms
+    roller_sensor: int,  # 1: the roller range finder term
+    noise: wp.array(dtype=float),  # (7,) std: joint pos, joint vel, gyro, gravity, board angle, board rate,
+                                   # roller offset (0: off)
     rng: wp.array(dtype=wp.uint32),
     latency: int,  # 0: current readings; 1: the readings of the previous control step
     reset: wp.array(dtype=int),  # worlds just reset: no reading from the previous episode leaks in
-    held: wp.array2d(dtype=float),  # (worlds, dim) in/out: the previous step's readings
-    obs: wp.array2d(dtype=float),  # (worlds, dim) out: the actor observation
+    held: wp.array2d(dtype=float),  # (worlds, frame) in/out: the previous step's readings
+    obs: wp.array2d(dtype=float),  # (worlds, frame * history) in/out: the actor observation, newest reading first
 ):
     """What the real robot's sensors give: joint encoders (positions, velocities) of the controlled joints, its own
     previous joint targets, the torso IMU (gyro and gravity direction in the torso frame) and, optionally, an IMU
-    on the board (roll angle and roll rate). Gaussian sensor noise and one step of latency are options."""
+    on the board (roll angle and roll rate) and a range finder on the board (where the roller is along it).
+    Gaussian sensor noise, one step of latency and a history of the last ``obs.shape[1] / frame`` readings are
+    options; in a world just reset every history slot holds the current reading."""
     w = wp.tid()
     n = ctrl_coord.shape[0]
-    dim = obs.shape[1]
+    frame = held.shape[1]
+    history = obs.shape[1] // frame
     state = rng[w]
     b = w * bodies_per_world
     q = wp.transform_get_rotation(body_q[b + torso])
     gyro = wp.quat_rotate_inv(q, wp.spatial_bottom(body_qd[b + torso]))
     grav = wp.quat_rotate_inv(q, wp.vec3(0.0, 0.0, -1.0))
-    bq = wp.transform_get_rotation(body_q[b + board])
+    board_tf = body_q[b + board]
+    bq = wp.transform_get_rotation(board_tf)
     board_rate = wp.quat_rotate_inv(bq, wp.spatial_bottom(body_qd[b + board]))[0]
     board_angle = euler_xyz(bq)[0]
-    for i in range(dim):
+    rel = wp.transform_get_translation(body_q[b + roller]) - wp.transform_get_translation(board_tf)
+    roller_offset = wp.quat_rotate_inv(bq, rel)[1]
+    imu = 3 * n + 6  # first index after the torso IMU
+    for i in range(frame):
         v = float(0.0)
         s = float(0.0)
         if i < n:
@@ -161,20 +190,29 @@ def compute_deployable_observations(
         elif i < 3 * n + 3:
             v = gyro[i - 3 * n]
             s = noise[2]
-        elif i < 3 * n + 6:
+        elif i < imu:
             v = grav[i - 3 * n - 3]
             s = noise[3]
-        elif i == 3 * n + 6:
+        elif board_imu != 0 and i == imu:
             v = board_angle
             s = noise[4]
-        else:
+        elif board_imu != 0 and i == imu + 1:
             v = board_rate
             s = noise[5]
+        elif roller_sensor != 0:
+            v = roller_offset
+            s = noise[6]
         if s > 0.0:
             v = v + s * wp.randn(state)
+        cur = v
         if latency > 0 and reset[w] == 0:
-            obs[w, i] = held[w, i]
-        else:
-            obs[w, i] = v
+            cur = held[w, i]
         held[w, i] = v
+        for j in range(history - 1):  # age the older readings by one step (the oldest drops out)
+            k = history - 1 - j
+            if reset[w] != 0:
+                obs[w, k * frame + i] = cur
+            else:
+                obs[w, k * frame + i] = obs[w, (k - 1) * frame + i]
+        obs[w, i] = cur
     rng[w] = state
