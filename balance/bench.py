@@ -1,6 +1,6 @@
 """Throughput benchmark: physics-only, full env step and end-to-end PPO steps per second, with a profile.
 
-    python -m balance.bench --worlds 1024 4096 16384 --substeps 2 4 [--env] [--ppo 5] [--profile 4096]
+    python -m balance.bench --worlds 1024 4096 16384 [--substeps 2 4] [--env] [--ppo 5] [--profile 4096]
                             [--device cuda:0] [--json out.json] [--md out.md]
 
 Physics-only: one control step = ``substeps`` SolverMuJoCo steps of the full scene (robot + board + roller),
@@ -347,7 +347,8 @@ def _scene_overrides(ap, items: list[str]) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--worlds", type=int, nargs="+", default=[1024, 4096, 16384])
-    ap.add_argument("--substeps", type=int, nargs="+", default=[4])
+    ap.add_argument("--substeps", type=int, nargs="+", default=None,
+                    help="substeps per control step, one set of rows each (default: the scene's default)")
     ap.add_argument("--device", default=None, help="warp device (default: cuda:0 if present, else cpu)")
     ap.add_argument("--steps", type=int, default=200, help="timed control steps per row")
     ap.add_argument("--warmup", type=int, default=20)
@@ -376,6 +377,10 @@ def main(argv=None) -> int:
     if args.profile is not None and args.profile not in args.worlds:
         ap.error(f"--profile {args.profile} must be one of --worlds {args.worlds}")
     scene = _scene_overrides(ap, args.scene)
+    if args.substeps is None:
+        from .scene import SceneConfig
+
+        args.substeps = [SceneConfig.substeps]
 
     import warp as wp
 

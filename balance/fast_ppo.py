@@ -279,6 +279,12 @@ class GraphPPO(SyncFreePPO):
         keep_s = {p: {k: v.clone() for k, v in opt.state[p].items()} for p in params if p in opt.state}
         side = torch.cuda.Stream(device=self.device)
         side.wait_stream(torch.cuda.current_stream(self.device))
+        # the parameters' AccumulateGrad nodes date from the eager first update on the default stream; the
+        # warm-up on the side stream is ordered after it (wait_stream), so torch's one-time warning about the
+        # mismatch is noise here: off for the warm-up and the recording
+        warn = getattr(torch.autograd.graph, "set_warn_on_accumulate_grad_stream_mismatch", None)
+        if warn is not None:
+            warn(False)
         with torch.cuda.stream(side):
             for _ in range(2):
                 self._step()
@@ -292,6 +298,8 @@ class GraphPPO(SyncFreePPO):
         self._graph = torch.cuda.CUDAGraph()
         with torch.cuda.graph(self._graph):
             self._step()
+        if warn is not None:
+            warn(True)
         for g in opt.param_groups:  # checkpoints keep a float; the recorded step reads self._lr
             g["lr"] = self.learning_rate
 

@@ -5,6 +5,7 @@ import json
 import pytest
 
 from balance import bench
+from balance.scene import SceneConfig
 
 
 def test_bench_writes_table(tmp_path, capsys):
@@ -37,10 +38,11 @@ def test_bench_rejects_bad_options(capsys):
 
 def test_bench_scene_settings(tmp_path, capsys):
     out_json = tmp_path / "b.json"
-    assert bench.main(["--worlds", "2", "--substeps", "2", "--steps", "2", "--warmup", "1", "--device", "cpu",
+    assert bench.main(["--worlds", "2", "--steps", "2", "--warmup", "1", "--device", "cpu",
                        "--scene", "iterations=5", "cone=elliptic", "--json", str(out_json)]) == 0
     rows = json.loads(out_json.read_text())
     assert rows[0]["scene"] == {"iterations": 5, "cone": "elliptic"} and rows[0]["steps_per_s"] > 0
+    assert [r["substeps"] for r in rows] == [SceneConfig.substeps]  # no --substeps: the scene's default
     assert "Scene settings: iterations=5 cone=elliptic" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         bench.main(["--worlds", "2", "--scene", "warp_speed=9"])

@@ -27,6 +27,8 @@ env:
   board_imu: true  # obs=deployable: an IMU on the board (roll angle and rate)
   sensor_noise: false  # obs=deployable: Gaussian sensor noise (balance/env.py SENSOR_NOISE)
   obs_latency: 0  # obs=deployable: control steps of sensor latency (0 or 1)
+  roller_sensor: false  # obs=deployable: a range finder on the board (where the roller is along it)
+  obs_history: 1  # obs=deployable: consecutive readings the actor sees, newest first (1-16)
   capture: true
   capacity_check_every: 250
   seeds: null  # per-block world seeds: set only by seed-batched training (use the top-level seeds=[...])
@@ -35,7 +37,7 @@ scene:
   roller_inertia_scale: 12.0  # x the true solid-cylinder inertia: 12 ~ the reference URDF's roller (1: the true one)
   roller_shape: capsule  # capsule | cylinder (collision shape; the reference's Isaac Gym loads its cylinder as a capsule)
   control_dt: 0.016666666666666666
-  substeps: 4
+  substeps: 3  # physics steps per control step (180 Hz; the reference: 2 PhysX substeps)
   armature: 0.01
   self_collisions: false
   friction: 1.0
