@@ -163,3 +163,21 @@ def test_train_and_play_with_deployable_actor(tmp_path):
 
     player.main([str(run / "model_0.pt"), "episodes=2", "tolerance_episodes=1", "num_envs=2"])
     assert (run / "eval.json").exists()
+
+
+def test_history_and_range_finder_train_export_and_run_in_mujoco(tmp_path):
+    """env.obs_history=2 with env.roller_sensor=true through the whole chain: train.py, play.py's export and the
+    exported policy in MuJoCo C (balance.sim2sim), all with the 2 x 45 actor observation."""
+    from balance import player, sim2sim, training
+
+    run = training.main(["obs=deployable", "env.obs_history=2", "env.roller_sensor=true", "num_envs=4",
+                         "max_iterations=1", "num_steps_per_env=4", "device=cpu", f"run_dir={tmp_path / 'run'}"])
+    ckpt = torch.load(run / "model_0.pt", weights_only=False)
+    first = next(v for k, v in ckpt["actor_state_dict"].items() if k.endswith("weight") and v.dim() == 2)
+    assert first.shape[1] == 2 * 45  # PLS-R: (3 * 12 + 6 + 2 + 1) x 2
+    res = player.run(run / "model_0.pt", player.PlayConfig(episodes=2, tolerance_episodes=0, num_envs=2,
+                                                           export=True, out_dir=str(tmp_path / "play")))
+    assert res["export"]["num_obs"] == 90 and res["validation"]["episodes"] == 2
+    out = sim2sim.run(tmp_path / "play" / "exported",
+                      sim2sim.Sim2SimConfig(episodes=1, tolerance_episodes=0, config=str(run / "config.yaml")))
+    assert out["obs"] == "deployable" and out["validation"]["episodes"] == 1
