@@ -304,3 +304,34 @@ def test_mujoco_and_newton_kinematics_agree(cpu):
     assert len(pairs) == 2 * lay.bodies_per_world
     err = max(np.abs(xpos[w, b] - bq[m2n[w, b], :3]).max() for w, b in pairs)
     assert err < 1e-5, err
+
+
+def test_push_gives_the_robot_force_times_one_control_step(cpu):
+    """The disturbance test's push (``push_force``, world frame, at the torso COM, re-applied every substep): on
+    the robot in the air its linear momentum changes by F * control_dt on top of gravity's, and by gravity's
+    alone once the push is cleared."""
+    sc = Scene(SceneConfig(contents="robot"), num_worlds=2, device=cpu)
+    sc.set_gains(*HELD)
+    lay = sc.layout
+    q = sc.joint_q().copy()
+    q[:, lay.robot_root_coord + 2] += 2.0  # 2 m up: no contacts for these steps
+    sc.write_state(q)
+    mass = sc.model.body_mass.numpy().reshape(2, lay.bodies_per_world)
+
+    def momentum():  # body_qd's linear part is the COM velocity
+        qd = sc.state_0.body_qd.numpy().reshape(2, lay.bodies_per_world, 6)
+        return (mass[..., None] * qd[..., :3]).sum(1)
+
+    dt, weight = sc.cfg.control_dt, 9.81 * mass.sum(1)
+    gravity = np.c_[0 * weight, 0 * weight, -weight * dt]
+    force = np.array([[100.0, 0.0, 0.0], [0.0, -60.0, 30.0]], np.float32)
+    sc.step()
+    p0 = momentum()
+    sc.push_force.assign(force)
+    sc.step()
+    p1 = momentum()
+    sc.push_force.zero_()
+    sc.step()
+    p2 = momentum()
+    np.testing.assert_allclose(p1 - p0, force * dt + gravity, atol=2e-4)
+    np.testing.assert_allclose(p2 - p1, gravity, atol=2e-4)
