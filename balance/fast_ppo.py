@@ -282,23 +282,23 @@ class GraphPPO(SyncFreePPO):
         # the parameters' AccumulateGrad nodes date from the eager first update on the default stream; the
         # warm-up on the side stream is ordered after it (wait_stream), so torch's one-time warning about the
         # mismatch is noise here: off for the warm-up and the recording
-        warn = getattr(torch.autograd.graph, "set_warn_on_accumulate_grad_stream_mismatch", None)
-        if warn is not None:
-            warn(False)
-        with torch.cuda.stream(side):
-            for _ in range(2):
+        warn = getattr(torch.autograd.graph, "set_warn_on_accumulate_grad_stream_mismatch", lambda on: None)
+        warn(False)
+        try:
+            with torch.cuda.stream(side):
+                for _ in range(2):
+                    self._step()
+            torch.cuda.current_stream(self.device).wait_stream(side)
+            with torch.no_grad():  # undo the warm-up
+                for p, k in zip(params, keep_p):
+                    p.copy_(k)
+                for p, st in keep_s.items():
+                    for k, v in st.items():
+                        opt.state[p][k].copy_(v)
+            self._graph = torch.cuda.CUDAGraph()
+            with torch.cuda.graph(self._graph):
                 self._step()
-        torch.cuda.current_stream(self.device).wait_stream(side)
-        with torch.no_grad():  # undo the warm-up
-            for p, k in zip(params, keep_p):
-                p.copy_(k)
-            for p, st in keep_s.items():
-                for k, v in st.items():
-                    opt.state[p][k].copy_(v)
-        self._graph = torch.cuda.CUDAGraph()
-        with torch.cuda.graph(self._graph):
-            self._step()
-        if warn is not None:
+        finally:
             warn(True)
         for g in opt.param_groups:  # checkpoints keep a float; the recorded step reads self._lr
             g["lr"] = self.learning_rate

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import datetime
 import json
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, Optional
 
@@ -93,10 +93,10 @@ def parse_args(argv: list[str]) -> tuple[Path, PlayConfig]:
         raise UsageError("video_frames must be >= 2")
     from .scene import SceneConfig
 
-    unknown = sorted(set(opts.scene) - {f.name for f in fields(SceneConfig)})
-    if unknown:
-        raise UsageError(f"unknown scene setting(s) {', '.join(unknown)}; allowed: "
-                         f"{', '.join(sorted(f.name for f in fields(SceneConfig)))}")
+    try:  # the scene's own check of its keys and values, before the checkpoint is read
+        SceneConfig.from_dict(opts.scene)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     return Path(ckpt), opts
 
 
@@ -183,7 +183,8 @@ def run(checkpoint, opts: PlayConfig) -> dict:
         "run_dir": str(ckpt_path.parent.resolve()), "mode": mode, "board_attach": cfg.get("board_attach"),
         "reward": cfg.get("reward"), "train_seed": cfg.get("seed"), "seed": seed, "device": device,
         "num_envs": num_envs, "randomize": bool(opts.randomize), "deterministic": True, "sampling": opts.sampling,
-        "scene_overrides": dict(opts.scene), "validation": None, "tolerance": None, "table_vi_row": None, "video": None, "usd": None, "export": None,
+        "scene_overrides": dict(opts.scene), "validation": None, "tolerance": None, "table_vi_row": None,
+        "video": None, "usd": None, "export": None,
     }
     sample_obs = None
     if opts.episodes or opts.video or opts.record_usd:

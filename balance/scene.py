@@ -83,7 +83,7 @@ class SceneConfig:
     roller_inertia_scale: float = 12.0
     roller_shape: str = "capsule"  # one of ROLLER_SHAPES (collision only; mass and inertia stay the cylinder's)
     control_dt: float = 1.0 / 60.0  # [s] one policy step (paper: 60 Hz)
-    substeps: int = 3  # physics steps per control step: 180 Hz (4 costs 25 % more; results/physics_choice.md)
+    substeps: int = 3  # physics steps per control step: 180 Hz (4: 23 % more time per step; results/physics_choice.md)
     armature: float = 0.01  # [kg m^2] added to every revolute joint (reflected rotor inertia)
     self_collisions: bool = False  # robot-robot contacts (arms vs. legs, ...)
     friction: float = spec.FRICTION

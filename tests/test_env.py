@@ -153,6 +153,7 @@ def test_nan_world_is_reset_and_counted_others_untouched(cpu):
     assert exb["log"]["Episode_Termination/non_finite"] == 1
     assert b.termination_counts()["non_finite"] == 1
     assert b.episode_length_buf[1] == 0
+    b.scene.check_capacity()  # the non-finite step flagged no buffer overflow (its world had no contacts)
     for w in (0, 2):
         assert torch.equal(oa["policy"][w], ob["policy"][w])
     assert np.isfinite(b.scene.joint_q()).all()

@@ -139,8 +139,9 @@ def test_board_on_fixed_roller_rocks_and_stays_for_3s(cpu):
     rocker on a fixed cylinder: tilted 5 deg it rocks through level and never touches the ground."""
     sc, angles, lowest = _tilted_board(cpu, roller_fixed=True)
     assert np.isfinite(angles).all()
-    # it rocks through level to the other side: from 5 deg to -3.96 deg and back to 3.94 deg at 3 substeps
-    # (2: -3.95 / 3.93, 4: -4.18 / 3.77, 8: -4.22 / 3.80; contact and solver damping take the rest)
+    # it rocks through level to the other side: from 5 deg to -3.96 deg at 3 substeps, -4.18 at 4 (both printed
+    # with pytest -s, the 4-substep one by the capsule test below); contact and solver damping take the rest
+    print(f"fixed-roller rocker: from {math.degrees(angles[0]):.2f} deg to {math.degrees(angles.min()):.2f} deg")
     assert angles.min() < math.radians(-3.5) and angles.max() > 0
     assert np.abs(angles).max() < math.radians(5.5)  # bounded: no energy gained
     assert lowest.min() > 0.0
@@ -189,6 +190,11 @@ def test_capsule_roller_collides_as_a_capsule_and_rocks_the_board_like_the_cylin
     # the two collision paths (closed-form capsule-box, convex cylinder-box) agree to 0.045 deg over the 3 s at
     # 4 substeps; at the default 3 they part slowly (0.16 deg after 1 s, 0.41 deg after 3 s: the cylinder's path
     # loses more of the swing, -3.96 deg at its first extreme against the capsule's -4.13)
+    d3, d4 = np.degrees(np.abs(ang_cap - ang_cyl)), np.degrees(np.abs(ang_cap4 - ang_cyl4))
+    print(f"capsule vs cylinder rocker: max {d4.max():.3f} deg at 4 substeps; at 3: {d3[:60].max():.3f} after 1 s, "
+          f"{d3.max():.3f} after 3 s; first extremes (cylinder / capsule) {np.degrees(ang_cyl.min()):.2f} / "
+          f"{np.degrees(ang_cap.min()):.2f} deg, at 4 substeps {np.degrees(ang_cyl4.min()):.2f} / "
+          f"{np.degrees(ang_cap4.min()):.2f} deg")
     assert np.abs(ang_cap4 - ang_cyl4).max() < math.radians(0.1), np.degrees(np.abs(ang_cap4 - ang_cyl4).max())
     assert np.abs(ang_cap - ang_cyl)[:60].max() < math.radians(0.2)
     assert np.abs(ang_cap - ang_cyl).max() < math.radians(0.5), np.degrees(np.abs(ang_cap - ang_cyl).max())
