@@ -37,9 +37,9 @@ already longer than asked is kept as it is); an option that would change the rec
 sweep command at a time per ``out``/``runs`` (there is no lock). Ctrl-C exits 130; rerun to continue.
 
 Outputs in ``out``: ``fig5.png`` (seed-averaged reward vs env steps, ±1 std, one line per mode, the 800 line),
-``fig5_curves.csv``, ``thresholds.md``/``.csv``, ``table_vi.md``/``.csv``, ``per_seed.csv``, ``summary.json`` and
-``README.md`` (protocol actually run, side by side with the paper, and what was not run). Bad input: one
-``error: ...`` line, exit 2.
+``fig5_curves.csv``, ``curves_per_seed.csv``, ``thresholds.md``/``.csv``, ``table_vi.md``/``.csv``, ``per_seed.csv``,
+``summary.json`` and ``README.md`` (protocol actually run, side by side with the paper, and what was not run). Bad
+input: one ``error: ...`` line, exit 2.
 """
 
 from __future__ import annotations
@@ -703,6 +703,13 @@ def _steps(x) -> str:
     return f"{x / 1e6:.1f} M" if x >= 1e5 else f"{x:,.0f}"
 
 
+def _crossing_cell(c, has_curve: bool) -> str:
+    """A seed's threshold crossing: where it was, 'not reached', or 'not trained' (no logged iteration yet)."""
+    if c is not None:
+        return _steps(c)
+    return "not reached" if has_curve else "not trained"
+
+
 def _pm(ms, digits: int = 0) -> str:
     return "–" if ms is None else f"{ms[0]:.{digits}f} ± {ms[1]:.{digits}f}"
 
@@ -839,6 +846,17 @@ def aggregate(out: Path, runs: Path | None = None, threshold: float = THRESHOLD)
 
     atomic_write(out / "fig5_curves.csv", curves)
 
+    # curves_per_seed.csv: every seed's own curve, so that the committed folder holds what Fig. 5 averages
+    def seed_curves(tmp):
+        with open(tmp, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["mode", "seed", "env_steps", "mean_reward"])
+            for r in seeds:
+                for x, y in zip(r["x"], r["y"]):
+                    w.writerow([r["mode"], r["seed"], int(x), f"{y:.6g}"])
+
+    atomic_write(out / "curves_per_seed.csv", seed_curves)
+
     # per_seed.csv
     cols = ["mode", "seed", "iterations", "env_steps", "finished", "crossing_env_steps", "eval_iteration",
             "reward_mean", "reward_std", "steps_mean", "steps_std", "tolerance_mean", "tolerance_std",
@@ -924,8 +942,7 @@ def threshold_table(modes: dict, threshold: float = THRESHOLD) -> str:
             ours = "no curve yet"
         es = v["env_steps"]
         trained = "–" if not es else (_steps(es[0]) if len(es) == 1 else f"{_steps(es[0])} – {_steps(es[-1])}")
-        per = ", ".join(f"s{s}: {_steps(c) if c is not None else 'not reached'}"
-                        for s, c in v["seed_crossings"].items())
+        per = ", ".join(f"s{s}: {_crossing_cell(c, s in v['curve_seeds'])}" for s, c in v["seed_crossings"].items())
         lines.append(f"| {m} | {len(v['curve_seeds'])} | {trained} | {ours} | {paper} | {per} |")
     return "\n".join(lines)
 
@@ -1065,7 +1082,8 @@ def render_readme(out: Path, data: dict, modes: dict, thr_md: str, tab_md: str, 
     a("![Fig. 5 reproduction](fig5.png)\n")
     a(f"Paper (Fig. 5, 5 seeds, 300 M steps): PLS-R crosses {threshold:g} at ≈140 M steps, PLS-RP at ≈210 M; the "
       "parallel modes (PLS-R, PLS-RP, PA) end well above the others, with low seed variance; FL and PL are poor and "
-      "vary much across seeds. Curve data: `fig5_curves.csv`.\n")
+      "vary much across seeds. Curve data: `fig5_curves.csv` (seed mean and std), `curves_per_seed.csv` (every "
+      "seed).\n")
     a(f"## Threshold crossings ({threshold:g} reward)\n")
     a(thr_md + "\n")
     a("\"not reached\" gives the highest seed-mean reward of the curve and where it was. The paper states only the "
@@ -1086,7 +1104,7 @@ def render_readme(out: Path, data: dict, modes: dict, thr_md: str, tab_md: str, 
             return "–" if dct.get(f"{k}_mean") is None else f"{dct[f'{k}_mean']:.0f} ± {dct[f'{k}_std']:.0f}"
 
         a(f"| {r['mode']} | {r['seed']} | {r['iterations']} | {_steps(r['env_steps'])} | "
-          f"{_steps(c) if c is not None else 'not reached'} | {cell(v, 'reward')} | {cell(v, 'steps')} | "
+          f"{_crossing_cell(c, len(r['x']) > 0)} | {cell(v, 'reward')} | {cell(v, 'steps')} | "
           f"{cell(t, 'tolerance')} |")
     a("")
 
@@ -1135,10 +1153,11 @@ def render_readme(out: Path, data: dict, modes: dict, thr_md: str, tab_md: str, 
         a(f"* {n}")
     a("")
     a("## Files\n")
-    a("`fig5.png`, `fig5_curves.csv` (seed mean/std per env step), `thresholds.md`/`.csv`, `table_vi.md`/`.csv`, "
-      "`per_seed.csv`, `summary.json`" + (f", `{MANIFEST}` (the sweep's state: settings, members, training chunks, "
-                                           "evaluations)" if man.exists else "") +
-      f"; each run's `metrics.csv`, checkpoints and `{EVAL_DIR}/eval.json` under `{_rel(data['runs'], out)}`.\n")
+    a("`fig5.png`, `fig5_curves.csv` (seed mean/std per env step), `curves_per_seed.csv`, `thresholds.md`/`.csv`, "
+      "`table_vi.md`/`.csv`, `per_seed.csv`, `summary.json`"
+      + (f", `{MANIFEST}` (the sweep's state: settings, members, training chunks, evaluations)"
+         if man.exists else "")
+      + f"; each run's `metrics.csv`, checkpoints and `{EVAL_DIR}/eval.json` under `{_rel(data['runs'], out)}`.\n")
     return "\n".join(L)
 
 

@@ -257,6 +257,12 @@ def test_aggregate_on_synthetic_runs(tmp_path):
     curves = _rows(out / "fig5_curves.csv")
     pr = [r for r in curves if r["mode"] == "PLS-R"]
     assert len(pr) == 300 and float(pr[0]["reward_std"]) == pytest.approx(50.0)
+    own = _rows(out / "curves_per_seed.csv")  # every seed's own curve: 4 runs x 300 iterations
+    assert len(own) == 1200 and {(r["mode"], r["seed"]) for r in own} == {("PLS-R", "1"), ("PLS-R", "2"),
+                                                                           ("PL", "3"), ("FA", "1")}
+    s2 = [r for r in own if r["mode"] == "PLS-R" and r["seed"] == "2"]
+    assert int(s2[9]["env_steps"]) == int(x[9])
+    assert float(s2[9]["mean_reward"]) == pytest.approx(5 * x[9] / 1e6 + 50, rel=1e-5)
     s = json.loads((out / "summary.json").read_text())
     assert s["modes"]["PLS-R"]["crossing"] == pytest.approx(160e6) and s["modes"]["PL"]["crossing"] is None
     assert (out / "fig5.png").read_bytes()[:4] == b"\x89PNG"
@@ -277,6 +283,9 @@ def test_a_time_budget_stops_the_sweep_and_a_rerun_finishes_it(tmp_path, cpu, ca
     for s in (1, 2):
         assert [int(r["iteration"]) for r in _rows(runs / "PLS-R" / f"s{s}" / "metrics.csv")] == [0]
     assert not (runs / "PLS-RP").exists()
+    thr = {ln.split(" | ")[0]: ln for ln in (tmp_path / "out" / "thresholds.md").read_text().splitlines()}
+    assert thr["| PLS-R"].endswith("| s1: not reached, s2: not reached |"), thr  # one iteration each
+    assert thr["| PLS-RP"].endswith("| s1: not trained, s2: not trained |"), thr  # the budget stopped the sweep
     man = json.loads((tmp_path / "out" / "sweep.json").read_text())
     assert len(man["chunks"]) == 1 and man["chunks"][0]["finished"] is False
     assert man["chunks"][0]["reached"] == {"s1": 1, "s2": 1} and "stop_after_s" not in json.dumps(man)
