@@ -212,6 +212,9 @@ def run_batched(cfg, overrides=(), stop_at: float | None = None) -> list[Path]:
         raise UsageError("a seed-batched run cannot be resumed as a batch; resume each seed's run directory on its "
                          "own (python train.py resume=<run dir>)")
     base = OmegaConf.to_container(cfg, resolve=True)  # detach from Hydra
+    if base.get("algo", "ppo") != "ppo":
+        raise UsageError(f"seeds=[...] (seed-batched training) trains PPO only, not algo={base.get('algo')}; train "
+                         "one seed at a time (seed=<s>)")
     seeds = _seed_list(base["seeds"])
     device = resolve_device(base.get("device"))
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")

@@ -111,13 +111,13 @@ def build_actor(train_cfg: dict, device: str):
 
     mode = get_mode(train_cfg["mode"])
     rc = training.rslrl_config(OmegaConf.create(train_cfg), 1)
-    kw = dict(rc["actor"])
+    kw = dict(rc["actor"] if "actor" in rc else rc["student"])  # PPO's actor, or a distilled student
     kw.pop("class_name")
     from .env import EnvConfig, policy_obs_size
 
     env_cfg = EnvConfig.from_dict({"mode": mode.name, "num_envs": 1, **training.env_overrides(OmegaConf.create(train_cfg))})
     obs = TensorDict({"policy": torch.zeros(1, policy_obs_size(env_cfg))}, batch_size=[1])
-    return MLPModel(obs, rc["obs_groups"], "actor", mode.num_actions, **kw).to(device).eval()
+    return MLPModel(obs, {"actor": ["policy"]}, "actor", mode.num_actions, **kw).to(device).eval()
 
 
 def _make_env(train_cfg: dict, opts: PlayConfig, num_envs: int, device: str, seed: int, time_out: bool):
@@ -165,7 +165,7 @@ def run(checkpoint, opts: PlayConfig) -> dict:
     training.seed_everything(seed)
     try:
         actor = build_actor(cfg, device)
-        actor.load_state_dict(ckpt["actor_state_dict"])
+        actor.load_state_dict(training.policy_state_dict(ckpt))
     except Exception as e:
         raise UsageError(f"checkpoint {ckpt_path} does not match its config: {str(e).splitlines()[0]}") from None
     actor.eval()

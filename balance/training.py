@@ -136,8 +136,22 @@ def num_mini_batches(cfg, num_envs: int) -> int:
     return max(1, num_envs * int(cfg.num_steps_per_env) // int(cfg.mini_batch_size))
 
 
+ALGOS = ("ppo", "distill")
+LOSS_TYPES = ("mse", "huber")
+
+
+def _gaussian_mlp(hidden_dims, activation, obs_normalization, init_std) -> dict:
+    return dict(class_name="MLPModel", hidden_dims=list(hidden_dims), activation=str(activation),
+                obs_normalization=bool(obs_normalization),
+                distribution_cfg={"class_name": "GaussianDistribution", "init_std": float(init_std),
+                                  "std_type": "scalar"})
+
+
 def rslrl_config(cfg, num_envs: int) -> dict:
-    """The rsl-rl 5.5.1 ``OnPolicyRunner`` train config for a training config."""
+    """The rsl-rl 5.5.1 ``OnPolicyRunner`` train config for a training config (``algo=distill``: rsl-rl's
+    ``Distillation`` with a ``student`` on the actor observation and a ``teacher`` on the privileged one)."""
+    if cfg.get("algo", "ppo") == "distill":
+        return distill_config(cfg)
     model = dict(class_name="MLPModel", hidden_dims=list(cfg.hidden_dims), activation=str(cfg.activation),
                  obs_normalization=bool(cfg.obs_normalization))
     return {
@@ -170,6 +184,54 @@ def rslrl_config(cfg, num_envs: int) -> dict:
     }
 
 
+def distill_config(cfg) -> dict:
+    """``algo=distill``: the student (this config's network, fixed noise ``init_std`` while collecting) reads the
+    actor observation ("policy"), the teacher (``teacher_model``, the teacher run's actor) the privileged Table III
+    state ("critic", the same numbers a privileged actor reads)."""
+    t = cfg.get("teacher_model")
+    if not t:
+        raise UsageError("algo=distill needs teacher=<checkpoint or run dir of a privileged (obs=paper) policy>")
+    return {
+        "num_steps_per_env": int(cfg.num_steps_per_env),
+        "save_interval": int(cfg.save_interval),
+        "obs_groups": {"student": ["policy"], "teacher": ["critic"]},
+        "logger": "tensorboard",
+        "run_name": f"{cfg.mode} s{cfg.seed} distill",
+        "check_for_nan": False,
+        "torch_compile_mode": cfg.get("torch_compile_mode"),
+        "algorithm": {
+            "class_name": "Distillation",
+            "learning_rate": float(cfg.learning_rate),
+            "num_learning_epochs": int(cfg.num_learning_epochs),
+            "gradient_length": int(cfg.gradient_length),
+            "max_grad_norm": float(cfg.max_grad_norm),
+            "loss_type": str(cfg.loss_type),
+        },
+        "student": _gaussian_mlp(cfg.hidden_dims, cfg.activation, cfg.obs_normalization, cfg.init_std),
+        "teacher": _gaussian_mlp(t["hidden_dims"], t["activation"], t["obs_normalization"], t["init_std"]),
+    }
+
+
+def teacher_model(cfg) -> tuple[Path, dict]:
+    """The teacher of ``algo=distill``: its checkpoint and the network settings of its actor, checked against the
+    student's config (same mode; the teacher read the privileged Table III observation)."""
+    if not cfg.get("teacher"):
+        raise UsageError("algo=distill needs teacher=<checkpoint or run dir of a privileged (obs=paper) policy>")
+    path = find_checkpoint(cfg.teacher)
+    ckpt = load_checkpoint(path)
+    tc = checkpoint_config(ckpt, path)
+    if "actor_state_dict" not in ckpt:
+        raise UsageError(f"teacher {path} is not a PPO checkpoint (it has no actor_state_dict; a distilled student "
+                         "cannot teach)")
+    if tc.get("mode") != cfg.mode:
+        raise UsageError(f"teacher {path} was trained in mode {tc.get('mode')}, this run is mode={cfg.mode}")
+    if tc.get("obs", "paper") != "paper":
+        raise UsageError(f"teacher {path} was trained with obs={tc.get('obs')}; a teacher must read the privileged "
+                         "Table III state (obs=paper)")
+    model = {k: tc[k] for k in ("hidden_dims", "activation", "obs_normalization", "init_std")}
+    return path.resolve(), {**model, "hidden_dims": list(model["hidden_dims"])}
+
+
 def _plain(node):
     from omegaconf import DictConfig, ListConfig, OmegaConf
 
@@ -184,6 +246,19 @@ PPO_UPDATES = {"rsl_rl": "PPO", "sync_free": "balance.fast_ppo:SyncFreePPO", "gr
 
 
 def _validate(cfg) -> None:
+    algo = cfg.get("algo", "ppo")
+    if algo not in ALGOS:
+        raise UsageError(f"algo={algo!r} is not allowed; allowed: {', '.join(ALGOS)} (train=ppo | train=distill)")
+    if algo == "distill":
+        g = cfg.get("gradient_length")
+        if not isinstance(g, int) or isinstance(g, bool) or g < 1:
+            raise UsageError(f"gradient_length={g!r} is not allowed; it must be an integer >= 1")
+        if (int(cfg.num_learning_epochs) * int(cfg.num_steps_per_env)) % g:
+            raise UsageError(f"gradient_length={g} must divide num_learning_epochs x num_steps_per_env = "
+                             f"{int(cfg.num_learning_epochs) * int(cfg.num_steps_per_env)} (else rollout steps are "
+                             "never learned from)")
+        if cfg.get("loss_type") not in LOSS_TYPES:
+            raise UsageError(f"loss_type={cfg.get('loss_type')!r} is not allowed; allowed: {', '.join(LOSS_TYPES)}")
     if cfg.schedule not in ("adaptive", "fixed"):
         raise UsageError(f"schedule={cfg.schedule!r} is not allowed; allowed: adaptive, fixed")
     if cfg.console not in ("line", "full"):
@@ -230,9 +305,15 @@ def load_checkpoint(path: Path, map_location="cpu") -> dict:
         msg = (str(e).splitlines() or ["unreadable"])[0].split(". ")[0][:160]
         raise UsageError(f"checkpoint {path} is corrupt or not a checkpoint ({type(e).__name__}: {msg})") from None
     needed = ("actor_state_dict", "critic_state_dict", "optimizer_state_dict", "iter")
-    if not isinstance(ckpt, dict) or any(k not in ckpt for k in needed):
+    distilled = ("student_state_dict", "teacher_state_dict", "optimizer_state_dict", "iter")  # algo=distill
+    if not isinstance(ckpt, dict) or (any(k not in ckpt for k in needed) and any(k not in ckpt for k in distilled)):
         raise UsageError(f"checkpoint {path} is not an rsl-rl 5.x checkpoint (it lacks {', '.join(needed)})")
     return ckpt
+
+
+def policy_state_dict(ckpt: dict) -> dict:
+    """The acting policy's weights: PPO's actor, or a distilled student."""
+    return ckpt["actor_state_dict"] if "actor_state_dict" in ckpt else ckpt["student_state_dict"]
 
 
 def checkpoint_config(ckpt: dict, path: Path) -> dict:
@@ -283,7 +364,8 @@ METRIC_COLUMNS = (
      "mean_reward", "mean_episode_length"]
     + [f"reward_{t}" for t in TERM_NAMES] + ["reward_total"]
     + ["episodes", "failures", "time_outs"] + [f"ends_{r}" for r in REASON_NAMES]
-    + ["learning_rate", "loss_value", "loss_surrogate", "loss_entropy", "action_std"]
+    + ["learning_rate", "loss_value", "loss_surrogate", "loss_entropy", "action_std",
+       "loss_behavior"]  # algo=distill: the student's regression loss on the teacher's actions
 )
 
 
@@ -304,6 +386,7 @@ class RunLogger(Logger):
         self._time_outs = None
         self.label = ""  # console-line prefix (seed-batched training: "s<seed> ")
         self.stop_at = None  # time.time() after which the run stops at the end of an iteration (stop_after_s)
+        self._columns = None  # metrics.csv's header, read once
         import torch
 
         dev = self.cur_reward_sum.device  # the device ring of finished episodes (process_env_step)
@@ -417,7 +500,7 @@ class RunLogger(Logger):
             "episodes": episodes, "failures": episodes - time_outs, "time_outs": time_outs,
             "learning_rate": learning_rate, "loss_value": loss_dict.get("value", math.nan),
             "loss_surrogate": loss_dict.get("surrogate", math.nan), "loss_entropy": loss_dict.get("entropy", math.nan),
-            "action_std": float(action_std.detach().mean()),
+            "action_std": float(action_std.detach().mean()), "loss_behavior": loss_dict.get("behavior", math.nan),
         }
         for t in TERM_NAMES:
             row[f"reward_{t}"] = means.get(f"Episode_Reward/{t}", math.nan)
@@ -429,14 +512,22 @@ class RunLogger(Logger):
             eta = statistics.mean(self._iter_times) * (total_it - start_it - done)
             print(f"{self.label}it {it:>5}/{total_it - 1}  {sps:>9,.0f} steps/s  reward {mean_rew:8.2f}  "
                   f"len {mean_len:7.1f}  fail {episodes - time_outs:>4} t/o {time_outs:>4}  lr {learning_rate:.2e}  "
-                  f"value {row['loss_value']:.3g}  {_hms(self.wall_time)} elapsed  ETA {_hms(eta)}", flush=True)
+                  + (f"value {row['loss_value']:.3g}" if math.isnan(row["loss_behavior"]) else
+                     f"behavior {row['loss_behavior']:.3g}")
+                  + f"  {_hms(self.wall_time)} elapsed  ETA {_hms(eta)}", flush=True)
         if self.stop_at is not None and time.time() >= self.stop_at:
             raise StopTraining(it)
 
     def _append_row(self, row: dict) -> None:
         new = not self.csv_path.exists() or self.csv_path.stat().st_size == 0
+        if new or self._columns is None:  # a resumed run keeps its file's columns (an older file may have fewer)
+            self._columns = METRIC_COLUMNS
+            if not new:
+                with open(self.csv_path, newline="") as f:
+                    self._columns = next(csv.reader(f), None) or METRIC_COLUMNS
+        columns = self._columns
         with open(self.csv_path, "a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=METRIC_COLUMNS, extrasaction="ignore")
+            w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
             if new:
                 w.writeheader()
             w.writerow({k: _fmt(v) for k, v in row.items()})
@@ -563,6 +654,10 @@ def run(cfg, overrides=()) -> Path:
         cfg = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))  # detach from Hydra
         run_dir = Path(cfg.run_dir).expanduser() if cfg.get("run_dir") else default_run_dir(cfg)
     _validate(cfg)
+    teacher = None
+    if cfg.get("algo", "ppo") == "distill" and resume_ckpt is None:  # a resumed run has its teacher's weights
+        teacher, cfg.teacher_model = teacher_model(cfg)
+        cfg.teacher = str(teacher)
     from . import distributed
 
     import torch
@@ -604,6 +699,12 @@ def run(cfg, overrides=()) -> Path:
         except (RuntimeError, KeyError, ValueError) as e:
             raise UsageError(f"checkpoint {resume_ckpt} does not fit this config: {str(e).splitlines()[0]}") from None
         runner.current_learning_iteration = start_it
+    elif teacher is not None:
+        try:
+            runner.load(str(teacher), load_cfg={"teacher": True, "iteration": False}, map_location=device)
+        except (RuntimeError, KeyError, ValueError) as e:
+            raise UsageError(f"teacher {teacher} does not fit this env's privileged observation: "
+                             f"{str(e).splitlines()[0]}") from None
         if dist.is_main:
             _truncate_metrics(run_dir / "metrics.csv", start_it)
     if dist.is_main:
@@ -612,8 +713,10 @@ def run(cfg, overrides=()) -> Path:
     remaining = int(cfg.max_iterations) - start_it
     say = print if dist.is_main else (lambda *a, **k: None)
     say(f"run {run_dir}: mode {cfg.mode}, {env.num_envs} envs on {device}, obs {env.num_obs}, "
-          f"actions {env.num_actions}, {runner.cfg['algorithm']['num_mini_batches']} mini-batches, "
-          f"iterations {start_it}..{int(cfg.max_iterations) - 1}"
+          f"actions {env.num_actions}, "
+          + (f"{runner.cfg['algorithm']['num_mini_batches']} mini-batches, " if cfg.get("algo", "ppo") == "ppo" else
+             f"distilling {cfg.teacher}, ")
+          + f"iterations {start_it}..{int(cfg.max_iterations) - 1}"
           + (f" (resumed from {resume_ckpt.name})" if resume_ckpt else "")
           + (f"; rank {dist.rank} of {dist.world_size}, seed {seed}" if dist.distributed else "")
           + f"; set up in {time.time() - t_start:.0f} s", flush=True)

@@ -1,0 +1,150 @@
+"""train=distill on the CPU: a deployable student distilled from a privileged PPO teacher (rsl-rl's Distillation),
+its checkpoint, metrics, resume, play.py's evaluation and ONNX export, MuJoCo C, and one-line errors."""
+
+import csv
+import math
+import re
+import shutil
+
+import pytest
+import torch
+import yaml
+
+from balance import training
+from balance.cli import UsageError
+
+TEACHER = ["mode=PLS-R", "num_envs=8", "num_steps_per_env=8", "max_iterations=2", "device=cpu", "seed=4"]
+STUDENT = ["mode=PLS-R", "obs=deployable", "env.obs_history=2", "train=distill", "num_envs=16", "num_steps_per_env=8",
+           "max_iterations=5", "save_interval=2", "device=cpu", "seed=5"]
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _first_weight(sd):
+    return next(v for k, v in sd.items() if k.endswith("weight") and v.dim() == 2)
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory, cpu):
+    base = tmp_path_factory.mktemp("distill")
+    teacher = training.main(TEACHER + [f"run_dir={base / 'teacher'}"])
+    student = training.main(STUDENT + [f"teacher={teacher}", f"run_dir={base / 'student'}"])
+    return base, teacher, student
+
+
+def test_the_student_learns_the_teachers_actions(runs):
+    base, teacher, student = runs
+    ckpt = torch.load(student / "model_4.pt", weights_only=False)
+    assert {"student_state_dict", "teacher_state_dict", "optimizer_state_dict", "iter"} <= set(ckpt)
+    assert _first_weight(ckpt["student_state_dict"]).shape[1] == 2 * 44  # PLS-R deployable x history 2
+    assert _first_weight(ckpt["teacher_state_dict"]).shape[1] == 60  # the privileged Table III state
+    t = torch.load(teacher / "model_1.pt", weights_only=False)["actor_state_dict"]
+    assert all(torch.equal(ckpt["teacher_state_dict"][k], v) for k, v in t.items())  # the teacher stays as it was
+    cfg = yaml.safe_load((student / "config.yaml").read_text())
+    assert cfg["algo"] == "distill" and cfg["teacher"] == str((teacher / "model_1.pt").resolve())
+    assert cfg["teacher_model"] == {"hidden_dims": [256, 128, 64], "activation": "elu", "obs_normalization": True,
+                                    "init_std": 1.0}
+    rows = _rows(student / "metrics.csv")
+    assert [int(r["iteration"]) for r in rows] == [0, 1, 2, 3, 4]
+    loss = [float(r["loss_behavior"]) for r in rows]
+    assert all(math.isfinite(x) and x >= 0 for x in loss) and all(math.isnan(float(r["loss_value"])) for r in rows)
+    print("behavior loss per iteration:", [f"{x:.4f}" for x in loss])
+    assert loss[-1] < 0.5 * loss[0]  # the regression onto the teacher's actions works
+    # the student's action noise is fixed at init_std (the loss trains the mean only)
+    assert all(float(r["action_std"]) == pytest.approx(0.1) for r in rows)
+
+
+def test_the_teachers_actions_are_the_labels(runs):
+    """What the student regresses onto: the teacher run's actor on the env's privileged ("critic") observation,
+    which is the observation that actor was trained on."""
+    base, teacher, student = runs
+    from omegaconf import OmegaConf
+
+    from balance import make_env, player
+
+    tcfg = yaml.safe_load((teacher / "config.yaml").read_text())
+    actor = player.build_actor(tcfg, "cpu")
+    actor.load_state_dict(torch.load(teacher / "model_1.pt", weights_only=False)["actor_state_dict"])
+    scfg = OmegaConf.create(yaml.safe_load((student / "config.yaml").read_text()))
+    env = make_env(mode="PLS-R", num_envs=4, device="cpu", **training.env_overrides(scfg))
+    runner = training.BalanceRunner(env, training.rslrl_config(scfg, 4), log_dir=None, device="cpu")
+    runner.load(str(student / "model_4.pt"))
+    obs = env.get_observations()
+    with torch.inference_mode():
+        want = actor(obs.__class__({"policy": obs["critic"]}, batch_size=obs.batch_size))
+        runner.alg.act(obs)
+        got = runner.alg.transition.privileged_actions
+    assert torch.allclose(got, want, atol=1e-6)
+
+
+def test_resume_continues_the_distillation(runs, tmp_path):
+    base, teacher, student = runs
+    d = tmp_path / "resumed"
+    shutil.copytree(student, d)
+    before = torch.load(d / "model_4.pt", weights_only=False)
+    training.main([f"resume={d}", "max_iterations=7"])
+    rows = _rows(d / "metrics.csv")
+    assert [int(r["iteration"]) for r in rows] == list(range(7))
+    after = torch.load(d / "model_6.pt", weights_only=False)
+    assert all(torch.equal(after["teacher_state_dict"][k], v) for k, v in before["teacher_state_dict"].items())
+    key = "obs_normalizer.count"  # the student's normalizer went on from its saved statistics
+    assert int(after["student_state_dict"][key]) > int(before["student_state_dict"][key]) > 0
+    assert float(rows[5]["loss_behavior"]) < 0.5 * float(rows[0]["loss_behavior"])
+
+
+def test_play_exports_the_student_and_mujoco_runs_it(runs, tmp_path):
+    base, teacher, student = runs
+    from balance import player, sim2sim
+
+    res = player.run(student / "model_4.pt", player.PlayConfig(episodes=2, tolerance_episodes=1, num_envs=2,
+                                                               export=True, out_dir=str(tmp_path / "play")))
+    assert res["validation"]["episodes"] == 2 and res["tolerance"]["episodes"] == 1
+    assert res["export"]["num_obs"] == 88
+    out = sim2sim.run(tmp_path / "play" / "exported",
+                      sim2sim.Sim2SimConfig(episodes=1, tolerance_episodes=0, config=str(student / "config.yaml")))
+    assert out["obs"] == "deployable" and out["validation"]["episodes"] == 1
+
+
+@pytest.mark.parametrize("extra, message", [
+    ([], "algo=distill needs teacher="),
+    (["teacher=<teacher>", "mode=PLS-RP"], "was trained in mode PLS-R, this run is mode=PLS-RP"),
+    (["teacher=<deployable>"], "was trained with obs=deployable; a teacher must read the privileged"),
+    (["teacher=<student>"], "is not a PPO checkpoint"),
+    (["teacher=<teacher>", "gradient_length=3"], "gradient_length=3 must divide num_learning_epochs x "
+                                                 "num_steps_per_env = 16"),
+    (["teacher=<teacher>", "loss_type=l1"], "loss_type='l1' is not allowed; allowed: mse, huber"),
+    (["teacher=<teacher>", "seeds=[1,2]"], "seed-batched training) trains PPO only"),
+    (["teacher=<teacher>", "algo=foo"], "algo='foo' is not allowed; allowed: ppo, distill"),
+])
+def test_bad_distillation_input_is_one_error(runs, tmp_path, extra, message):
+    base, teacher, student = runs
+    deployable = base / "deployable_teacher"
+    if "teacher=<deployable>" in extra and not deployable.exists():
+        training.main(["obs=deployable", "num_envs=2", "num_steps_per_env=4", "max_iterations=1", "device=cpu",
+                       f"run_dir={deployable}"])
+    subst = {"<teacher>": str(teacher), "<deployable>": str(deployable), "<student>": str(student)}
+    args = [a for a in STUDENT if not any(a.startswith(e.split("=")[0] + "=") for e in extra)]
+    extra = [re.sub(r"<\w+>", lambda m: subst[m.group(0)], e) for e in extra]
+    with pytest.raises(UsageError, match=re.escape(message)):
+        training.main(args + extra + [f"run_dir={tmp_path / 'bad'}"])
+
+
+def test_a_resumed_run_keeps_the_columns_of_its_metrics_file(tmp_path, cpu):
+    """metrics.csv written before a column existed (loss_behavior) gets rows in its own columns on resume."""
+    d = tmp_path / "old"
+    training.main(["mode=PLS-R", "num_envs=2", "num_steps_per_env=4", "max_iterations=1", "device=cpu",
+                   f"run_dir={d}"])
+    rows = _rows(d / "metrics.csv")
+    old = [c for c in rows[0] if c != "loss_behavior"]
+    with open(d / "metrics.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=old, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    training.main([f"resume={d}", "max_iterations=2"])
+    with open(d / "metrics.csv", newline="") as f:
+        lines = list(csv.reader(f))
+    assert lines[0] == old and len(lines) == 3 and all(len(ln) == len(old) for ln in lines)
+    assert lines[2][0] == "1"
