@@ -4,6 +4,8 @@ Config: ``configs/config.yaml`` with the groups ``task/``, ``mode/`` (FA, FL, PA
 ``train/``; ``python train.py --cfg job`` prints it. Common overrides: ``num_envs=``, ``seed=``, ``max_iterations=``,
 ``device=``, ``reward=reference``, ``board_attach=none``, ``schedule=fixed``, ``num_steps_per_env=``,
 ``run_dir=``, ``resume=<checkpoint or run dir>``. Bad input prints one ``error: ...`` line and exits 2.
+``train=distill teacher=<checkpoint>`` distills a student (e.g. ``obs=deployable``) from a privileged PPO policy
+instead of training with PPO.
 ``seeds=[1,2,3]`` trains one independent policy per seed on one env of 3 x ``num_envs`` worlds (each seed's run
 equals ``seed=<s>`` trained alone; run dirs ``<run_dir>/s<seed>`` or ``runs/<mode>/<stamp>_s<seed>``; see
 :mod:`balance.batched`). The logic lives in :mod:`balance.training`.

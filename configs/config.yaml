@@ -1,6 +1,7 @@
-# python train.py [task=balance] [mode=PLS-R] [train=ppo] [key=value ...]
+# python train.py [task=balance] [mode=PLS-R] [train=ppo|distill] [key=value ...]
 # Every key below (and in the chosen task/mode/train files) can be overridden as key=value; `python train.py
-# --cfg job` prints the composed config. Groups: task/ (env settings), mode/ (the six control modes), train/ (PPO).
+# --cfg job` prints the composed config. Groups: task/ (env settings), mode/ (the six control modes), train/ (ppo:
+# PPO; distill: a student distilled from a privileged teacher=<checkpoint>).
 defaults:
   - task: balance
   - mode: PLS-R
