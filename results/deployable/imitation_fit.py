@@ -1,4 +1,4 @@
-"""Can the deployable actor's reading tell what the privileged teacher does? (CPU, ~4 min on 2 cores)
+"""Can the deployable actor's reading tell what the privileged teacher does? (CPU, ~15 min on 2 cores)
 
     OMP_NUM_THREADS=2 python results/deployable/imitation_fit.py 400
 
