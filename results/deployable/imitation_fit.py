@@ -9,7 +9,9 @@ teacher's actions, then fits an MLP of the actor's size (256-128-64, ELU, Adam 1
 to the teacher's actions on 48 worlds and scores it on the other 16 (MSE and R^2 per action). This is the
 regression train=distill solves, on the teacher's own states instead of the student's.
 """
-import numpy as np, torch, sys
+import sys
+
+import torch
 import balance
 from balance import player, training
 from tensordict import TensorDict

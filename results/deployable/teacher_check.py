@@ -7,10 +7,12 @@
 obs=deployable env (the teacher reads "critic", as train=distill's teacher does), run 5's actor deterministic, run
 5's training config (domain randomization on), for argv[1] control steps; prints the episodes that ended.
 """
-import numpy as np, torch, sys
+import sys
+
+import numpy as np
+import torch
 import balance
 from balance import player, training
-import yaml
 ck = torch.load("results/pls_r/run5_sub3_s42/model_1144.pt", weights_only=False, map_location="cpu")
 cfg = ck["infos"]["config"]
 actor = player.build_actor(cfg, "cpu"); actor.load_state_dict(ck["actor_state_dict"])
