@@ -699,14 +699,14 @@ def run(cfg, overrides=()) -> Path:
         except (RuntimeError, KeyError, ValueError) as e:
             raise UsageError(f"checkpoint {resume_ckpt} does not fit this config: {str(e).splitlines()[0]}") from None
         runner.current_learning_iteration = start_it
+        if dist.is_main:
+            _truncate_metrics(run_dir / "metrics.csv", start_it)
     elif teacher is not None:
         try:
             runner.load(str(teacher), load_cfg={"teacher": True, "iteration": False}, map_location=device)
         except (RuntimeError, KeyError, ValueError) as e:
             raise UsageError(f"teacher {teacher} does not fit this env's privileged observation: "
                              f"{str(e).splitlines()[0]}") from None
-        if dist.is_main:
-            _truncate_metrics(run_dir / "metrics.csv", start_it)
     if dist.is_main:
         _write_yaml(run_dir / "config.yaml", config)
 

@@ -212,6 +212,16 @@ def test_resume_continues_the_run(run_dir, tmp_path):
     assert len(_rows(d / "metrics.csv")) == 4
 
 
+def test_resume_from_an_earlier_checkpoint_rewrites_the_later_rows(run_dir, tmp_path):
+    """resume=<model_0.pt> of a 2-iteration run: iteration 1 is trained again and logged once, not twice."""
+    import shutil
+
+    d = tmp_path / "earlier"
+    shutil.copytree(run_dir, d)
+    training.main([f"resume={d / 'model_0.pt'}"])
+    assert [int(r["iteration"]) for r in _rows(d / "metrics.csv")] == [0, 1]
+
+
 # ---------------------------------------------------------------------------------------------------- subprocesses
 def test_train_script_runs_without_writing_into_the_cwd(tmp_path, cpu):
     cwd = tmp_path / "cwd"
