@@ -55,7 +55,7 @@ scene:
   njmax: 256
 mode: PLS-R
 algo: distill
-max_iterations: 170
+max_iterations: 230
 num_steps_per_env: 32
 save_interval: 50
 learning_rate: 0.001
@@ -98,6 +98,6 @@ seeds: null
 device: cpu
 num_envs: 256
 run_dir: /work/main/runs/PLS-R/dcpu_rs
-resume: runs/PLS-R/dcpu_rs/model_109.pt
+resume: runs/PLS-R/dcpu_rs/model_169.pt
 console: line
 stop_after_s: null
