@@ -138,6 +138,7 @@ def num_mini_batches(cfg, num_envs: int) -> int:
 
 ALGOS = ("ppo", "distill")
 LOSS_TYPES = ("mse", "huber")
+NEEDS_TEACHER = "algo=distill needs teacher=<checkpoint or run dir of a privileged (obs=paper) policy>"
 
 
 def _gaussian_mlp(hidden_dims, activation, obs_normalization, init_std) -> dict:
@@ -155,13 +156,7 @@ def rslrl_config(cfg, num_envs: int) -> dict:
     model = dict(class_name="MLPModel", hidden_dims=list(cfg.hidden_dims), activation=str(cfg.activation),
                  obs_normalization=bool(cfg.obs_normalization))
     return {
-        "num_steps_per_env": int(cfg.num_steps_per_env),
-        "save_interval": int(cfg.save_interval),
-        "obs_groups": {"actor": ["policy"], "critic": ["critic"]},  # critic: the full Table III state
-        "logger": "tensorboard",
-        "run_name": f"{cfg.mode} s{cfg.seed}",
-        "check_for_nan": False,  # the env has its own NaN guard (termination reason non_finite)
-        "torch_compile_mode": cfg.get("torch_compile_mode"),
+        **_runner_settings(cfg, {"actor": ["policy"], "critic": ["critic"]}, f"{cfg.mode} s{cfg.seed}"),
         "algorithm": {
             "class_name": PPO_UPDATES[cfg.get("ppo_update") or "rsl_rl"],
             "learning_rate": float(cfg.learning_rate),
@@ -178,9 +173,21 @@ def rslrl_config(cfg, num_envs: int) -> dict:
             "use_clipped_value_loss": bool(cfg.use_clipped_value_loss),
             "normalize_advantage_per_mini_batch": bool(cfg.normalize_advantage_per_mini_batch),
         },
-        "actor": dict(model, distribution_cfg={"class_name": "GaussianDistribution",
-                                               "init_std": float(cfg.init_std), "std_type": "scalar"}),
+        "actor": _gaussian_mlp(cfg.hidden_dims, cfg.activation, cfg.obs_normalization, cfg.init_std),
         "critic": dict(model),
+    }
+
+
+def _runner_settings(cfg, obs_groups: dict, run_name: str) -> dict:
+    """The runner keys PPO and distillation share (critic / teacher: the full Table III state)."""
+    return {
+        "num_steps_per_env": int(cfg.num_steps_per_env),
+        "save_interval": int(cfg.save_interval),
+        "obs_groups": obs_groups,
+        "logger": "tensorboard",
+        "run_name": run_name,
+        "check_for_nan": False,  # the env has its own NaN guard (termination reason non_finite)
+        "torch_compile_mode": cfg.get("torch_compile_mode"),
     }
 
 
@@ -190,15 +197,9 @@ def distill_config(cfg) -> dict:
     state ("critic", the same numbers a privileged actor reads)."""
     t = cfg.get("teacher_model")
     if not t:
-        raise UsageError("algo=distill needs teacher=<checkpoint or run dir of a privileged (obs=paper) policy>")
+        raise UsageError(NEEDS_TEACHER)
     return {
-        "num_steps_per_env": int(cfg.num_steps_per_env),
-        "save_interval": int(cfg.save_interval),
-        "obs_groups": {"student": ["policy"], "teacher": ["critic"]},
-        "logger": "tensorboard",
-        "run_name": f"{cfg.mode} s{cfg.seed} distill",
-        "check_for_nan": False,
-        "torch_compile_mode": cfg.get("torch_compile_mode"),
+        **_runner_settings(cfg, {"student": ["policy"], "teacher": ["critic"]}, f"{cfg.mode} s{cfg.seed} distill"),
         "algorithm": {
             "class_name": "Distillation",
             "learning_rate": float(cfg.learning_rate),
@@ -216,7 +217,7 @@ def teacher_model(cfg) -> tuple[Path, dict]:
     """The teacher of ``algo=distill``: its checkpoint and the network settings of its actor, checked against the
     student's config (same mode; the teacher read the privileged Table III observation)."""
     if not cfg.get("teacher"):
-        raise UsageError("algo=distill needs teacher=<checkpoint or run dir of a privileged (obs=paper) policy>")
+        raise UsageError(NEEDS_TEACHER)
     path = find_checkpoint(cfg.teacher)
     ckpt = load_checkpoint(path)
     tc = checkpoint_config(ckpt, path)
