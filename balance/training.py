@@ -260,6 +260,13 @@ def _validate(cfg) -> None:
                              "never learned from)")
         if cfg.get("loss_type") not in LOSS_TYPES:
             raise UsageError(f"loss_type={cfg.get('loss_type')!r} is not allowed; allowed: {', '.join(LOSS_TYPES)}")
+    final = cfg.get("learning_rate_final")
+    if final is not None:
+        if algo != "distill":
+            raise UsageError("learning_rate_final is for train=distill only (PPO sets its rate with "
+                             "schedule=adaptive | fixed)")
+        if isinstance(final, bool) or not isinstance(final, (int, float)) or final <= 0:
+            raise UsageError(f"learning_rate_final={final!r} is not allowed; it must be a number > 0 or null")
     if cfg.schedule not in ("adaptive", "fixed"):
         raise UsageError(f"schedule={cfg.schedule!r} is not allowed; allowed: adaptive, fixed")
     if cfg.console not in ("line", "full"):
@@ -280,6 +287,17 @@ def _validate(cfg) -> None:
         raise UsageError(f"stop_after_s={stop!r} is not allowed; it must be a number of seconds > 0 or null")
     if not isinstance(cfg.max_iterations, int) or cfg.max_iterations < 0:
         raise UsageError(f"max_iterations={cfg.max_iterations!r} is not allowed; it must be an integer >= 0")
+
+
+def learning_rate_at(cfg, it: int) -> float | None:
+    """The distillation's learning rate for iteration ``it`` when ``learning_rate_final`` is set: linear from
+    ``learning_rate`` at iteration 0 to ``learning_rate_final`` at ``max_iterations - 1`` (held there after);
+    ``None`` for a constant rate."""
+    final = cfg.get("learning_rate_final")
+    if final is None:
+        return None
+    lr0, last = float(cfg["learning_rate"]), max(int(cfg["max_iterations"]) - 1, 1)
+    return lr0 + (float(final) - lr0) * min(max(it, 0), last) / last
 
 
 # ---------------------------------------------------------------------------------------------------- checkpoints
@@ -397,6 +415,7 @@ class RunLogger(Logger):
         self._log_keys = None  # the env's extras["log"] keys (0-d tensors), summed on the device per iteration
         self._log_sum = None
         self._log_steps = 0
+        self.after_iteration = None  # called with the iteration just logged (the runner's learning-rate schedule)
 
     def _accumulate_log(self, log: dict) -> None:
         """Add one step's ``extras["log"]`` to the iteration's device sums: the env's
@@ -508,6 +527,8 @@ class RunLogger(Logger):
         for r in REASON_NAMES:
             row[f"ends_{r}"] = int(round(vals.get(f"Episode_Termination/{r}", 0.0)))
         self._append_row(row)
+        if self.after_iteration is not None:
+            self.after_iteration(it)
         if self.console == "line":
             done = it + 1 - start_it
             eta = statistics.mean(self._iter_times) * (total_it - start_it - done)
@@ -559,6 +580,16 @@ class BalanceRunner(OnPolicyRunner):
                 gpu_global_rank=self.gpu_global_rank, device=self.device,
                 csv_path=Path(log_dir) / "metrics.csv", console=console, env_steps=env_steps, wall_time=wall_time)
             self.logger.git_status_repos = [str(REPO_ROOT)]  # not rsl_rl's install (a pip package)
+            self.logger.after_iteration = lambda it: self.set_learning_rate(it + 1)
+
+    def set_learning_rate(self, it: int) -> None:
+        """Apply :func:`learning_rate_at` for iteration ``it`` to the optimizer (nothing for a constant rate)."""
+        lr = learning_rate_at(self.config, it) if self.config else None
+        if lr is None:
+            return
+        for group in self.alg.optimizer.param_groups:
+            group["lr"] = lr
+        self.alg.learning_rate = lr  # what the logger reports
 
     def infos(self) -> dict:
         lg = self.logger
@@ -708,6 +739,7 @@ def run(cfg, overrides=()) -> Path:
         except (RuntimeError, KeyError, ValueError) as e:
             raise UsageError(f"teacher {teacher} does not fit this env's privileged observation: "
                              f"{str(e).splitlines()[0]}") from None
+    runner.set_learning_rate(start_it)  # after load: a checkpoint's optimizer state carries the rate it stopped at
     if dist.is_main:
         _write_yaml(run_dir / "config.yaml", config)
 

@@ -118,6 +118,8 @@ def test_play_exports_the_student_and_mujoco_runs_it(runs, tmp_path):
     (["teacher=<teacher>", "loss_type=l1"], "loss_type='l1' is not allowed; allowed: mse, huber"),
     (["teacher=<teacher>", "seeds=[1,2]"], "seed-batched training) trains PPO only"),
     (["teacher=<teacher>", "algo=foo"], "algo='foo' is not allowed; allowed: ppo, distill"),
+    (["teacher=<teacher>", "learning_rate_final=0"], "learning_rate_final=0 is not allowed; it must be a number > 0"),
+    (["teacher=<teacher>", "learning_rate_final=fast"], "learning_rate_final='fast' is not allowed"),
 ])
 def test_bad_distillation_input_is_one_error(runs, tmp_path, extra, message):
     base, teacher, student = runs
@@ -130,6 +132,34 @@ def test_bad_distillation_input_is_one_error(runs, tmp_path, extra, message):
     extra = [re.sub(r"<\w+>", lambda m: subst[m.group(0)], e) for e in extra]
     with pytest.raises(UsageError, match=re.escape(message)):
         training.main(args + extra + [f"run_dir={tmp_path / 'bad'}"])
+
+
+def test_the_learning_rate_decays_linearly_and_resume_keeps_the_schedule(runs, tmp_path):
+    """learning_rate_final: linear from learning_rate (iteration 0) to learning_rate_final (the last iteration),
+    in the optimizer and in metrics.csv, and a run resumed from the middle goes on along the same line."""
+    base, teacher, student = runs
+    d = tmp_path / "decay"
+    args = STUDENT + [f"teacher={teacher}", "learning_rate=1e-3", "learning_rate_final=1e-4", f"run_dir={d}"]
+    training.main(args)
+    want = [1e-3 + (1e-4 - 1e-3) * i / 4 for i in range(5)]  # max_iterations=5
+    rows = _rows(d / "metrics.csv")
+    assert [float(r["learning_rate"]) for r in rows] == pytest.approx(want, rel=1e-5)
+    ckpt = torch.load(d / "model_2.pt", weights_only=False)
+    assert ckpt["optimizer_state_dict"]["param_groups"][0]["lr"] == pytest.approx(want[3])  # the next iteration's
+    r = tmp_path / "resumed"
+    shutil.copytree(d, r)
+    for f in ("model_4.pt",):
+        (r / f).unlink()
+    training.main([f"resume={r / 'model_2.pt'}"])
+    assert [float(x["learning_rate"]) for x in _rows(r / "metrics.csv")] == pytest.approx(want, rel=1e-5)
+    # the default stays constant
+    assert {float(x["learning_rate"]) for x in _rows(student / "metrics.csv")} == {1e-3}
+
+
+def test_learning_rate_final_is_for_distillation_only(tmp_path, cpu):
+    with pytest.raises(UsageError, match="learning_rate_final is for train=distill only"):
+        training.main(["num_envs=2", "num_steps_per_env=4", "max_iterations=1", "device=cpu",
+                       "+learning_rate_final=1e-4", f"run_dir={tmp_path / 'ppo'}"])
 
 
 def test_a_resumed_run_keeps_the_columns_of_its_metrics_file(tmp_path, cpu):

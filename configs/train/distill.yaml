@@ -13,7 +13,9 @@ teacher: null  # required: a checkpoint (or run dir) of the same mode trained wi
 teacher_model: null  # filled at the start from the teacher's config (hidden_dims, activation, obs_normalization,
                      # init_std), so that a resumed run rebuilds the teacher without its file
 max_iterations: 300  # 300 x 32 x 4096 = 39 M env steps
-learning_rate: 1.0e-3  # Adam, constant
+learning_rate: 1.0e-3  # Adam; constant unless learning_rate_final is set
+learning_rate_final: null  # e.g. 1.0e-4: linear decay from learning_rate (iteration 0) to this (the last iteration);
+                           # the student then settles instead of following each rollout's errors
 num_learning_epochs: 2  # passes over each rollout
 gradient_length: 4  # rollout steps (of num_envs transitions each) per optimizer step: 2 x 32 / 4 = 16 per iteration
 loss_type: mse  # mse | huber, on the actions
