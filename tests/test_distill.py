@@ -146,12 +146,14 @@ def test_the_learning_rate_decays_linearly_and_resume_keeps_the_schedule(runs, t
     assert [float(r["learning_rate"]) for r in rows] == pytest.approx(want, rel=1e-5)
     ckpt = torch.load(d / "model_2.pt", weights_only=False)
     assert ckpt["optimizer_state_dict"]["param_groups"][0]["lr"] == pytest.approx(want[3])  # the next iteration's
+    # resumed from iteration 2 with a longer run: iterations 3.. follow the line to the new last iteration (the
+    # rate is set after the checkpoint's optimizer state is loaded, which carried the old schedule's 3rd rate)
     r = tmp_path / "resumed"
     shutil.copytree(d, r)
-    for f in ("model_4.pt",):
-        (r / f).unlink()
-    training.main([f"resume={r / 'model_2.pt'}"])
-    assert [float(x["learning_rate"]) for x in _rows(r / "metrics.csv")] == pytest.approx(want, rel=1e-5)
+    (r / "model_4.pt").unlink()
+    training.main([f"resume={r / 'model_2.pt'}", "max_iterations=9"])
+    longer = want[:3] + [1e-3 + (1e-4 - 1e-3) * i / 8 for i in range(3, 9)]
+    assert [float(x["learning_rate"]) for x in _rows(r / "metrics.csv")] == pytest.approx(longer, rel=1e-5)
     # the default stays constant
     assert {float(x["learning_rate"]) for x in _rows(student / "metrics.csv")} == {1e-3}
 
