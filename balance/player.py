@@ -49,11 +49,16 @@ class PlayConfig:
     # physics other than the run's, e.g. scene.roller_shape=cylinder scene.friction=0.8 (robustness checks; the
     # keys of balance.scene.SceneConfig); empty: exactly the scene the policy was trained in
     scene: Dict[str, Any] = field(default_factory=dict)
+    # sensors other than the run's, for an obs=deployable policy (None: as trained): Gaussian sensor noise
+    # (balance.env.SENSOR_NOISE) and one control step of latency
+    sensor_noise: Optional[bool] = None
+    obs_latency: Optional[int] = None
 
 
 #: the keys eval.json always has
 EVAL_FIELDS = ("checkpoint", "iteration", "run_dir", "mode", "board_attach", "reward", "train_seed", "seed",
-               "device", "num_envs", "randomize", "deterministic", "sampling", "scene_overrides", "validation",
+               "device", "num_envs", "randomize", "deterministic", "sampling", "scene_overrides", "sensor_overrides",
+               "validation",
                "tolerance",
                "table_vi_row", "video", "usd", "export", "created", "versions")
 
@@ -127,7 +132,8 @@ def _make_env(train_cfg: dict, opts: PlayConfig, num_envs: int, device: str, see
 
     over = training.env_overrides(OmegaConf.create(train_cfg))
     over.update(seed=seed, randomize=bool(opts.randomize), time_out=time_out,
-                max_episode_length=int(opts.max_episode_length), scene={**over["scene"], **opts.scene})
+                max_episode_length=int(opts.max_episode_length), scene={**over["scene"], **opts.scene},
+                **training.sensor_overrides(train_cfg, opts.sensor_noise, opts.obs_latency))
     try:
         return make_env(mode=train_cfg["mode"], num_envs=num_envs, device=device, **over)
     except ValueError as e:
@@ -176,14 +182,17 @@ def run(checkpoint, opts: PlayConfig) -> dict:
     mode = cfg["mode"]
     print(f"{ckpt_path}: mode {mode}, iteration {ckpt['iter']}, board_attach {cfg.get('board_attach')}, "
           f"reward {cfg.get('reward')}; {num_envs} envs on {device}, randomize={opts.randomize}"
-          + "".join(f", scene.{k}={v}" for k, v in opts.scene.items()), flush=True)
+          + "".join(f", scene.{k}={v}" for k, v in opts.scene.items())
+          + "".join(f", {k}={v}" for k, v in training.sensor_overrides(cfg, opts.sensor_noise, opts.obs_latency).items()),
+          flush=True)
 
     result = {
         "checkpoint": str(ckpt_path.resolve()), "iteration": int(ckpt["iter"]),
         "run_dir": str(ckpt_path.parent.resolve()), "mode": mode, "board_attach": cfg.get("board_attach"),
         "reward": cfg.get("reward"), "train_seed": cfg.get("seed"), "seed": seed, "device": device,
         "num_envs": num_envs, "randomize": bool(opts.randomize), "deterministic": True, "sampling": opts.sampling,
-        "scene_overrides": dict(opts.scene), "validation": None, "tolerance": None, "table_vi_row": None,
+        "scene_overrides": dict(opts.scene),
+        "sensor_overrides": training.sensor_overrides(cfg, opts.sensor_noise, opts.obs_latency), "validation": None, "tolerance": None, "table_vi_row": None,
         "video": None, "usd": None, "export": None,
     }
     sample_obs = None

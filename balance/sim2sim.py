@@ -580,6 +580,8 @@ class Sim2SimConfig:
     tolerance_max_steps: int = 24000  # per episode; an episode still up then is censored
     effort_limit: str = "joint"  # joint: actuatorfrcrange on the joint (as Newton compiles it) | actuator: forcerange
     out_dir: Optional[str] = None  # None: beside the checkpoint (the exported folder's parent)
+    sensor_noise: Optional[bool] = None  # obs=deployable: sensor noise other than the run's (None: as trained)
+    obs_latency: Optional[int] = None  # obs=deployable: 0 or 1 control step of latency (None: as trained)
 
 
 def parse_args(argv: list[str]) -> tuple[Path, Sim2SimConfig]:
@@ -596,6 +598,10 @@ def parse_args(argv: list[str]) -> tuple[Path, Sim2SimConfig]:
         try:
             if v.lower() in ("null", "none") and "Optional" in typ:
                 vals[k] = None
+            elif "bool" in typ:
+                if v.lower() not in ("true", "false"):
+                    raise UsageError(f"{k}={v!r} is not allowed; allowed: true, false")
+                vals[k] = v.lower() == "true"
             elif "int" in typ:
                 vals[k] = int(v)
             elif "float" in typ:
@@ -697,8 +703,9 @@ def resolve(path: Path, opts: Sim2SimConfig) -> dict:
     return dict(onnx=onnx, cfg=cfg, checkpoint=ckpt, out_dir=out, beside=beside)
 
 
-def env_config(run_cfg: dict, max_episode_length: int, time_out: bool) -> dict:
-    """The env settings of a run (as play.py builds its env), as a dict."""
+def env_config(run_cfg: dict, max_episode_length: int, time_out: bool, sensors: dict | None = None) -> dict:
+    """The env settings of a run (as play.py builds its env), as a dict; ``sensors``:
+    :func:`balance.training.sensor_overrides`."""
     from omegaconf import OmegaConf
 
     from . import training
@@ -709,7 +716,8 @@ def env_config(run_cfg: dict, max_episode_length: int, time_out: bool) -> dict:
     except Exception as e:  # a hand-written or foreign config: missing keys
         raise UsageError(f"the run config is not a training config.yaml ({type(e).__name__}: "
                          f"{(str(e).splitlines() or [''])[0][:160]})") from None
-    over.update(randomize=False, time_out=time_out, max_episode_length=int(max_episode_length), num_envs=1)
+    over.update(randomize=False, time_out=time_out, max_episode_length=int(max_episode_length), num_envs=1,
+                **(sensors or {}))
     try:
         return EnvConfig.from_dict({"mode": run_cfg["mode"], **over}).to_dict()
     except ValueError as e:
@@ -738,7 +746,10 @@ def run(path, opts: Sim2SimConfig) -> dict:
     if opts.mode is not None and opts.mode != mode:
         raise UsageError(f"mode={opts.mode} does not match the run's mode {mode}")
     seed = int(cfg.get("seed", 0) if opts.seed is None else opts.seed)
-    val_cfg = env_config(cfg, opts.max_episode_length, time_out=True)
+    from . import training
+
+    sensors = training.sensor_overrides(cfg, opts.sensor_noise, opts.obs_latency)
+    val_cfg = env_config(cfg, opts.max_episode_length, time_out=True, sensors=sensors)
     tol_cfg = dict(val_cfg, time_out=False)
     policy = OnnxPolicy(r["onnx"])
     env = MujocoBalanceEnv(val_cfg, effort_limit=opts.effort_limit)
@@ -755,6 +766,7 @@ def run(path, opts: Sim2SimConfig) -> dict:
         "board_attach": val_cfg["scene"]["board_attach"], "reward": val_cfg["reward"], "obs": val_cfg["obs"],
         "train_seed": cfg.get("seed"), "seed": seed, "deterministic": True, "randomize": False,
         "effort_limit": opts.effort_limit, "timestep": env.opts.timestep, "substeps": env.substeps,
+        "sensor_overrides": sensors,
         "validation": None, "tolerance": None,
     }
     if opts.episodes:

@@ -129,6 +129,18 @@ def env_overrides(cfg) -> dict:
     return env
 
 
+def sensor_overrides(run_cfg: dict, sensor_noise=None, obs_latency=None) -> dict:
+    """Evaluation-time sensor settings of a deployable policy (play.py, sim2sim): ``sensor_noise`` / ``obs_latency``
+    other than the run's (``None``: as trained). Only an ``obs=deployable`` actor has these sensors."""
+    over = {k: v for k, v in (("sensor_noise", sensor_noise), ("obs_latency", obs_latency)) if v is not None}
+    if over and str(run_cfg.get("obs", "paper")) != "deployable":
+        raise UsageError(f"{' and '.join(over)} apply to obs=deployable policies; this one was trained with "
+                         f"obs={run_cfg.get('obs', 'paper')}")
+    if "obs_latency" in over and (isinstance(obs_latency, bool) or obs_latency not in (0, 1)):
+        raise UsageError(f"obs_latency={obs_latency!r} is not allowed; allowed: 0, 1")
+    return over
+
+
 def num_mini_batches(cfg, num_envs: int) -> int:
     """Table II's mini-batch of 32768 transitions: ``max(1, num_envs * horizon // mini_batch_size)``."""
     if cfg.get("num_mini_batches") is not None:

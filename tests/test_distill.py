@@ -108,6 +108,45 @@ def test_play_exports_the_student_and_mujoco_runs_it(runs, tmp_path):
     assert out["obs"] == "deployable" and out["validation"]["episodes"] == 1
 
 
+def test_play_and_sim2sim_evaluate_with_other_sensors(runs, tmp_path):
+    """sensor_noise / obs_latency at evaluation (play.py and the MuJoCo C check) of a deployable policy trained
+    without them: the env is built with them, the results say so, and a privileged policy is refused."""
+    base, teacher, student = runs
+    import numpy as np
+    import yaml as _yaml
+
+    from balance import player, sim2sim
+
+    cfg = _yaml.safe_load((student / "config.yaml").read_text())
+    opts = player.PlayConfig(episodes=2, tolerance_episodes=0, num_envs=2, sensor_noise=True, obs_latency=1,
+                             export=True, out_dir=str(tmp_path / "play"))
+    env = player._make_env(cfg, opts, 2, "cpu", 0, time_out=True)
+    assert env.cfg.sensor_noise is True and env.cfg.obs_latency == 1
+    assert env.cfg.obs_history == 2 and env.cfg.obs == "deployable"  # the rest as trained
+    res = player.run(student / "model_4.pt", opts)
+    assert res["sensor_overrides"] == {"sensor_noise": True, "obs_latency": 1}
+    assert player.run(student / "model_4.pt", player.PlayConfig(episodes=1, tolerance_episodes=0, num_envs=1,
+                      out_dir=str(tmp_path / "plain")))["sensor_overrides"] == {}
+    path, o = sim2sim.parse_args([str(tmp_path / "play" / "exported"), "episodes=1", "tolerance_episodes=0",
+                                  "sensor_noise=true", "obs_latency=1", f"config={student / 'config.yaml'}"])
+    out = sim2sim.run(path, o)
+    assert out["sensor_overrides"] == {"sensor_noise": True, "obs_latency": 1} and out["validation"]["episodes"] == 1
+    # the MuJoCo env reads them: the same reset with and without noise differs in the noisy sensors only
+    quiet = sim2sim.MujocoBalanceEnv(sim2sim.env_config(cfg, 1000, True))
+    noisy = sim2sim.MujocoBalanceEnv(sim2sim.env_config(cfg, 1000, True, {"sensor_noise": True}), model=quiet.model)
+    a, b = quiet.reset(np.random.default_rng(3)), noisy.reset(np.random.default_rng(3))
+    assert a.shape == b.shape and not np.allclose(a, b)
+    with pytest.raises(UsageError, match="sensor_noise apply to obs=deployable policies; this one was trained "
+                                         "with obs=paper"):
+        player.run(teacher / "model_1.pt", player.PlayConfig(episodes=1, tolerance_episodes=0, num_envs=1,
+                                                             sensor_noise=True, out_dir=str(tmp_path / "t")))
+    with pytest.raises(UsageError, match="obs_latency=2 is not allowed; allowed: 0, 1"):
+        player.run(student / "model_4.pt", player.PlayConfig(episodes=1, tolerance_episodes=0, num_envs=1,
+                                                             obs_latency=2, out_dir=str(tmp_path / "t")))
+    with pytest.raises(UsageError, match="sensor_noise='maybe' is not allowed; allowed: true, false"):
+        sim2sim.parse_args([str(tmp_path / "play" / "exported"), "sensor_noise=maybe"])
+
+
 @pytest.mark.parametrize("extra, message", [
     ([], "algo=distill needs teacher="),
     (["teacher=<teacher>", "mode=PLS-RP"], "was trained in mode PLS-R, this run is mode=PLS-RP"),
