@@ -58,9 +58,7 @@ class PlayConfig:
 #: the keys eval.json always has
 EVAL_FIELDS = ("checkpoint", "iteration", "run_dir", "mode", "board_attach", "reward", "train_seed", "seed",
                "device", "num_envs", "randomize", "deterministic", "sampling", "scene_overrides", "sensor_overrides",
-               "validation",
-               "tolerance",
-               "table_vi_row", "video", "usd", "export", "created", "versions")
+               "validation", "tolerance", "table_vi_row", "video", "usd", "export", "created", "versions")
 
 
 def parse_args(argv: list[str]) -> tuple[Path, PlayConfig]:
@@ -166,6 +164,7 @@ def run(checkpoint, opts: PlayConfig) -> dict:
         raise UsageError(f"the config of checkpoint {ckpt_path} has no mode")
     if opts.mode is not None and opts.mode != cfg["mode"]:
         raise UsageError(f"mode={opts.mode} does not match checkpoint {ckpt_path.name}, trained in mode {cfg['mode']}")
+    sensors = training.sensor_overrides(cfg, opts.sensor_noise, opts.obs_latency)  # checked before any work
     device = training.resolve_device(opts.device)
     seed = int(cfg.get("seed", 0) if opts.seed is None else opts.seed)
     training.seed_everything(seed)
@@ -183,17 +182,15 @@ def run(checkpoint, opts: PlayConfig) -> dict:
     print(f"{ckpt_path}: mode {mode}, iteration {ckpt['iter']}, board_attach {cfg.get('board_attach')}, "
           f"reward {cfg.get('reward')}; {num_envs} envs on {device}, randomize={opts.randomize}"
           + "".join(f", scene.{k}={v}" for k, v in opts.scene.items())
-          + "".join(f", {k}={v}" for k, v in training.sensor_overrides(cfg, opts.sensor_noise, opts.obs_latency).items()),
-          flush=True)
+          + "".join(f", {k}={v}" for k, v in sensors.items()), flush=True)
 
     result = {
         "checkpoint": str(ckpt_path.resolve()), "iteration": int(ckpt["iter"]),
         "run_dir": str(ckpt_path.parent.resolve()), "mode": mode, "board_attach": cfg.get("board_attach"),
         "reward": cfg.get("reward"), "train_seed": cfg.get("seed"), "seed": seed, "device": device,
         "num_envs": num_envs, "randomize": bool(opts.randomize), "deterministic": True, "sampling": opts.sampling,
-        "scene_overrides": dict(opts.scene),
-        "sensor_overrides": training.sensor_overrides(cfg, opts.sensor_noise, opts.obs_latency), "validation": None, "tolerance": None, "table_vi_row": None,
-        "video": None, "usd": None, "export": None,
+        "scene_overrides": dict(opts.scene), "sensor_overrides": sensors, "validation": None, "tolerance": None,
+        "table_vi_row": None, "video": None, "usd": None, "export": None,
     }
     sample_obs = None
     if opts.episodes or opts.video or opts.record_usd:
