@@ -46,13 +46,13 @@ class PlayConfig:
     usd_frames: int = 300
     export: bool = False  # exported/policy.onnx and exported/policy.pt (normalizer folded in), checked
     out_dir: Optional[str] = None  # None: the checkpoint's folder
-    # physics other than the run's, e.g. scene.roller_shape=cylinder scene.friction=0.8 (robustness checks; the
-    # keys of balance.scene.SceneConfig); empty: exactly the scene the policy was trained in
-    scene: Dict[str, Any] = field(default_factory=dict)
     # sensors other than the run's, for an obs=deployable policy (None: as trained): Gaussian sensor noise
     # (balance.env.SENSOR_NOISE) and one control step of latency
     sensor_noise: Optional[bool] = None
     obs_latency: Optional[int] = None
+    # physics other than the run's, e.g. scene.roller_shape=cylinder scene.friction=0.8 (robustness checks; the
+    # keys of balance.scene.SceneConfig); empty: exactly the scene the policy was trained in
+    scene: Dict[str, Any] = field(default_factory=dict)
 
 
 #: the keys eval.json always has
