@@ -27,7 +27,11 @@ State: ``<out>/sweep.json`` (the manifest) records the runs folder, the sweep's 
 (mode, seed) members, every training chunk (iterations, device, card, wall time, git commit) and every evaluation.
 The files stay the truth about progress: a (mode, seed) is *finished* when its run dir holds
 ``model_<max_iterations - 1>.pt`` (or later), *evaluated* when ``<run dir>/sweep_eval/eval.json`` belongs to its
-latest checkpoint and to the current eval settings. Rerunning a command therefore skips finished runs, resumes
+latest checkpoint and to the current eval settings. Each finished, evaluated run is also copied (config, the
+curve columns of metrics.csv, the evaluation) to ``<out>/records/<mode>/s<seed>/``, kept with the results: a run
+whose run dir is gone (the runs folder is machine-local) counts as its record says, finished and evaluated, and
+is neither trained nor evaluated again (training it on or re-evaluating it needs its run dir back, and is refused
+in one line). Rerunning a command therefore skips finished runs, resumes
 unfinished ones from their latest checkpoint, and a larger ``max_iterations`` continues finished ones. Fresh
 seeds of a mode train in one seed-batched simulation (:func:`balance.batched.run_batched`); seeds that stand at
 the same checkpoint resume together (:func:`balance.batched.resume_batched`). A rerun reuses the recorded
@@ -67,6 +71,11 @@ USAGE = ("usage: python -m balance.sweep [run|aggregate|status] [modes=[PLS-R,PL
 COMMANDS = ("run", "aggregate", "status")
 MANIFEST = "sweep.json"
 EVAL_DIR = "sweep_eval"  # per run dir: eval.json, table_vi.md (play.py's) and options.json (the PlayConfig)
+#: ``<out>/records/<mode>/s<seed>``: what the tables need of each finished, evaluated run (config, curve, evaluation),
+#: kept with the results so that they survive the loss of the (ignored, machine-local) runs folder
+RECORDS = "records"
+RECORD_FILE = "record.json"
+RECORD_COLUMNS = ("iteration", "env_steps", "wall_time_s", "mean_reward", "mean_episode_length")
 DEFAULT_OUT = "results/repro"
 DEFAULT_RUNS = "runs/sweep"
 DEFAULT_SEEDS = [1, 2, 3, 4, 5]
@@ -420,7 +429,8 @@ def resolve_settings(args: Args, man: Manifest) -> Settings:
     targets = {(m, s): max_iterations if max_iterations is not None else (man.target(m, s) or default_it)
                for m in modes for s in plan[m]}
     # a rerun must not change the protocol of runs that exist
-    trained = [(m, s) for m, s in man.members() if latest_iteration(run_dir_of(runs, m, s)) is not None]
+    out = args.out.resolve()
+    trained = [(m, s) for m, s in man.members() if run_state(runs, m, s, 0, out=out)["iteration"] is not None]
     if trained and recorded:
         for m in {m for m, _ in trained} & set(configs):
             old = _compose(list(recorded.values()), m)
@@ -431,8 +441,9 @@ def resolve_settings(args: Args, man: Manifest) -> Settings:
                                  "(leave the option out) or start another sweep with a new out= and runs=")
     for m in modes:  # runs on disk (with or without a manifest) must have been trained with this protocol
         for s in plan[m]:
-            rd = run_dir_of(runs, m, s)
-            if latest_iteration(rd) is None or not (rd / "config.yaml").is_file():
+            x = run_state(runs, m, s, 0, out=out)
+            rd = x["source"]
+            if x["iteration"] is None or not (rd / "config.yaml").is_file():
                 continue
             import yaml
 
@@ -444,28 +455,99 @@ def resolve_settings(args: Args, man: Manifest) -> Settings:
                                  "or another runs= folder")
     ev = dict(d.get("eval_overrides") or {})
     ev.update(args.eval)
-    eval_options(ev)  # check now, before any training
-    return Settings(out=args.out.resolve(), runs=runs, modes=modes, plan=plan, max_iterations=max_iterations,
+    opts = eval_options(ev, device)  # check now, before any training
+    for m in modes:  # a run known only from its record cannot train on or be evaluated again
+        for s in plan[m]:
+            x = run_state(runs, m, s, targets[(m, s)], opts, out=out)
+            if not x["record_only"]:
+                continue
+            what = (f"{m} s{s}: {x['run_dir']} holds no checkpoint, only this sweep's record of its {x['iterations']} "
+                    f"iterations ({_rel(x['source'], Path.cwd())})")
+            if not x["finished"]:
+                raise UsageError(f"{what}, so it cannot train on to {x['target']}; bring the run dir back, or delete "
+                                 "the record to train it again from 0")
+            if args.evaluate and not x["evaluated"]:
+                raise UsageError(f"{what}, evaluated with other eval settings than this command's; keep the sweep's "
+                                 "eval settings, bring the run dir back, or delete the record to train it again")
+    return Settings(out=out, runs=runs, modes=modes, plan=plan, max_iterations=max_iterations,
                     targets=targets,
                     train_overrides=merged, device=device, eval_overrides=ev, evaluate=args.evaluate,
                     threshold=args.threshold, configs=configs)
 
 
-def run_state(runs: Path, mode: str, seed: int, target: int, opts=None) -> dict:
-    """What is on disk for one (mode, seed): latest checkpoint, finished, evaluated (for the eval options)."""
+def record_dir_of(out: Path, mode: str, seed: int) -> Path:
+    return Path(out) / RECORDS / mode / f"s{seed}"
+
+
+def read_record(record_dir: Path) -> dict | None:
+    """A record's ``record.json`` (None: no complete record there)."""
+    try:
+        rec = json.loads((Path(record_dir) / RECORD_FILE).read_text())
+        int(rec["iteration"])
+        return rec
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def write_record(out: Path, mode: str, seed: int, run_dir: Path, iteration: int) -> Path:
+    """Copy what the tables need of a finished, evaluated run into ``<out>/records/<mode>/s<seed>/``: its
+    ``config.yaml``, the curve columns of its ``metrics.csv`` (up to ``iteration``), ``sweep_eval/eval.json`` and
+    ``options.json``, then ``record.json`` (written last: a record without it is incomplete and ignored)."""
+    rec = record_dir_of(out, mode, seed)
+    run_dir = Path(run_dir)
+    names = ("config.yaml", f"{EVAL_DIR}/eval.json", f"{EVAL_DIR}/options.json")
+    old = read_record(rec)
+    if old is not None and int(old["iteration"]) == int(iteration) and all(
+            (rec / n).is_file() and (rec / n).read_bytes() == (run_dir / n).read_bytes()
+            for n in names if (run_dir / n).is_file()):
+        return rec  # up to date (a re-aggregation does not rewrite it)
+    (rec / EVAL_DIR).mkdir(parents=True, exist_ok=True)
+    with open(run_dir / "metrics.csv", newline="") as f:
+        reader = csv.DictReader(f)
+        cols = [c for c in RECORD_COLUMNS if c in (reader.fieldnames or [])]
+        rows = [[r[c] for c in cols] for r in reader if r.get("iteration", "").isdigit()
+                and int(r["iteration"]) <= iteration]
+
+    def metrics(tmp):
+        with open(tmp, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(cols)
+            w.writerows(rows)
+
+    atomic_write(rec / "metrics.csv", metrics)
+    for name in names:
+        if (run_dir / name).is_file():
+            data = (run_dir / name).read_bytes()
+            atomic_write(rec / name, lambda tmp: tmp.write_bytes(data))
+    steps = next((int(float(r[cols.index("env_steps")])) for r in rows
+                  if "env_steps" in cols and int(r[cols.index("iteration")]) == iteration), None)
+    _write_json(rec / RECORD_FILE, {"mode": mode, "seed": seed, "iteration": int(iteration), "env_steps": steps,
+                                    "source": "run dir", "run_dir": _rel(run_dir, out), "created": _now()})
+    return rec
+
+
+def run_state(runs: Path, mode: str, seed: int, target: int, opts=None, out: Path | None = None) -> dict:
+    """What is on disk for one (mode, seed): latest checkpoint, finished, evaluated (for the eval options). A run
+    dir without a checkpoint falls back on the sweep's record in ``<out>/records`` (``record_only``): a finished,
+    evaluated run whose run dir was lost counts as what its record says."""
     rd = run_dir_of(runs, mode, seed)
     it = latest_iteration(rd)
-    st = {"mode": mode, "seed": seed, "run_dir": rd, "target": target, "iteration": it,
-          "iterations": 0 if it is None else it + 1,
+    src, rec = rd, None
+    if it is None and out is not None:
+        rec = read_record(record_dir_of(out, mode, seed))
+        if rec is not None:
+            src, it = record_dir_of(out, mode, seed), int(rec["iteration"])
+    st = {"mode": mode, "seed": seed, "run_dir": rd, "source": src, "record_only": rec is not None, "target": target,
+          "iteration": it, "iterations": 0 if it is None else it + 1,
           "finished": it is not None and it + 1 >= target, "evaluated": False, "eval_iteration": None}
-    ej = rd / EVAL_DIR / "eval.json"
+    ej = src / EVAL_DIR / "eval.json"
     if ej.is_file():
         try:
             e = json.loads(ej.read_text())
             st["eval_iteration"] = e.get("iteration")
             same_opts = True
             if opts is not None:
-                oj = rd / EVAL_DIR / "options.json"
+                oj = src / EVAL_DIR / "options.json"
                 saved = json.loads(oj.read_text()) if oj.is_file() else None
                 want = {k: v for k, v in asdict(opts).items() if k not in EVAL_NON_PROTOCOL + EVAL_EXCLUDED}
                 same_opts = saved is not None and {k: saved.get(k) for k in want} == want
@@ -478,6 +560,9 @@ def run_state(runs: Path, mode: str, seed: int, target: int, opts=None) -> dict:
 def _describe(st: dict, evaluate: bool) -> str:
     if st["iteration"] is None:
         return f"new (target {st['target']} it)"
+    if st["record_only"]:
+        s = f"trained ({st['iterations']} it)" + (", evaluated" if st["evaluated"] or not evaluate else "")
+        return s + " (its record only: no checkpoint)"
     if not st["finished"]:
         return f"at model_{st['iteration']}.pt of {st['target']} it, to resume"
     s = f"trained ({st['iterations']} it)"
@@ -528,7 +613,7 @@ def train_mode(st: Settings, man: Manifest, mode: str, device: str, card: str, b
     groups: dict[tuple[int, int], list[int]] = {}
     for s in st.plan[mode]:
         target = st.targets[(mode, s)]
-        state = run_state(st.runs, mode, s, target)
+        state = run_state(st.runs, mode, s, target, out=st.out)
         if state["finished"]:
             continue
         if state["iteration"] is None:
@@ -561,7 +646,7 @@ def train_mode(st: Settings, man: Manifest, mode: str, device: str, card: str, b
             chunk["finished"] = all(v >= target for v in chunk["reached"].values())
             man.save()
             _release(device)
-    return all(run_state(st.runs, mode, s, st.targets[(mode, s)])["finished"] for s in st.plan[mode])
+    return all(run_state(st.runs, mode, s, st.targets[(mode, s)], out=st.out)["finished"] for s in st.plan[mode])
 
 
 def evaluate_mode(st: Settings, man: Manifest, mode: str, device: str, card: str) -> None:
@@ -570,8 +655,8 @@ def evaluate_mode(st: Settings, man: Manifest, mode: str, device: str, card: str
 
     opts = eval_options(st.eval_overrides, st.device)
     for s in st.plan[mode]:
-        state = run_state(st.runs, mode, s, st.targets[(mode, s)], opts)
-        if not state["finished"] or state["evaluated"]:
+        state = run_state(st.runs, mode, s, st.targets[(mode, s)], opts, out=st.out)
+        if not state["finished"] or state["evaluated"] or state["record_only"]:
             continue
         rd = state["run_dir"]
         out = rd / EVAL_DIR
@@ -580,6 +665,7 @@ def evaluate_mode(st: Settings, man: Manifest, mode: str, device: str, card: str
         t0 = time.time()
         res = player.run(rd / f"model_{state['iteration']}.pt", o)
         _write_json(out / "options.json", {k: v for k, v in asdict(opts).items() if k not in EVAL_EXCLUDED})
+        write_record(st.out, mode, s, rd, state["iteration"])
         man.data["evaluations"].append({"mode": mode, "seed": s, "iteration": state["iteration"],
                                         "device": res["device"], "card": card_name(res["device"]),
                                         "wall_time_s": round(time.time() - t0, 1), "created": _now()})
@@ -614,7 +700,7 @@ def run_sweep(args: Args) -> Path:
           f"{device} ({card})", flush=True)
     opts = eval_options(st.eval_overrides, st.device)
     for m in st.modes:
-        states = [run_state(st.runs, m, s, st.targets[(m, s)], opts) for s in st.plan[m]]
+        states = [run_state(st.runs, m, s, st.targets[(m, s)], opts, out=st.out) for s in st.plan[m]]
         print(f"  {m}: " + ", ".join(f"s{x['seed']} {_describe(x, st.evaluate)}" for x in states), flush=True)
     budget = Budget(args.stop_after_s, t_start)
     for m in st.modes:
@@ -639,7 +725,7 @@ def status(args: Args) -> int:
     print(f"sweep {args.out.resolve()}: runs {man.runs}, "
           f"settings {' '.join((d.get('train_overrides') or {}).values())}")
     for m, s in man.members():
-        x = run_state(man.runs, m, s, man.target(m, s) or 0, opts)
+        x = run_state(man.runs, m, s, man.target(m, s) or 0, opts, out=man.out.resolve())
         print(f"  {m:<7} s{s:<3} {_describe(x, True)}")
     return 0
 
@@ -739,8 +825,8 @@ def collect(out: Path, runs: Path | None = None) -> dict:
         opts = eval_options(d.get("eval_overrides") or {})
     seeds = []
     for m, s in members:
-        rd = run_dir_of(runs, m, s)
-        st = run_state(runs, m, s, man.target(m, s) or 0, opts)
+        st = run_state(runs, m, s, man.target(m, s) or 0, opts, out=Path(out).resolve() if man.exists else None)
+        rd = st["source"]
         x, y = read_metrics(rd / "metrics.csv") if (rd / "metrics.csv").is_file() else (np.zeros(0), np.zeros(0))
         cfg = yaml.safe_load((rd / "config.yaml").read_text()) if (rd / "config.yaml").is_file() else {}
         steps = None
@@ -757,7 +843,8 @@ def collect(out: Path, runs: Path | None = None) -> dict:
             ev = json.loads((rd / EVAL_DIR / "eval.json").read_text())
         seeds.append({"mode": m, "seed": s, "run_dir": rd, "x": x, "y": y, "config": cfg, "iterations":
                       st["iterations"], "env_steps": steps, "finished": st["finished"], "eval": ev,
-                      "eval_iteration": st["eval_iteration"], "target": man.target(m, s)})
+                      "eval_iteration": st["eval_iteration"], "target": man.target(m, s),
+                      "record_only": st["record_only"], "iteration": st["iteration"]})
     return {"manifest": man, "runs": runs, "seeds": seeds}
 
 
@@ -829,6 +916,10 @@ def aggregate(out: Path, runs: Path | None = None, threshold: float = THRESHOLD)
     out = Path(out).resolve()
     data = collect(out, runs)
     seeds = data["seeds"]
+    if data["manifest"].exists:  # keep the records of finished, evaluated runs in step with their run dirs
+        for r in seeds:
+            if r["finished"] and r["eval"] and not r["record_only"]:
+                write_record(out, r["mode"], r["seed"], r["run_dir"], r["iteration"])
     if not seeds:
         raise UsageError(f"nothing to aggregate in {out}: the sweep has no runs yet")
     out.mkdir(parents=True, exist_ok=True)
@@ -1059,6 +1150,15 @@ def render_readme(out: Path, data: dict, modes: dict, thr_md: str, tab_md: str, 
         if unfinished:
             a(f"* {len(unfinished)} training chunk(s) were interrupted (resumed later from the latest checkpoint "
               "where the tables say so).")
+        now = {(r["mode"], r["seed"]): r["iterations"] for r in seeds}
+        lost = [c for c in chunks if any(now.get((c["mode"], int(k[1:])), 0) < int(v)
+                                         for k, v in (c.get("reached") or {}).items())]
+        if lost:
+            a(f"* {len(lost)} training chunk(s) are lost (their checkpoints did not survive; the seeds stand at fewer "
+              "iterations than these chunks reached and train again from there): " + "; ".join(
+                  f"{c['mode']} s{', s'.join(map(str, c['seeds']))}, iterations {c['from_iteration']}–"
+                  f"{min(c['reached'].values()) - 1}, {_hms(float(c.get('wall_time_s') or 0))} on {c.get('card')}"
+                  for c in lost) + ". The hardware line counts them.")
     else:
         a("* **Training hardware**: not recorded (the runs were not trained by this sweep).")
     if ev:
@@ -1141,6 +1241,11 @@ def render_readme(out: Path, data: dict, modes: dict, thr_md: str, tab_md: str, 
         if t.get("push_dir") == "horizontal":
             notes.append("Tolerance pushes are horizontal (`eval.push_dir=3d` for the reference code's 3-D "
                          "directions; the paper says only \"a random direction\").")
+    rec = [f"{r['mode']} s{r['seed']}" for r in seeds if r.get("record_only")]
+    if rec:
+        notes.append(f"Known from their records only (`{RECORDS}/`: config, curve, evaluation): {', '.join(rec)}; "
+                     "their run dirs and checkpoints are not here, so they cannot be trained further (a larger "
+                     "`max_iterations=` is refused for them) nor evaluated again.")
     if reward != "reference":
         notes.append(f"Reward `{reward}` instead of `reference`: the numbers cannot be compared with the paper's.")
     if cfg.get("board_attach") not in (None, "right_foot"):
@@ -1157,7 +1262,9 @@ def render_readme(out: Path, data: dict, modes: dict, thr_md: str, tab_md: str, 
       "`table_vi.md`/`.csv`, `per_seed.csv`, `summary.json`"
       + (f", `{MANIFEST}` (the sweep's state: settings, members, training chunks, evaluations)"
          if man.exists else "")
-      + f"; each run's `metrics.csv`, checkpoints and `{EVAL_DIR}/eval.json` under `{_rel(data['runs'], out)}`.\n")
+      + f"; each run's `metrics.csv`, checkpoints and `{EVAL_DIR}/eval.json` under `{_rel(data['runs'], out)}`"
+      + (f" (not kept in git), and the record of every finished, evaluated run (its config, curve and evaluation, "
+         f"what these tables need) under `{RECORDS}/<mode>/s<seed>/`" if man.exists else "") + ".\n")
     return "\n".join(L)
 
 

@@ -5,8 +5,9 @@
 # runs `python -m balance.sweep out=results/repro runs=runs/sweep stop_after_s=STOP_S <options>` (it resumes
 # whatever is on disk), then packs what the sweep needs to go on -- per run its config.yaml, metrics.csv, latest
 # checkpoint and evaluation, plus results/repro -- into $OUT/sweep/sweep.tgz.NN (15 MB pieces) and the log.
-# Here: `bash results/gpu_sweep.sh unpack <folder with the pieces>` restores runs/sweep and results/repro; the
-# next call carries runs/sweep and results/repro back (`carry: ["runs/sweep"]`; results/repro is tracked).
+# Here: `bash results/gpu_sweep.sh unpack <folder with the pieces>` restores runs/sweep and results/repro. A finished,
+# evaluated run lives on in results/repro/records (tracked), so the next call needs `carry: ["runs/sweep"]` only
+# for runs that are still unfinished.
 set -o pipefail
 if [ "$1" = unpack ]; then
   cat "$2"/sweep.tgz.* | tar xzf - && echo "unpacked: $(ls -d runs/sweep/*/* | wc -l) runs" && exit 0

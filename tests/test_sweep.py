@@ -111,6 +111,45 @@ def test_rerun_skips_finished_runs(first, tmp_path):
     assert len(man["chunks"]) == 2 and len(man["evaluations"]) == 4
 
 
+def test_records_stand_in_for_a_lost_runs_folder(first, tmp_path, capsys):
+    """Every finished, evaluated run is recorded in <out>/records (config, curve columns, evaluation); on a machine
+    without the runs folder a rerun neither trains nor evaluates them and writes the same tables; training them on
+    or evaluating them otherwise is refused in one line."""
+    for m in ("PLS-R", "PLS-RP"):
+        for s in (1, 2):
+            rd, rec = first.runs / m / f"s{s}", first.out / "records" / m / f"s{s}"
+            r = json.loads((rec / "record.json").read_text())
+            assert (r["mode"], r["seed"], r["iteration"], r["env_steps"]) == (m, s, 1, 64)
+            for n in ("sweep_eval/eval.json", "sweep_eval/options.json", "config.yaml"):
+                assert (rec / n).read_bytes() == (rd / n).read_bytes(), n
+            kept = _rows(rec / "metrics.csv")
+            assert list(kept[0]) == list(sweep.RECORD_COLUMNS)
+            assert kept == [{k: x[k] for k in sweep.RECORD_COLUMNS} for x in _rows(rd / "metrics.csv")]
+    out = tmp_path / "out"  # a new checkout: the results folder, no runs folder beside it
+    shutil.copytree(first.out, out)
+    before = {n: (out / n).read_text() for n in ("table_vi.md", "thresholds.md", "curves_per_seed.csv")}
+    stamp = (out / "records" / "PLS-R" / "s1" / "record.json").read_text()
+    capsys.readouterr()
+    assert sweep.main([f"out={out}"]) == 0
+    log = capsys.readouterr().out
+    assert "PLS-R: s1 trained (2 it), evaluated (its record only: no checkpoint)" in log, log
+    assert "batch of" not in log and "validation:" not in log and not (tmp_path / "runs").exists()
+    for n, text in before.items():
+        assert (out / n).read_text() == text, n
+    assert (out / "records" / "PLS-R" / "s1" / "record.json").read_text() == stamp
+    readme = (out / "README.md").read_text()
+    assert "Known from their records only (`records/`: config, curve, evaluation): PLS-R s1, PLS-R s2" in readme
+    assert sweep.main(["status", f"out={out}"]) == 0
+    assert "PLS-RP  s2   trained (2 it), evaluated (its record only: no checkpoint)" in capsys.readouterr().out
+    for args, text in ((["modes=[PLS-R]", "max_iterations=3"], "so it cannot train on to 3"),
+                       (["eval.episodes=6"], "evaluated with other eval settings")):
+        assert sweep.main([f"out={out}", *args]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "holds no checkpoint, only this sweep's record of its 2 iterations" in err[0], err
+        assert text in err[0], err
+    assert not (tmp_path / "runs").exists()
+
+
 def test_extending_max_iterations_resumes(first):
     # a later command: only the mode and the new length; every other setting comes from the manifest
     assert sweep.main([f"out={first.out}", "modes=[PLS-R]", "max_iterations=3"]) == 0
