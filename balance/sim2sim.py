@@ -416,7 +416,8 @@ class MujocoBalanceEnv:
                                   np.full(3, self.noise[2]), np.full(3, self.noise[3]),
                                   [self.noise[4], self.noise[5]] if imu else [], [self.noise[6]] if roller else []])
             v = v + std * self.rng.standard_normal(len(v))
-        cur = v if (reset or self._held is None or not int(self.cfg["obs_latency"])) else self._held
+        cur = v if (reset or self._held is None or not int(self.cfg["obs_latency"])) else self._held.copy()
+        cur[2 * n:3 * n] = v[2 * n:3 * n]  # the previous targets are the controller's own: never late
         self._held = v
         if reset or self._frames is None:
             self._frames = np.tile(cur, (self.history, 1))

@@ -72,12 +72,17 @@ def test_deployable_observation_matches_reference(env, cpu, board_imu, roller_se
     assert o.shape[1] == 3 * 12 + 6 + 2 * board_imu + roller_sensor == max(sl.stop for sl in L.values())
 
 
-def test_latency_one_step_and_no_leak_across_reset(env, cpu):
+def test_sensor_latency_one_step_own_targets_current_and_no_leak_across_reset(env, cpu):
     s1, s2 = random_state(env, 8), random_state(env, 9)
     cur1, held = _launch(env, cpu, s1)  # first reading (all worlds "reset")
     out, held2 = _launch(env, cpu, s2, latency=1, reset=(0, 1, 0), held=held)
     cur2, _ = _launch(env, cpu, s2)
-    np.testing.assert_allclose(out[[0, 2]], cur1[[0, 2]])  # one step old
+    pt = K.deployable_layout(env.mode.num_controlled, True)["prev_target"]
+    sensors = np.ones(out.shape[1], bool)
+    sensors[pt] = False
+    np.testing.assert_allclose(out[[0, 2]][:, sensors], cur1[[0, 2]][:, sensors])  # the sensors: one step old
+    np.testing.assert_allclose(out[:, pt], cur2[:, pt])  # its own previous targets: the controller holds them
+    assert not np.allclose(cur1[:, pt], cur2[:, pt])
     np.testing.assert_allclose(out[1], cur2[1])  # just reset: the current reading
     np.testing.assert_allclose(held2, cur2)
 
@@ -99,9 +104,12 @@ def test_history_ages_readings_and_a_reset_fills_it(env, cpu):
     L = K.deployable_layout(env.mode.num_controlled, True, True, h)
     np.testing.assert_allclose(obs[0, L["roller_offset[t-2]"]], cur[0][0, L["roller_offset"]])
     assert len(L) == 3 * len(K.deployable_layout(env.mode.num_controlled, True, True))
-    # latency 1 with history: the newest slot is the reading of the step before
+    # latency 1 with history: the newest slot holds the sensors' reading of the step before and the current targets
     obs, held = _launch(env, cpu, states[3], history=h, latency=1, reset=(0, 0, 0), held=held, obs=obs, **kw)
-    np.testing.assert_allclose(obs[0], np.concatenate([cur[2][0], cur[2][0], cur[1][0]]))
+    newest = cur[2][0].copy()
+    pt = K.deployable_layout(env.mode.num_controlled, True, True)["prev_target"]
+    newest[pt] = cur[3][0][pt]
+    np.testing.assert_allclose(obs[0], np.concatenate([newest, cur[2][0], cur[1][0]]))
     np.testing.assert_allclose(held, cur[3])
 
 

@@ -173,6 +173,23 @@ def test_deployable_observation_matches_the_env(mode, board_imu, roller_sensor, 
         assert not np.array_equal(obs2[:frame], obs[:frame])
 
 
+def test_deployable_latency_delays_the_sensors_not_the_targets(cpu):
+    """obs_latency=1, one step from the same state under the same action in both simulators: the sensors read as at
+    the reset (one step late), the previous targets are the step's own (the controller holds them, never late)."""
+    env = _env("PLS-R", obs="deployable", roller_sensor=True, obs_latency=1)
+    mj, obs0 = _mirror(env)
+    a = np.linspace(-0.5, 0.5, mj.num_actions)
+    obs1, _, _ = mj.step(a)
+    new = env.step(torch.as_tensor(a, dtype=torch.float32)[None])[0]["policy"][0].numpy()
+    pt = env.obs_layout["prev_target"]
+    sensors = np.ones(len(obs0), bool)
+    sensors[pt] = False
+    np.testing.assert_allclose(obs1[sensors], obs0[sensors], atol=1e-12)
+    np.testing.assert_allclose(obs1[pt], mj.prev_target, atol=1e-12)
+    assert np.abs(obs1[pt] - obs0[pt]).max() > 0.01
+    np.testing.assert_allclose(new, obs1, atol=2e-6)  # the Newton env's kernel: the same reading
+
+
 def test_terminations_and_reward_match_the_kernels(cpu):
     """Reason bits and reward of set states (free board: any pose and velocity of robot, board and roller)."""
     env = _env("PLS-R", "none")

@@ -150,7 +150,8 @@ def compute_deployable_observations(
     noise: wp.array(dtype=float),  # (7,) std: joint pos, joint vel, gyro, gravity, board angle, board rate,
                                    # roller offset (0: off)
     rng: wp.array(dtype=wp.uint32),
-    latency: int,  # 0: current readings; 1: the readings of the previous control step
+    latency: int,  # 0: current readings; 1: the sensors' readings of the previous control step (the robot's own
+                   # previous targets are never late: the controller holds them)
     reset: wp.array(dtype=int),  # worlds just reset: no reading from the previous episode leaks in
     held: wp.array2d(dtype=float),  # (worlds, frame) in/out: the previous step's readings
     obs: wp.array2d(dtype=float),  # (worlds, frame * history) in/out: the actor observation, newest reading first
@@ -158,8 +159,9 @@ def compute_deployable_observations(
     """What the real robot's sensors give: joint encoders (positions, velocities) of the controlled joints, its own
     previous joint targets, the torso IMU (gyro and gravity direction in the torso frame) and, optionally, an IMU
     on the board (roll angle and roll rate) and a range finder on the board (where the roller is along it).
-    Gaussian sensor noise, one step of latency and a history of the last ``obs.shape[1] / frame`` readings are
-    options; in a world just reset every history slot holds the current reading."""
+    Gaussian sensor noise, one step of sensor latency (the previous targets stay current: they are the
+    controller's own, not a sensor's) and a history of the last ``obs.shape[1] / frame`` readings are options; in a
+    world just reset every history slot holds the current reading."""
     w = wp.tid()
     n = ctrl_coord.shape[0]
     frame = held.shape[1]
@@ -205,7 +207,7 @@ def compute_deployable_observations(
         if s > 0.0:
             v = v + s * wp.randn(state)
         cur = v
-        if latency > 0 and reset[w] == 0:
+        if latency > 0 and reset[w] == 0 and (i < 2 * n or i >= 3 * n):
             cur = held[w, i]
         held[w, i] = v
         for j in range(history - 1):  # age the older readings by one step (the oldest drops out)

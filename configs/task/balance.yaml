@@ -26,7 +26,7 @@ env:
   kd_range: [0.9, 1.1]
   board_imu: true  # obs=deployable: an IMU on the board (roll angle and rate)
   sensor_noise: false  # obs=deployable: Gaussian sensor noise (balance/env.py SENSOR_NOISE)
-  obs_latency: 0  # obs=deployable: control steps of sensor latency (0 or 1)
+  obs_latency: 0  # obs=deployable: control steps of sensor latency (0 or 1; the previous targets are never late)
   roller_sensor: false  # obs=deployable: a range finder on the board (where the roller is along it)
   obs_history: 1  # obs=deployable: consecutive readings the actor sees, newest first (1-16)
   capture: true
