@@ -148,6 +148,12 @@ def test_records_stand_in_for_a_lost_runs_folder(first, tmp_path, capsys):
         assert len(err) == 1 and "holds no checkpoint, only this sweep's record of its 2 iterations" in err[0], err
         assert text in err[0], err
     assert not (tmp_path / "runs").exists()
+    shutil.rmtree(out / "records" / "PLS-RP" / "s2")  # neither run dir nor record: that seed's training is lost
+    assert sweep.main(["aggregate", f"out={out}"]) == 0
+    readme = (out / "README.md").read_text()
+    assert "* 1 training chunk(s) are lost (" in readme and "): PLS-RP s1, s2, iterations 0–1, " in readme, readme
+    per = {(r["mode"], r["seed"]): r for r in _rows(out / "per_seed.csv")}
+    assert per[("PLS-RP", "2")]["iterations"] == "0" and per[("PLS-RP", "1")]["iterations"] == "2"
 
 
 def test_extending_max_iterations_resumes(first):
