@@ -439,30 +439,28 @@ def resolve_settings(args: Args, man: Manifest) -> Settings:
                 k, a, b = diff[0]
                 raise UsageError(f"{k}={b} differs from this sweep's {k}={a} ({man.path}); keep the sweep's settings "
                                  "(leave the option out) or start another sweep with a new out= and runs=")
-    for m in modes:  # runs on disk (with or without a manifest) must have been trained with this protocol
-        for s in plan[m]:
-            x = run_state(runs, m, s, 0, out=out)
-            rd = x["source"]
-            if x["iteration"] is None or not (rd / "config.yaml").is_file():
-                continue
-            import yaml
-
-            saved = yaml.safe_load((rd / "config.yaml").read_text()) or {}
-            diff = protocol_diff(saved, configs[m])
-            if diff:
-                k, a, b = diff[0]
-                raise UsageError(f"{rd} was trained with {k}={a}, this sweep asks for {k}={b}; use the run's settings "
-                                 "or another runs= folder")
     ev = dict(d.get("eval_overrides") or {})
     ev.update(args.eval)
     opts = eval_options(ev, device)  # check now, before any training
-    for m in modes:  # a run known only from its record cannot train on or be evaluated again
+    for m in modes:
         for s in plan[m]:
             x = run_state(runs, m, s, targets[(m, s)], opts, out=out)
+            rd = x["source"]
+            # runs on disk (with or without a manifest) must have been trained with this protocol
+            if x["iteration"] is not None and (rd / "config.yaml").is_file():
+                import yaml
+
+                saved = yaml.safe_load((rd / "config.yaml").read_text()) or {}
+                diff = protocol_diff(saved, configs[m])
+                if diff:
+                    k, a, b = diff[0]
+                    raise UsageError(f"{rd} was trained with {k}={a}, this sweep asks for {k}={b}; use the run's "
+                                     "settings or another runs= folder")
             if not x["record_only"]:
                 continue
+            # a run known only from its record cannot train on or be evaluated again
             what = (f"{m} s{s}: {x['run_dir']} holds no checkpoint, only this sweep's record of its {x['iterations']} "
-                    f"iterations ({_rel(x['source'], Path.cwd())})")
+                    f"iterations ({_shown(rd)})")
             if not x["finished"]:
                 raise UsageError(f"{what}, so it cannot train on to {x['target']}; bring the run dir back, or delete "
                                  "the record to train it again from 0")
