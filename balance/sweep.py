@@ -448,10 +448,7 @@ def resolve_settings(args: Args, man: Manifest) -> Settings:
             rd = x["source"]
             # runs on disk (with or without a manifest) must have been trained with this protocol
             if x["iteration"] is not None and (rd / "config.yaml").is_file():
-                import yaml
-
-                saved = yaml.safe_load((rd / "config.yaml").read_text()) or {}
-                diff = protocol_diff(saved, configs[m])
+                diff = protocol_diff(_run_config(rd), configs[m])
                 if diff:
                     k, a, b = diff[0]
                     raise UsageError(f"{rd} was trained with {k}={a}, this sweep asks for {k}={b}; use the run's "
@@ -802,11 +799,17 @@ def _paper_pm(p) -> str:
     return f"{p[0]} ± {p[1]}"
 
 
+def _run_config(rd: Path) -> dict:
+    """A run dir's (or record's) config.yaml as a dict; {} when it has none."""
+    import yaml
+
+    path = rd / "config.yaml"
+    return (yaml.safe_load(path.read_text()) or {}) if path.is_file() else {}
+
+
 def collect(out: Path, runs: Path | None = None) -> dict:
     """Everything the tables need, per (mode, seed) member: metrics curve, trained iterations and steps, config,
     the evaluation of the final checkpoint."""
-    import yaml
-
     man = Manifest(out)
     if man.exists:
         members, runs = man.members(), (man.runs if runs is None else Path(runs).resolve())
@@ -826,7 +829,7 @@ def collect(out: Path, runs: Path | None = None) -> dict:
         st = run_state(runs, m, s, man.target(m, s) or 0, opts, out=Path(out).resolve() if man.exists else None)
         rd = st["source"]
         x, y = read_metrics(rd / "metrics.csv") if (rd / "metrics.csv").is_file() else (np.zeros(0), np.zeros(0))
-        cfg = yaml.safe_load((rd / "config.yaml").read_text()) if (rd / "config.yaml").is_file() else {}
+        cfg = _run_config(rd)
         steps = None
         if st["iteration"] is not None and (rd / "metrics.csv").is_file():
             with open(rd / "metrics.csv", newline="") as f:

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The GPU machine's Warp kernel cache (/tmp/wc), so that a fresh machine need not compile every kernel again
 # (~4 min before the first training iteration on an empty cache, 2026-12-12; 44 MB, 17.6 MB gzipped):
-#   bash results/gpu_cache.sh save     # on a machine that compiled everything: $OUT/wcache/wc.tgz.NN-of-MM,
+#   bash results/gpu_cache.sh save     # on a machine that compiled everything: $OUT/wcache/wc.tgz.NN-of-MM
+#                                      # of /tmp/wc (of $WC_ROOT/wc if set: results/gpu_precompile.py),
 #                                      # 6 MiB pieces, small enough to ride along with the wheel pieces p2..p4
 #   bash results/gpu_cache.sh restore  # in each call that carries pieces (.gpuwheels/wc/wc.tgz.*): keeps them in
 #                                      # /tmp/wcparts and unpacks into /tmp/wc once all MM of them are there
@@ -10,7 +11,7 @@
 set -e
 case "$1" in
   save)
-    mkdir -p "$OUT/wcache" && tar czf - -C /tmp wc | split -b 6m -d - "$OUT/wcache/wc.tgz."
+    mkdir -p "$OUT/wcache" && tar czf - -C "${WC_ROOT:-/tmp}" wc | split -b 6m -d - "$OUT/wcache/wc.tgz."
     n=$(ls "$OUT"/wcache/wc.tgz.* | wc -l)
     for f in "$OUT"/wcache/wc.tgz.*; do mv "$f" "$f-of-$(printf %02d "$n")"; done
     ls -la "$OUT/wcache" ;;

@@ -12,11 +12,11 @@ machine can skip the ~230 s of kernel compilation before its first training iter
    ``results/gpu_cache.sh restore`` unpacks into /tmp/wc and ``results/gpu_pieces.sh`` carries beside the wheels.
 
 A module's cache directory is named by a hash of its code and options; the CUDA build's hash differs from the CPU
-build's (block size), and is the one a GPU machine computes for the same code, so the artifacts are found there
-only if this checkout's code and the pinned packages are exactly the GPU machine's. Measured 2026-12-16 on the
+build's (presumably its block-size option) and should be the one a GPU machine computes for the same code, so the
+artifacts can be found there only if this checkout's code and the pinned packages are exactly the GPU machine's. Measured 2026-12-16 on the
 2-core CPU machine (an earlier draft of this script, without ``SKIP``): one part built its 105 modules in 802 s; the
 other stalled for over 30 min on ``soft_face_contacts`` (Newton cloth contacts, unused here), hence ``SKIP``;
-the 202 modules built packed to 17.7 MiB (both formats).
+the 202 modules built pack to 18.4 MiB (both formats, four 6 MiB pieces).
 Status: the GPU side (that a fresh machine finds these artifacts) has not been checked yet.
 """
 
@@ -24,9 +24,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import subprocess
 import sys
-import tarfile
 import tempfile
 import time
 from pathlib import Path
@@ -37,7 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SKIP = ("newton._src.viewer", "soft_")  # viewer and cloth-contact modules: never launched here, and slow to build
 
 
-def part_main(part: int, nparts: int, only: str | None, cache: str, work: str) -> None:
+def part_main(part: int, nparts: int, only: str | None, work: str) -> None:
     """One process: load the modules by a tiny CPU sweep, then compile its share of them for sm_90."""
     import warp as wp  # its kernel cache: WARP_CACHE_PATH=<cache> (Warp adds its version below it)
 
@@ -73,25 +73,22 @@ def part_main(part: int, nparts: int, only: str | None, cache: str, work: str) -
 
 
 def pack(cache: str, out: Path) -> list[Path]:
-    """The sm_90 artifacts and .meta files of ``cache`` as wc/<warp version>/... in 6 MiB pieces under ``out``."""
-    base = Path(cache)
-    files = [p for p in base.rglob("*") if p.is_file() and (p.name.endswith((".sm90.ptx", ".sm90.cubin", ".meta")))]
+    """The sm_90 artifacts and .meta files of ``cache`` (Warp's version folder below it), packed by
+    ``results/gpu_cache.sh save`` (the pieces its ``restore`` unpacks into /tmp/wc) and moved to ``out``."""
+    stage = Path(tempfile.mkdtemp(prefix="gpu_precompile_pack_"))
+    for p in Path(cache).rglob("*"):
+        if p.is_file() and p.name.endswith((".sm90.ptx", ".sm90.cubin", ".meta")):
+            q = stage / "wc" / p.relative_to(cache)
+            q.parent.mkdir(parents=True, exist_ok=True)
+            os.link(p, q)
+    env = dict(os.environ, WC_ROOT=str(stage), OUT=str(stage))
+    subprocess.run(["bash", str(ROOT / "results" / "gpu_cache.sh"), "save"], env=env, check=True,
+                   stdout=subprocess.DEVNULL)
     out.mkdir(parents=True, exist_ok=True)
     for old in out.glob("wc.tgz.*"):
         old.unlink()
-    blob = out / "wc.tgz"
-    with tarfile.open(blob, "w:gz") as tar:
-        for p in sorted(files):
-            tar.add(p, arcname=str(Path("wc") / p.relative_to(base)))
-    data = blob.read_bytes()
-    blob.unlink()
-    size = 6 * 1024 * 1024
-    n = (len(data) + size - 1) // size
-    pieces = []
-    for i in range(n):
-        piece = out / f"wc.tgz.{i:02d}-of-{n:02d}"
-        piece.write_bytes(data[i * size:(i + 1) * size])
-        pieces.append(piece)
+    pieces = [Path(shutil.move(str(p), str(out / p.name))) for p in sorted((stage / "wcache").glob("wc.tgz.*"))]
+    shutil.rmtree(stage)
     return pieces
 
 
@@ -101,19 +98,17 @@ def main() -> None:
     ap.add_argument("--only", default=None, help="compile only modules whose name starts with this (a quick check)")
     ap.add_argument("--out", default=str(ROOT / ".gpuwheels" / "wc"), help="where the pieces go")
     ap.add_argument("--part", type=int, default=None, help=argparse.SUPPRESS)
-    ap.add_argument("--cache", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--work", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.parts < 1:
         raise SystemExit(f"error: --parts={a.parts} is not allowed; it must be >= 1")
     if a.part is not None:
-        part_main(a.part, a.parts, a.only, a.cache, a.work)
+        part_main(a.part, a.parts, a.only, a.work)
         return
     work = tempfile.mkdtemp(prefix="gpu_precompile_")
     cache = os.path.join(work, "wc")
-    # Warp adds its version below the cache path; resolve it the way the GPU machine will (WARP_CACHE_PATH=/tmp/wc).
     env = dict(os.environ, WARP_CACHE_PATH=cache, PYTHONPATH=f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
-    cmd = [sys.executable, __file__, f"--parts={a.parts}", f"--cache={cache}", f"--work={work}"]
+    cmd = [sys.executable, __file__, f"--parts={a.parts}", f"--work={work}"]
     if a.only:
         cmd.append(f"--only={a.only}")
     # One CPU sweep first, so that the parts find its CPU kernels in the cache instead of all compiling them at once.
