@@ -112,10 +112,10 @@ def main() -> None:
     if a.only:
         cmd.append(f"--only={a.only}")
     # One CPU sweep first, so that the parts find its CPU kernels in the cache instead of all compiling them at once.
-    rcs = [subprocess.call(cmd + ["--part=-1"], env=env)]
-    if not any(rcs):
-        procs = [subprocess.Popen(cmd + [f"--part={k}"], env=env) for k in range(a.parts)]
-        rcs = [p.wait() for p in procs]
+    if subprocess.call(cmd + ["--part=-1"], env=env):
+        raise SystemExit("error: the CPU sweep process failed; see its output above")
+    procs = [subprocess.Popen(cmd + [f"--part={k}"], env=env) for k in range(a.parts)]
+    rcs = [p.wait() for p in procs]
     if any(rcs):
         raise SystemExit(f"error: a compile process failed (exit codes {rcs}); see its output above")
     pieces = pack(cache, Path(a.out))
