@@ -18,10 +18,17 @@ export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 WARP_CACHE_PATH=/tmp/wc
 D="$OUT/sweep"; mkdir -p "$D"
 { echo "# card: $(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null)"
   echo "# python -m balance.sweep out=results/repro runs=runs/sweep stop_after_s=$STOP $*"; } > "$D/sweep.log"
+# A warm machine keeps runs/sweep between calls, but each call re-sends the working tree, results/repro (tracked)
+# included: take back the copy an earlier share on this machine left, whose manifest and records are the newer.
+if [ -d /tmp/sweep_repro ]; then
+  rm -rf results/repro && cp -a /tmp/sweep_repro results/repro
+  echo "# results/repro: taken from the previous share on this machine" >> "$D/sweep.log"
+fi
 python -m balance.sweep out=results/repro runs=runs/sweep stop_after_s="$STOP" "$@" 2>&1 | tee /tmp/sweep_raw.log \
   | grep --line-buffered -v -e '^Module' -e linesearch -e 'To disable the print' >> "$D/sweep.log"
 echo "# exit $?" >> "$D/sweep.log"
 echo "# warp modules loaded: $(grep -c '^Module.*(compiled)' /tmp/sweep_raw.log) compiled, $(grep -c '^Module.*(cached)' /tmp/sweep_raw.log) from the cache" >> "$D/sweep.log"
+rm -rf /tmp/sweep_repro && cp -a results/repro /tmp/sweep_repro
 keep=(results/repro)
 for r in runs/sweep/*/*/; do
   r=${r%/}; keep+=("$r/config.yaml" "$r/metrics.csv")
