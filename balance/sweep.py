@@ -906,7 +906,7 @@ def plot_fig5(modes: dict, path: Path, threshold: float = THRESHOLD, title: str 
     ax.set_ylabel("mean episode reward (training, last 100 episodes)")
     ax.set_title(title or "Fig. 5 reproduction: seed mean ± 1 std")
     ax.grid(alpha=0.3)
-    ax.legend(loc="lower right", fontsize=8)
+    ax.legend(loc="upper left", fontsize=8)  # the curves rise from the lower left; the upper left stays clear
     fig.tight_layout()
     atomic_write(path, lambda tmp: fig.savefig(tmp, format="png"))
     plt.close(fig)
