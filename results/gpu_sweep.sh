@@ -24,10 +24,13 @@ if [ -d /tmp/sweep_repro ]; then
   rm -rf results/repro && cp -a /tmp/sweep_repro results/repro
   echo "# results/repro: taken from the previous share on this machine" >> "$D/sweep.log"
 fi
+# The package silences Warp's per-module lines (balance.training.quiet), so count the cache's entries instead.
+before=$(find /tmp/wc -mindepth 2 -maxdepth 2 -name "wp_*" 2>/dev/null | wc -l)
 python -m balance.sweep out=results/repro runs=runs/sweep stop_after_s="$STOP" "$@" 2>&1 | tee /tmp/sweep_raw.log \
   | grep --line-buffered -v -e '^Module' -e linesearch -e 'To disable the print' >> "$D/sweep.log"
 echo "# exit $?" >> "$D/sweep.log"
-echo "# warp modules loaded: $(grep -c '^Module.*(compiled)' /tmp/sweep_raw.log) compiled, $(grep -c '^Module.*(cached)' /tmp/sweep_raw.log) from the cache" >> "$D/sweep.log"
+after=$(find /tmp/wc -mindepth 2 -maxdepth 2 -name "wp_*" 2>/dev/null | wc -l)
+echo "# warp kernel cache (/tmp/wc/<warp version>/wp_*): $before entries before this share, $after after, $((after - before)) built by it" >> "$D/sweep.log"
 rm -rf /tmp/sweep_repro && cp -a results/repro /tmp/sweep_repro
 keep=(results/repro)
 for r in runs/sweep/*/*/; do
