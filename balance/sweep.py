@@ -238,16 +238,25 @@ def latest_iteration(run_dir: Path) -> int | None:
     return max(its) if its else None
 
 
-def git_version() -> dict:
+def git_version(exclude: Path | None = None, root: Path = REPO_ROOT) -> dict:
+    """The code's commit and whether tracked files differ from it. ``exclude`` (the sweep's ``out`` folder, which
+    the sweep itself rewrites before each chunk) does not count as a change to the code."""
     def git(*a):
         try:
-            return subprocess.run(["git", "-C", str(REPO_ROOT), *a], capture_output=True, text=True,
+            return subprocess.run(["git", "-C", str(root), *a], capture_output=True, text=True,
                                   timeout=20).stdout.strip()
         except (OSError, subprocess.SubprocessError):
             return ""
 
     commit = git("rev-parse", "--short=12", "HEAD")
-    return {"commit": commit or None, "dirty": bool(git("status", "--porcelain", "--untracked-files=no"))}
+    paths = []
+    if exclude is not None:
+        try:
+            rel = Path(exclude).resolve().relative_to(Path(root).resolve())
+            paths = ["--", ".", f":(exclude){rel.as_posix()}"]
+        except ValueError:  # outside the repository: it cannot make it dirty
+            pass
+    return {"commit": commit or None, "dirty": bool(git("status", "--porcelain", "--untracked-files=no", *paths))}
 
 
 def card_name(device: str) -> str:
@@ -622,7 +631,7 @@ def train_mode(st: Settings, man: Manifest, mode: str, device: str, card: str, b
         chunk = {"mode": mode, "seeds": seeds, "from_iteration": start, "to_iteration": target - 1,
                  "kind": "fresh" if start == 0 else "resume", "device": device, "card": card,
                  "num_envs_per_seed": int(st.configs[mode]["num_envs"]), "started": _now(), "finished": False,
-                 "git": git_version()}
+                 "git": git_version(exclude=st.out)}
         man.data["chunks"].append(chunk)
         man.save()
         t0 = time.time()

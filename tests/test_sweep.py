@@ -339,3 +339,32 @@ def test_a_time_budget_stops_the_sweep_and_a_rerun_finishes_it(tmp_path, cpu, ca
     assert [(c["mode"], c["kind"], c["finished"]) for c in man["chunks"]] == [
         ("PLS-R", "fresh", False), ("PLS-R", "resume", True), ("PLS-RP", "fresh", True)]
     assert len(man["evaluations"]) == 4
+
+
+def test_git_version_ignores_the_sweeps_own_output_folder(tmp_path):
+    """The sweep rewrites its out folder (sweep.json) before each chunk; that alone must not mark the code dirty."""
+    if shutil.which("git") is None:
+        pytest.skip("git not installed")
+    repo = tmp_path / "repo"
+    (repo / "results" / "repro").mkdir(parents=True)
+    (repo / "code.py").write_text("x = 1\n")
+    (repo / "results" / "repro" / "sweep.json").write_text("{}\n")
+
+    def git(*a):
+        subprocess.run(["git", "-C", str(repo), *a], check=True, capture_output=True)
+
+    git("init", "-q")
+    git("add", "-A")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "init")
+    out = repo / "results" / "repro"
+    clean = sweep.git_version(exclude=out, root=repo)
+    assert clean["dirty"] is False and clean["commit"] and len(clean["commit"]) == 12
+    (out / "sweep.json").write_text('{"chunks": []}\n')
+    assert sweep.git_version(exclude=out, root=repo)["dirty"] is False
+    assert sweep.git_version(root=repo)["dirty"] is True  # without the exclusion it counts
+    assert sweep.git_version(exclude=tmp_path / "elsewhere", root=repo)["dirty"] is True
+    (repo / "code.py").write_text("x = 2\n")
+    assert sweep.git_version(exclude=out, root=repo)["dirty"] is True
+    (repo / "untracked.py").write_text("")
+    git("checkout", "-q", "--", "code.py")
+    assert sweep.git_version(exclude=out, root=repo)["dirty"] is False  # untracked files are not the code's state
