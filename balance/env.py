@@ -272,6 +272,7 @@ class BalanceEnv(VecEnv):
         self._done_t, self._timeout_t, self._reason_t = t(self.done), t(self.time_out), t(self.reason)
         self._eplen_t, self._last_t, self._terms_t = t(self.ep_len), t(self.last_sum), t(self.terms)
         self.push_force = t(self.scene.push_force)  # (N, 3) [N] at the torso COM, world frame; read every substep
+        self.push_coverage = t(self.scene.push_coverage)  # (N,) part of the control step the push lasts (1: all)
         self.episode_length_buf = torch.zeros(n, dtype=torch.long, device=self.device)
         self._reason_bits = torch.tensor(list(K.REASONS), dtype=torch.int32, device=self.device)
 

@@ -157,11 +157,17 @@ def _flag_contact_saturation(nacon: wp.array(dtype=wp.int32), naconmax: int, acc
 
 @wp.kernel
 def _apply_push(body_f: wp.array(dtype=wp.spatial_vector), push: wp.array(dtype=wp.vec3),
-                root_body: int, bodies_per_world: int):
-    """External force at the torso COM (world frame) of each world, re-written before every physics substep."""
+                coverage: wp.array(dtype=float), substep: float, substeps: float, root_body: int,
+                bodies_per_world: int):
+    """External force at the torso COM (world frame) of each world, re-written before every physics substep.
+
+    ``coverage[w]`` is the part of the control step, from its start, that the push of world ``w`` lasts (1: the
+    whole step). Substep ``j`` of ``S`` covers ``[j / S, (j + 1) / S]`` of the step, so it carries the force times
+    its covered fraction ``clamp(coverage * S - j, 0, 1)``: the impulse over the step is exactly
+    ``push * coverage * control_dt``, also when the push ends inside a substep."""
     w = wp.tid()
-    f = push[w]
-    body_f[w * bodies_per_world + root_body] = wp.spatial_vector(f, wp.vec3(0.0))
+    share = wp.clamp(coverage[w] * substeps - substep, 0.0, 1.0)
+    body_f[w * bodies_per_world + root_body] = wp.spatial_vector(push[w] * share, wp.vec3(0.0))
 
 
 @dataclass
@@ -323,16 +329,19 @@ class Scene:
         self._observables = self.solver.observables({self.solver.ObservableKind.OVERFLOW})
         self.overflow = wp.zeros(num_worlds, dtype=wp.int32, device=self.device)
         self.push_force = wp.zeros(num_worlds, dtype=wp.vec3, device=self.device)  # [N] at the torso COM
+        #: part of each control step, from its start, that ``push_force`` acts (1: all of it; see ``_apply_push``)
+        self.push_coverage = wp.ones(num_worlds, dtype=float, device=self.device)
         self.graph = None
 
     # ------------------------------------------------------------------ stepping
     def _simulate(self):
         s0, s1 = self.state_0, self.state_1
         lay = self.layout
-        for _ in range(self.cfg.substeps):
+        for j in range(self.cfg.substeps):
             if lay.robot_root_coord >= 0:
                 wp.launch(_apply_push, dim=self.num_worlds,
-                          inputs=[s0.body_f, self.push_force, lay.body["torso_link"], lay.bodies_per_world],
+                          inputs=[s0.body_f, self.push_force, self.push_coverage, float(j), float(self.cfg.substeps),
+                                  lay.body["torso_link"], lay.bodies_per_world],
                           device=self.device)
             self.solver.step(s0, s1, self.control, None, self.physics_dt, observables=self._observables)
             wp.launch(_accumulate_overflow, dim=self.num_worlds,

@@ -341,3 +341,34 @@ def test_push_gives_the_robot_force_times_one_control_step(cpu):
     p2 = momentum()
     np.testing.assert_allclose(p1 - p0, force * dt + gravity, atol=2e-4)
     np.testing.assert_allclose(p2 - p1, gravity, atol=2e-4)
+
+
+@pytest.mark.parametrize("duration_s", [1 / 60, 1 / 120, 0.004])
+def test_push_coverage_gives_the_exact_impulse_of_a_push_of_any_length(cpu, duration_s):
+    """A push that lasts ``duration_s`` from the start of a control step (``push_coverage = duration_s /
+    control_dt``), also when that is not a whole number of 1/180 s substeps (1/120 s is 1.5 substeps, 4 ms
+    0.72): the robot's linear momentum changes by exactly F * duration_s on top of gravity's; the other world,
+    pushed for the whole step, by F * control_dt."""
+    sc = Scene(SceneConfig(contents="robot"), num_worlds=2, device=cpu)
+    sc.set_gains(*HELD)
+    lay = sc.layout
+    q = sc.joint_q().copy()
+    q[:, lay.robot_root_coord + 2] += 2.0  # 2 m up: no contacts for these steps
+    sc.write_state(q)
+    mass = sc.model.body_mass.numpy().reshape(2, lay.bodies_per_world)
+
+    def momentum():
+        qd = sc.state_0.body_qd.numpy().reshape(2, lay.bodies_per_world, 6)
+        return (mass[..., None] * qd[..., :3]).sum(1)
+
+    dt, weight = sc.cfg.control_dt, 9.81 * mass.sum(1)
+    gravity = np.c_[0 * weight, 0 * weight, -weight * dt]
+    force = np.array([[120.0, -40.0, 20.0], [0.0, 90.0, 0.0]], np.float32)
+    sc.step()
+    p0 = momentum()
+    sc.push_force.assign(force)
+    sc.push_coverage.assign(np.array([duration_s / dt, 1.0], np.float32))
+    sc.step()
+    p1 = momentum()
+    expected = force * np.array([[duration_s], [dt]]) + gravity
+    np.testing.assert_allclose(p1 - p0, expected, atol=2e-4)
