@@ -1,4 +1,4 @@
-"""One-off: the sweep records (``records/<mode>/s<seed>/``, see ``balance/sweep.py``) of the runs that finished
+"""One-off: the sweep records (``records/<mode>/s<seed>/``, see ``balance/sweep/``) of the runs that finished
 before the sweep kept records -- FA, FL, PA and PL, seeds 1 and 2 (sessions 6 and 7, 2026-12-12) -- rebuilt from
 what this folder had committed, because their run dirs (ignored, machine-local) were lost with that checkout.
 
@@ -35,6 +35,8 @@ sys.path.insert(0, str(HERE.parents[1]))
 from omegaconf import OmegaConf  # noqa: E402
 
 from balance import sweep  # noqa: E402
+from balance.sweep.common import _now, _write_json  # noqa: E402
+from balance.sweep.plan import _compose  # noqa: E402
 from balance.training import _write_yaml, num_mini_batches  # noqa: E402
 
 MODES = ("FA", "FL", "PA", "PL")
@@ -81,7 +83,7 @@ def main() -> int:
     overrides = list((man.get("train_overrides") or {}).values())
     for m in MODES:
         target = man["targets"][f"{m}/s1"]
-        base = sweep._compose(overrides + [f"max_iterations={target}"], m)
+        base = _compose(overrides + [f"max_iterations={target}"], m)
         for s in SEEDS:
             p, c, e = per[(m, s)], con[(m, s)], evals[(m, s)]
             it = int(p["eval_iteration"])
@@ -121,11 +123,11 @@ def main() -> int:
                               "censored": int(t[5]), "wall_time_s": float(t[6])},
                 "table_vi_row": c.get("table_vi_row"), "created": e["created"],
             }
-            sweep._write_json(rec / sweep.EVAL_DIR / "eval.json", eval_json)
-            sweep._write_json(rec / sweep.EVAL_DIR / "options.json", options)
-            sweep._write_json(rec / sweep.RECORD_FILE, {
+            _write_json(rec / sweep.EVAL_DIR / "eval.json", eval_json)
+            _write_json(rec / sweep.EVAL_DIR / "options.json", options)
+            _write_json(rec / sweep.RECORD_FILE, {
                 "mode": m, "seed": s, "iteration": it, "env_steps": PER_IT * (it + 1), "source": SOURCE,
-                "run_dir": f"../../runs/sweep/{m}/s{s}", "created": sweep._now(),
+                "run_dir": f"../../runs/sweep/{m}/s{s}", "created": _now(),
                 "files": {"metrics.csv": "curves_per_seed.csv (iteration = env_steps / 131072 - 1; the other "
                                          "columns were not committed)",
                           "config.yaml": "composed from sweep.json's train_overrides by the current code",

@@ -1,0 +1,102 @@
+"""Seed sweeps: train control modes x seeds, evaluate every final policy, aggregate Fig. 5, the 800-reward
+threshold crossings and Table VI beside the paper's numbers.
+
+::
+
+    python -m balance.sweep modes=[PLS-R,PLS-RP] seeds=[1,2,3,4,5] max_iterations=763 out=results/repro runs=runs/sweep
+    python -m balance.sweep out=results/repro max_iterations=2250     # later: extend the same sweep to ~295 M steps
+    python -m balance.sweep status out=results/repro                   # what is trained / evaluated
+    python -m balance.sweep aggregate out=results/repro                # only (re)write the figure, tables and README
+
+Commands: ``run`` (the default), ``aggregate``, ``status``. Options (``key=value``, train.py's syntax):
+
+* ``modes=[...]`` (default: the sweep's recorded modes, else all six), ``seeds=[...]`` (default: each mode's
+  recorded seeds, else ``[1,2,3,4,5]``, the paper's count), ``out=`` (default ``results/repro``), ``runs=``
+  (default ``runs/sweep``; run dirs are ``<runs>/<mode>/s<seed>``), ``evaluate=false`` (train only),
+  ``threshold=`` (default 800), ``stop_after_s=N`` (this command's time budget: after N s the batch in training
+  stops with a checkpoint per seed and nothing new starts but the command's first batch; an evaluation under way
+  finishes; rerun to continue);
+* ``eval.<key>=``: play.py's options for the evaluation of each final policy (``eval.episodes=``,
+  ``eval.tolerance_episodes=``, ``eval.num_envs=``, ``eval.push_dir=``, ...; defaults: play.py's, 2048 + 2048);
+* every other ``key=value`` is a train.py override (``num_envs=``, ``max_iterations=``, ``num_steps_per_env=``,
+  ``device=``, ``board_attach=``, ...). ``reward=reference`` is the default here: the reward the reference code
+  computed, the one behind the paper's Table VI and Fig. 5. ``mode``, ``seed``, ``run_dir`` and ``resume`` are
+  the sweep's own business.
+
+State: ``<out>/sweep.json`` (the manifest) records the runs folder, the sweep's train and eval settings, the
+(mode, seed) members, every training chunk (iterations, device, card, wall time, git commit) and every evaluation.
+The files stay the truth about progress: a (mode, seed) is *finished* when its run dir holds
+``model_<max_iterations - 1>.pt`` (or later), *evaluated* when ``<run dir>/sweep_eval/eval.json`` belongs to its
+latest checkpoint and to the current eval settings. Each finished, evaluated run is also copied (config, the
+curve columns of metrics.csv, the evaluation) to ``<out>/records/<mode>/s<seed>/``, kept with the results: a run
+whose run dir is gone (the runs folder is machine-local) counts as its record says, finished and evaluated, and
+is neither trained nor evaluated again (training it on or re-evaluating it needs its run dir back, and is refused
+in one line). Rerunning a command therefore skips finished runs, resumes
+unfinished ones from their latest checkpoint, and a larger ``max_iterations`` continues finished ones. Fresh
+seeds of a mode train in one seed-batched simulation (:func:`balance.batched.run_batched`); seeds that stand at
+the same checkpoint resume together (:func:`balance.batched.resume_batched`). A rerun reuses the recorded
+settings for every option it leaves out (without ``max_iterations=`` each run keeps its recorded target; a run
+already longer than asked is kept as it is); an option that would change the recorded training protocol
+(anything but ``max_iterations``, ``device``, ``console``, ``save_interval``) is refused once runs exist. Run one
+sweep command at a time per ``out``/``runs`` (there is no lock). Ctrl-C exits 130; rerun to continue.
+
+Outputs in ``out``: ``fig5.png`` (seed-averaged reward vs env steps, ±1 std, one line per mode, the 800 line),
+``fig5_curves.csv``, ``curves_per_seed.csv``, ``thresholds.md``/``.csv``, ``table_vi.md``/``.csv``, ``per_seed.csv``,
+``summary.json`` and ``README.md`` (protocol actually run, side by side with the paper, and what was not run). Bad
+input: one ``error: ...`` line, exit 2.
+"""
+
+# The parts, each importing only those above it: common (names, defaults, the paper's numbers), options (the command
+# line), manifest (sweep.json, run dirs, records), plan (settings and protocol checks), report (markdown), aggregation
+# (curves, crossings, Table VI, the out folder's files), orchestrate (training chunks, evaluations, status).
+
+from __future__ import annotations
+
+import sys
+
+from ..training import UsageError
+from .aggregation import aggregate, collect, first_crossing, mean_std, plot_fig5, read_metrics, seed_average, summarize
+from .common import (DEFAULT_OUT, DEFAULT_REWARD, DEFAULT_RUNS, DEFAULT_SEEDS, EVAL_DIR, EVAL_EXCLUDED,
+                     EVAL_NON_PROTOCOL, FREE_KEYS, MANIFEST, NON_PROTOCOL, PAPER_CROSSINGS, PAPER_EPISODES, PAPER_SEEDS,
+                     PAPER_STEPS, PAPER_TABLE_VI, RECORD_COLUMNS, RECORD_FILE, RECORDS, THRESHOLD)
+from .manifest import Manifest, latest_iteration, read_record, record_dir_of, run_dir_of, run_state, write_record
+from .options import COMMANDS, RESERVED_KEYS, SWEEP_KEYS, USAGE, Args, parse_args
+from .orchestrate import Budget, card_name, evaluate_mode, git_version, run_sweep, status, train_mode
+from .plan import Settings, eval_options, protocol, protocol_diff, resolve_settings
+from .report import render_readme, table_vi, threshold_table
+
+__all__ = [
+    "COMMANDS", "DEFAULT_OUT", "DEFAULT_REWARD", "DEFAULT_RUNS", "DEFAULT_SEEDS", "EVAL_DIR", "EVAL_EXCLUDED",
+    "EVAL_NON_PROTOCOL", "FREE_KEYS", "MANIFEST", "NON_PROTOCOL", "PAPER_CROSSINGS", "PAPER_EPISODES", "PAPER_SEEDS",
+    "PAPER_STEPS", "PAPER_TABLE_VI", "RECORDS", "RECORD_COLUMNS", "RECORD_FILE", "RESERVED_KEYS", "SWEEP_KEYS",
+    "THRESHOLD", "USAGE", "Args", "Budget", "Manifest", "Settings", "aggregate", "card_name", "collect", "eval_options",
+    "evaluate_mode", "first_crossing", "git_version", "latest_iteration", "main", "mean_std", "parse_args", "plot_fig5",
+    "protocol", "protocol_diff", "read_metrics", "read_record", "record_dir_of", "render_readme", "resolve_settings",
+    "run_dir_of", "run_state", "run_sweep", "seed_average", "status", "summarize", "table_vi", "threshold_table",
+    "train_mode", "write_record",
+]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m balance.sweep``: returns the exit code (2 with one ``error: ...`` line for bad input)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in ("-h", "--help"):
+        print(__doc__.strip().replace("::\n\n", ""))
+        return 0
+    try:
+        args = parse_args(argv)
+        if args.command == "aggregate":
+            aggregate(args.out, args.runs, args.threshold)
+        elif args.command == "status":
+            status(args)
+        else:
+            run_sweep(args)
+    except UsageError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("\ninterrupted; rerun the same command to continue (finished runs are kept, unfinished ones resume "
+              "from their latest checkpoint)", file=sys.stderr)
+        return 130
+    return 0
+

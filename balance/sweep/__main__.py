@@ -1,0 +1,7 @@
+"""``python -m balance.sweep``: see :mod:`balance.sweep`."""
+
+import sys
+
+from . import main
+
+sys.exit(main())

@@ -1,0 +1,161 @@
+"""The sweep's state on disk: the manifest ``<out>/sweep.json``, each run dir's checkpoints, the records of finished,
+evaluated runs in ``<out>/records/<mode>/s<seed>/``, and what they say of one (mode, seed) (:func:`run_state`)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+from ..modes import MODES
+from ..training import CHECKPOINT_RE, UsageError, atomic_write
+from .common import (EVAL_DIR, EVAL_EXCLUDED, EVAL_NON_PROTOCOL, MANIFEST, RECORD_COLUMNS, RECORD_FILE, RECORDS, _now,
+                     _rel, _write_json)
+
+
+# ---------------------------------------------------------------------------------------------------- manifest
+class Manifest:
+    """``<out>/sweep.json``: the sweep's settings, members, training chunks and evaluations (written atomically)."""
+
+    def __init__(self, out: Path):
+        self.out = Path(out)
+        self.path = self.out / MANIFEST
+        self.exists = self.path.is_file()
+        if self.exists:
+            try:
+                self.data = json.loads(self.path.read_text())
+            except (OSError, ValueError) as e:
+                raise UsageError(f"{self.path} is not readable JSON ({e}); fix or remove it") from None
+        else:
+            self.data = {"version": 1, "created": _now(), "runs": None, "train_overrides": {}, "eval_overrides": {},
+                         "members": [], "targets": {}, "chunks": [], "evaluations": []}
+
+    @property
+    def runs(self) -> Path | None:
+        r = self.data.get("runs")
+        return (self.out / r).resolve() if r else None
+
+    def members(self) -> list[tuple[str, int]]:
+        ms = {(str(m), int(s)) for m, s in self.data.get("members", [])}
+        return sorted(ms, key=lambda x: (MODES.index(x[0]) if x[0] in MODES else 99, x[1]))
+
+    def target(self, mode: str, seed: int) -> int | None:
+        """The max_iterations last asked of (mode, seed)."""
+        t = (self.data.get("targets") or {}).get(f"{mode}/s{seed}")
+        return None if t is None else int(t)
+
+    def add_members(self, plan: dict) -> None:
+        ms = set(self.members()) | {(m, int(s)) for m, seeds in plan.items() for s in seeds}
+        self.data["members"] = [list(x) for x in sorted(ms, key=lambda x: (MODES.index(x[0]), x[1]))]
+
+    def save(self) -> None:
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.data["updated"] = _now()
+        _write_json(self.path, self.data)
+        self.exists = True
+
+
+# ---------------------------------------------------------------------------------------------------- run dirs, records
+def run_dir_of(runs: Path, mode: str, seed: int) -> Path:
+    return Path(runs) / mode / f"s{seed}"
+
+
+def latest_iteration(run_dir: Path) -> int | None:
+    """The iteration of the latest ``model_<it>.pt`` in ``run_dir`` (None: no checkpoint)."""
+    d = Path(run_dir)
+    if not d.is_dir():
+        return None
+    its = [int(m.group(1)) for f in d.iterdir() if (m := CHECKPOINT_RE.match(f.name))]
+    return max(its) if its else None
+
+
+def _run_config(rd: Path) -> dict:
+    """A run dir's (or record's) config.yaml as a dict; {} when it has none."""
+    import yaml
+
+    path = rd / "config.yaml"
+    return (yaml.safe_load(path.read_text()) or {}) if path.is_file() else {}
+
+
+def record_dir_of(out: Path, mode: str, seed: int) -> Path:
+    return Path(out) / RECORDS / mode / f"s{seed}"
+
+
+def read_record(record_dir: Path) -> dict | None:
+    """A record's ``record.json`` (None: no complete record there)."""
+    try:
+        rec = json.loads((Path(record_dir) / RECORD_FILE).read_text())
+        int(rec["iteration"])
+        return rec
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def write_record(out: Path, mode: str, seed: int, run_dir: Path, iteration: int) -> Path:
+    """Copy what the tables need of a finished, evaluated run into ``<out>/records/<mode>/s<seed>/``: its
+    ``config.yaml``, the curve columns of its ``metrics.csv`` (up to ``iteration``), ``sweep_eval/eval.json`` and
+    ``options.json``, then ``record.json`` (written last: a record without it is incomplete and ignored)."""
+    rec = record_dir_of(out, mode, seed)
+    run_dir = Path(run_dir)
+    names = ("config.yaml", f"{EVAL_DIR}/eval.json", f"{EVAL_DIR}/options.json")
+    old = read_record(rec)
+    if old is not None and int(old["iteration"]) == int(iteration) and all(
+            (rec / n).is_file() and (rec / n).read_bytes() == (run_dir / n).read_bytes()
+            for n in names if (run_dir / n).is_file()):
+        return rec  # up to date (a re-aggregation does not rewrite it)
+    (rec / EVAL_DIR).mkdir(parents=True, exist_ok=True)
+    with open(run_dir / "metrics.csv", newline="") as f:
+        reader = csv.DictReader(f)
+        cols = [c for c in RECORD_COLUMNS if c in (reader.fieldnames or [])]
+        rows = [[r[c] for c in cols] for r in reader if r.get("iteration", "").isdigit()
+                and int(r["iteration"]) <= iteration]
+
+    def metrics(tmp):
+        with open(tmp, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(cols)
+            w.writerows(rows)
+
+    atomic_write(rec / "metrics.csv", metrics)
+    for name in names:
+        if (run_dir / name).is_file():
+            data = (run_dir / name).read_bytes()
+            atomic_write(rec / name, lambda tmp: tmp.write_bytes(data))
+    steps = next((int(float(r[cols.index("env_steps")])) for r in rows
+                  if "env_steps" in cols and int(r[cols.index("iteration")]) == iteration), None)
+    _write_json(rec / RECORD_FILE, {"mode": mode, "seed": seed, "iteration": int(iteration), "env_steps": steps,
+                                    "source": "run dir", "run_dir": _rel(run_dir, out), "created": _now()})
+    return rec
+
+
+def run_state(runs: Path, mode: str, seed: int, target: int, opts=None, out: Path | None = None) -> dict:
+    """What is on disk for one (mode, seed): latest checkpoint, finished, evaluated (for the eval options). A run
+    dir without a checkpoint falls back on the sweep's record in ``<out>/records`` (``record_only``): a finished,
+    evaluated run whose run dir was lost counts as what its record says."""
+    rd = run_dir_of(runs, mode, seed)
+    it = latest_iteration(rd)
+    src, rec = rd, None
+    if it is None and out is not None:
+        rec = read_record(record_dir_of(out, mode, seed))
+        if rec is not None:
+            src, it = record_dir_of(out, mode, seed), int(rec["iteration"])
+    st = {"mode": mode, "seed": seed, "run_dir": rd, "source": src, "record_only": rec is not None, "target": target,
+          "iteration": it, "iterations": 0 if it is None else it + 1,
+          "finished": it is not None and it + 1 >= target, "evaluated": False, "eval_iteration": None}
+    ej = src / EVAL_DIR / "eval.json"
+    if ej.is_file():
+        try:
+            e = json.loads(ej.read_text())
+            st["eval_iteration"] = e.get("iteration")
+            same_opts = True
+            if opts is not None:
+                oj = src / EVAL_DIR / "options.json"
+                saved = json.loads(oj.read_text()) if oj.is_file() else None
+                want = {k: v for k, v in asdict(opts).items() if k not in EVAL_NON_PROTOCOL + EVAL_EXCLUDED}
+                same_opts = saved is not None and {k: saved.get(k) for k in want} == want
+            st["evaluated"] = it is not None and e.get("iteration") == it and same_opts
+        except (OSError, ValueError):
+            pass
+    return st
+
