@@ -42,14 +42,17 @@ import numpy as np
 import torch
 from rsl_rl.env import VecEnv
 
-from .training import (CHECKPOINT_RE, BalanceRunner, UsageError, _truncate_metrics, _validate, _write_yaml,
-                       apply_overrides, checkpoint_config, compose, default_run_dir, env_overrides, find_checkpoint,
-                       load_checkpoint, num_mini_batches, quiet, resolve_device, rslrl_config, seed_everything)
+from .logger import quiet
+from .runner import BalanceRunner
+from .runs import (CHECKPOINT_RE, UsageError, _truncate_metrics, _write_yaml, checkpoint_config, default_run_dir,
+                   find_checkpoint, load_checkpoint)
+from .train_config import (_validate, apply_overrides, compose, env_overrides, num_mini_batches, resolve_device,
+                           rslrl_config, seed_everything)
 
 
 class RngState:
     """One policy's copy of the global RNGs: python's ``random``, numpy's legacy global, torch's CPU generator and
-    (on CUDA) the device's generator. Created as :func:`balance.training.seed_everything` leaves them."""
+    (on CUDA) the device's generator. Created as :func:`balance.train_config.seed_everything` leaves them."""
 
     def __init__(self, seed: int, device: str):
         self.cuda = torch.device(device) if str(device).startswith("cuda") else None
@@ -119,7 +122,7 @@ class EnvSlice(VecEnv):
 
 
 class BatchedTrainer:
-    """K :class:`~balance.training.BalanceRunner` s, one per block of ``env``, trained in lock step: per step each
+    """K :class:`~balance.runner.BalanceRunner` s, one per block of ``env``, trained in lock step: per step each
     policy acts on its block, the env steps once, and each PPO records its block; per iteration each policy
     computes returns and updates on its own. Mirrors ``OnPolicyRunner.learn`` of rsl-rl 5.5.1."""
 

@@ -145,13 +145,13 @@ def bench_env(worlds: int, substeps: int, device: str, steps: int, warmup: int, 
 
 def _runner(env, sync_free: bool, log_dir: str, compile_mode: str | None = None, update: str | None = None):
     """rsl-rl's runner with train.py's config on ``env``; ``update``: a ``ppo_update`` (None: train.py's default)."""
-    from . import training
+    from .runner import BalanceRunner
+    from .train_config import compose, rslrl_config
 
-    cfg = training.compose([f"mode={env.cfg.mode}", f"num_envs={env.num_envs}"]
-                           + ([f"ppo_update={update}"] if update else [])
-                           + ([f"torch_compile_mode={compile_mode}"] if compile_mode else []))
-    runner = training.BalanceRunner(env, training.rslrl_config(cfg, env.num_envs), log_dir=log_dir,
-                                    device=str(env.device))
+    cfg = compose([f"mode={env.cfg.mode}", f"num_envs={env.num_envs}"]
+                  + ([f"ppo_update={update}"] if update else [])
+                  + ([f"torch_compile_mode={compile_mode}"] if compile_mode else []))
+    runner = BalanceRunner(env, rslrl_config(cfg, env.num_envs), log_dir=log_dir, device=str(env.device))
     runner.logger.sync_free = sync_free
     return runner
 
@@ -180,9 +180,11 @@ def bench_ppo(env, iterations: int, sync_free: bool = True, warmup: int | None =
     import io
     import tempfile
 
+    from .runner import PPO_CLASSES
+
     with tempfile.TemporaryDirectory(ignore_cleanup_errors=True) as d, contextlib.redirect_stdout(io.StringIO()):
         runner = _runner(env, sync_free, d, compile_mode, update)
-        update = runner.cfg["algorithm"]["class_name"]
+        update = {c: k for k, c in PPO_CLASSES.items()}[runner.cfg["algorithm"]["class_name"]]  # the ppo_update
         graphable = getattr(runner.alg, "graphable", None)  # GraphPPO
         if graphable is not None and not graphable():
             update = "graph_eager"  # ppo_update=graph off CUDA is the (eager) sync-free update
@@ -212,10 +214,7 @@ _UPDATE_LABEL = {"rsl_rl": " (rsl-rl update)", "sync_free": " (sync-free update)
 
 
 def _ppo_kind(sync_free: bool, compile_mode: str | None, update: str | None) -> str:
-    """Row label; ``update``: a ``ppo_update`` or the rsl-rl algorithm class it names (None: train.py's default)."""
-    from .training import PPO_UPDATES
-
-    update = {v: k for k, v in PPO_UPDATES.items()}.get(update, update)
+    """Row label; ``update``: a ``ppo_update`` (None: train.py's default)."""
     return ("ppo" + ("" if sync_free else " (rsl-rl logger)") + (f" (torch.compile {compile_mode})" if compile_mode
                                                                   else "")
             + _UPDATE_LABEL.get(update, ""))

@@ -8,9 +8,7 @@ import sys
 from dataclasses import MISSING, fields
 from typing import Callable
 
-
-class UsageError(Exception):
-    """A bad option, path or checkpoint: the front ends print ``error: <message>`` and exit 2."""
+from .runs import UsageError
 
 
 def split_options(args: list[str], options: type) -> list[tuple[str, str]]:

@@ -144,7 +144,7 @@ _LOG_NAMES = (("Episode_Reward/total",) + tuple(f"Episode_Reward/{t}" for t in K
 class PackedLog(MutableMapping):
     """``extras["log"]``: named 0-d entries that are views of one device vector, made by one ``torch.cat`` per
     step. rsl-rl reads (and rewrites: it unsqueezes 0-d entries in place) it as the dict of tensors it expects;
-    :class:`balance.training.RunLogger` sums :attr:`vector` on the device instead of keeping a dict per step."""
+    :class:`balance.logger.RunLogger` sums :attr:`vector` on the device instead of keeping a dict per step."""
 
     __slots__ = ("names", "vector", "_index", "_set")
 

@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, Optional
 
-from . import training
-from .training import UsageError
+from . import runs, training
+from .runs import UsageError
 
 USAGE = "usage: python play.py <checkpoint.pt | run_dir> [key=value ...]"
 
@@ -170,7 +170,7 @@ def run(checkpoint, opts: PlayConfig) -> dict:
     training.seed_everything(seed)
     try:
         actor = build_actor(cfg, device)
-        actor.load_state_dict(training.policy_state_dict(ckpt))
+        actor.load_state_dict(runs.policy_state_dict(ckpt))
     except Exception as e:
         raise UsageError(f"checkpoint {ckpt_path} does not match its config: {str(e).splitlines()[0]}") from None
     actor.eval()
@@ -242,8 +242,8 @@ def run(checkpoint, opts: PlayConfig) -> dict:
     result["table_vi_row"] = row
     result["created"] = datetime.datetime.now().isoformat(timespec="seconds")
     result["versions"] = _versions()
-    training.atomic_write(out_dir / "eval.json", lambda tmp: tmp.write_text(json.dumps(result, indent=2) + "\n"))
-    training.atomic_write(out_dir / "table_vi.md", lambda tmp: tmp.write_text(f"{TABLE_VI_HEADER}\n{row}\n"))
+    runs.atomic_write(out_dir / "eval.json", lambda tmp: tmp.write_text(json.dumps(result, indent=2) + "\n"))
+    runs.atomic_write(out_dir / "table_vi.md", lambda tmp: tmp.write_text(f"{TABLE_VI_HEADER}\n{row}\n"))
     print(row, flush=True)
     return result
 

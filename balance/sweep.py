@@ -64,7 +64,7 @@ from pathlib import Path
 import numpy as np
 
 from .modes import MODES
-from .training import CHECKPOINT_RE, REPO_ROOT, UsageError, atomic_write
+from .runs import CHECKPOINT_RE, REPO_ROOT, UsageError, atomic_write
 
 USAGE = ("usage: python -m balance.sweep [run|aggregate|status] [modes=[PLS-R,PLS-RP]] [seeds=[1,2,3,4,5]] "
          "[max_iterations=N] [num_envs=N] [out=results/repro] [runs=runs/sweep] [eval.episodes=N] [key=value ...]")
@@ -371,11 +371,11 @@ def _check_keys(keys) -> None:
     """Every train.py key must exist in the composed default config (a clearer line than Hydra's)."""
     from omegaconf import OmegaConf
 
-    from . import training
+    from . import train_config, training
 
     base = training.compose([])
     for k in keys:
-        if k in training.GROUPS or OmegaConf.select(base, k, default="__missing__") != "__missing__":
+        if k in train_config.GROUPS or OmegaConf.select(base, k, default="__missing__") != "__missing__":
             continue
         raise UsageError(f"unknown option {k!r}: neither a sweep option ({', '.join(SWEEP_KEYS)}, eval.<key>) nor a "
                          "train.py config key (python train.py --cfg job lists them)")

@@ -12,7 +12,7 @@ import pytest
 import torch
 import yaml
 
-from balance import batched, training
+from balance import batched, logger, training
 from balance.env import EnvConfig
 
 from _tiny_run import TINY, tiny_run
@@ -92,7 +92,7 @@ def test_each_seed_has_its_own_run_dir(runs):
         cfg = yaml.safe_load((d / "config.yaml").read_text())
         assert cfg["seed"] == s and cfg["seeds"] is None and cfg["num_envs"] == 4 and cfg["run_dir"] == str(d)
         assert [int(r["iteration"]) for r in _rows(d / "metrics.csv")] == [0, 1]
-        assert list(_rows(d / "metrics.csv")[0]) == training.METRIC_COLUMNS
+        assert list(_rows(d / "metrics.csv")[0]) == logger.METRIC_COLUMNS
 
 
 def test_bad_seeds_are_one_clear_error(tmp_path):

@@ -12,6 +12,7 @@ import yaml
 
 from balance import training
 from balance.cli import UsageError
+from balance.runner import BalanceRunner
 
 TEACHER = ["mode=PLS-R", "num_envs=8", "num_steps_per_env=8", "max_iterations=2", "device=cpu", "seed=4"]
 STUDENT = ["mode=PLS-R", "obs=deployable", "env.obs_history=2", "train=distill", "num_envs=16", "num_steps_per_env=8",
@@ -70,7 +71,7 @@ def test_the_teachers_actions_are_the_labels(runs):
     actor.load_state_dict(torch.load(teacher / "model_1.pt", weights_only=False)["actor_state_dict"])
     scfg = OmegaConf.create(yaml.safe_load((student / "config.yaml").read_text()))
     env = make_env(mode="PLS-R", num_envs=4, device="cpu", **training.env_overrides(scfg))
-    runner = training.BalanceRunner(env, training.rslrl_config(scfg, 4), log_dir=None, device="cpu")
+    runner = BalanceRunner(env, training.rslrl_config(scfg, 4), log_dir=None, device="cpu")
     runner.load(str(student / "model_4.pt"))
     obs = env.get_observations()
     with torch.inference_mode():

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from balance import fast_ppo, training
+from balance.runner import BalanceRunner
 
 from _tiny_run import TINY
 
@@ -23,7 +24,7 @@ def _rollout_alg(env_dir, desired_kl, schedule):
                             "ppo_update=rsl_rl"])
     env = make_env(mode="PLS-R", num_envs=4, device="cpu", seed=1)
     torch.manual_seed(0)
-    runner = training.BalanceRunner(env, training.rslrl_config(cfg, 4), log_dir=str(env_dir), device="cpu")
+    runner = BalanceRunner(env, training.rslrl_config(cfg, 4), log_dir=str(env_dir), device="cpu")
     alg = runner.alg
     alg.train_mode()
     obs = env.get_observations()
@@ -110,7 +111,7 @@ def test_train_with_the_sync_free_update_and_resume_with_rsl_rl(tmp_path, cpu):
 
     cfg = training.compose(base + ["ppo_update=sync_free"])
     env = make_env(mode=cfg.mode, num_envs=cfg.num_envs, device="cpu", seed=1)
-    runner = training.BalanceRunner(env, training.rslrl_config(cfg, cfg.num_envs), log_dir=str(tmp_path / "l"),
+    runner = BalanceRunner(env, training.rslrl_config(cfg, cfg.num_envs), log_dir=str(tmp_path / "l"),
                                     device="cpu")
     runner.load(str(d2 / "model_0.pt"), map_location="cpu")
     groups = runner.alg.optimizer.param_groups

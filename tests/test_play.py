@@ -228,9 +228,9 @@ def _play(*args, cwd):
 def test_play_in_other_physics(ckpt, tmp_path):
     """scene.<key>=<value> evaluates the policy in a scene other than its training one (here the cylinder roller
     for a run trained on the default capsule); eval.json records what was changed."""
-    from balance import training
+    from balance import runs
 
-    cfg = training.checkpoint_config(training.load_checkpoint(ckpt), ckpt)
+    cfg = runs.checkpoint_config(runs.load_checkpoint(ckpt), ckpt)
     base = player.PlayConfig(episodes=2, tolerance_episodes=0, num_envs=2, out_dir=str(tmp_path))
     assert player._make_env(cfg, base, 2, "cpu", 0, True).scene.cfg.roller_shape == "capsule"
     _, opts = player.parse_args([str(ckpt), "episodes=2", "tolerance_episodes=0", "num_envs=2",

@@ -19,7 +19,7 @@ import pytest
 import torch
 import yaml
 
-from balance import sweep, training
+from balance import logger, sweep, training
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["modes=[PLS-R,PLS-RP]", "seeds=[1,2]", "num_envs=4", "num_steps_per_env=8", "max_iterations=2",
@@ -238,7 +238,7 @@ def test_bad_input_is_one_error_line(args, message, tmp_path, capsys):
 def _write_metrics(path: Path, steps, rewards):
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=training.METRIC_COLUMNS, extrasaction="ignore")
+        w = csv.DictWriter(f, fieldnames=logger.METRIC_COLUMNS, extrasaction="ignore")
         w.writeheader()
         for i, (x, y) in enumerate(zip(steps, rewards)):
             w.writerow({"iteration": i, "env_steps": int(x), "mean_reward": y})

@@ -15,7 +15,7 @@ import torch
 import yaml
 from omegaconf import OmegaConf
 
-from balance import training
+from balance import logger, runs, training
 from balance.env import EnvConfig
 from balance.modes import MODES
 from balance.scene import SceneConfig
@@ -104,7 +104,7 @@ def test_torch_compile_mode_reaches_rsl_rl():
 
 def test_default_run_dir_and_device():
     cfg = training.compose(["mode=PL", "seed=5"])
-    d = training.default_run_dir(cfg)
+    d = runs.default_run_dir(cfg)
     assert d.parent == ROOT / "runs" / "PL" and re.fullmatch(r"\d{8}-\d{6}_s5", d.name)
     if not torch.cuda.is_available():
         assert training.resolve_device(None) == "cpu"
@@ -114,7 +114,7 @@ def test_default_run_dir_and_device():
 
 def test_atomic_write_keeps_the_old_file_when_a_save_dies(tmp_path):
     p = tmp_path / "model_0.pt"
-    training.atomic_write(p, lambda tmp: torch.save({"a": 1}, tmp))
+    runs.atomic_write(p, lambda tmp: torch.save({"a": 1}, tmp))
 
     def dying(tmp):
         with open(tmp, "wb") as f:
@@ -122,7 +122,7 @@ def test_atomic_write_keeps_the_old_file_when_a_save_dies(tmp_path):
         raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        training.atomic_write(p, dying)
+        runs.atomic_write(p, dying)
     assert torch.load(p) == {"a": 1}
     assert [f.name for f in tmp_path.iterdir()] == ["model_0.pt"]
 
@@ -130,12 +130,12 @@ def test_atomic_write_keeps_the_old_file_when_a_save_dies(tmp_path):
 def test_resume_from_an_earlier_checkpoint_drops_the_later_rows(tmp_path):
     p = tmp_path / "metrics.csv"
     p.write_text("iteration,env_steps\n0,32\n1,64\n2,96\n3,128\n")
-    training._truncate_metrics(p, 2)
+    runs._truncate_metrics(p, 2)
     assert p.read_text().split() == ["iteration,env_steps", "0,32", "1,64"]
-    assert training.find_checkpoint(tmp_path / "metrics.csv") == tmp_path / "metrics.csv"
+    assert runs.find_checkpoint(tmp_path / "metrics.csv") == tmp_path / "metrics.csv"
     for it in (2, 10, 9):
         (tmp_path / f"model_{it}.pt").write_bytes(b"")
-    assert training.find_checkpoint(tmp_path).name == "model_10.pt"  # by number, not by name
+    assert runs.find_checkpoint(tmp_path).name == "model_10.pt"  # by number, not by name
 
 
 # ---------------------------------------------------------------------------------------------------- a tiny run
@@ -152,7 +152,7 @@ def test_train_writes_config_checkpoints_metrics_and_events(run_dir):
     assert ckpt["infos"]["env_cfg"]["mode"] == "PLS-RP" and ckpt["infos"]["env_steps"] == 2 * 4 * 8
     rows = _rows(run_dir / "metrics.csv")
     assert [int(r["iteration"]) for r in rows] == [0, 1]
-    assert list(rows[0]) == training.METRIC_COLUMNS
+    assert list(rows[0]) == logger.METRIC_COLUMNS
     assert [int(r["env_steps"]) for r in rows] == [32, 64]
     for r in rows:
         assert float(r["steps_per_s"]) > 0 and float(r["wall_time_s"]) > 0
@@ -271,7 +271,7 @@ def test_sync_free_logger_keeps_the_last_episodes(tmp_path):
 
     import numpy as np
 
-    from balance.training import RunLogger
+    from balance.logger import RunLogger
 
     n, steps = 16, 400
     cfg = {"algorithm": {}, "num_steps_per_env": 8}
@@ -311,7 +311,7 @@ def test_sync_free_logger_sums_the_env_log_on_the_device(tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     from balance.env import _LOG_NAMES, PackedLog
-    from balance.training import RunLogger
+    from balance.logger import RunLogger
 
     n = 8
     cfg = {"algorithm": {}, "num_steps_per_env": 8, "logger": "tensorboard"}

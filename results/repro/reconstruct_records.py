@@ -35,7 +35,8 @@ sys.path.insert(0, str(HERE.parents[1]))
 from omegaconf import OmegaConf  # noqa: E402
 
 from balance import sweep  # noqa: E402
-from balance.training import _write_yaml, num_mini_batches  # noqa: E402
+from balance.runs import _write_yaml  # noqa: E402
+from balance.train_config import num_mini_batches  # noqa: E402
 
 MODES = ("FA", "FL", "PA", "PL")
 SEEDS = (1, 2)

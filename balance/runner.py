@@ -1,0 +1,77 @@
+"""The training runner: rsl-rl's ``OnPolicyRunner`` with atomic checkpoints that carry the run's config, the
+:class:`~balance.logger.RunLogger`, the distillation's learning-rate schedule, and the algorithm handed to rsl-rl as
+a class (:data:`ALGORITHMS`: rsl-rl's PPO and Distillation, the sync-free and CUDA-graph updates of
+:mod:`balance.fast_ppo`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+from pathlib import Path
+
+from rsl_rl.algorithms import PPO, Distillation
+from rsl_rl.runners import OnPolicyRunner
+
+from .fast_ppo import GraphPPO, SyncFreePPO
+from .logger import RunLogger
+from .runs import REPO_ROOT, atomic_write
+from .train_config import PPO_UPDATES, learning_rate_at
+
+#: ppo_update -> the algorithm class rsl-rl trains with
+PPO_CLASSES = {"rsl_rl": PPO, "sync_free": SyncFreePPO, "graph": GraphPPO}
+#: a train config's ``algorithm.class_name`` (:data:`~balance.train_config.PPO_UPDATES`, ``Distillation``) -> the
+#: class itself, which rsl-rl takes as it takes a name
+ALGORITHMS = {**{PPO_UPDATES[k]: c for k, c in PPO_CLASSES.items()}, "Distillation": Distillation}
+
+
+class BalanceRunner(OnPolicyRunner):
+    """``OnPolicyRunner`` with atomic checkpoints that carry the run's config, and :class:`RunLogger`. The algorithm
+    that ``train_cfg`` names is handed to rsl-rl as its class (:data:`ALGORITHMS`)."""
+
+    def __init__(self, env, train_cfg: dict, log_dir: str | None, device: str, *, config: dict | None = None,
+                 console: str = "line", env_steps: int = 0, wall_time: float = 0.0):
+        alg = train_cfg["algorithm"]
+        train_cfg = {**train_cfg, "algorithm": {**alg, "class_name": ALGORITHMS.get(alg["class_name"],
+                                                                                   alg["class_name"])}}
+        with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl prints both networks
+            super().__init__(env, train_cfg, log_dir=log_dir, device=device)
+        self.config = config or {}
+        if log_dir is not None:
+            self.logger = RunLogger(
+                log_dir=log_dir, cfg=self.cfg, env_cfg=env.cfg, num_envs=env.num_envs,
+                is_distributed=self.is_distributed, gpu_world_size=self.gpu_world_size,
+                gpu_global_rank=self.gpu_global_rank, device=self.device,
+                csv_path=Path(log_dir) / "metrics.csv", console=console, env_steps=env_steps, wall_time=wall_time)
+            self.logger.git_status_repos = [str(REPO_ROOT)]  # not rsl_rl's install (a pip package)
+            self.logger.after_iteration = lambda it: self.set_learning_rate(it + 1)
+
+    def set_learning_rate(self, it: int) -> None:
+        """Apply :func:`learning_rate_at` for iteration ``it`` to the optimizer (nothing for a constant rate)."""
+        lr = learning_rate_at(self.config, it) if self.config else None
+        if lr is None:
+            return
+        for group in self.alg.optimizer.param_groups:
+            group["lr"] = lr
+        self.alg.learning_rate = lr  # what the logger reports
+
+    def infos(self) -> dict:
+        lg = self.logger
+        return {
+            "config": self.config,
+            "env_cfg": self.env.cfg.to_dict(),
+            "env_steps": getattr(lg, "env_steps", 0),
+            "wall_time_s": getattr(lg, "wall_time", 0.0),
+            "num_obs": self.env.num_obs,
+            "num_actions": self.env.num_actions,
+        }
+
+    def save(self, path: str, infos: dict | None = None) -> None:
+        """rsl-rl's checkpoint dict, written to a temp file in the same folder and renamed (atomic)."""
+        import torch
+
+        saved = self.alg.save()
+        saved["iter"] = self.current_learning_iteration
+        saved["infos"] = self.infos() if infos is None else infos
+        atomic_write(Path(path), lambda tmp: torch.save(saved, tmp))
+        self.logger.save_model(path, self.current_learning_iteration)

@@ -1,0 +1,126 @@
+"""Run directories and what is in them: their naming, checkpoints (find, load, the acting policy's weights, the
+config a checkpoint carries), atomic writes, ``config.yaml`` and the truncation of ``metrics.csv`` on resume; and
+:class:`UsageError`, the one error type for bad input. The bottom of the training code: nothing here imports the
+rest of the package (torch and yaml load on first use).
+
+A run directory ``runs/<mode>/<YYYYmmdd-HHMMSS>_s<seed>/`` holds
+
+* ``config.yaml``: the fully resolved config (also stored in every checkpoint's ``infos["config"]``);
+* ``model_<it>.pt``: rsl-rl checkpoints, written atomically (temp file in the same folder, then ``os.replace``);
+  ``iter`` is the index of the last finished iteration, so a resume starts at ``iter + 1``;
+* ``metrics.csv``: one row per iteration (see :data:`balance.logger.METRIC_COLUMNS`), appended on resume;
+* TensorBoard event files and rsl-rl's ``git/`` diffs.
+
+``seeds=[...]`` (seed-batched training, :mod:`balance.batched`) writes one such directory per seed.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime
+import os
+import re
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+CHECKPOINT_RE = re.compile(r"^model_(\d+)\.pt$")
+
+
+class UsageError(Exception):
+    """A bad option, path or checkpoint: the front ends print ``error: <message>`` and exit 2."""
+
+
+# ---------------------------------------------------------------------------------------------------- run directories
+def default_run_dir(cfg, stamp: str | None = None) -> Path:
+    stamp = stamp or datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    return REPO_ROOT / "runs" / str(cfg.mode) / f"{stamp}_s{cfg.seed}"
+
+
+def _truncate_metrics(path: Path, start_it: int) -> None:
+    """Drop rows of iterations >= ``start_it`` (a resume from an earlier checkpoint redoes them)."""
+    if not path.exists():
+        return
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        return
+    keep = [rows[0]] + [r for r in rows[1:] if r and int(r[0]) < start_it]
+    if len(keep) == len(rows):
+        return
+
+    def write(tmp):
+        with open(tmp, "w", newline="") as f:
+            csv.writer(f).writerows(keep)
+
+    atomic_write(path, write)
+
+
+# ---------------------------------------------------------------------------------------------------- checkpoints
+def find_checkpoint(path: str | os.PathLike) -> Path:
+    """A checkpoint file as given, or the latest ``model_<it>.pt`` (highest ``it``) of a run directory."""
+    p = Path(path).expanduser()
+    if p.is_dir():
+        found = sorted((int(m.group(1)), f) for f in p.iterdir() if (m := CHECKPOINT_RE.match(f.name)))
+        if not found:
+            raise UsageError(f"no checkpoint (model_<iteration>.pt) in {p}")
+        return found[-1][1]
+    if not p.is_file():
+        raise UsageError(f"checkpoint {p} does not exist")
+    return p
+
+
+def load_checkpoint(path: Path, map_location="cpu") -> dict:
+    """``torch.load`` an rsl-rl checkpoint; a missing, unreadable or foreign file is a :class:`UsageError`."""
+    import torch
+
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=False)
+    except Exception as e:  # truncated zip, pickle garbage, wrong format
+        msg = (str(e).splitlines() or ["unreadable"])[0].split(". ")[0][:160]
+        raise UsageError(f"checkpoint {path} is corrupt or not a checkpoint ({type(e).__name__}: {msg})") from None
+    needed = ("actor_state_dict", "critic_state_dict", "optimizer_state_dict", "iter")
+    distilled = ("student_state_dict", "teacher_state_dict", "optimizer_state_dict", "iter")  # algo=distill
+    if not isinstance(ckpt, dict) or (any(k not in ckpt for k in needed) and any(k not in ckpt for k in distilled)):
+        raise UsageError(f"checkpoint {path} is not an rsl-rl 5.x checkpoint (it lacks {', '.join(needed)})")
+    return ckpt
+
+
+def policy_state_dict(ckpt: dict) -> dict:
+    """The acting policy's weights: PPO's actor, or a distilled student."""
+    return ckpt["actor_state_dict"] if "actor_state_dict" in ckpt else ckpt["student_state_dict"]
+
+
+def checkpoint_config(ckpt: dict, path: Path) -> dict:
+    """The training config of a checkpoint: ``infos["config"]``, else the ``config.yaml`` beside it."""
+    infos = ckpt.get("infos") or {}
+    if isinstance(infos, dict) and isinstance(infos.get("config"), dict):
+        return infos["config"]
+    beside = path.parent / "config.yaml"
+    if beside.is_file():
+        import yaml
+
+        with open(beside) as f:
+            return yaml.safe_load(f)
+    raise UsageError(f"checkpoint {path} carries no config and there is no config.yaml beside it")
+
+
+def atomic_write(path: Path, write) -> None:
+    """``write(tmp_path)`` into a temp file in ``path``'s folder, then ``os.replace`` it onto ``path``."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def _write_yaml(path: Path, data: dict) -> None:
+    import yaml
+
+    def write(tmp):
+        with open(tmp, "w") as f:
+            yaml.safe_dump(data, f, sort_keys=False)
+
+    atomic_write(path, write)
