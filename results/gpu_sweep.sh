@@ -24,7 +24,7 @@ if [ -d /tmp/sweep_repro ]; then
   rm -rf results/repro && cp -a /tmp/sweep_repro results/repro
   echo "# results/repro: taken from the previous share on this machine" >> "$D/sweep.log"
 fi
-# The package silences Warp's per-module lines (balance.training.quiet), so count the cache's entries instead.
+# The package silences Warp's per-module lines (balance.logger.quiet), so count the cache's entries instead.
 before=$(find /tmp/wc -mindepth 2 -maxdepth 2 -name "wp_*" 2>/dev/null | wc -l)
 python -m balance.sweep out=results/repro runs=runs/sweep stop_after_s="$STOP" "$@" 2>&1 \
   | grep --line-buffered -v -e '^Module' -e linesearch -e 'To disable the print' >> "$D/sweep.log"
