@@ -54,7 +54,7 @@ from __future__ import annotations
 
 import sys
 
-from ..training import UsageError
+from ..runs import UsageError
 from .aggregation import aggregate, collect, first_crossing, mean_std, plot_fig5, read_metrics, seed_average, summarize
 from .common import (DEFAULT_OUT, DEFAULT_REWARD, DEFAULT_RUNS, DEFAULT_SEEDS, EVAL_DIR, EVAL_EXCLUDED,
                      EVAL_NON_PROTOCOL, FREE_KEYS, MANIFEST, NON_PROTOCOL, PAPER_CROSSINGS, PAPER_EPISODES, PAPER_SEEDS,

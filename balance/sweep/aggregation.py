@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ..modes import MODES
-from ..training import UsageError, atomic_write
+from ..runs import UsageError, atomic_write
 from .common import (EVAL_DIR, MANIFEST, PAPER_CROSSINGS, PAPER_EPISODES, PAPER_SEEDS, PAPER_STEPS, PAPER_TABLE_VI,
                      THRESHOLD, _now, _rel, _write_json, _write_text)
 from .manifest import Manifest, _run_config, run_state, write_record

@@ -8,7 +8,7 @@ import json
 import os
 from pathlib import Path
 
-from ..training import atomic_write
+from ..runs import atomic_write
 
 MANIFEST = "sweep.json"
 EVAL_DIR = "sweep_eval"  # per run dir: eval.json, table_vi.md (play.py's) and options.json (the PlayConfig)

@@ -9,7 +9,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from ..modes import MODES
-from ..training import CHECKPOINT_RE, UsageError, atomic_write
+from ..runs import CHECKPOINT_RE, UsageError, atomic_write
 from .common import (EVAL_DIR, EVAL_EXCLUDED, EVAL_NON_PROTOCOL, MANIFEST, RECORD_COLUMNS, RECORD_FILE, RECORDS, _now,
                      _rel, _write_json)
 

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from ..modes import MODES
-from ..training import UsageError
+from ..runs import UsageError
 from .common import DEFAULT_OUT, EVAL_EXCLUDED, THRESHOLD
 
 USAGE = ("usage: python -m balance.sweep [run|aggregate|status] [modes=[PLS-R,PLS-RP]] [seeds=[1,2,3,4,5]] "

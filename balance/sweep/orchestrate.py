@@ -13,7 +13,7 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from ..training import REPO_ROOT, UsageError
+from ..runs import REPO_ROOT, UsageError
 from .aggregation import aggregate
 from .common import EVAL_DIR, EVAL_EXCLUDED, FREE_KEYS, MANIFEST, _now, _rel, _write_json
 from .manifest import Manifest, latest_iteration, run_dir_of, run_state, write_record
@@ -112,7 +112,7 @@ def train_mode(st: Settings, man: Manifest, mode: str, device: str, card: str, b
     """Bring every seed of ``mode`` to its target iterations: fresh seeds in one batch, resumed seeds in batches
     of one starting iteration, within ``budget``. Returns whether every seed reached its target."""
     budget = budget or Budget(None, 0.0)
-    from .. import batched, training
+    from .. import batched, train_config
 
     groups: dict[tuple[int, int], list[int]] = {}
     for s in st.plan[mode]:
@@ -139,7 +139,7 @@ def train_mode(st: Settings, man: Manifest, mode: str, device: str, card: str, b
             if start == 0:
                 over = (list(st.train_overrides.values()) + [f"max_iterations={target}", f"device={device}",
                         f"mode={mode}", f"seeds=[{','.join(map(str, seeds))}]", f"run_dir={st.runs / mode}"])
-                batched.run_batched(training.compose(over), over, stop_at=budget.stop_at)
+                batched.run_batched(train_config.compose(over), over, stop_at=budget.stop_at)
             else:
                 over = free + [f"max_iterations={target}", f"device={device}"]
                 batched.resume_batched([run_dir_of(st.runs, mode, s) for s in seeds], over, stop_at=budget.stop_at)
@@ -178,13 +178,13 @@ def evaluate_mode(st: Settings, man: Manifest, mode: str, device: str, card: str
 
 
 def run_sweep(args: Args) -> Path:
-    from .. import training
+    from .. import logger, train_config
 
     t_start = time.time()
     man = Manifest(args.out)
     st = resolve_settings(args, man)
-    training.quiet()
-    device = training.resolve_device(st.device)
+    logger.quiet()
+    device = train_config.resolve_device(st.device)
     card = card_name(device)
     st.out.mkdir(parents=True, exist_ok=True)
     man.data["runs"] = _rel(st.runs, st.out)

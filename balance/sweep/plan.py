@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..modes import MODES
-from ..training import UsageError
+from ..runs import UsageError
 from .common import DEFAULT_REWARD, DEFAULT_RUNS, DEFAULT_SEEDS, NON_PROTOCOL, _shown
 from .manifest import Manifest, _run_config, run_state
 from .options import SWEEP_KEYS, Args
@@ -56,11 +56,11 @@ class Settings:
 def _compose(overrides: list[str], mode: str) -> dict:
     from omegaconf import OmegaConf
 
-    from .. import training
+    from .. import train_config
 
-    cfg = training.compose(list(overrides) + [f"mode={mode}"])
+    cfg = train_config.compose(list(overrides) + [f"mode={mode}"])
     c = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))
-    training._validate(c)
+    train_config._validate(c)
     return OmegaConf.to_container(c, resolve=True)
 
 
@@ -68,11 +68,11 @@ def _check_keys(keys) -> None:
     """Every train.py key must exist in the composed default config (a clearer line than Hydra's)."""
     from omegaconf import OmegaConf
 
-    from .. import training
+    from .. import train_config
 
-    base = training.compose([])
+    base = train_config.compose([])
     for k in keys:
-        if k in training.GROUPS or OmegaConf.select(base, k, default="__missing__") != "__missing__":
+        if k in train_config.GROUPS or OmegaConf.select(base, k, default="__missing__") != "__missing__":
             continue
         raise UsageError(f"unknown option {k!r}: neither a sweep option ({', '.join(SWEEP_KEYS)}, eval.<key>) nor a "
                          "train.py config key (python train.py --cfg job lists them)")
@@ -81,12 +81,12 @@ def _check_keys(keys) -> None:
 def _check_env_config(config: dict) -> None:
     from omegaconf import OmegaConf
 
-    from .. import training
+    from .. import train_config
     from ..env import EnvConfig
 
     try:
         EnvConfig.from_dict({"mode": config["mode"], "num_envs": int(config["num_envs"]),
-                             **training.env_overrides(OmegaConf.create(config))})
+                             **train_config.env_overrides(OmegaConf.create(config))})
     except (ValueError, TypeError) as e:
         raise UsageError(str(e).splitlines()[0]) from None
 
