@@ -28,7 +28,7 @@ LAYERS = {
     "learning": ["balance.logger", "balance.runner", "balance.fast_ppo", "balance.batched", "balance.distributed"],
     "training": ["balance.training"],  # train.py's run assembly
     "top": ["balance.player", "balance.evaluation", "balance.export", "balance.recording", "balance.sim2sim",
-            "balance.sweep", "balance.bench", "balance.curves", "balance.physics_study"],
+            "balance.sweep", "balance.sweep.*", "balance.bench", "balance.curves", "balance.physics_study"],
 }
 
 
