@@ -18,6 +18,7 @@ import warp as wp
 
 from . import kernels as K
 from . import robot_spec as spec
+from . import task
 from .modes import MODES, get_mode
 from .scene import Scene, SceneConfig
 
@@ -25,13 +26,13 @@ REWARDS = ("paper", "reference")
 #: the env's own Warp modules, compiled with the physics' in one parallel batch (:func:`balance.scene.preload`)
 TASK_MODULES = tuple(f"balance.kernels.{m}" for m in
                      ("actions", "observations", "randomization", "reset", "rewards", "terminations"))
-OBS = ("paper", "deployable")
+OBS = task.OBS
 #: sensor noise std of the deployable observation (sensor_noise=true): joint encoder position [rad], velocity
 #: [rad/s], gyro [rad/s], gravity direction [-], board IMU angle [rad], board IMU rate [rad/s], roller range
-#: finder [m]
-SENSOR_NOISE = (0.005, 0.05, 0.02, 0.01, 0.005, 0.02, 0.005)
+#: finder [m] (balance.task.SENSOR_NOISE_STD)
+SENSOR_NOISE = task.SENSOR_NOISE
 #: the longest observation history of the deployable actor (obs_history)
-MAX_OBS_HISTORY = 16
+MAX_OBS_HISTORY = task.MAX_OBS_HISTORY
 
 
 @dataclass
@@ -121,11 +122,9 @@ class EnvConfig:
 
 def policy_obs_size(cfg: EnvConfig) -> int:
     """Size of the actor ("policy") observation for a config: 3 N + 24 (Table III) or the deployable
-    (3 N + 6, + 2 with the board IMU, + 1 with the roller range finder) x obs_history."""
-    n = get_mode(cfg.mode).num_controlled
-    if cfg.obs == "paper":
-        return 3 * n + 24
-    return K.deployable_frame_size(n, cfg.board_imu, cfg.roller_sensor) * cfg.obs_history
+    (3 N + 6, + 2 with the board IMU, + 1 with the roller range finder) x obs_history (:mod:`balance.task`)."""
+    return task.policy_obs_size(get_mode(cfg.mode).num_controlled, cfg.obs, cfg.board_imu, cfg.roller_sensor,
+                                cfg.obs_history)
 
 
 def _torch_device(device: wp.context.Device) -> torch.device:
@@ -218,21 +217,10 @@ class BalanceEnv(VecEnv):
         kp, kd = m.gains()
         self.base_kp, self.base_kd = floats(kp), floats(kd)
         # robot collision shapes other than the feet, for the "body touches the ground" termination
-        kinds, bodies, pos, size = [], [], [], []
-        for lk in spec.LINKS:
-            if lk.name in spec.FOOT_LINKS:
-                continue
-            for s in lk.shapes:
-                bodies.append(lay.body[lk.name])
-                pos.append(s.pos)
-                if s.kind == "box":
-                    kinds.append(0)
-                    size.append(tuple(0.5 * v for v in s.size))
-                else:
-                    kinds.append(1)
-                    size.append((s.size[0], 0.5 * s.size[1], float("XYZ".index(s.axis))))
-        self._shapes = dict(body=ints(bodies), kind=ints(kinds), pos=wp.array(pos, dtype=wp.vec3, device=d),
-                            size=wp.array(size, dtype=wp.vec3, device=d))
+        shapes = task.body_ground_shapes()
+        self._shapes = dict(body=ints([lay.body[s[0]] for s in shapes]), kind=ints([s[1] for s in shapes]),
+                            pos=wp.array([s[2] for s in shapes], dtype=wp.vec3, device=d),
+                            size=wp.array([tuple(map(float, s[3])) for s in shapes], dtype=wp.vec3, device=d))
         b = spec.BOARD
         self._board_center, self._board_half = wp.vec3(*b.com), wp.vec3(*b.half_extents)
         self._ideal = wp.vec3(*spec.IDEAL_LEFT_FOOT_IN_BOARD)
@@ -249,7 +237,7 @@ class BalanceEnv(VecEnv):
         cfg = self.cfg
         self.deployable = cfg.obs == "deployable"
         self.actor_obs = z(n, self.num_obs) if self.deployable else self.obs
-        frame = K.deployable_frame_size(self.mode.num_controlled, cfg.board_imu, cfg.roller_sensor) \
+        frame = task.deployable_frame_size(self.mode.num_controlled, cfg.board_imu, cfg.roller_sensor) \
             if self.deployable else self.num_obs
         self.held_obs = z(n, frame)  # the deployable sensors' last readings (one frame)
         self.sensor_noise = floats(SENSOR_NOISE if cfg.sensor_noise else (0.0,) * len(SENSOR_NOISE))
@@ -461,15 +449,13 @@ class BalanceEnv(VecEnv):
 
     @property
     def obs_layout(self) -> dict[str, slice]:
-        """Named slices of the ``policy`` observation."""
-        if self.deployable:
-            return K.deployable_layout(self.mode.num_controlled, self.cfg.board_imu, self.cfg.roller_sensor,
-                                       self.cfg.obs_history)
-        return K.obs_layout(self.mode.num_controlled)
+        """Named slices of the ``policy`` observation (:func:`balance.task.layout`)."""
+        c = self.cfg
+        return task.layout(self.mode.num_controlled, c.obs, c.board_imu, c.roller_sensor, c.obs_history)
 
     @property
     def critic_obs_layout(self) -> dict[str, slice]:
-        return K.obs_layout(self.mode.num_controlled)
+        return task.obs_layout(self.mode.num_controlled)
 
     @property
     def unwrapped(self):

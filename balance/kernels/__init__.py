@@ -1,5 +1,6 @@
 """Warp kernels of the environment, one module per concern; each kernel is a pure function of its arrays with
-one thread per world."""
+one thread per world. The observation layout, reason bits and reward terms they follow are :mod:`balance.task`'s
+(re-exported here)."""
 
 from .actions import map_actions
 from .observations import (BOARD_IMU_TERMS, DEPLOYABLE_TERMS, ROLLER_SENSOR_TERMS, TAIL_TERMS,

@@ -1,37 +1,31 @@
-"""Observations: paper Table III (3 N + 24 for N controlled joints) and the deployable on-board-sensor set."""
+"""Observations: paper Table III (3 N + 24 for N controlled joints) and the deployable on-board-sensor set, written
+at the offsets of the layout in :mod:`balance.task`."""
 
 import warp as wp
 
+from ..task import (BOARD_IMU_TERMS, DEPLOYABLE_TERMS, ROLLER_SENSOR_TERMS, TAIL_TERMS,  # noqa: F401
+                    deployable_frame_size, deployable_layout, obs_layout, tail_offsets)
 from .common import euler_xyz
 
-#: (name, size) of every observation term after the 3 N joint terms, in order
-TAIL_TERMS = (
-    ("root_ang_vel", 3),  # torso angular velocity, world frame [rad/s]
-    ("root_euler", 3),  # torso roll, pitch, yaw, each wrapped to (-pi, pi] [rad]
-    ("root_pos", 3),  # torso position, world frame [m]
-    ("l_foot_rel", 3),  # left foot origin - torso origin, world frame [m]
-    ("r_foot_rel", 3),  # right foot origin - torso origin, world frame [m]
-    ("l_foot_dist", 1),  # distance of the left foot to its ideal spot on the board [m]
-    ("up_proj", 1),  # z component of the torso's up axis (1 = upright)
-    ("board_pos", 3),  # board origin (centre of its top face) [m]
-    ("board_angle", 1),  # board roll about the roller axis, wrapped [rad]
-    ("roller_pos", 3),  # roller centre [m]
-)
-
-
-def _layout(n: int, tail) -> dict[str, slice]:
-    """Named slices: the 3 n joint terms, then ``tail`` ((name, size), ...)."""
-    out = {"joint_pos": slice(0, n), "joint_vel": slice(n, 2 * n), "prev_target": slice(2 * n, 3 * n)}
-    k = 3 * n
-    for name, size in tail:
-        out[name] = slice(k, k + size)
-        k += size
-    return out
-
-
-def obs_layout(n: int) -> dict[str, slice]:
-    """Named slices of the observation vector (Table III) for ``n`` controlled joints; 3 n + 24 in all."""
-    return _layout(n, TAIL_TERMS)
+#: offsets of the Table III terms after the 3 N joint terms, and of the deployable reading's sensors
+_PAPER = tail_offsets(TAIL_TERMS)
+ROOT_ANG_VEL = wp.constant(_PAPER["root_ang_vel"])
+ROOT_EULER = wp.constant(_PAPER["root_euler"])
+ROOT_POS = wp.constant(_PAPER["root_pos"])
+L_FOOT_REL = wp.constant(_PAPER["l_foot_rel"])
+R_FOOT_REL = wp.constant(_PAPER["r_foot_rel"])
+L_FOOT_DIST = wp.constant(_PAPER["l_foot_dist"])
+UP_PROJ = wp.constant(_PAPER["up_proj"])
+BOARD_POS = wp.constant(_PAPER["board_pos"])
+BOARD_ANGLE = wp.constant(_PAPER["board_angle"])
+ROLLER_POS = wp.constant(_PAPER["roller_pos"])
+_IMU = tail_offsets(DEPLOYABLE_TERMS)
+IMU_ANG_VEL = wp.constant(_IMU["imu_ang_vel"])
+IMU_GRAVITY = wp.constant(_IMU["imu_gravity"])
+TORSO_IMU_SIZE = wp.constant(sum(size for _, size in DEPLOYABLE_TERMS))
+_BOARD_IMU = tail_offsets(BOARD_IMU_TERMS)  # from the end of the torso IMU
+BOARD_IMU_ANGLE = wp.constant(_BOARD_IMU["board_imu_angle"])
+BOARD_IMU_RATE = wp.constant(_BOARD_IMU["board_imu_rate"])
 
 
 @wp.func
@@ -81,53 +75,18 @@ def compute_observations(
     rp = wp.transform_get_translation(body_q[b + roller])
     k = 3 * n
     for c in range(3):
-        obs[w, k + c] = ang[c]
-        obs[w, k + 3 + c] = e[c]
-        obs[w, k + 6 + c] = p[c]
-        obs[w, k + 9 + c] = lf[c] - p[c]
-        obs[w, k + 12 + c] = rf[c] - p[c]
-    obs[w, k + 15] = d
-    obs[w, k + 16] = up[2]
+        obs[w, k + ROOT_ANG_VEL + c] = ang[c]
+        obs[w, k + ROOT_EULER + c] = e[c]
+        obs[w, k + ROOT_POS + c] = p[c]
+        obs[w, k + L_FOOT_REL + c] = lf[c] - p[c]
+        obs[w, k + R_FOOT_REL + c] = rf[c] - p[c]
+    obs[w, k + L_FOOT_DIST] = d
+    obs[w, k + UP_PROJ] = up[2]
     for c in range(3):
-        obs[w, k + 17 + c] = bp[c]
-    obs[w, k + 20] = be[0]
+        obs[w, k + BOARD_POS + c] = bp[c]
+    obs[w, k + BOARD_ANGLE] = be[0]
     for c in range(3):
-        obs[w, k + 21 + c] = rp[c]
-
-
-#: (name, size) of the deployable actor observation's terms after the 3 N joint terms (board sensors optional)
-DEPLOYABLE_TERMS = (
-    ("imu_ang_vel", 3),  # torso IMU gyro: angular velocity in the torso frame [rad/s]
-    ("imu_gravity", 3),  # torso IMU gravity direction in the torso frame (unit; no yaw information)
-)
-BOARD_IMU_TERMS = (
-    ("board_imu_angle", 1),  # board roll about the roller axis from an IMU on the board [rad]
-    ("board_imu_rate", 1),  # board angular velocity about its own x (roll) axis [rad/s]
-)
-ROLLER_SENSOR_TERMS = (
-    ("roller_offset", 1),  # a range finder on the board: the roller's centre along the board's long (y) axis,
-                           # from the board's centre, board frame [m]
-)
-
-
-def deployable_frame_size(n: int, board_imu: bool = True, roller_sensor: bool = False) -> int:
-    """Size of one deployable reading: 3 n + 6, + 2 with the board IMU, + 1 with the roller range finder."""
-    return 3 * n + 6 + (2 if board_imu else 0) + (1 if roller_sensor else 0)
-
-
-def deployable_layout(n: int, board_imu: bool = True, roller_sensor: bool = False,
-                      history: int = 1) -> dict[str, slice]:
-    """Named slices of the deployable actor observation for ``n`` controlled joints: the newest reading under the
-    terms' names, then (``history`` > 1) the ``history - 1`` readings before it, newest first, as
-    ``<name>[t-k]``."""
-    terms = DEPLOYABLE_TERMS + (BOARD_IMU_TERMS if board_imu else ()) + (ROLLER_SENSOR_TERMS if roller_sensor else ())
-    frame = _layout(n, terms)
-    size = deployable_frame_size(n, board_imu, roller_sensor)
-    out = dict(frame)
-    for k in range(1, history):
-        for name, sl in frame.items():
-            out[f"{name}[t-{k}]"] = slice(sl.start + k * size, sl.stop + k * size)
-    return out
+        obs[w, k + ROLLER_POS + c] = rp[c]
 
 
 @wp.kernel
@@ -147,8 +106,8 @@ def compute_deployable_observations(
     roller: int,
     board_imu: int,  # 1: the board IMU terms
     roller_sensor: int,  # 1: the roller range finder term
-    noise: wp.array(dtype=float),  # (7,) std: joint pos, joint vel, gyro, gravity, board angle, board rate,
-                                   # roller offset (0: off)
+    noise: wp.array(dtype=float),  # (7,) std (balance.task.SENSOR_NOISE's order): joint pos, joint vel, gyro,
+                                   # gravity, board angle, board rate, roller offset (0: off)
     rng: wp.array(dtype=wp.uint32),
     latency: int,  # 0: current readings; 1: the sensors' readings of the previous control step (the robot's own
                    # previous targets are never late: the controller holds them)
@@ -177,7 +136,7 @@ def compute_deployable_observations(
     board_angle = euler_xyz(bq)[0]
     rel = wp.transform_get_translation(body_q[b + roller]) - wp.transform_get_translation(board_tf)
     roller_offset = wp.quat_rotate_inv(bq, rel)[1]
-    imu = 3 * n + 6  # first index after the torso IMU
+    imu = 3 * n + TORSO_IMU_SIZE  # first index after the torso IMU
     for i in range(frame):
         v = float(0.0)
         s = float(0.0)
@@ -189,16 +148,18 @@ def compute_deployable_observations(
             s = noise[1]
         elif i < 3 * n:
             v = prev_target[w, i - 2 * n]
-        elif i < 3 * n + 3:
-            v = gyro[i - 3 * n]
-            s = noise[2]
         elif i < imu:
-            v = grav[i - 3 * n - 3]
-            s = noise[3]
-        elif board_imu != 0 and i == imu:
+            r = i - 3 * n
+            if r >= IMU_GRAVITY and r < IMU_GRAVITY + 3:
+                v = grav[r - IMU_GRAVITY]
+                s = noise[3]
+            else:
+                v = gyro[r - IMU_ANG_VEL]
+                s = noise[2]
+        elif board_imu != 0 and i == imu + BOARD_IMU_ANGLE:
             v = board_angle
             s = noise[4]
-        elif board_imu != 0 and i == imu + 1:
+        elif board_imu != 0 and i == imu + BOARD_IMU_RATE:
             v = board_rate
             s = noise[5]
         elif roller_sensor != 0:

@@ -2,12 +2,14 @@
 
 import warp as wp
 
+from .. import task
 from .common import euler_xyz
 
 PAPER = wp.constant(0)
 REFERENCE = wp.constant(1)
+NON_FINITE = wp.constant(task.NON_FINITE)
 #: names of the four logged terms, in the order of the ``terms`` output
-TERMS = ("board_level", "upright", "board_velocity", "foot")
+TERMS = task.REWARD_TERMS
 
 
 @wp.kernel
@@ -26,7 +28,7 @@ def compute_rewards(
     foot_weight: float,  # 20 in eq. 6
     failure_reward: float,  # replaces the reward of a failure step (-1)
     reward: wp.array(dtype=float),  # out
-    terms: wp.array2d(dtype=float),  # out (worlds, 4): TERMS
+    terms: wp.array2d(dtype=float),  # out (worlds, 4): TERMS (balance.task.REWARD_TERMS)
 ):
     """paper:     r = (1 - 20 theta^2) - (1 - proj) - |omega_board| + (1 - 20 D^2)          (eq. 2-6)
     reference: r = (1 - 20 theta^2) - (1 - proj) - |v_board|     + D                  (the code behind Table VI)
@@ -54,7 +56,7 @@ def compute_rewards(
     r = t0 + t1 + t2 + t3
     if failed[w] != 0:
         r = failure_reward
-    if (reason[w] & 64) != 0:  # non-finite state: no reward, no signal from garbage
+    if (reason[w] & NON_FINITE) != 0:  # non-finite state: no reward, no signal from garbage
         r = 0.0
         t0 = 0.0
         t1 = 0.0

@@ -2,18 +2,18 @@
 
 import warp as wp
 
+from .. import task
+from ..task import REASONS  # noqa: F401  (reason bit -> log name)
 from .common import box_lowest_z, capsule_lowest_z, euler_xyz
 
-TORSO_LOW = wp.constant(1)
-BOARD_GROUND = wp.constant(2)
-FOOT_FAR = wp.constant(4)
-BOARD_YAW = wp.constant(8)
-BODY_GROUND = wp.constant(16)
-TIME_OUT = wp.constant(32)
-NON_FINITE = wp.constant(64)
-#: reason bit -> log name
-REASONS = {1: "torso_low", 2: "board_ground", 4: "foot_far", 8: "board_yaw", 16: "body_ground", 32: "time_out",
-           64: "non_finite"}
+# the reason bits of balance.task
+TORSO_LOW = wp.constant(task.TORSO_LOW)
+BOARD_GROUND = wp.constant(task.BOARD_GROUND)
+FOOT_FAR = wp.constant(task.FOOT_FAR)
+BOARD_YAW = wp.constant(task.BOARD_YAW)
+BODY_GROUND = wp.constant(task.BODY_GROUND)
+TIME_OUT = wp.constant(task.TIME_OUT)
+NON_FINITE = wp.constant(task.NON_FINITE)
 
 
 @wp.kernel
