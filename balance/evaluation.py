@@ -21,6 +21,11 @@ Exactly N episodes per metric (:func:`collect_episodes`): env slot ``i`` of ``E`
 met. Unlike "the first N episodes to finish" this does not favour short episodes (a slot whose robot fell early
 would otherwise get a second, again short, episode counted in place of a long one). ``sampling="first"`` gives
 that literal first-N-finished count (ties broken by env index) for comparison.
+
+The protocol's rules are plain python and numpy (torch is imported only by the batched Newton evaluation):
+:class:`PushSchedule` (which push, when, its direction, the force survived), :func:`run_episode` (one episode of a
+one-world env, e.g. MuJoCo C in :mod:`balance.sim2sim`) and the reported numbers (:func:`validation_summary`,
+:func:`tolerance_summary`), shared by the Newton evaluation and the second simulator.
 """
 
 from __future__ import annotations
@@ -29,7 +34,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import torch
+
+from .task import FAILURES, NON_FINITE, TIME_OUT
 
 PUSH_DIRS = ("horizontal", "3d")
 SAMPLINGS = ("quota", "first")
@@ -37,7 +43,8 @@ SAMPLINGS = ("quota", "first")
 
 @dataclass
 class PushSchedule:
-    """The disturbance-test push (see the module docstring)."""
+    """The disturbance-test push (see the module docstring). ``t`` is a 0-based episode step index: an int, or a
+    numpy or torch integer array where noted."""
 
     interval: int = 120  # control steps between pushes (2 s at 60 Hz)
     increment: float = 10.0  # [N] added per push; push k is k * increment
@@ -52,27 +59,84 @@ class PushSchedule:
         if int(self.interval) < 1 or not self.increment > 0:
             raise ValueError("push_interval must be >= 1 and push_increment > 0")
 
-    def directions(self, n: int, generator: torch.Generator, device) -> torch.Tensor:
-        """(n, 3) unit vectors."""
+    def level(self, t):
+        """Index k of the push window step ``t`` lies in (push k is ``k * increment`` newtons); int or array."""
+        return t // self.interval
+
+    def active(self, t):
+        """Whether push ``level(t)`` acts during step ``t`` (its first ``duration`` steps); int or array."""
+        return (t % self.interval) < self.duration
+
+    def new_direction(self, t):
+        """Whether a push window starts at step ``t`` (a fresh direction is drawn); int or array."""
+        return (t % self.interval) == 0
+
+    def draw(self, rng: np.random.Generator) -> np.ndarray:
+        """One direction (3,) from numpy's ``rng``: uniform in the ground plane or on the sphere."""
+        if self.direction == "horizontal":
+            a = rng.random() * 2 * math.pi
+            return np.array([math.cos(a), math.sin(a), 0.0])
+        v = rng.standard_normal(3)
+        return v / max(np.linalg.norm(v), 1e-9)
+
+    def force_at(self, t: int, direction: np.ndarray) -> np.ndarray:
+        """(3,) force [N] during step ``t`` of one episode pushed along ``direction``."""
+        return direction * (self.level(t) * self.increment * self.active(t))
+
+    def survived(self, t):
+        """Last force survived [N] by an episode whose final step is ``t`` (it failed during step ``t``, or was
+        censored there): ``(t // interval - 1) * increment``, 0 before the second push. An int gives a float, a
+        torch tensor a float32 tensor."""
+        level = self.level(t)
+        if isinstance(level, (int, np.integer)):
+            return max(level - 1, 0) * self.increment
+        import torch
+
+        return (level - 1).clamp_min(0).to(torch.float32) * self.increment
+
+    def directions(self, n: int, generator, device):
+        """(n, 3) unit vectors, torch (``generator``: a ``torch.Generator``)."""
+        import torch
+
         if self.direction == "horizontal":
             a = torch.rand(n, generator=generator, device=device) * (2 * math.pi)
             return torch.stack([torch.cos(a), torch.sin(a), torch.zeros_like(a)], 1)
         v = torch.randn(n, 3, generator=generator, device=device)
         return v / v.norm(dim=1, keepdim=True).clamp_min(1e-9)
 
-    def force(self, t: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:
-        """(n, 3) force [N] during the step with 0-based episode step index ``t`` (n,)."""
-        level = torch.div(t, self.interval, rounding_mode="floor")
-        on = (t % self.interval) < self.duration
-        return dirs * (level.to(dirs.dtype) * self.increment * on.to(dirs.dtype)).unsqueeze(1)
-
-    def survived(self, t: torch.Tensor) -> torch.Tensor:
-        """Last force survived [N] by an episode that failed during step ``t``."""
-        level = torch.div(t, self.interval, rounding_mode="floor")
-        return (level - 1).clamp_min(0).to(torch.float32) * self.increment
+    def force(self, t, dirs):
+        """(n, 3) force [N], torch, during the step with 0-based episode step index ``t`` (n,) of each env."""
+        return dirs * (self.level(t).to(dirs.dtype) * self.increment * self.active(t).to(dirs.dtype)).unsqueeze(1)
 
 
-def _quotas(n: int, slots: int, device) -> torch.Tensor:
+def run_episode(env, policy, rng: np.random.Generator, push: PushSchedule | None = None,
+                max_steps: int | None = None) -> dict:
+    """One episode of a one-world env (``env.reset(rng) -> obs``; ``env.step(action, force) -> (obs, reward,
+    reason bits)`` with ``force`` [N] at the torso COM, world frame, or None) until a failure, a time-out, a
+    non-finite state or ``max_steps`` steps (censored). With ``push``, a fresh direction from ``rng`` at the start
+    of each push window and the force of the episode's own step. Returns length, last_t (0-based index of the
+    final step), reward (sum), reason (bits of the final step), failed, censored."""
+    obs = env.reset(rng)
+    total, t, direction = 0.0, 0, np.zeros(3)
+    reason = 0
+    while max_steps is None or t < max_steps:
+        f = None
+        if push is not None:
+            if push.new_direction(t):
+                direction = push.draw(rng)
+            f = push.force_at(t, direction)
+        obs, r, reason = env.step(policy(obs), f)
+        total += r
+        if reason & (FAILURES | TIME_OUT | NON_FINITE):
+            return dict(length=t + 1, last_t=t, reward=total, reason=reason, failed=bool(reason & FAILURES),
+                        censored=False)
+        t += 1
+    return dict(length=t, last_t=t, reward=total, reason=reason, failed=False, censored=True)
+
+
+def _quotas(n: int, slots: int, device):
+    import torch
+
     q = torch.full((slots,), n // slots, dtype=torch.long, device=device)
     q[: n % slots] += 1
     return q
@@ -87,6 +151,8 @@ def collect_episodes(env, policy, n: int, *, before_step=None, sampling: str = "
     ``length`` (steps), ``failed`` (ended by a failure condition), ``truncated`` (time-out or the env's NaN guard),
     ``last_t`` (0-based index of the final step), ``slot`` and ``censored`` (still running at ``max_steps``).
     """
+    import torch
+
     if sampling not in SAMPLINGS:
         raise ValueError(f"sampling={sampling!r} is not allowed; allowed: {', '.join(SAMPLINGS)}")
     dev, E = env.device, env.num_envs
@@ -162,25 +228,60 @@ def collect_episodes(env, policy, n: int, *, before_step=None, sampling: str = "
     return res
 
 
+def validation_summary(reward, length, failures: int, time_outs: int, non_finite: int,
+                       max_episode_length: int) -> dict:
+    """Table VI "Reward" and "Steps" of finished episodes (per-episode reward sums and lengths): mean, population
+    std, min and max, and the counts of episode ends given."""
+    m = len(length)
+    return {
+        "episodes": int(m),
+        "max_episode_length": int(max_episode_length),
+        "reward_mean": _mean(reward), "reward_std": _std(reward),
+        "steps_mean": _mean(length), "steps_std": _std(length),
+        "steps_min": int(np.min(length)) if m else None, "steps_max": int(np.max(length)) if m else None,
+        "failures": int(failures), "time_outs": int(time_outs), "non_finite": int(non_finite),
+    }
+
+
+def tolerance_summary(schedule: PushSchedule, step_dt: float, survived, last_t, censored, non_finite: int,
+                      length) -> dict:
+    """Table VI "Tolerance" of finished episodes: ``survived`` (:meth:`PushSchedule.survived` of each episode's
+    ``last_t``), mean ± std, min, max; the force that felled them (the push of their last window, censored ones
+    left out), how many fell before the first push, were censored, or hit the non-finite guard; steps alive."""
+    survived, censored = np.asarray(survived), np.asarray(censored, dtype=bool)
+    # a censored episode survived every push whose window completed: (t // interval) pushes, the last one at
+    # (t // interval - 1) * increment, i.e. survived() of its current step count
+    level = np.floor_divide(np.asarray(last_t), schedule.interval)
+    fatal = level * schedule.increment
+    m = len(survived)
+    return {
+        "episodes": int(m),
+        "push_dir": schedule.direction, "push_duration_steps": int(schedule.duration),
+        "push_duration_s": float(schedule.duration * step_dt), "push_interval_steps": int(schedule.interval),
+        "push_increment_n": float(schedule.increment), "push_point": "torso_link COM (the robot's root), world frame",
+        "tolerance_mean": _mean(survived), "tolerance_std": _std(survived),
+        "tolerance_min": float(survived.min()) if m else None, "tolerance_max": float(survived.max()) if m else None,
+        "fatal_force_mean": _mean(fatal[~censored]) if m else None,
+        "fell_before_first_push": int(((level == 0) & ~censored).sum()),
+        "censored": int(censored.sum()),
+        "non_finite": int(non_finite),
+        "steps_alive_mean": _mean(length),
+    }
+
+
 def validation_episodes(env, policy, n: int, sampling: str = "quota") -> dict:
     """Table VI "Reward" and "Steps": mean ± std over ``n`` episodes (``env`` with its time limit)."""
     import time
 
     t0 = time.time()
     r = collect_episodes(env, policy, n, sampling=sampling)
-    m = len(r["reward"])
-    return {
-        "episodes": int(m),
-        "max_episode_length": int(env.max_episode_length),
-        "reward_mean": _mean(r["reward"]), "reward_std": _std(r["reward"]),
-        "steps_mean": _mean(r["length"]), "steps_std": _std(r["length"]),
-        "steps_min": int(r["length"].min()) if m else None, "steps_max": int(r["length"].max()) if m else None,
-        "failures": int(r["failed"].sum()),
-        "time_outs": int((r["truncated"] & (r["length"] >= env.max_episode_length)).sum()),
-        "non_finite": int((r["truncated"] & (r["length"] < env.max_episode_length)).sum()),
-        "env_steps": int(r["steps"]) * env.num_envs,
-        "wall_time_s": round(time.time() - t0, 3),
-    }
+    out = validation_summary(
+        r["reward"], r["length"], r["failed"].sum(),
+        time_outs=(r["truncated"] & (r["length"] >= env.max_episode_length)).sum(),
+        non_finite=(r["truncated"] & (r["length"] < env.max_episode_length)).sum(),
+        max_episode_length=env.max_episode_length)
+    out.update(env_steps=int(r["steps"]) * env.num_envs, wall_time_s=round(time.time() - t0, 3))
+    return out
 
 
 def tolerance_episodes(env, policy, n: int, schedule: PushSchedule, seed: int = 0, sampling: str = "quota",
@@ -190,6 +291,8 @@ def tolerance_episodes(env, policy, n: int, schedule: PushSchedule, seed: int = 
     force they survived."""
     import time
 
+    import torch
+
     if getattr(env.cfg, "time_out", True):
         raise ValueError("the tolerance test needs an env without a time limit (time_out=False)")
     t0 = time.time()
@@ -198,34 +301,17 @@ def tolerance_episodes(env, policy, n: int, schedule: PushSchedule, seed: int = 
     dirs = schedule.directions(env.num_envs, gen, env.device)
 
     def before_step(t):
-        new = (t % schedule.interval) == 0
+        new = schedule.new_direction(t)
         dirs.copy_(torch.where(new.unsqueeze(1), schedule.directions(env.num_envs, gen, env.device), dirs))
         f = schedule.force(t, dirs)
         env.push_force.copy_(f.to(env.push_force.dtype))
 
     r = collect_episodes(env, policy, n, before_step=before_step, sampling=sampling, max_steps=max_steps)
-    t_last = torch.as_tensor(r["last_t"]).long()
-    survived = schedule.survived(t_last).numpy()
-    # a censored episode survived every push whose window completed: (t // interval) pushes, the last one at
-    # (t // interval - 1) * increment, i.e. survived() of its current step count
-    level = np.floor_divide(r["last_t"], schedule.interval)
-    fatal = level * schedule.increment
-    m = len(survived)
-    return {
-        "episodes": int(m),
-        "push_dir": schedule.direction, "push_duration_steps": int(schedule.duration),
-        "push_duration_s": float(schedule.duration * env.step_dt), "push_interval_steps": int(schedule.interval),
-        "push_increment_n": float(schedule.increment), "push_point": "torso_link COM (the robot's root), world frame",
-        "tolerance_mean": _mean(survived), "tolerance_std": _std(survived),
-        "tolerance_min": float(survived.min()) if m else None, "tolerance_max": float(survived.max()) if m else None,
-        "fatal_force_mean": _mean(fatal[~r["censored"]]) if m else None,
-        "fell_before_first_push": int(((level == 0) & ~r["censored"]).sum()),
-        "censored": int(r["censored"].sum()),
-        "non_finite": int(r["truncated"].sum()),
-        "steps_alive_mean": _mean(r["length"]),
-        "env_steps": int(r["steps"]) * env.num_envs,
-        "wall_time_s": round(time.time() - t0, 3),
-    }
+    survived = schedule.survived(torch.as_tensor(r["last_t"]).long()).numpy()
+    out = tolerance_summary(schedule, env.step_dt, survived, r["last_t"], r["censored"], r["truncated"].sum(),
+                            r["length"])
+    out.update(env_steps=int(r["steps"]) * env.num_envs, wall_time_s=round(time.time() - t0, 3))
+    return out
 
 
 def _mean(x) -> float | None:
