@@ -1,9 +1,10 @@
-"""Policy export for deployment: ONNX (single file, dynamic batch) and TorchScript, observation normalizer folded in.
+"""Policy export for deployment: ONNX (single file, dynamic batch), TorchScript and the MLP's weights for numpy
+(``policy.npz``, :class:`balance.deploy.MlpPolicy`), observation normalizer folded in.
 
 The exported model maps the flat ``policy`` observation (B, num_obs) to the deterministic action (B, num_actions),
 the mean of the Gaussian policy, exactly as ``MLPModel(obs)`` does at evaluation time. The empirical normalizer
 ``(x - mean) / (std + eps)`` is folded into the first linear layer (``W' = W / (std + eps)``,
-``b' = b - W' mean``), so the exported graph is the plain MLP. :func:`export_policy` checks both files against the
+``b' = b - W' mean``), so the exported graph is the plain MLP. :func:`export_policy` checks every file against the
 torch policy and returns the largest deviation.
 """
 
@@ -49,6 +50,37 @@ class FoldedPolicy(nn.Module):
         return self.head(self.mlp(obs))
 
 
+#: torch activation modules without parameters -> their name in policy.npz
+_NUMPY_ACTIVATIONS = {nn.SELU: "selu", nn.ReLU: "relu", nn.Tanh: "tanh", nn.Sigmoid: "sigmoid", nn.SiLU: "silu",
+                      nn.Identity: "identity"}
+
+
+def numpy_layers(model: FoldedPolicy) -> dict[str, np.ndarray] | None:
+    """The folded MLP as the arrays of ``policy.npz`` (:class:`balance.deploy.MlpPolicy`), or None when a module
+    or the output head has no numpy counterpart there."""
+    if not isinstance(model.head, nn.Identity) and type(model.head).__name__ != "_IdentityDeterministicOutput":
+        return None
+    kinds, arrays = [], {}
+    for i, m in enumerate(model.mlp):
+        if isinstance(m, nn.Linear):
+            kinds.append("linear")
+            arrays[f"weight_{i}"] = m.weight.detach().cpu().float().numpy()
+            arrays[f"bias_{i}"] = (m.bias.detach().cpu().float().numpy() if m.bias is not None
+                                   else np.zeros(m.out_features, np.float32))
+        elif isinstance(m, nn.ELU):
+            kinds.append("elu")
+            arrays[f"param_{i}"] = np.float32(m.alpha)
+        elif isinstance(m, nn.LeakyReLU):
+            kinds.append("leaky_relu")
+            arrays[f"param_{i}"] = np.float32(m.negative_slope)
+        elif type(m) in _NUMPY_ACTIVATIONS:
+            kinds.append(_NUMPY_ACTIVATIONS[type(m)])
+        else:
+            return None
+    arrays["layers"] = np.array(kinds)
+    return arrays
+
+
 def _onnx_run(path: Path, x: np.ndarray) -> tuple[np.ndarray, str]:
     try:
         import onnxruntime as ort
@@ -63,13 +95,14 @@ def _onnx_run(path: Path, x: np.ndarray) -> tuple[np.ndarray, str]:
 
 
 def export_policy(actor, out_dir: Path, sample_obs: torch.Tensor | None = None, atol: float = 1e-4) -> dict:
-    """Write ``out_dir/policy.onnx`` and ``out_dir/policy.pt``; check them against ``actor`` (eval mode) on
-    ``sample_obs`` (real observations, if given) and random ones. Raises ``RuntimeError`` on a mismatch."""
+    """Write ``out_dir/policy.onnx``, ``out_dir/policy.pt`` and (an MLP of known layers) ``out_dir/policy.npz``;
+    check them against ``actor`` (eval mode) on ``sample_obs`` (real observations, if given) and random ones.
+    Raises ``RuntimeError`` on a mismatch."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     model = FoldedPolicy(actor).eval()
     n = model.num_obs
-    onnx_path, jit_path = out_dir / "policy.onnx", out_dir / "policy.pt"
+    onnx_path, jit_path, npz_path = out_dir / "policy.onnx", out_dir / "policy.pt", out_dir / "policy.npz"
     log = io.StringIO()
     onnx_logger = logging.getLogger("torch.onnx")
     level = onnx_logger.level
@@ -86,6 +119,10 @@ def export_policy(actor, out_dir: Path, sample_obs: torch.Tensor | None = None, 
         raise
     finally:
         onnx_logger.setLevel(level)
+    layers = numpy_layers(model)
+    npz_path.unlink(missing_ok=True)
+    if layers is not None:
+        np.savez(npz_path, **layers)
 
     g = torch.Generator().manual_seed(0)
     xs = [3.0 * torch.randn(7, n, generator=g), torch.randn(1, n, generator=g)]
@@ -109,11 +146,17 @@ def export_policy(actor, out_dir: Path, sample_obs: torch.Tensor | None = None, 
         "torchscript": float(np.abs(jit_out - ref).max()),
         "onnx": float(max(np.abs(onnx_out - ref).max(), np.abs(onnx_out1 - ref1).max())),
     }
+    if layers is not None:
+        from .deploy import MlpPolicy
+
+        mlp = MlpPolicy(npz_path)
+        err["numpy"] = float(np.abs(np.stack([mlp(row) for row in x.numpy()]) - ref).max())
     import onnx
 
     dims = [d.dim_param or d.dim_value for d in onnx.load(str(onnx_path)).graph.input[0].type.tensor_type.shape.dim]
     info = {
-        "onnx": str(onnx_path), "onnx_input_shape": dims, "torchscript": str(jit_path), "num_obs": n, "num_actions": int(ref.shape[1]),
+        "onnx": str(onnx_path), "onnx_input_shape": dims, "torchscript": str(jit_path),
+        "numpy": str(npz_path) if layers is not None else None, "num_obs": n, "num_actions": int(ref.shape[1]),
         "input": "obs (batch, num_obs): the env's 'policy' observation, unnormalized",
         "output": "actions (batch, num_actions): the policy mean, before the env's clipping",
         "normalizer": "folded into the first linear layer", "onnx_runtime": runtime, "checked_samples": int(x.shape[0]),

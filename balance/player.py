@@ -236,8 +236,9 @@ def run(checkpoint, opts: PlayConfig) -> dict:
         except RuntimeError as e:
             raise UsageError(str(e)) from None
         err = result["export"]["max_abs_error"]
-        print(f"export: {out_dir / 'exported'} (policy.onnx, policy.pt; max abs error onnx {err['onnx']:.1e}, "
-              f"torchscript {err['torchscript']:.1e})", flush=True)
+        npz = f", numpy {err['numpy']:.1e}" if "numpy" in err else ""
+        print(f"export: {out_dir / 'exported'} (policy.onnx, policy.pt{', policy.npz' if npz else ''}; max abs error "
+              f"onnx {err['onnx']:.1e}, torchscript {err['torchscript']:.1e}{npz})", flush=True)
     row = table_vi_row(mode, result["validation"], result["tolerance"])
     result["table_vi_row"] = row
     result["created"] = datetime.datetime.now().isoformat(timespec="seconds")

@@ -1,0 +1,414 @@
+"""The deployment runtime: what the robot's computer runs each control step (60 Hz), in numpy alone.
+
+* :class:`ObservationLayout`: the numbers the policy takes and their order (names, slices, sizes) for a control
+  mode and observation variant, from :mod:`balance.task`: ``obs=paper`` (Table III, which also needs the
+  simulator's :class:`PrivilegedState`) or ``obs=deployable`` (the robot's own sensors: joint encoders, a torso IMU
+  and, as trained, an IMU and a roller range finder on the board, with a history of readings);
+* :class:`Readings`: one control step's sensor readings; :class:`Observation` turns them and the controller's
+  previous targets into the observation vector, with the env's sensor noise, latency and history options;
+* :class:`Policy`: the exported policy (``exported/`` of ``python play.py <checkpoint> export=true``): the ONNX file
+  through onnxruntime when installed, or the numpy MLP of ``policy.npz``;
+* :class:`ActionMap`: actions -> PD targets of all 23 joints (paper §II-C: clip, free joints ``mid + a * half``,
+  the parallel legs, held joints, limits);
+* :class:`Controller`: the loop, ``Controller.step(readings) -> joint targets``.
+
+Each follows the Newton env's Warp kernels (``kernels/observations.py``, ``kernels/actions.py``); tests/test_deploy.py
+checks them against those kernels. :func:`simulated_readings` is what each sensor reads of a rigid-body state, for
+simulators (:mod:`balance.sim2sim`) and tests. Conventions: quaternions (x, y, z, w), world z up, controlled joints
+in the mode's order (``Mode.controlled``), joint targets in :data:`balance.robot_spec.JOINT_NAMES` order.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import robot_spec as spec
+from . import task
+from .modes import Mode, get_mode
+
+PI = 3.14159265358979  # kernels/common.py's PI
+
+
+def wrap_angle(a):
+    """To (-pi, pi] (kernels/common.py wrap_angle)."""
+    return a - 2.0 * PI * np.ceil((a - PI) / (2.0 * PI))
+
+
+def euler_xyz(q) -> np.ndarray:
+    """Roll, pitch, yaw of a unit quaternion (x, y, z, w), R = Rz(yaw) Ry(pitch) Rx(roll) (Isaac Gym's
+    get_euler_xyz, kernels/common.py), each wrapped to (-pi, pi]."""
+    x, y, z, w = q
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(min(1.0, max(-1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return wrap_angle(np.array([roll, pitch, yaw]))
+
+
+# ---------------------------------------------------------------------------------------------------- observation
+@dataclass(frozen=True)
+class ObservationLayout:
+    """The actor observation of a control mode and variant (:func:`balance.task.layout`); ``history`` counts
+    deployable readings (1 with ``obs=paper``)."""
+
+    mode: str
+    obs: str = "paper"
+    board_imu: bool = True  # deployable: the board IMU's angle and rate
+    roller_sensor: bool = False  # deployable: the roller range finder
+    history: int = 1  # deployable: readings the policy sees, newest first
+
+    def __post_init__(self):
+        get_mode(self.mode)
+        task.tail_terms(self.obs)
+        h = self.history
+        if isinstance(h, bool) or not isinstance(h, (int, np.integer)) or not 1 <= h <= task.MAX_OBS_HISTORY:
+            raise ValueError(f"obs_history={h!r} is not allowed; it must be an integer from 1 to "
+                             f"{task.MAX_OBS_HISTORY}")
+        if self.obs == "paper":
+            object.__setattr__(self, "history", 1)
+
+    @classmethod
+    def from_config(cls, cfg) -> ObservationLayout:
+        """From an env config (``EnvConfig.to_dict()``) or a run's ``config.yaml`` (its ``env`` section): ``mode``,
+        ``obs``, ``board_imu``, ``roller_sensor``, ``obs_history``, the env's defaults where missing."""
+        env = {**cfg, **(cfg.get("env") or {})}
+        return cls(mode=str(cfg["mode"]), obs=str(cfg.get("obs", "paper")), board_imu=bool(env.get("board_imu", True)),
+                   roller_sensor=bool(env.get("roller_sensor", False)), history=int(env.get("obs_history", 1)))
+
+    @property
+    def num_controlled(self) -> int:
+        return get_mode(self.mode).num_controlled
+
+    @property
+    def terms(self) -> tuple:
+        """(name, size) of one frame (the newest reading), in order."""
+        return task.frame_terms(self.num_controlled, self.obs, self.board_imu, self.roller_sensor)
+
+    @property
+    def frame_size(self) -> int:
+        return sum(size for _, size in self.terms)
+
+    @property
+    def size(self) -> int:
+        return self.frame_size * self.history
+
+    @property
+    def slices(self) -> dict[str, slice]:
+        """Named slices of the whole vector; older readings as ``<name>[t-k]``."""
+        return task.layout(self.num_controlled, self.obs, self.board_imu, self.roller_sensor, self.history)
+
+    @property
+    def noise_std(self) -> np.ndarray:
+        """(frame_size,) std of each entry of a deployable frame with sensor noise on (0 for the previous targets)."""
+        return np.concatenate([np.full(size, task.SENSOR_NOISE_STD.get(name, 0.0)) for name, size in self.terms])
+
+
+@dataclass
+class BodyPose:
+    """A body frame in the world: position (3,), quaternion (x, y, z, w) and rotation matrix (from ``quat`` when
+    not given)."""
+
+    pos: np.ndarray
+    quat: np.ndarray
+    rot: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.rot is None:
+            self.rot = spec.rot_from_quat(self.quat)
+
+
+@dataclass
+class PrivilegedState:
+    """What a simulator knows beyond the robot's sensors: Table III's world-frame terms, and the board's angular
+    velocity (for a simulated board IMU)."""
+
+    torso: BodyPose
+    torso_ang_vel: np.ndarray  # (3,) world frame [rad/s]
+    l_foot_pos: np.ndarray  # (3,) left foot link origin [m]
+    r_foot_pos: np.ndarray  # (3,)
+    board: BodyPose  # origin: the centre of its top face
+    board_ang_vel: np.ndarray  # (3,) world frame [rad/s]
+    roller_pos: np.ndarray  # (3,) roller centre [m]
+
+
+@dataclass
+class Readings:
+    """One control step's sensor readings; ``obs=deployable`` takes the encoders, the torso IMU and the board
+    sensors its layout has, ``obs=paper`` the encoders and ``state``."""
+
+    joint_pos: np.ndarray  # (N,) encoder positions of the controlled joints, the mode's order [rad]
+    joint_vel: np.ndarray  # (N,) encoder velocities [rad/s]
+    gyro: np.ndarray | None = None  # (3,) torso IMU angular velocity, torso frame [rad/s]
+    gravity: np.ndarray | None = None  # (3,) torso IMU gravity direction, torso frame (unit)
+    board_angle: float | None = None  # board IMU roll about the roller axis, wrapped to (-pi, pi] [rad]
+    board_rate: float | None = None  # board IMU angular velocity about the board's own x axis [rad/s]
+    roller_offset: float | None = None  # range finder: roller centre along the board's y axis from its centre [m]
+    state: PrivilegedState | None = None  # obs=paper: the simulator's state
+
+
+def simulated_readings(joint_pos, joint_vel, state: PrivilegedState) -> Readings:
+    """What each sensor reads of a rigid-body state (kernels/observations.py compute_deployable_observations):
+    gyro and gravity direction in the torso frame, the board's roll and its rate about its own x axis, the roller
+    centre in the board frame along y; ``state`` kept for ``obs=paper``."""
+    rot, brot = state.torso.rot, state.board.rot
+    return Readings(joint_pos=joint_pos, joint_vel=joint_vel, gyro=rot.T @ state.torso_ang_vel,
+                    gravity=rot.T @ np.array([0.0, 0.0, -1.0]), board_angle=euler_xyz(state.board.quat)[0],
+                    board_rate=(brot.T @ state.board_ang_vel)[0],
+                    roller_offset=(brot.T @ (state.roller_pos - state.board.pos))[1], state=state)
+
+
+def paper_terms(state: PrivilegedState) -> dict:
+    """Table III's terms after the joint terms (kernels/observations.py compute_observations)."""
+    t, b = state.torso, state.board
+    ideal = b.pos + b.rot @ np.asarray(spec.IDEAL_LEFT_FOOT_IN_BOARD)
+    return {"root_ang_vel": state.torso_ang_vel, "root_euler": euler_xyz(t.quat), "root_pos": t.pos,
+            "l_foot_rel": state.l_foot_pos - t.pos, "r_foot_rel": state.r_foot_pos - t.pos,
+            "l_foot_dist": np.linalg.norm(state.l_foot_pos - ideal), "up_proj": t.rot[2, 2], "board_pos": b.pos,
+            "board_angle": euler_xyz(b.quat)[0], "roller_pos": state.roller_pos}
+
+
+class Observation:
+    """The actor's observation, one control step at a time: ``obs = observation(readings, prev_target)``.
+
+    ``obs=deployable`` options as the env's: Gaussian ``sensor_noise`` (:data:`balance.task.SENSOR_NOISE_STD`,
+    drawn from ``rng``), ``latency`` 0 or 1 control step of the sensors (the previous targets stay current: the
+    controller holds them), and the last ``layout.history`` readings, newest first. At the first call and after
+    :meth:`reset` (or ``reset=True``) the current reading fills every slot and nothing is delayed."""
+
+    def __init__(self, layout: ObservationLayout, sensor_noise: bool = False, latency: int = 0,
+                 rng: np.random.Generator | None = None):
+        if latency not in (0, 1):
+            raise ValueError(f"obs_latency={latency!r} is not allowed; allowed: 0, 1")
+        self.layout, self.terms, self.latency = layout, layout.terms, int(latency)
+        self.deployable = layout.obs == "deployable"
+        self.std = layout.noise_std if (sensor_noise and self.deployable) else None
+        self.rng = rng if rng is not None else np.random.default_rng()
+        self.targets = slice(2 * layout.num_controlled, 3 * layout.num_controlled)
+        self.reset()
+
+    def reset(self) -> None:
+        self._held = self._frames = None
+
+    def frame(self, readings: Readings, prev_target) -> np.ndarray:
+        """One frame before noise, latency and history: the layout's terms in order."""
+        r = readings
+        values = {"joint_pos": r.joint_pos, "joint_vel": r.joint_vel, "prev_target": prev_target}
+        if self.deployable:
+            values.update(imu_ang_vel=r.gyro, imu_gravity=r.gravity, board_imu_angle=r.board_angle,
+                          board_imu_rate=r.board_rate, roller_offset=r.roller_offset)
+        elif r.state is None:
+            raise ValueError("obs=paper needs readings.state (the simulator's privileged state)")
+        else:
+            values.update(paper_terms(r.state))
+        parts = []
+        for name, size in self.terms:
+            if values[name] is None:
+                raise ValueError(f"the observation has {name} but the readings give none")
+            v = np.asarray(values[name], dtype=np.float64).reshape(-1)
+            if v.shape[0] != size:
+                raise ValueError(f"{name}: expected {size} values, got {v.shape[0]}")
+            parts.append(v)
+        return np.concatenate(parts)
+
+    def __call__(self, readings: Readings, prev_target, reset: bool = False) -> np.ndarray:
+        v = self.frame(readings, prev_target)
+        if not self.deployable:
+            return v
+        if self.std is not None:
+            v = v + self.std * self.rng.standard_normal(len(v))
+        reset = reset or self._frames is None
+        cur = v if (reset or not self.latency) else self._held.copy()
+        cur[self.targets] = v[self.targets]  # the previous targets are the controller's own: never late
+        self._held = v
+        if reset:
+            self._frames = np.tile(cur, (self.layout.history, 1))
+        else:
+            self._frames = np.concatenate([cur[None], self._frames[:-1]])
+        return self._frames.reshape(-1).copy()
+
+
+# ---------------------------------------------------------------------------------------------------- actions
+class ActionMap:
+    """Policy actions -> PD targets (kernels/actions.py without the training-time action noise): clip to [-1, 1];
+    controlled joint i: ``mid_i + w_i * a[src_i] * half_src_i`` (free joints: w = 1, src = itself; parallel knee
+    w = -2, ankle pitch w = +1 on the same leg's hip pitch action); held joints at their fixed targets; every
+    target clamped to its joint's limits. Gains: :meth:`gains` (controlled joints soft, held ones stiff)."""
+
+    def __init__(self, mode: Mode | str):
+        self.mode = get_mode(mode) if isinstance(mode, str) else mode
+        self.joint_names = spec.JOINT_NAMES
+        self.lower = np.array([j.lower for j in spec.REVOLUTE_JOINTS])
+        self.upper = np.array([j.upper for j in spec.REVOLUTE_JOINTS])
+
+    def targets(self, actions) -> tuple[np.ndarray, np.ndarray]:
+        """(PD targets of the 23 joints, canonical order; the controlled joints' targets before clamping (N,),
+        the next observation's ``prev_target``)."""
+        m = self.mode
+        a = np.clip(np.asarray(actions, dtype=np.float64).reshape(-1), -1.0, 1.0)
+        if a.shape[0] != m.num_actions:
+            raise ValueError(f"expected {m.num_actions} actions for mode {m.name}, got {a.shape[0]}")
+        t = m.ctrl_mid + m.ctrl_weight * a[m.ctrl_action] * m.ctrl_scale
+        target = np.zeros(len(self.joint_names))
+        target[m.ctrl_joint] = t
+        target[m.held_joint] = m.held_target
+        return np.clip(target, self.lower, self.upper), t.astype(np.float64)
+
+    def gains(self) -> tuple[np.ndarray, np.ndarray]:
+        """(kp, kd) per joint, canonical order."""
+        return self.mode.gains()
+
+
+# ---------------------------------------------------------------------------------------------------- policy
+class Policy:
+    """An exported policy, one observation at a time: ``policy(obs (num_obs,)) -> actions (num_actions,)``, the
+    deterministic mean before the action map's clipping. :meth:`load` picks the backend."""
+
+    backend = ""
+    num_obs: int | None = None
+    num_actions: int | None = None
+
+    @staticmethod
+    def load(path, backend: str = "auto") -> Policy:
+        """``path``: an exported folder or its ``policy.onnx`` / ``policy.npz``. ``backend``: ``onnx``
+        (onnxruntime), ``numpy`` (policy.npz) or ``auto`` (onnxruntime when installed and the ONNX file is there,
+        else numpy)."""
+        path = Path(path)
+        folder = path.parent if path.is_file() else path
+        onnx = path if path.suffix == ".onnx" else folder / "policy.onnx"
+        npz = path if path.suffix == ".npz" else folder / "policy.npz"
+        if backend == "auto":
+            import importlib.util
+
+            backend = "onnx" if onnx.is_file() and importlib.util.find_spec("onnxruntime") else "numpy"
+        if backend == "onnx":
+            return OnnxPolicy(onnx)
+        if backend == "numpy":
+            if not npz.is_file():
+                raise ValueError(f"no policy.npz at {folder} (export it with python play.py <checkpoint> export=true, "
+                                 "or run policy.onnx with onnxruntime)")
+            return MlpPolicy(npz)
+        raise ValueError(f"backend={backend!r} is not allowed; allowed: auto, onnx, numpy")
+
+
+class OnnxPolicy(Policy):
+    """``policy.onnx`` (input ``obs`` (batch, num_obs), output ``actions``) on onnxruntime's CPU provider, one
+    thread."""
+
+    backend = "onnx"
+
+    def __init__(self, path):
+        import onnxruntime as ort
+
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = 1
+        so.inter_op_num_threads = 1
+        try:
+            self.session = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+        except Exception as e:
+            raise ValueError(f"{path} is not a loadable ONNX model ({type(e).__name__}: "
+                             f"{(str(e).splitlines() or [''])[0][:160]})") from None
+        inp, outs = self.session.get_inputs(), self.session.get_outputs()
+        if len(inp) != 1 or inp[0].name != "obs" or not any(o.name == "actions" for o in outs):
+            raise ValueError(f"{path} is not an exported policy (expected input 'obs' and output 'actions')")
+        self.num_obs = inp[0].shape[-1] if isinstance(inp[0].shape[-1], int) else None
+        act = next(o for o in outs if o.name == "actions")
+        self.num_actions = act.shape[-1] if isinstance(act.shape[-1], int) else None
+
+    def __call__(self, obs) -> np.ndarray:
+        x = np.asarray(obs, dtype=np.float32).reshape(1, -1)
+        return self.session.run(["actions"], {"obs": x})[0][0]
+
+
+#: activations of ``policy.npz``: name -> f(x, param)
+ACTIVATIONS = {
+    "identity": lambda x, p: x,
+    "elu": lambda x, p: np.where(x > 0, x, p * np.expm1(np.minimum(x, 0))),
+    "selu": lambda x, p: np.float32(1.0507009873554805) * np.where(x > 0, x, np.float32(1.6732632423543772)
+                                                                   * np.expm1(np.minimum(x, 0))),
+    "relu": lambda x, p: np.maximum(x, 0),
+    "leaky_relu": lambda x, p: np.where(x >= 0, x, p * x),
+    "tanh": lambda x, p: np.tanh(x),
+    "sigmoid": lambda x, p: 0.5 * (1 + np.tanh(0.5 * x)),
+    "silu": lambda x, p: x * 0.5 * (1 + np.tanh(0.5 * x)),
+}
+
+
+class MlpPolicy(Policy):
+    """``policy.npz`` (:func:`balance.export.export_policy`) in numpy, float32: ``layers`` (``linear`` or an
+    :data:`ACTIVATIONS` name, in order), ``weight_<i>`` / ``bias_<i>`` of linear layer i, ``param_<i>`` of an
+    activation (ELU alpha, leaky ReLU slope)."""
+
+    backend = "numpy"
+
+    def __init__(self, path):
+        try:
+            with np.load(path, allow_pickle=False) as f:
+                data = dict(f)
+        except Exception as e:
+            raise ValueError(f"{path} is not a readable policy.npz ({type(e).__name__})") from None
+        kinds = [str(k) for k in data.get("layers", [])]
+        if "linear" not in kinds or not set(kinds) <= {"linear", *ACTIVATIONS}:
+            raise ValueError(f"{path}: layers {kinds} are not linear layers and {', '.join(ACTIVATIONS)}")
+        self.layers = [(k, data[f"weight_{i}"].astype(np.float32), data[f"bias_{i}"].astype(np.float32))
+                       if k == "linear" else (k, np.float32(data.get(f"param_{i}", 0.0)), None)
+                       for i, k in enumerate(kinds)]
+        linear = [w for k, w, _ in self.layers if k == "linear"]
+        self.num_obs, self.num_actions = int(linear[0].shape[1]), int(linear[-1].shape[0])
+
+    def __call__(self, obs) -> np.ndarray:
+        x = np.asarray(obs, dtype=np.float32).reshape(-1)
+        for kind, a, b in self.layers:
+            x = a @ x + b if kind == "linear" else ACTIVATIONS[kind](x, a)
+        return x
+
+
+# ---------------------------------------------------------------------------------------------------- the loop
+class Controller:
+    """The robot's control loop: readings -> :class:`Observation` -> :class:`Policy` -> :class:`ActionMap`.
+
+    ``step(readings)`` returns the 23 joints' PD targets (canonical order) for this control step; the first step
+    after construction or :meth:`reset` takes the joints' measured positions as the previous targets (the env's
+    reset does the same). ``sensor_noise`` / ``latency`` add the env's simulated sensor effects (off on a robot,
+    whose sensors have their own)."""
+
+    def __init__(self, layout: ObservationLayout, policy: Policy, sensor_noise: bool = False, latency: int = 0,
+                 rng: np.random.Generator | None = None):
+        self.layout, self.policy = layout, policy
+        self.action_map = ActionMap(layout.mode)
+        na = self.action_map.mode.num_actions
+        if policy.num_obs not in (None, layout.size) or policy.num_actions not in (None, na):
+            raise ValueError(f"the policy takes {policy.num_obs} observations and gives {policy.num_actions} actions; "
+                             f"the layout (mode {layout.mode}, obs={layout.obs}) has {layout.size}, the mode {na}")
+        self.observation = Observation(layout, sensor_noise, latency, rng)
+        self.prev_target = self.obs = None
+
+    @classmethod
+    def load(cls, exported, config=None, backend: str = "auto") -> Controller:
+        """From an exported folder and its run's ``config.yaml`` (``config``: a path or a dict; default: the
+        folder's or its parent's config.yaml)."""
+        exported = Path(exported)
+        if config is None:
+            found = [c for c in (exported / "config.yaml", exported.parent / "config.yaml") if c.is_file()]
+            if not found:
+                raise ValueError(f"no config.yaml in {exported} or {exported.parent}; pass config=")
+            config = found[0]
+        if not isinstance(config, dict):
+            import yaml
+
+            config = yaml.safe_load(Path(config).read_text())
+        return cls(ObservationLayout.from_config(config), Policy.load(exported, backend))
+
+    def reset(self) -> None:
+        self.observation.reset()
+        self.prev_target = None
+
+    def step(self, readings: Readings) -> np.ndarray:
+        first = self.prev_target is None
+        if first:
+            self.prev_target = np.asarray(readings.joint_pos, dtype=np.float64).copy()
+        self.obs = self.observation(readings, self.prev_target, reset=first)
+        targets, self.prev_target = self.action_map.targets(self.policy(self.obs))
+        return targets
