@@ -28,6 +28,9 @@ model from the Newton model, this file makes the same one, so both simulators ru
   and tolerances of the Newton scene (tolerance 1e-6, Newton's), multi-CCD per ``multiccd``; MuJoCo's auto-reset
   on a bad state is off (the caller checks for non-finite states, as the env's NaN guard does).
 
+:func:`model_ids` indexes a compiled model (bodies, joint addresses, the shapes of the "body on the ground"
+termination); :func:`state_from_newton` converts a Newton world's state into its ``qpos`` / ``qvel``.
+
 ``python -m balance.mjcf [--board-attach none] [--mode PLS-R] [--out scene.xml]`` writes the XML (it loads in
 MuJoCo's ``simulate`` viewer).
 """
@@ -42,6 +45,7 @@ import numpy as np
 
 from . import robot_spec as spec
 from .scene import SceneConfig
+from .task import body_ground_shapes
 
 #: Newton's default joint limit gains (``ModelBuilder.JointDofConfig.limit_ke / limit_kd``)
 LIMIT_KE = 1.0e4
@@ -272,6 +276,81 @@ def limit_solrefs(model) -> dict[str, tuple[float, float]]:
         k, c = LIMIT_KE * f, LIMIT_KD * f
         out[mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, jid)] = (2.0 / c, c / 2.0 * math.sqrt(1.0 / k))
     return out
+
+
+# ---------------------------------------------------------------------------------------------------- reading it
+@dataclass
+class Ids:
+    """Indices into a compiled model: bodies, joint addresses (canonical order), free-joint addresses."""
+
+    torso: int
+    l_foot: int
+    r_foot: int
+    board: int
+    roller: int
+    qadr: np.ndarray  # (23,) qpos address of each canonical joint
+    vadr: np.ndarray  # (23,) qvel address
+    root_q: int
+    root_v: int
+    board_q: int  # -1: welded to the right foot
+    roller_q: int  # -1: fixed or absent
+    shapes: list  # robot collision shapes other than the feet: (body id, kind, pos, size) as the kernel has them
+
+
+def model_ids(model) -> Ids:
+    """The :class:`Ids` of a compiled model of this scene."""
+    import mujoco
+
+    def bid(name):
+        return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
+
+    def jid(name):
+        return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+
+    jids = [jid(n) for n in spec.JOINT_NAMES]
+    shapes = [(bid(link), kind, np.asarray(pos), size) for link, kind, pos, size in body_ground_shapes()]
+
+    def qadr(name):
+        j = jid(name)
+        return int(model.jnt_qposadr[j]) if j >= 0 else -1
+
+    return Ids(torso=bid("torso_link"), l_foot=bid("l_foot_link"), r_foot=bid("r_foot_link"), board=bid("board"),
+               roller=bid("roller"), qadr=np.array([model.jnt_qposadr[j] for j in jids]),
+               vadr=np.array([model.jnt_dofadr[j] for j in jids]), root_q=qadr("root"),
+               root_v=int(model.jnt_dofadr[jid("root")]), board_q=qadr("board_root"), roller_q=qadr("roller_root"),
+               shapes=shapes)
+
+
+def state_from_newton(model, ids: Ids, scene, world: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(qpos, qvel) of this model for world ``world`` of a Newton :class:`balance.scene.Scene` (the same scene
+    variant): canonical joints one to one; free bodies from Newton's ``body_q`` / ``body_qd`` (pose; COM velocity
+    and angular velocity, world frame) to MuJoCo's free joint (origin position, quaternion w-first; origin velocity
+    in the world frame, angular velocity in the body frame)."""
+    import mujoco
+
+    lay = scene.layout
+    jq = scene.joint_q()[world].astype(np.float64)
+    jqd = scene.state_0.joint_qd.numpy().reshape(scene.num_worlds, lay.dofs_per_world)[world].astype(np.float64)
+    bq = scene.body_q()[world].astype(np.float64)
+    bqd = scene.state_0.body_qd.numpy().reshape(scene.num_worlds, lay.bodies_per_world, 6)[world].astype(np.float64)
+    qpos = model.qpos0.copy()
+    qvel = np.zeros(model.nv)
+    qpos[ids.qadr] = jq[lay.joint_coord]
+    qvel[ids.vadr] = jqd[lay.joint_dof]
+    for name, qa in (("torso_link", ids.root_q), ("board", ids.board_q), ("roller", ids.roller_q)):
+        if qa < 0:
+            continue
+        b = lay.body[name]
+        p, q = bq[b, :3], bq[b, 3:]
+        qpos[qa:qa + 3] = p
+        qpos[qa + 3:qa + 7] = (q[3], q[0], q[1], q[2])
+        rot = spec.rot_from_quat(q)
+        v_com, w = bqd[b, :3], bqd[b, 3:]
+        body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
+        va = int(model.jnt_dofadr[model.body_jntadr[body]])
+        qvel[va:va + 3] = v_com - np.cross(w, rot @ model.body_ipos[body])
+        qvel[va + 3:va + 6] = rot.T @ w
+    return qpos, qvel
 
 
 def build_xml(opts: MjcfOptions | None = None) -> str:

@@ -3,24 +3,25 @@
 ``python -m balance.sim2sim <checkpoint | run dir | exported dir> [episodes=100] [tolerance_episodes=20] [seed=...]``
 
 The policy trained in Newton (MuJoCo Warp) runs in a scene that MuJoCo compiles from the same spec
-(:mod:`balance.mjcf`, built from :mod:`balance.robot_spec`), with everything around the physics done here in numpy
-exactly as the env's Warp kernels do it:
+(:mod:`balance.mjcf`, built from :mod:`balance.robot_spec`), driven by the robot's own runtime and the evaluation's
+protocol:
 
+* **observation** and **actions** by :mod:`balance.deploy` (the layout of :mod:`balance.task`; the deployable
+  sensors read by :func:`balance.deploy.simulated_readings`, with their noise, latency and history options),
+  without action noise (evaluation runs with randomization off);
 * **reset** as ``kernels/reset.py``: robot, board and roller at ``spec.scene_layout`` with identity orientations
   and zero velocity, every joint at 0 + U(±joint_pos_noise) clamped to its limits with a velocity
   U(±joint_vel_noise); previous targets = the controlled joints' initial positions (numpy's RNG, not Warp's);
-* **actions** as ``kernels/actions.py`` (clip to [-1, 1], free ``mid + a * half_range``, parallel legs, held
-  joints at 0, clamped), without action noise (evaluation runs with randomization off);
 * **physics**: ``substeps`` ``mj_step`` per control step, PD targets in ``ctrl``, pushes in ``xfrc_applied`` at the
   torso COM (world frame), then kinematics refreshed (Newton evaluates forward kinematics after its step);
 * **terminations** as ``kernels/terminations.py`` (torso below 0.35 m, board touching the ground, left foot more
   than 0.08 m from its ideal spot, board yaw beyond 5°, a non-foot robot shape below the ground epsilon, time-out,
-  non-finite state), **reward** as ``kernels/rewards.py`` (paper or reference variant);
-* **observation** as ``kernels/observations.py`` (:func:`observation`, Table III order, or the deployable
-  on-board-sensor set of ``compute_deployable_observations`` with its noise and latency options).
+  non-finite state; the reason bits of :mod:`balance.task`), **reward** as ``kernels/rewards.py`` (paper or
+  reference variant).
 
 Validation: ``episodes`` episodes of at most ``max_episode_length`` (1000) steps; steps alive mean ± std.
-Disturbance tolerance as :mod:`balance.evaluation`: no time limit, a push of ``k * push_increment`` N every
+Disturbance tolerance as :mod:`balance.evaluation` (its :class:`~balance.evaluation.PushSchedule`,
+:func:`~balance.evaluation.run_episode` and summaries): no time limit, a push of ``k * push_increment`` N every
 ``push_interval`` steps for ``push_duration`` steps in a fresh random direction, tolerance = the last force
 survived; an episode still up after ``tolerance_max_steps`` steps is censored at the last force it survived.
 
@@ -37,136 +38,26 @@ import sys
 import time
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Optional
+from typing import TYPE_CHECKING, Optional
 
 import numpy as np
 
 from . import robot_spec as spec
+from .cli import UsageError, split_options
+from .deploy import (ActionMap, BodyPose, Observation, ObservationLayout, OnnxPolicy, PrivilegedState, euler_xyz,
+                     simulated_readings)
+from .evaluation import PushSchedule, run_episode, tolerance_summary, validation_summary
 from .modes import get_mode
+from .task import (BOARD_GROUND, BOARD_YAW, BODY_GROUND, FAILURES, FOOT_FAR, NON_FINITE, REASONS, TIME_OUT,
+                   TORSO_LOW)
+
+if TYPE_CHECKING:
+    from .mjcf import Ids
 
 USAGE = "usage: python -m balance.sim2sim <checkpoint.pt | run_dir | exported_dir> [key=value ...]"
-PI = 3.14159265358979  # kernels/common.py's PI
-# termination reason bits (kernels/terminations.py REASONS)
-TORSO_LOW, BOARD_GROUND, FOOT_FAR, BOARD_YAW, BODY_GROUND, TIME_OUT, NON_FINITE = 1, 2, 4, 8, 16, 32, 64
-FAILURES = TORSO_LOW | BOARD_GROUND | FOOT_FAR | BOARD_YAW | BODY_GROUND
-REASONS = {1: "torso_low", 2: "board_ground", 4: "foot_far", 8: "board_yaw", 16: "body_ground", 32: "time_out",
-           64: "non_finite"}
-#: Table III terms after the 3 N joint terms (kernels/observations.py TAIL_TERMS)
-TAIL_TERMS = (("root_ang_vel", 3), ("root_euler", 3), ("root_pos", 3), ("l_foot_rel", 3), ("r_foot_rel", 3),
-              ("l_foot_dist", 1), ("up_proj", 1), ("board_pos", 3), ("board_angle", 1), ("roller_pos", 3))
-DEPLOYABLE_TERMS = (("imu_ang_vel", 3), ("imu_gravity", 3))
-BOARD_IMU_TERMS = (("board_imu_angle", 1), ("board_imu_rate", 1))
-ROLLER_SENSOR_TERMS = (("roller_offset", 1),)
-#: balance/env.py SENSOR_NOISE: joint pos, joint vel, gyro, gravity, board angle, board rate, roller offset
-SENSOR_NOISE = (0.005, 0.05, 0.02, 0.01, 0.005, 0.02, 0.005)
 
 
-from .cli import UsageError, split_options  # noqa: E402
-
-
-# ---------------------------------------------------------------------------------------------------- math
-def wrap_angle(a):
-    """kernels/common.py wrap_angle: to (-pi, pi]."""
-    return a - 2.0 * PI * np.ceil((a - PI) / (2.0 * PI))
-
-
-def euler_xyz(q_xyzw) -> np.ndarray:
-    """kernels/common.py euler_xyz (Isaac Gym's get_euler_xyz), each angle wrapped."""
-    x, y, z, w = q_xyzw
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = math.asin(min(1.0, max(-1.0, 2.0 * (w * y - z * x))))
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return wrap_angle(np.array([roll, pitch, yaw]))
-
-
-def _xyzw(q_wxyz) -> np.ndarray:
-    return np.array([q_wxyz[1], q_wxyz[2], q_wxyz[3], q_wxyz[0]])
-
-
-def obs_layout(n: int, obs: str = "paper", board_imu: bool = True, roller_sensor: bool = False,
-               history: int = 1) -> dict[str, slice]:
-    """Named slices of the policy observation (kernels/observations.py obs_layout / deployable_layout: the newest
-    deployable reading, then ``history - 1`` older ones as ``<name>[t-k]``)."""
-    out = {"joint_pos": slice(0, n), "joint_vel": slice(n, 2 * n), "prev_target": slice(2 * n, 3 * n)}
-    terms = TAIL_TERMS if obs == "paper" else \
-        DEPLOYABLE_TERMS + (BOARD_IMU_TERMS if board_imu else ()) + (ROLLER_SENSOR_TERMS if roller_sensor else ())
-    k = 3 * n
-    for name, size in terms:
-        out[name] = slice(k, k + size)
-        k += size
-    frame = dict(out)
-    for age in range(1, history if obs != "paper" else 1):
-        for name, sl in frame.items():
-            out[f"{name}[t-{age}]"] = slice(sl.start + age * k, sl.stop + age * k)
-    return out
-
-
-# ---------------------------------------------------------------------------------------------------- actions
-def map_actions(actions, mode) -> tuple[np.ndarray, np.ndarray]:
-    """kernels/actions.py map_actions without noise: (PD targets per canonical joint (23,), previous targets of the
-    controlled joints after the mapping, before clamping (N,))."""
-    a = np.clip(np.asarray(actions, dtype=np.float64).reshape(-1), -1.0, 1.0)
-    if a.shape[0] != mode.num_actions:
-        raise ValueError(f"expected {mode.num_actions} actions for mode {mode.name}, got {a.shape[0]}")
-    lower = np.array([j.lower for j in spec.REVOLUTE_JOINTS])
-    upper = np.array([j.upper for j in spec.REVOLUTE_JOINTS])
-    t = mode.ctrl_mid + mode.ctrl_weight * a[mode.ctrl_action] * mode.ctrl_scale
-    target = np.zeros(23)
-    target[mode.ctrl_joint] = t
-    target[mode.held_joint] = mode.held_target
-    return np.clip(target, lower, upper), t.astype(np.float64)
-
-
-# ---------------------------------------------------------------------------------------------------- the model
-@dataclass
-class Ids:
-    """Indices into a compiled model: bodies, joint addresses (canonical order), free-joint addresses."""
-
-    torso: int
-    l_foot: int
-    r_foot: int
-    board: int
-    roller: int
-    qadr: np.ndarray  # (23,) qpos address of each canonical joint
-    vadr: np.ndarray  # (23,) qvel address
-    root_q: int
-    root_v: int
-    board_q: int  # -1: welded to the right foot
-    roller_q: int  # -1: fixed or absent
-    shapes: list  # robot collision shapes other than the feet: (body id, kind, pos, size) as the kernel has them
-
-
-def model_ids(model) -> Ids:
-    import mujoco
-
-    def bid(name):
-        return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
-
-    def jid(name):
-        return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
-
-    jids = [jid(n) for n in spec.JOINT_NAMES]
-    shapes = []
-    for lk in spec.LINKS:
-        if lk.name in spec.FOOT_LINKS:
-            continue
-        for s in lk.shapes:
-            if s.kind == "box":
-                shapes.append((bid(lk.name), 0, np.asarray(s.pos), 0.5 * np.asarray(s.size)))
-            else:
-                shapes.append((bid(lk.name), 1, np.asarray(s.pos), (s.size[0], 0.5 * s.size[1], "XYZ".index(s.axis))))
-
-    def qadr(name):
-        j = jid(name)
-        return int(model.jnt_qposadr[j]) if j >= 0 else -1
-
-    return Ids(torso=bid("torso_link"), l_foot=bid("l_foot_link"), r_foot=bid("r_foot_link"), board=bid("board"),
-               roller=bid("roller"), qadr=np.array([model.jnt_qposadr[j] for j in jids]),
-               vadr=np.array([model.jnt_dofadr[j] for j in jids]), root_q=qadr("root"),
-               root_v=int(model.jnt_dofadr[jid("root")]), board_q=qadr("board_root"), roller_q=qadr("roller_root"),
-               shapes=shapes)
-
-
+# ---------------------------------------------------------------------------------------------------- the state
 def refresh_kinematics(model, data) -> None:
     """Body poses, COM frames and velocities of the current qpos / qvel (after ``mj_step`` they are those of the
     last substep's start)."""
@@ -186,59 +77,21 @@ def body_velocity(model, data, body: int) -> tuple[np.ndarray, np.ndarray]:
     return res[:3], res[3:]
 
 
-def _pose(data, body):
-    return data.xpos[body].copy(), _xyzw(data.xquat[body]), data.xmat[body].reshape(3, 3)
+def _pose(data, body) -> BodyPose:
+    q = data.xquat[body]
+    return BodyPose(data.xpos[body].copy(), np.array([q[1], q[2], q[3], q[0]]), data.xmat[body].reshape(3, 3))
 
 
-def observation(model, data, ids: Ids, mode, prev_target) -> np.ndarray:
-    """The Table III observation (3 N + 24) from MuJoCo's state, as kernels/observations.py compute_observations:
-    controlled joint positions, velocities, previous targets; torso angular velocity (world), roll/pitch/yaw
-    (wrapped), position; left and right foot minus torso (world); left foot distance to its ideal spot; torso up
-    projection; board position (top-face centre), board roll (wrapped); roller position."""
-    n = mode.num_controlled
-    ctrl = mode.ctrl_joint
-    p, q, rot = _pose(data, ids.torso)
-    ang, _ = body_velocity(model, data, ids.torso)
-    lf, rf = data.xpos[ids.l_foot], data.xpos[ids.r_foot]
-    bp, bq, brot = _pose(data, ids.board)
-    ideal = bp + brot @ np.asarray(spec.IDEAL_LEFT_FOOT_IN_BOARD)
-    obs = np.empty(3 * n + 24)
-    obs[:n] = data.qpos[ids.qadr[ctrl]]
-    obs[n:2 * n] = data.qvel[ids.vadr[ctrl]]
-    obs[2 * n:3 * n] = prev_target
-    k = 3 * n
-    obs[k:k + 3] = ang
-    obs[k + 3:k + 6] = euler_xyz(q)
-    obs[k + 6:k + 9] = p
-    obs[k + 9:k + 12] = lf - p
-    obs[k + 12:k + 15] = rf - p
-    obs[k + 15] = np.linalg.norm(lf - ideal)
-    obs[k + 16] = rot[2, 2]  # z of the torso's up axis
-    obs[k + 17:k + 20] = bp
-    obs[k + 20] = euler_xyz(bq)[0]
-    obs[k + 21:k + 24] = data.xpos[ids.roller]
-    return obs
+def privileged_state(model, data, ids: Ids) -> PrivilegedState:
+    """The rigid-body state :mod:`balance.deploy` reads (Table III, the simulated sensors) from MuJoCo's data."""
+    return PrivilegedState(torso=_pose(data, ids.torso), torso_ang_vel=body_velocity(model, data, ids.torso)[0],
+                           l_foot_pos=data.xpos[ids.l_foot].copy(), r_foot_pos=data.xpos[ids.r_foot].copy(),
+                           board=_pose(data, ids.board), board_ang_vel=body_velocity(model, data, ids.board)[0],
+                           roller_pos=data.xpos[ids.roller].copy())
 
 
-def deployable_reading(model, data, ids: Ids, mode, prev_target, board_imu: bool = True,
-                       roller_sensor: bool = False) -> np.ndarray:
-    """One deployable reading before noise, latency and history (kernels/observations.py
-    compute_deployable_observations): encoders, previous targets, torso gyro and gravity direction in the torso
-    frame, (board_imu) the board roll angle and its roll rate about the board's own x axis, and (roller_sensor)
-    the roller centre's offset along the board's y axis from the board's origin, board frame."""
-    ctrl = mode.ctrl_joint
-    _, _, rot = _pose(data, ids.torso)
-    ang, _ = body_velocity(model, data, ids.torso)
-    out = [data.qpos[ids.qadr[ctrl]], data.qvel[ids.vadr[ctrl]], np.asarray(prev_target, dtype=np.float64),
-           rot.T @ ang, rot.T @ np.array([0.0, 0.0, -1.0])]
-    if board_imu:
-        _, bq, brot = _pose(data, ids.board)
-        bang, _ = body_velocity(model, data, ids.board)
-        out += [[euler_xyz(bq)[0]], [(brot.T @ bang)[0]]]
-    if roller_sensor:
-        bp, _, brot = _pose(data, ids.board)
-        out += [[(brot.T @ (data.xpos[ids.roller] - bp))[1]]]
-    return np.concatenate([np.asarray(v, dtype=np.float64).reshape(-1) for v in out])
+def _ideal_left_foot(board: BodyPose) -> np.ndarray:
+    return board.pos + board.rot @ np.asarray(spec.IDEAL_LEFT_FOOT_IN_BOARD)
 
 
 def _box_lowest_z(p, rot, center, half) -> float:
@@ -257,17 +110,15 @@ def terminations(data, ids: Ids, ep_len: int, cfg: dict) -> int:
     if not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):
         return NON_FINITE
     r = 0
-    p, _, _ = _pose(data, ids.torso)
-    if p[2] < cfg["torso_min_z"]:
+    if data.xpos[ids.torso][2] < cfg["torso_min_z"]:
         r |= TORSO_LOW
-    bp, bq, brot = _pose(data, ids.board)
+    board = _pose(data, ids.board)
     b = spec.BOARD
-    if _box_lowest_z(bp, brot, np.asarray(b.com), b.half_extents) < cfg["ground_eps"]:
+    if _box_lowest_z(board.pos, board.rot, np.asarray(b.com), b.half_extents) < cfg["ground_eps"]:
         r |= BOARD_GROUND
-    ideal = bp + brot @ np.asarray(spec.IDEAL_LEFT_FOOT_IN_BOARD)
-    if np.linalg.norm(data.xpos[ids.l_foot] - ideal) > cfg["foot_max_dist"]:
+    if np.linalg.norm(data.xpos[ids.l_foot] - _ideal_left_foot(board)) > cfg["foot_max_dist"]:
         r |= FOOT_FAR
-    if abs(euler_xyz(bq)[2]) > math.radians(cfg["board_max_yaw_deg"]):
+    if abs(euler_xyz(board.quat)[2]) > math.radians(cfg["board_max_yaw_deg"]):
         r |= BOARD_YAW
     for body, kind, pos, size in ids.shapes:
         sp, srot = data.xpos[body], data.xmat[body].reshape(3, 3)
@@ -281,14 +132,14 @@ def terminations(data, ids: Ids, ep_len: int, cfg: dict) -> int:
 
 
 def reward(model, data, ids: Ids, reason: int, cfg: dict) -> tuple[float, np.ndarray]:
-    """kernels/rewards.py compute_rewards: (reward, the four terms)."""
+    """kernels/rewards.py compute_rewards: (reward, the four terms of balance.task.REWARD_TERMS)."""
     if reason & NON_FINITE:
         return 0.0, np.zeros(4)
-    bp, bq, brot = _pose(data, ids.board)
-    theta = euler_xyz(bq)[0]
+    board = _pose(data, ids.board)
+    theta = euler_xyz(board.quat)[0]
     proj = min(1.0, max(0.0, data.xmat[ids.torso].reshape(3, 3)[2, 2]))
     ang, lin = body_velocity(model, data, ids.board)
-    d = float(np.linalg.norm(data.xpos[ids.l_foot] - (bp + brot @ np.asarray(spec.IDEAL_LEFT_FOOT_IN_BOARD))))
+    d = float(np.linalg.norm(data.xpos[ids.l_foot] - _ideal_left_foot(board)))
     t0 = 1.0 - cfg["board_weight"] * theta * theta
     t1 = -(1.0 - proj)
     if cfg["reward"] == "reference":
@@ -298,38 +149,6 @@ def reward(model, data, ids: Ids, reason: int, cfg: dict) -> tuple[float, np.nda
     terms = np.array([t0, t1, t2, t3])
     r = cfg["failure_reward"] if reason & FAILURES else float(terms.sum())
     return r, terms
-
-
-def state_from_newton(model, ids: Ids, scene, world: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """(qpos, qvel) of this model for world ``world`` of a Newton :class:`balance.scene.Scene` (the same scene
-    variant): canonical joints one to one; free bodies from Newton's ``body_q`` / ``body_qd`` (pose; COM velocity
-    and angular velocity, world frame) to MuJoCo's free joint (origin position, quaternion w-first; origin velocity
-    in the world frame, angular velocity in the body frame)."""
-    import mujoco
-
-    lay = scene.layout
-    jq = scene.joint_q()[world].astype(np.float64)
-    jqd = scene.state_0.joint_qd.numpy().reshape(scene.num_worlds, lay.dofs_per_world)[world].astype(np.float64)
-    bq = scene.body_q()[world].astype(np.float64)
-    bqd = scene.state_0.body_qd.numpy().reshape(scene.num_worlds, lay.bodies_per_world, 6)[world].astype(np.float64)
-    qpos = model.qpos0.copy()
-    qvel = np.zeros(model.nv)
-    qpos[ids.qadr] = jq[lay.joint_coord]
-    qvel[ids.vadr] = jqd[lay.joint_dof]
-    for name, qa in (("torso_link", ids.root_q), ("board", ids.board_q), ("roller", ids.roller_q)):
-        if qa < 0:
-            continue
-        b = lay.body[name]
-        p, q = bq[b, :3], bq[b, 3:]
-        qpos[qa:qa + 3] = p
-        qpos[qa + 3:qa + 7] = (q[3], q[0], q[1], q[2])
-        rot = spec.rot_from_quat(q)
-        v_com, w = bqd[b, :3], bqd[b, 3:]
-        body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
-        va = int(model.jnt_dofadr[model.body_jntadr[body]])
-        qvel[va:va + 3] = v_com - np.cross(w, rot @ model.body_ipos[body])
-        qvel[va + 3:va + 6] = rot.T @ w
-    return qpos, qvel
 
 
 # ---------------------------------------------------------------------------------------------------- the env
@@ -347,7 +166,7 @@ class MujocoBalanceEnv:
     ``reason & (FAILURES | TIME_OUT | NON_FINITE)``."""
 
     def __init__(self, cfg: dict, effort_limit: str = "joint", model=None):
-        from .mjcf import MjcfOptions, build_model
+        from .mjcf import MjcfOptions, build_model, model_ids
 
         import mujoco
 
@@ -359,20 +178,15 @@ class MujocoBalanceEnv:
         self.data = mujoco.MjData(self.model)
         self.ids = model_ids(self.model)
         self.substeps = int(self.opts.substeps)
-        self.deployable = self.cfg["obs"] == "deployable"
-        n = self.mode.num_controlled
-        self.frame = 3 * n + 6 + (2 if self.cfg["board_imu"] else 0) + (1 if self.cfg["roller_sensor"] else 0)
-        self.history = int(self.cfg["obs_history"]) if self.deployable else 1
-        self.num_obs = self.frame * self.history if self.deployable else 3 * n + 24
+        self.layout = ObservationLayout.from_config(self.cfg)
+        self.num_obs = self.layout.size
         self.num_actions = self.mode.num_actions
-        self.noise = np.asarray(SENSOR_NOISE if self.cfg["sensor_noise"] else (0.0,) * len(SENSOR_NOISE))
-        self.lower = np.array([j.lower for j in spec.REVOLUTE_JOINTS])
-        self.upper = np.array([j.upper for j in spec.REVOLUTE_JOINTS])
-        self.prev_target = np.zeros(n)
-        self.ep_len = 0
+        self.action_map = ActionMap(self.mode)
         self.rng = np.random.default_rng(0)
-        self._held = None
-        self._frames = None  # (history, frame): the actor's readings, newest first
+        self.observation = Observation(self.layout, bool(self.cfg["sensor_noise"]), int(self.cfg["obs_latency"]),
+                                       self.rng)
+        self.prev_target = np.zeros(self.mode.num_controlled)
+        self.ep_len = 0
 
     # ------------------------------------------------------------------ state
     def reset(self, rng: np.random.Generator | None = None) -> np.ndarray:
@@ -380,12 +194,13 @@ class MujocoBalanceEnv:
         import mujoco
 
         if rng is not None:
-            self.rng = rng
+            self.rng = self.observation.rng = rng
         m, d, ids, c = self.model, self.data, self.ids, self.cfg
         mujoco.mj_resetData(m, d)  # qpos0: the layout, identity orientations, joints at 0; zero velocity
         pn, vn = float(c["joint_pos_noise"]), float(c["joint_vel_noise"])
+        lower, upper = self.action_map.lower, self.action_map.upper
         for j in range(23):  # the kernel's draw order: position, then velocity, per canonical joint
-            d.qpos[ids.qadr[j]] = np.clip(self.rng.uniform(-pn, pn), self.lower[j], self.upper[j])
+            d.qpos[ids.qadr[j]] = np.clip(self.rng.uniform(-pn, pn), lower[j], upper[j])
             d.qvel[ids.vadr[j]] = self.rng.uniform(-vn, vn)
         self.prev_target = d.qpos[ids.qadr[self.mode.ctrl_joint]].copy()
         self.ep_len = 0
@@ -404,26 +219,15 @@ class MujocoBalanceEnv:
         mujoco.mj_forward(self.model, self.data)
         return self._observe(reset=True)
 
+    def readings(self):
+        """What the robot's sensors read now (:func:`balance.deploy.simulated_readings`; with the privileged state
+        for ``obs=paper``)."""
+        d, ids, ctrl = self.data, self.ids, self.mode.ctrl_joint
+        return simulated_readings(d.qpos[ids.qadr[ctrl]], d.qvel[ids.vadr[ctrl]],
+                                  privileged_state(self.model, d, ids))
+
     def _observe(self, reset: bool) -> np.ndarray:
-        m, d, ids = self.model, self.data, self.ids
-        if not self.deployable:
-            return observation(m, d, ids, self.mode, self.prev_target)
-        imu, roller = bool(self.cfg["board_imu"]), bool(self.cfg["roller_sensor"])
-        v = deployable_reading(m, d, ids, self.mode, self.prev_target, imu, roller)
-        n = self.mode.num_controlled
-        if self.noise.any():
-            std = np.concatenate([np.full(n, self.noise[0]), np.full(n, self.noise[1]), np.zeros(n),
-                                  np.full(3, self.noise[2]), np.full(3, self.noise[3]),
-                                  [self.noise[4], self.noise[5]] if imu else [], [self.noise[6]] if roller else []])
-            v = v + std * self.rng.standard_normal(len(v))
-        cur = v if (reset or self._held is None or not int(self.cfg["obs_latency"])) else self._held.copy()
-        cur[2 * n:3 * n] = v[2 * n:3 * n]  # the previous targets are the controller's own: never late
-        self._held = v
-        if reset or self._frames is None:
-            self._frames = np.tile(cur, (self.history, 1))
-        else:
-            self._frames = np.concatenate([cur[None], self._frames[:-1]])
-        return self._frames.reshape(-1).copy()
+        return self.observation(self.readings(), self.prev_target, reset=reset)
 
     # ------------------------------------------------------------------ step
     def step(self, action, push=None) -> tuple[np.ndarray, float, int]:
@@ -433,7 +237,7 @@ class MujocoBalanceEnv:
 
         m, d, ids = self.model, self.data, self.ids
         self.ep_len += 1
-        target, self.prev_target = map_actions(action, self.mode)
+        target, self.prev_target = self.action_map.targets(action)
         d.ctrl[:] = target
         d.xfrc_applied[ids.torso, :3] = 0.0 if push is None else np.asarray(push, dtype=np.float64)
         for _ in range(self.substeps):
@@ -448,119 +252,28 @@ class MujocoBalanceEnv:
 
 
 # ---------------------------------------------------------------------------------------------------- protocol
-@dataclass
-class Push:
-    """balance.evaluation.PushSchedule in numpy (the same formulas)."""
-
-    interval: int = 120
-    increment: float = 10.0
-    duration: int = 1
-    direction: str = "horizontal"
-
-    def draw(self, rng: np.random.Generator) -> np.ndarray:
-        if self.direction == "horizontal":
-            a = rng.random() * 2 * math.pi
-            return np.array([math.cos(a), math.sin(a), 0.0])
-        v = rng.standard_normal(3)
-        return v / max(np.linalg.norm(v), 1e-9)
-
-    def force(self, t: int, direction: np.ndarray) -> np.ndarray:
-        on = (t % self.interval) < self.duration
-        return direction * ((t // self.interval) * self.increment * on)
-
-    def survived(self, t: int) -> float:
-        return max(t // self.interval - 1, 0) * self.increment
-
-
-def run_episode(env: MujocoBalanceEnv, policy, rng, push: Push | None = None, max_steps: int | None = None) -> dict:
-    """One episode until a failure, a time-out, a non-finite state or ``max_steps`` (censored)."""
-    obs = env.reset(rng)
-    total, t, direction = 0.0, 0, np.zeros(3)
-    reason = 0
-    while max_steps is None or t < max_steps:
-        f = None
-        if push is not None:
-            if t % push.interval == 0:
-                direction = push.draw(rng)
-            f = push.force(t, direction)
-        obs, r, reason = env.step(policy(obs), f)
-        total += r
-        if reason & (FAILURES | TIME_OUT | NON_FINITE):
-            return dict(length=t + 1, last_t=t, reward=total, reason=reason, failed=bool(reason & FAILURES),
-                        censored=False)
-        t += 1
-    return dict(length=t, last_t=t, reward=total, reason=reason, failed=False, censored=True)
-
-
-def _stat(x, fn):
-    x = np.asarray(x, dtype=np.float64)
-    return float(fn(x)) if x.size else None
-
-
 def validation(env: MujocoBalanceEnv, policy, n: int, seed: int) -> dict:
     t0 = time.time()
     rng = np.random.default_rng([seed, 1])
     eps = [run_episode(env, policy, rng) for _ in range(n)]
     length = [e["length"] for e in eps]
     counts = {name: sum(1 for e in eps if e["reason"] & bit) for bit, name in REASONS.items()}
-    return {
-        "episodes": n, "max_episode_length": int(env.cfg["max_episode_length"]),
-        "steps_mean": _stat(length, np.mean), "steps_std": _stat(length, np.std),
-        "steps_min": int(min(length)) if n else None, "steps_max": int(max(length)) if n else None,
-        "reward_mean": _stat([e["reward"] for e in eps], np.mean),
-        "reward_std": _stat([e["reward"] for e in eps], np.std),
-        "failures": sum(e["failed"] for e in eps), "time_outs": counts["time_out"],
-        "non_finite": counts["non_finite"], "terminations": counts, "steps": length,
-        "wall_time_s": round(time.time() - t0, 3),
-    }
+    out = validation_summary([e["reward"] for e in eps], length, sum(e["failed"] for e in eps),
+                             counts["time_out"], counts["non_finite"], env.cfg["max_episode_length"])
+    out.update(terminations=counts, steps=length, wall_time_s=round(time.time() - t0, 3))
+    return out
 
 
-def tolerance(env: MujocoBalanceEnv, policy, n: int, push: Push, seed: int, max_steps: int) -> dict:
+def tolerance(env: MujocoBalanceEnv, policy, n: int, push: PushSchedule, seed: int, max_steps: int) -> dict:
     t0 = time.time()
     rng = np.random.default_rng([seed, 2])
     eps = [run_episode(env, policy, rng, push=push, max_steps=max_steps) for _ in range(n)]
     survived = np.array([push.survived(e["last_t"]) for e in eps])
-    level = np.array([e["last_t"] // push.interval for e in eps])
-    censored = np.array([e["censored"] for e in eps], dtype=bool)
-    fatal = level * push.increment
-    return {
-        "episodes": n, "push_dir": push.direction, "push_duration_steps": int(push.duration),
-        "push_duration_s": float(push.duration * env.opts.control_dt), "push_interval_steps": int(push.interval),
-        "push_increment_n": float(push.increment), "push_point": "torso_link COM (the robot's root), world frame",
-        "tolerance_mean": _stat(survived, np.mean), "tolerance_std": _stat(survived, np.std),
-        "tolerance_min": _stat(survived, np.min), "tolerance_max": _stat(survived, np.max),
-        "fatal_force_mean": _stat(fatal[~censored], np.mean),
-        "fell_before_first_push": int(((level == 0) & ~censored).sum()), "censored": int(censored.sum()),
-        "non_finite": sum(1 for e in eps if e["reason"] & NON_FINITE),
-        "steps_alive_mean": _stat([e["length"] for e in eps], np.mean), "tolerances": survived.tolist(),
-        "wall_time_s": round(time.time() - t0, 3),
-    }
-
-
-class OnnxPolicy:
-    """The exported policy (``obs`` (batch, num_obs) -> ``actions``), one observation at a time."""
-
-    def __init__(self, path: Path):
-        import onnxruntime as ort
-
-        so = ort.SessionOptions()
-        so.intra_op_num_threads = 1
-        so.inter_op_num_threads = 1
-        try:
-            self.session = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
-        except Exception as e:
-            raise UsageError(f"{path} is not a loadable ONNX model ({type(e).__name__}: "
-                             f"{(str(e).splitlines() or [''])[0][:160]})") from None
-        inp, outs = self.session.get_inputs(), self.session.get_outputs()
-        if len(inp) != 1 or inp[0].name != "obs" or not any(o.name == "actions" for o in outs):
-            raise UsageError(f"{path} is not an exported policy (expected input 'obs' and output 'actions')")
-        self.num_obs = inp[0].shape[-1] if isinstance(inp[0].shape[-1], int) else None
-        act = next(o for o in outs if o.name == "actions")
-        self.num_actions = act.shape[-1] if isinstance(act.shape[-1], int) else None
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        x = np.asarray(obs, dtype=np.float32).reshape(1, -1)
-        return self.session.run(["actions"], {"obs": x})[0][0]
+    out = tolerance_summary(push, env.opts.control_dt, survived, [e["last_t"] for e in eps],
+                            [e["censored"] for e in eps], sum(1 for e in eps if e["reason"] & NON_FINITE),
+                            [e["length"] for e in eps])
+    out.update(tolerances=survived.tolist(), wall_time_s=round(time.time() - t0, 3))
+    return out
 
 
 # ---------------------------------------------------------------------------------------------------- CLI
@@ -752,7 +465,10 @@ def run(path, opts: Sim2SimConfig) -> dict:
     sensors = training.sensor_overrides(cfg, opts.sensor_noise, opts.obs_latency)
     val_cfg = env_config(cfg, opts.max_episode_length, time_out=True, sensors=sensors)
     tol_cfg = dict(val_cfg, time_out=False)
-    policy = OnnxPolicy(r["onnx"])
+    try:
+        policy = OnnxPolicy(r["onnx"])
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     env = MujocoBalanceEnv(val_cfg, effort_limit=opts.effort_limit)
     if policy.num_obs is not None and policy.num_obs != env.num_obs:
         raise UsageError(f"{r['onnx']} takes {policy.num_obs} observations but the run's config (mode {mode}, "
@@ -774,8 +490,8 @@ def run(path, opts: Sim2SimConfig) -> dict:
         result["validation"] = validation(env, policy, opts.episodes, seed)
     if opts.tolerance_episodes:
         tenv = MujocoBalanceEnv(tol_cfg, effort_limit=opts.effort_limit, model=env.model)
-        push = Push(interval=opts.push_interval, increment=opts.push_increment, duration=opts.push_duration,
-                    direction=opts.push_dir)
+        push = PushSchedule(interval=opts.push_interval, increment=opts.push_increment, duration=opts.push_duration,
+                            direction=opts.push_dir)
         result["tolerance"] = tolerance(tenv, policy, opts.tolerance_episodes, push, seed, opts.tolerance_max_steps)
     ev = r["beside"] / "eval.json"
     if ev.is_file():  # the Newton numbers of the same checkpoint, for comparison

@@ -16,8 +16,12 @@ import numpy as np
 import pytest
 import torch
 
+from balance import deploy
+from balance import mjcf
 from balance import robot_spec as spec
 from balance import sim2sim as S
+from balance import task
+from balance.evaluation import PushSchedule
 from balance.modes import MODES, get_mode
 
 from _tiny_run import tiny_run
@@ -35,7 +39,7 @@ def _env(mode="PLS-R", board_attach="right_foot", roller_shape="cylinder", **kw)
 def _mirror(env):
     """A MuJoCo env in the Newton env's current state (after its reset)."""
     mj = S.MujocoBalanceEnv(env.cfg.to_dict())
-    qpos, qvel = S.state_from_newton(mj.model, mj.ids, env.scene)
+    qpos, qvel = mjcf.state_from_newton(mj.model, mj.ids, env.scene)
     obs = mj.set_state(qpos, qvel, env.prev_target.numpy()[0])
     return mj, obs
 
@@ -145,9 +149,9 @@ def test_observation_matches_the_env_for_every_mode(mode, cpu):
 
     env = _env(mode)
     n = get_mode(mode).num_controlled
-    assert S.TAIL_TERMS == K.TAIL_TERMS
-    assert S.obs_layout(n) == env.obs_layout
     mj, obs = _mirror(env)
+    assert task.TAIL_TERMS == K.TAIL_TERMS
+    assert mj.layout.slices == task.layout(n) == env.obs_layout
     assert obs.shape == (env.num_obs,) == (mj.num_obs,) == (get_mode(mode).num_obs,)
     ref = env.get_observations()["policy"][0].numpy()
     for term, sl in env.obs_layout.items():
@@ -161,9 +165,9 @@ def test_deployable_observation_matches_the_env(mode, board_imu, roller_sensor, 
 
     env = _env(mode, obs="deployable", board_imu=board_imu, roller_sensor=roller_sensor, obs_history=history)
     n = get_mode(mode).num_controlled
-    assert S.obs_layout(n, "deployable", board_imu, roller_sensor, history) == env.obs_layout \
-        == K.deployable_layout(n, board_imu, roller_sensor, history)
     mj, obs = _mirror(env)
+    assert mj.layout.slices == task.layout(n, "deployable", board_imu, roller_sensor, history) == env.obs_layout \
+        == K.deployable_layout(n, board_imu, roller_sensor, history)
     assert obs.shape == (env.num_obs,) == (mj.num_obs,)
     np.testing.assert_allclose(obs, env.get_observations()["policy"][0].numpy(), atol=2e-6)
     if history > 1:  # MuJoCo's history ages like the kernel's: the reading of the step before moves to slot 1
@@ -226,7 +230,7 @@ def test_terminations_and_reward_match_the_kernels(cpu):
         ep = c.get("ep_len", 5)
         env.ep_len.assign(np.array([ep], dtype=np.int32))
         env._launch_post()
-        qpos, qvel = S.state_from_newton(mj.model, mj.ids, sc)
+        qpos, qvel = mjcf.state_from_newton(mj.model, mj.ids, sc)
         mj.set_state(qpos, qvel, np.zeros(mj.mode.num_controlled))
         reason = S.terminations(mj.data, mj.ids, ep, mj.cfg)
         r, terms = S.reward(mj.model, mj.data, mj.ids, reason, mj.cfg)
@@ -246,7 +250,7 @@ def test_action_mapping_matches_the_kernel(cpu):
     for _ in range(3):
         a = rng.uniform(-1.5, 1.5, env.num_actions)  # beyond [-1, 1]: clipped
         env.step(torch.tensor(a, dtype=torch.float32).reshape(1, -1))
-        target, prev = S.map_actions(a, env.mode)
+        target, prev = deploy.ActionMap(env.mode).targets(a)
         np.testing.assert_allclose(target, env.scene.control.joint_target_q.numpy()[env.scene.layout.joint_coord],
                                    atol=1e-6)
         if not int(env.done.numpy()[0]):
@@ -254,17 +258,16 @@ def test_action_mapping_matches_the_kernel(cpu):
 
 
 def test_push_schedule_is_the_evaluation_one():
-    from balance.evaluation import PushSchedule
-
+    """The one-episode (numpy) push this simulator uses equals the batched (torch) one of the Newton evaluation."""
     for kw in ({}, {"interval": 10, "duration": 3, "increment": 5.0}):
-        p, ref = S.Push(**kw), PushSchedule(**kw)
+        p = PushSchedule(**kw)
         t = np.arange(0, 500)
         d = np.array([0.6, 0.8, 0.0])
-        f = np.stack([p.force(int(k), d) for k in t])
-        np.testing.assert_allclose(f, ref.force(torch.tensor(t), torch.tensor(d).expand(len(t), 3)).numpy(), atol=1e-6)
-        np.testing.assert_allclose([p.survived(int(k)) for k in t], ref.survived(torch.tensor(t)).numpy())
+        f = np.stack([p.force_at(int(k), d) for k in t])
+        np.testing.assert_allclose(f, p.force(torch.tensor(t), torch.tensor(d).expand(len(t), 3)).numpy(), atol=1e-6)
+        np.testing.assert_allclose([p.survived(int(k)) for k in t], p.survived(torch.tensor(t)).numpy())
     g = np.random.default_rng(0)
-    h = np.stack([S.Push().draw(g) for _ in range(200)])
+    h = np.stack([PushSchedule().draw(g) for _ in range(200)])
     assert np.allclose(np.linalg.norm(h, axis=1), 1) and (h[:, 2] == 0).all()
 
 
@@ -313,7 +316,7 @@ def test_robot_alone_on_the_ground_agrees_for_20_steps(cpu):
     sc.set_gains(kp, kd)
     m = build_model(MjcfOptions.from_scene({"contents": "robot"}, kp, kd))
     d = mujoco.MjData(m)
-    ids = S.model_ids(m)
+    ids = mjcf.model_ids(m)
     lay = sc.layout
     rng = np.random.default_rng(0)
     q = sc.joint_q()[0].copy()
@@ -322,12 +325,12 @@ def test_robot_alone_on_the_ground_agrees_for_20_steps(cpu):
     qd = np.zeros(lay.dofs_per_world)
     qd[lay.joint_dof] = rng.uniform(-0.1, 0.1, 23)
     sc.write_state(q[None], qd[None])
-    d.qpos[:], d.qvel[:] = S.state_from_newton(m, ids, sc)
+    d.qpos[:], d.qvel[:] = mjcf.state_from_newton(m, ids, sc)
     tq = sc.control.joint_target_q.numpy()
     body = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n) for n in spec.LINK_NAMES]
     worst = 0.0
     for t in range(1, 21):
-        target, _ = S.map_actions(0.6 * np.sin(0.3 * t + np.arange(mode.num_actions)), mode)
+        target, _ = deploy.ActionMap(mode).targets(0.6 * np.sin(0.3 * t + np.arange(mode.num_actions)))
         tq[lay.joint_coord] = target
         sc.control.joint_target_q.assign(tq.astype(np.float32))
         sc.step()
