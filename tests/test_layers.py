@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[1] / PACKAGE
 
 #: the layers, lowest first: a module may import its own layer and those below it, never one above
 LAYERS = {
-    "spec": ["balance.robot_spec", "balance.modes"],
+    "spec": ["balance.robot_spec", "balance.modes", "balance.task"],  # the robot, the modes, the task's layouts
     "assets": ["balance.assets"],
     "scene": ["balance.scene", "balance.mjcf"],
     "kernels": ["balance.kernels", "balance.kernels.*"],
@@ -27,8 +27,8 @@ LAYERS = {
     "config": ["balance.train_config"],  # the training config: composition, validation, rsl-rl dicts
     "learning": ["balance.logger", "balance.runner", "balance.fast_ppo", "balance.batched", "balance.distributed"],
     "training": ["balance.training"],  # train.py's run assembly
-    "top": ["balance.player", "balance.evaluation", "balance.export", "balance.recording", "balance.sim2sim",
-            "balance.sweep", "balance.sweep.*", "balance.bench", "balance.curves", "balance.physics_study"],
+    "top": ["balance.player", "balance.evaluation", "balance.deploy", "balance.export", "balance.recording",
+            "balance.sim2sim", "balance.sweep", "balance.sweep.*", "balance.bench", "balance.curves", "balance.physics_study"],
 }
 
 
