@@ -16,6 +16,15 @@ randomization off unless asked:
   env's own episode step before every step, so a freshly reset env starts at 0 N and is never hit by a stale
   force.
 
+**Two push protocols** (:data:`PUSH_PROTOCOLS`, ``PushSchedule.protocol``). ``ours`` is the test above. ``reference``
+is the disturbance test as the reference code runs and counts it (``shared/docs`` "Disturbance tolerance"): the
+same schedule of ``k * increment`` N every ``interval`` steps, but in a normalised 3-D Gaussian direction, for
+``duration_s`` seconds from the start of the push step (default 1/120 s: the reference's force acts for one of its
+two PhysX substeps of 1/120 s; 1/60 s if it acts for both -- undocumented, so both are reported), applied over our
+physics substeps with the exact impulse ``F * duration_s`` (:attr:`balance.scene.Scene.push_coverage`), and the
+value recorded per episode is the reference's: the force it would have been pushed with next, i.e. the last push
+applied + ``increment`` (the fatal push + 10 N, or the last survived + 20 N).
+
 Exactly N episodes per metric (:func:`collect_episodes`): env slot ``i`` of ``E`` owns a fixed quota of
 ``N // E (+1 for i < N % E)`` episodes and counts only its first ones; slots keep stepping until every quota is
 met. Unlike "the first N episodes to finish" this does not favour short episodes (a slot whose robot fell early
@@ -38,7 +47,10 @@ import numpy as np
 from .task import FAILURES, NON_FINITE, TIME_OUT
 
 PUSH_DIRS = ("horizontal", "3d")
+PUSH_PROTOCOLS = ("ours", "reference")
 SAMPLINGS = ("quota", "first")
+#: the reference protocol's push lengths [s]: its force for one PhysX substep (the default), or for both
+REFERENCE_DURATIONS = (1 / 120, 1 / 60)
 
 
 @dataclass
@@ -48,24 +60,62 @@ class PushSchedule:
 
     interval: int = 120  # control steps between pushes (2 s at 60 Hz)
     increment: float = 10.0  # [N] added per push; push k is k * increment
-    duration: int = 1  # control steps each push lasts
-    direction: str = "horizontal"  # horizontal | 3d
+    duration: int = 1  # ours: control steps each push lasts
+    direction: str = "horizontal"  # ours: horizontal | 3d (the reference protocol's is always 3d)
+    protocol: str = "ours"  # ours | reference (see the module docstring)
+    duration_s: float = REFERENCE_DURATIONS[0]  # reference: the push's length [s] from the start of its step
+    step_dt: float = 1 / 60  # [s] one control step (reference: converts duration_s into steps)
 
     def __post_init__(self):
+        if self.protocol not in PUSH_PROTOCOLS:
+            raise ValueError(f"push_protocol={self.protocol!r} is not allowed; allowed: {', '.join(PUSH_PROTOCOLS)}")
         if self.direction not in PUSH_DIRS:
             raise ValueError(f"push_dir={self.direction!r} is not allowed; allowed: {', '.join(PUSH_DIRS)}")
         if not 1 <= int(self.duration) <= int(self.interval):
             raise ValueError(f"push_duration={self.duration!r} is not allowed; it must be in 1..{self.interval}")
         if int(self.interval) < 1 or not self.increment > 0:
             raise ValueError("push_interval must be >= 1 and push_increment > 0")
+        if not (self.step_dt > 0 and 0 < self.duration_s <= self.interval * self.step_dt):
+            raise ValueError(f"push_duration_s={self.duration_s!r} is not allowed; it must be in (0, "
+                             f"{self.interval * self.step_dt:g}] (push_interval x the control step)")
+        if self.protocol == "reference":
+            self.direction = "3d"
+
+    @property
+    def label(self) -> str:
+        """``ours``, or ``reference`` and the push length (``reference 1/120 s``): the name of the protocol in
+        eval.json and the Table VI header."""
+        if self.protocol == "ours":
+            return "ours"
+        n = 1 / self.duration_s
+        return f"reference 1/{round(n)} s" if abs(n - round(n)) < 1e-6 else f"reference {self.duration_s:g} s"
+
+    @property
+    def push_seconds(self) -> float:
+        """How long each push lasts [s]."""
+        return float(self.duration * self.step_dt if self.protocol == "ours" else self.duration_s)
 
     def level(self, t):
         """Index k of the push window step ``t`` lies in (push k is ``k * increment`` newtons); int or array."""
         return t // self.interval
 
     def active(self, t):
-        """Whether push ``level(t)`` acts during step ``t`` (its first ``duration`` steps); int or array."""
-        return (t % self.interval) < self.duration
+        """Whether push ``level(t)`` acts during step ``t``; int or array."""
+        if self.protocol == "ours":
+            return (t % self.interval) < self.duration
+        return (t % self.interval) < self.duration_s / self.step_dt - 1e-9
+
+    def coverage(self, t):
+        """The part of step ``t``, from its start, that the push acts: 1 for every push step of ``ours``; for
+        ``reference`` ``clamp(duration_s / step_dt - t % interval, 0, 1)`` (1/120 s is half of a 1/60 s step).
+        An int gives a float, a numpy or torch array an array of floats."""
+        if self.protocol == "ours":
+            a = self.active(t)
+            return float(a) if isinstance(a, (bool, np.bool_)) else a * 1.0
+        c = self.duration_s / self.step_dt - (t % self.interval)
+        if isinstance(c, (int, float, np.integer, np.floating)):
+            return float(min(max(c, 0.0), 1.0))
+        return c.clamp(0.0, 1.0) if hasattr(c, "clamp") else np.clip(c, 0.0, 1.0)
 
     def new_direction(self, t):
         """Whether a push window starts at step ``t`` (a fresh direction is drawn); int or array."""
@@ -84,15 +134,17 @@ class PushSchedule:
         return direction * (self.level(t) * self.increment * self.active(t))
 
     def survived(self, t):
-        """Last force survived [N] by an episode whose final step is ``t`` (it failed during step ``t``, or was
-        censored there): ``(t // interval - 1) * increment``, 0 before the second push. An int gives a float, a
-        torch tensor a float32 tensor."""
+        """The force recorded [N] for an episode whose final step is ``t`` (it failed during step ``t``, or was
+        censored there). ``ours``: the last force survived, ``(t // interval - 1) * increment``, 0 before the second
+        push. ``reference``: the reference code's count, the next force after the last one applied,
+        ``(t // interval + 1) * increment``. An int gives a float, a torch tensor a float32 tensor."""
         level = self.level(t)
+        shift = -1 if self.protocol == "ours" else 1
         if isinstance(level, (int, np.integer)):
-            return max(level - 1, 0) * self.increment
+            return max(level + shift, 0) * self.increment
         import torch
 
-        return (level - 1).clamp_min(0).to(torch.float32) * self.increment
+        return (level + shift).clamp_min(0).to(torch.float32) * self.increment
 
     def directions(self, n: int, generator, device):
         """(n, 3) unit vectors, torch (``generator``: a ``torch.Generator``)."""
@@ -111,8 +163,9 @@ class PushSchedule:
 
 def run_episode(env, policy, rng: np.random.Generator, push: PushSchedule | None = None,
                 max_steps: int | None = None) -> dict:
-    """One episode of a one-world env (``env.reset(rng) -> obs``; ``env.step(action, force) -> (obs, reward,
-    reason bits)`` with ``force`` [N] at the torso COM, world frame, or None) until a failure, a time-out, a
+    """One episode of a one-world env (``env.reset(rng) -> obs``; ``env.step(action, force, coverage=1) -> (obs,
+    reward, reason bits)`` with ``force`` [N] at the torso COM, world frame, or None, acting for the part
+    ``coverage`` of the step, from its start) until a failure, a time-out, a
     non-finite state or ``max_steps`` steps (censored). With ``push``, a fresh direction from ``rng`` at the start
     of each push window and the force of the episode's own step. Returns length, last_t (0-based index of the
     final step), reward (sum), reason (bits of the final step), failed, censored."""
@@ -120,12 +173,12 @@ def run_episode(env, policy, rng: np.random.Generator, push: PushSchedule | None
     total, t, direction = 0.0, 0, np.zeros(3)
     reason = 0
     while max_steps is None or t < max_steps:
-        f = None
-        if push is not None:
+        if push is None:
+            obs, r, reason = env.step(policy(obs), None)
+        else:
             if push.new_direction(t):
                 direction = push.draw(rng)
-            f = push.force_at(t, direction)
-        obs, r, reason = env.step(policy(obs), f)
+            obs, r, reason = env.step(policy(obs), push.force_at(t, direction), push.coverage(t))
         total += r
         if reason & (FAILURES | TIME_OUT | NON_FINITE):
             return dict(length=t + 1, last_t=t, reward=total, reason=reason, failed=bool(reason & FAILURES),
@@ -254,10 +307,15 @@ def tolerance_summary(schedule: PushSchedule, step_dt: float, survived, last_t, 
     level = np.floor_divide(np.asarray(last_t), schedule.interval)
     fatal = level * schedule.increment
     m = len(survived)
+    ours = schedule.protocol == "ours"
     return {
         "episodes": int(m),
-        "push_dir": schedule.direction, "push_duration_steps": int(schedule.duration),
-        "push_duration_s": float(schedule.duration * step_dt), "push_interval_steps": int(schedule.interval),
+        "push_protocol": schedule.protocol, "protocol_label": schedule.label,
+        "counted": "last force survived" if ours else "the next force after the last one applied (the reference's)",
+        "push_dir": schedule.direction if ours else "3d (normalised Gaussian)",
+        "push_duration_steps": int(schedule.duration) if ours else schedule.duration_s / step_dt,
+        "push_duration_s": float(schedule.duration * step_dt if ours else schedule.duration_s),
+        "push_interval_steps": int(schedule.interval),
         "push_increment_n": float(schedule.increment), "push_point": "torso_link COM (the robot's root), world frame",
         "tolerance_mean": _mean(survived), "tolerance_std": _std(survived),
         "tolerance_min": float(survived.min()) if m else None, "tolerance_max": float(survived.max()) if m else None,
@@ -305,8 +363,13 @@ def tolerance_episodes(env, policy, n: int, schedule: PushSchedule, seed: int = 
         dirs.copy_(torch.where(new.unsqueeze(1), schedule.directions(env.num_envs, gen, env.device), dirs))
         f = schedule.force(t, dirs)
         env.push_force.copy_(f.to(env.push_force.dtype))
+        if schedule.protocol != "ours":  # ours acts for whole steps: coverage stays 1
+            env.push_coverage.copy_(schedule.coverage(t).to(env.push_coverage.dtype))
 
-    r = collect_episodes(env, policy, n, before_step=before_step, sampling=sampling, max_steps=max_steps)
+    try:
+        r = collect_episodes(env, policy, n, before_step=before_step, sampling=sampling, max_steps=max_steps)
+    finally:
+        env.push_coverage.fill_(1.0)
     survived = schedule.survived(torch.as_tensor(r["last_t"]).long()).numpy()
     out = tolerance_summary(schedule, env.step_dt, survived, r["last_t"], r["censored"], r["truncated"].sum(),
                             r["length"])
@@ -325,15 +388,25 @@ def _std(x) -> float | None:
     return float(x.std()) if x.size else None
 
 
-def table_vi_row(mode: str, validation: dict | None, tolerance: dict | None) -> str:
-    """``| mode | reward | steps | tolerance |`` as in the paper's Table VI (mean ± std, rounded)."""
+def table_vi_row(mode: str, validation: dict | None, tolerance: dict | None, *more: dict | None) -> str:
+    """``| mode | reward | steps | tolerance | ...`` as in the paper's Table VI (mean ± std, rounded); one tolerance
+    column per protocol given (:func:`table_vi_header` names them)."""
 
     def pm(d, key):
         if not d or d.get(f"{key}_mean") is None:
             return "–"
         return f"{d[f'{key}_mean']:.0f} ± {d[f'{key}_std']:.0f}"
 
-    return f"| {mode} | {pm(validation, 'reward')} | {pm(validation, 'steps')} | {pm(tolerance, 'tolerance')} |"
+    tols = " | ".join(pm(t, "tolerance") for t in (tolerance, *more))
+    return f"| {mode} | {pm(validation, 'reward')} | {pm(validation, 'steps')} | {tols} |"
 
 
 TABLE_VI_HEADER = "| Control mode | Reward | Steps | Tolerance [N] |\n|---|---|---|---|"
+
+
+def table_vi_header(labels=("ours",)) -> str:
+    """The Table VI header for tolerance columns of the protocols ``labels`` (:attr:`PushSchedule.label`)."""
+    if list(labels) == ["ours"]:
+        return TABLE_VI_HEADER
+    cols = " | ".join(f"Tolerance [N], {lab}" for lab in labels)
+    return f"| Control mode | Reward | Steps | {cols} |\n|---|---|---|" + "---|" * len(labels)

@@ -33,8 +33,14 @@ class PlayConfig:
     randomize: bool = False  # training-time domain randomization during evaluation
     max_episode_length: int = 1000  # validation episodes: at most 1000 control steps (16.7 s at 60 Hz)
     sampling: str = "quota"  # quota: fixed episodes per env slot (unbiased); first: the first N to finish
-    push_dir: str = "horizontal"  # horizontal | 3d
-    push_duration: int = 1  # control steps each push lasts (1 = 1/60 s)
+    # the disturbance test's headline protocol (eval.json "tolerance", the Table VI row's first tolerance): ours
+    # (horizontal pushes of push_duration steps, the last force survived) or reference (the reference code's test:
+    # 3-D pushes of push_duration_s, counted as the next force after the last one applied; balance.evaluation)
+    push_protocol: str = "ours"
+    push_duration_s: float = 1 / 120  # push_protocol=reference: each push's length [s] (1/120 s or 1/60 s)
+    compare_protocols: bool = True  # also run the other protocols (ours, reference at 1/120 s and 1/60 s)
+    push_dir: str = "horizontal"  # horizontal | 3d (push_protocol=ours)
+    push_duration: int = 1  # push_protocol=ours: control steps each push lasts (1 = 1/60 s)
     push_interval: int = 120  # control steps between pushes (2 s)
     push_increment: float = 10.0  # [N] per push
     tolerance_max_steps: int = 24000  # safety cap on the disturbance test's length (censors what is still up)
@@ -58,7 +64,8 @@ class PlayConfig:
 #: the keys eval.json always has
 EVAL_FIELDS = ("checkpoint", "iteration", "run_dir", "mode", "board_attach", "reward", "train_seed", "seed",
                "device", "num_envs", "randomize", "deterministic", "sampling", "scene_overrides", "sensor_overrides",
-               "validation", "tolerance", "table_vi_row", "video", "usd", "export", "created", "versions")
+               "validation", "tolerance", "tolerances", "table_vi_row", "video", "usd", "export", "created",
+               "versions")
 
 
 def parse_args(argv: list[str]) -> tuple[Path, PlayConfig]:
@@ -92,6 +99,10 @@ def parse_args(argv: list[str]) -> tuple[Path, PlayConfig]:
         raise UsageError(f"sampling={opts.sampling!r} is not allowed; allowed: {', '.join(SAMPLINGS)}")
     if not 1 <= opts.push_duration <= opts.push_interval:
         raise UsageError(f"push_duration={opts.push_duration} is not allowed; it must be in 1..{opts.push_interval}")
+    try:  # the schedule's own checks (protocol, push length)
+        push_schedules(opts)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     if opts.video and opts.video_frames < 2:
         raise UsageError("video_frames must be >= 2")
     from .scene import SceneConfig
@@ -101,6 +112,23 @@ def parse_args(argv: list[str]) -> tuple[Path, PlayConfig]:
     except ValueError as e:
         raise UsageError(str(e)) from None
     return Path(ckpt), opts
+
+
+def push_schedules(opts: PlayConfig, step_dt: float = 1 / 60) -> list:
+    """The disturbance tests an evaluation runs, the headline (``push_protocol``) first; with ``compare_protocols``
+    also ours and the reference protocol at both of its push lengths (:data:`balance.evaluation.REFERENCE_DURATIONS`),
+    each once."""
+    from .evaluation import REFERENCE_DURATIONS, PushSchedule
+
+    common = dict(interval=opts.push_interval, increment=opts.push_increment, step_dt=step_dt)
+    ours = PushSchedule(duration=opts.push_duration, direction=opts.push_dir, **common)
+    head = ours if opts.push_protocol == "ours" else PushSchedule(protocol=opts.push_protocol,
+                                                                   duration_s=opts.push_duration_s, **common)
+    out = [head]
+    if opts.compare_protocols:
+        others = [ours] + [PushSchedule(protocol="reference", duration_s=d, **common) for d in REFERENCE_DURATIONS]
+        out += [o for o in others if o.label not in {s.label for s in out}]
+    return out
 
 
 def build_actor(train_cfg: dict, device: str):
@@ -154,7 +182,7 @@ def run(checkpoint, opts: PlayConfig) -> dict:
     """Evaluate ``checkpoint`` per ``opts``; returns the eval.json dict (also written to disk)."""
     import gc
 
-    from .evaluation import TABLE_VI_HEADER, PushSchedule, table_vi_row, tolerance_episodes, validation_episodes
+    from .evaluation import table_vi_header, table_vi_row, tolerance_episodes, validation_episodes
 
     training.quiet()
     ckpt_path = training.find_checkpoint(checkpoint)
@@ -190,7 +218,7 @@ def run(checkpoint, opts: PlayConfig) -> dict:
         "reward": cfg.get("reward"), "train_seed": cfg.get("seed"), "seed": seed, "device": device,
         "num_envs": num_envs, "randomize": bool(opts.randomize), "deterministic": True, "sampling": opts.sampling,
         "scene_overrides": dict(opts.scene), "sensor_overrides": sensors, "validation": None, "tolerance": None,
-        "table_vi_row": None, "video": None, "usd": None, "export": None,
+        "tolerances": {}, "table_vi_row": None, "video": None, "usd": None, "export": None,
     }
     sample_obs = None
     if opts.episodes or opts.video or opts.record_usd:
@@ -218,14 +246,17 @@ def run(checkpoint, opts: PlayConfig) -> dict:
         gc.collect()
     if opts.tolerance_episodes:
         env = _make_env(cfg, opts, num_envs, device, seed, time_out=False)
-        sched = PushSchedule(interval=opts.push_interval, increment=opts.push_increment, duration=opts.push_duration,
-                             direction=opts.push_dir)
-        t = tolerance_episodes(env, actor, opts.tolerance_episodes, sched, seed=seed, sampling=opts.sampling,
-                               max_steps=opts.tolerance_max_steps)
-        result["tolerance"] = t
-        print(f"tolerance: {t['episodes']} episodes, {t['tolerance_mean']:.1f} ± {t['tolerance_std']:.1f} N "
-              f"({opts.push_dir}, {opts.push_duration} step pushes; censored {t['censored']}) "
-              f"in {t['wall_time_s']:.1f} s", flush=True)
+        for sched in push_schedules(opts, env.step_dt):  # each protocol on the same episodes' seed
+            t = tolerance_episodes(env, actor, opts.tolerance_episodes, sched, seed=seed, sampling=opts.sampling,
+                                   max_steps=opts.tolerance_max_steps)
+            result["tolerances"][sched.label] = t
+            if result["tolerance"] is None:
+                result["tolerance"] = t
+            how = (f"{opts.push_dir}, {opts.push_duration} step pushes" if sched.protocol == "ours"
+                   else f"3d, {sched.duration_s:.4g} s pushes, next-force count")
+            print(f"tolerance ({sched.label}): {t['episodes']} episodes, {t['tolerance_mean']:.1f} ± "
+                  f"{t['tolerance_std']:.1f} N ({how}; censored {t['censored']}) in {t['wall_time_s']:.1f} s",
+                  flush=True)
         del env
         gc.collect()
     if opts.export:
@@ -239,12 +270,14 @@ def run(checkpoint, opts: PlayConfig) -> dict:
         npz = f", numpy {err['numpy']:.1e}" if "numpy" in err else ""
         print(f"export: {out_dir / 'exported'} (policy.onnx, policy.pt{', policy.npz' if npz else ''}; max abs error "
               f"onnx {err['onnx']:.1e}, torchscript {err['torchscript']:.1e}{npz})", flush=True)
-    row = table_vi_row(mode, result["validation"], result["tolerance"])
+    labels = list(result["tolerances"]) or [s.label for s in push_schedules(opts)]
+    row = table_vi_row(mode, result["validation"], *[result["tolerances"].get(k) for k in labels])
     result["table_vi_row"] = row
     result["created"] = datetime.datetime.now().isoformat(timespec="seconds")
     result["versions"] = _versions()
     runs.atomic_write(out_dir / "eval.json", lambda tmp: tmp.write_text(json.dumps(result, indent=2) + "\n"))
-    runs.atomic_write(out_dir / "table_vi.md", lambda tmp: tmp.write_text(f"{TABLE_VI_HEADER}\n{row}\n"))
+    header = table_vi_header(labels)
+    runs.atomic_write(out_dir / "table_vi.md", lambda tmp: tmp.write_text(f"{header}\n{row}\n"))
     print(row, flush=True)
     return result
 

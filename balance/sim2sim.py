@@ -230,17 +230,20 @@ class MujocoBalanceEnv:
         return self.observation(self.readings(), self.prev_target, reset=reset)
 
     # ------------------------------------------------------------------ step
-    def step(self, action, push=None) -> tuple[np.ndarray, float, int]:
-        """One control step: targets, ``substeps`` physics steps with ``push`` [N] (world frame) at the torso COM,
-        terminations, reward, observation. Returns (obs, reward, reason bits)."""
+    def step(self, action, push=None, coverage: float = 1.0) -> tuple[np.ndarray, float, int]:
+        """One control step: targets, ``substeps`` physics steps with ``push`` [N] (world frame) at the torso COM
+        for the part ``coverage`` of the step from its start (substep ``j`` carries the push times its covered
+        fraction, as :attr:`balance.scene.Scene.push_coverage`), terminations, reward, observation. Returns (obs,
+        reward, reason bits)."""
         import mujoco
 
         m, d, ids = self.model, self.data, self.ids
         self.ep_len += 1
         target, self.prev_target = self.action_map.targets(action)
         d.ctrl[:] = target
-        d.xfrc_applied[ids.torso, :3] = 0.0 if push is None else np.asarray(push, dtype=np.float64)
-        for _ in range(self.substeps):
+        f = np.zeros(3) if push is None else np.asarray(push, dtype=np.float64)
+        for j in range(self.substeps):
+            d.xfrc_applied[ids.torso, :3] = f * min(max(coverage * self.substeps - j, 0.0), 1.0)
             mujoco.mj_step(m, d)
         d.xfrc_applied[ids.torso, :3] = 0.0
         if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
@@ -287,7 +290,9 @@ class Sim2SimConfig:
     mode: Optional[str] = None  # must match the run's mode when given
     config: Optional[str] = None  # the run's config.yaml or checkpoint, when the path does not lead to it
     max_episode_length: int = 1000
-    push_dir: str = "horizontal"  # horizontal | 3d
+    push_protocol: str = "ours"  # ours | reference (balance.evaluation: 3-D pushes of push_duration_s, next-force count)
+    push_duration_s: float = 1 / 120  # push_protocol=reference: each push's length [s] (1/120 or 1/60)
+    push_dir: str = "horizontal"  # horizontal | 3d (push_protocol=ours)
     push_duration: int = 1
     push_interval: int = 120
     push_increment: float = 10.0
@@ -338,6 +343,11 @@ def parse_args(argv: list[str]) -> tuple[Path, Sim2SimConfig]:
         raise UsageError(f"push_duration={o.push_duration} is not allowed; it must be in 1..{o.push_interval}")
     if not o.push_increment > 0:
         raise UsageError(f"push_increment={o.push_increment} is not allowed; it must be > 0")
+    try:  # the schedule's own checks (protocol, push length)
+        PushSchedule(interval=o.push_interval, increment=o.push_increment, duration=o.push_duration,
+                     direction=o.push_dir, protocol=o.push_protocol, duration_s=o.push_duration_s)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     if o.effort_limit not in ("joint", "actuator"):
         raise UsageError(f"effort_limit={o.effort_limit!r} is not allowed; allowed: joint, actuator")
     return Path(path), o
@@ -491,7 +501,8 @@ def run(path, opts: Sim2SimConfig) -> dict:
     if opts.tolerance_episodes:
         tenv = MujocoBalanceEnv(tol_cfg, effort_limit=opts.effort_limit, model=env.model)
         push = PushSchedule(interval=opts.push_interval, increment=opts.push_increment, duration=opts.push_duration,
-                            direction=opts.push_dir)
+                            direction=opts.push_dir, protocol=opts.push_protocol, duration_s=opts.push_duration_s,
+                            step_dt=env.opts.control_dt)
         result["tolerance"] = tolerance(tenv, policy, opts.tolerance_episodes, push, seed, opts.tolerance_max_steps)
     ev = r["beside"] / "eval.json"
     if ev.is_file():  # the Newton numbers of the same checkpoint, for comparison

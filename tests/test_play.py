@@ -34,8 +34,10 @@ class FakeEnv:
         self.cfg = SimpleNamespace(time_out=time_out)
         self.episode_length_buf = torch.zeros(num_envs, dtype=torch.long)
         self.push_force = torch.zeros(num_envs, 3)
+        self.push_coverage = torch.ones(num_envs)  # part of the step the push lasts (the scene's)
         self.max_force = torch.zeros(num_envs)  # largest force felt in the running episode
         self.log = []  # (slot, t, |force|) for every step
+        self.coverage_log = []  # (slot, t, coverage) of every pushed step
 
     def reset_all(self):
         self.episode_length_buf.zero_()
@@ -49,6 +51,7 @@ class FakeEnv:
         f = self.push_force.norm(dim=1)
         self.max_force.copy_(torch.maximum(self.max_force, f))
         self.log += [(i, int(t[i]), float(f[i])) for i in range(self.num_envs)]
+        self.coverage_log += [(i, int(t[i]), float(self.push_coverage[i])) for i in range(self.num_envs) if f[i] > 0]
         self.episode_length_buf += 1
         fail = torch.tensor([self.rule(i, int(t[i]), float(self.max_force[i])) for i in range(self.num_envs)])
         tout = self.cfg.time_out & (self.episode_length_buf >= self.max_episode_length) & ~fail
@@ -131,6 +134,46 @@ def test_tolerance_censors_what_never_falls():
         evaluation.tolerance_episodes(FakeEnv(1, lambda *a: False), policy, 1, PushSchedule())
 
 
+def test_reference_push_schedule():
+    """The reference protocol: 3-D directions, pushes of duration_s from the start of the push step (its share of
+    each step), and the reference's count: the next force after the last one applied."""
+    half = PushSchedule(protocol="reference", direction="horizontal")  # the reference's direction is always 3d
+    assert half.direction == "3d" and half.duration_s == pytest.approx(1 / 120) and half.label == "reference 1/120 s"
+    t = torch.tensor([0, 1, 120, 121, 245])
+    np.testing.assert_allclose(half.coverage(t).numpy(), [0.5, 0, 0.5, 0, 0])
+    full = PushSchedule(protocol="reference", duration_s=1 / 60)
+    assert full.label == "reference 1/60 s" and full.push_seconds == pytest.approx(1 / 60)
+    np.testing.assert_allclose(full.coverage(t).numpy(), [1, 0, 1, 0, 0], atol=1e-6)
+    long = PushSchedule(protocol="reference", duration_s=0.03)  # 1.8 control steps
+    np.testing.assert_allclose([long.coverage(k) for k in (240, 241, 242)], [1, 0.8, 0], atol=1e-6)
+    assert long.label == "reference 0.03 s" and PushSchedule(protocol="reference", duration_s=0.025).label == \
+        "reference 1/40 s"
+    dirs = torch.tensor([[0.0, 0.0, 1.0]] * 5)
+    np.testing.assert_allclose(half.force(t, dirs)[:, 2].numpy(), [0, 0, 10, 0, 0])
+    # failing during step t: pushed last with (t // 120) * 10 N; the reference records 10 N more
+    np.testing.assert_allclose(half.survived(torch.tensor([5, 119, 120, 239, 240, 479])).numpy(),
+                               [10, 10, 20, 20, 30, 40])
+    assert half.survived(480) == 50.0 and PushSchedule().survived(480) == 30.0
+    assert PushSchedule().coverage(0) == 1.0 and PushSchedule().coverage(1) == 0.0 and PushSchedule().label == "ours"
+    for bad in (dict(protocol="isaac"), dict(protocol="reference", duration_s=0.0),
+                dict(protocol="reference", duration_s=3.0)):
+        with pytest.raises(ValueError, match="is not allowed"):
+            PushSchedule(**bad)
+
+
+def test_reference_tolerance_counts_the_next_force_and_sets_the_push_length():
+    # the stand-in falls right after it has felt a push of 35 N or more: the 40 N push fells it
+    env = FakeEnv(3, lambda i, t, fmax: fmax >= 35, time_out=False)
+    s = PushSchedule(interval=10, increment=10.0, protocol="reference")
+    r = evaluation.tolerance_episodes(env, policy, 6, s, seed=1)
+    assert r["tolerance_mean"] == 50.0 and r["fatal_force_mean"] == 40.0 and r["push_protocol"] == "reference"
+    assert r["protocol_label"] == "reference 1/120 s" and r["push_duration_s"] == pytest.approx(1 / 120)
+    assert env.coverage_log and all(c == pytest.approx(0.5) for _, _, c in env.coverage_log)
+    assert (env.push_coverage == 1).all()  # restored afterwards
+    ours = evaluation.tolerance_episodes(env, policy, 6, PushSchedule(interval=10), seed=1)
+    assert ours["tolerance_mean"] == 30.0 and ours["push_protocol"] == "ours"
+
+
 def test_table_vi_row():
     v = {"reward_mean": 921.6, "reward_std": 14.2, "steps_mean": 974.4, "steps_std": 12.6}
     t = {"tolerance_mean": 104.2, "tolerance_std": 3.1}
@@ -164,9 +207,27 @@ def test_eval_json_has_every_field(played, ckpt):
         assert math.isfinite(v[k])
     assert 1 <= v["steps_mean"] <= 1000 and v["failures"] + v["time_outs"] + v["non_finite"] == 6
     assert math.isfinite(t["tolerance_mean"]) and t["tolerance_mean"] >= 0 and t["censored"] == 0
-    assert t["push_dir"] == "horizontal" and t["push_duration_steps"] == 1
-    row = (out / "table_vi.md").read_text().splitlines()[-1]
-    assert row == data["table_vi_row"] and re.fullmatch(r"\| PLS-RP \| -?\d+ ± \d+ \| \d+ ± \d+ \| \d+ ± \d+ \|", row)
+    assert t["push_dir"] == "horizontal" and t["push_duration_steps"] == 1 and t["push_protocol"] == "ours"
+    # every evaluation also runs the reference protocol at both push lengths, on the same episodes' seed
+    tols = data["tolerances"]
+    assert list(tols) == ["ours", "reference 1/120 s", "reference 1/60 s"] and tols["ours"] == t
+    for label, dur in (("reference 1/120 s", 1 / 120), ("reference 1/60 s", 1 / 60)):
+        r = tols[label]
+        assert r["episodes"] == 4 and r["push_protocol"] == "reference" and r["push_duration_s"] == pytest.approx(dur)
+        assert r["tolerance_min"] % 10 == 0 and r["tolerance_min"] >= 10  # the next force: never 0 N
+    table = (out / "table_vi.md").read_text().splitlines()
+    assert table[0] == ("| Control mode | Reward | Steps | Tolerance [N], ours | Tolerance [N], reference 1/120 s | "
+                        "Tolerance [N], reference 1/60 s |")
+    row = table[-1]
+    assert row == data["table_vi_row"] and re.fullmatch(r"\| PLS-RP \| -?\d+ ± \d+ \| \d+ ± \d+( \| \d+ ± \d+){3} \|", row)
+
+
+def test_push_protocol_reference_is_the_headline(ckpt, tmp_path):
+    opts = player.PlayConfig(episodes=0, tolerance_episodes=2, num_envs=2, push_interval=10, push_protocol="reference",
+                             push_duration_s=1 / 60, compare_protocols=False, out_dir=str(tmp_path))
+    res = player.run(ckpt, opts)
+    assert list(res["tolerances"]) == ["reference 1/60 s"] and res["tolerance"]["push_protocol"] == "reference"
+    assert (tmp_path / "table_vi.md").read_text().splitlines()[0].endswith("| Tolerance [N], reference 1/60 s |")
 
 
 def test_video_has_the_requested_frames(played):
@@ -253,7 +314,7 @@ def test_play_script_needs_only_the_checkpoint(ckpt, tmp_path):
 
 
 @pytest.mark.parametrize("case", ["missing", "corrupt", "truncated", "mode", "unknown", "value", "none", "scene_key",
-                                  "scene_value"])
+                                  "scene_value", "protocol", "push_length"])
 def test_play_script_bad_input(case, ckpt, tmp_path):
     args, pattern = {
         "missing": ([tmp_path / "nope.pt"], r"does not exist"),
@@ -266,6 +327,8 @@ def test_play_script_bad_input(case, ckpt, tmp_path):
         "scene_key": ([ckpt, "scene.warp=1"], r"unknown scene setting\(s\) warp; allowed: armature"),
         "scene_value": ([ckpt, "episodes=1", "tolerance_episodes=0", "scene.roller_shape=box"],
                         r"roller_shape='box' is not allowed; allowed: cylinder, capsule"),
+        "protocol": ([ckpt, "push_protocol=isaac"], r"push_protocol='isaac' is not allowed; allowed: ours, reference"),
+        "push_length": ([ckpt, "push_protocol=reference", "push_duration_s=0"], r"push_duration_s=0.0 is not allowed"),
     }[case]
     (tmp_path / "bad.pt").write_bytes(b"not a checkpoint")
     (tmp_path / "cut.pt").write_bytes(ckpt.read_bytes()[:50000])

@@ -271,6 +271,26 @@ def test_push_schedule_is_the_evaluation_one():
     assert np.allclose(np.linalg.norm(h, axis=1), 1) and (h[:, 2] == 0).all()
 
 
+@pytest.mark.parametrize("duration_s", [1 / 60, 1 / 120, 0.004])
+def test_push_acts_for_its_share_of_each_substep(duration_s, monkeypatch, cpu):
+    """A push of ``duration_s`` from the start of the step (the reference protocol's 1/120 s is 1.5 of the 3
+    substeps): the force in ``xfrc_applied`` per substep sums to the impulse F * duration_s, as in Newton's scene."""
+    import mujoco
+
+    mj, obs = _mirror(_env())
+    seen = []
+    real = mujoco.mj_step
+    monkeypatch.setattr(mujoco, "mj_step", lambda m, d: (seen.append(d.xfrc_applied[mj.ids.torso, :3].copy()),
+                                                          real(m, d)))
+    push = PushSchedule(protocol="reference", duration_s=duration_s)
+    f = np.array([30.0, -60.0, 15.0])
+    mj.step(np.zeros(mj.num_actions), f, push.coverage(0))
+    dt = mj.opts.control_dt / mj.substeps
+    assert len(seen) == mj.substeps
+    np.testing.assert_allclose(np.sum(seen, 0) * dt, f * duration_s, atol=1e-9)
+    assert (mj.data.xfrc_applied[mj.ids.torso] == 0).all()  # cleared after the step
+
+
 # ---------------------------------------------------------------------------------------------------- two simulators
 def _max_diff(a, b, layout):
     d = np.abs(a - b)
@@ -392,8 +412,8 @@ def test_run_dir_input_and_deterministic_seed(exported, tmp_path):
     assert first["tolerance"] is None
 
 
-@pytest.mark.parametrize("case", ["none", "missing", "no_policy", "unknown", "value", "mode", "obs", "corrupt",
-                                  "no_config", "bad_config"])
+@pytest.mark.parametrize("case", ["none", "missing", "no_policy", "unknown", "value", "protocol", "mode", "obs",
+                                  "corrupt", "no_config", "bad_config"])
 def test_cli_bad_input(case, exported, tmp_path, capsys):
     ckpt, exp = exported
     lone = tmp_path / "lone"
@@ -411,6 +431,7 @@ def test_cli_bad_input(case, exported, tmp_path, capsys):
         "no_policy": ([tmp_path], r"neither an exported policy"),
         "unknown": ([exp, "episods=3"], r"unknown option 'episods'; allowed: episodes"),
         "value": ([exp, "push_dir=up"], r"push_dir='up' is not allowed"),
+        "protocol": ([exp, "push_protocol=isaac"], r"push_protocol='isaac' is not allowed; allowed: ours, reference"),
         "mode": ([exp, "mode=FA"], r"mode=FA does not match the run's mode PLS-RP"),
         "obs": ([exp, f"config={tmp_path / 'other.yaml'}"], r"takes 66 observations but .* gives 60"),
         "corrupt": ([bad, f"config={tmp_path / 'other.yaml'}"], r"not a loadable ONNX model"),

@@ -29,6 +29,9 @@ NON_PROTOCOL = {"seed", "seeds", "run_dir", "resume", "device", "console", "max_
                 "world_size", "save_interval", "stop_after_s"}
 EVAL_EXCLUDED = ("mode", "out_dir")  # set by the sweep
 EVAL_NON_PROTOCOL = ("device",)  # evaluating on another device does not make an evaluation stale
+#: evaluation options an older evaluation's options.json lacks, with the value it ran with (one disturbance test,
+#: ours); a record-only run (no checkpoint to re-evaluate) counts as evaluated with the protocols it has
+EVAL_LEGACY = {"push_protocol": "ours", "push_duration_s": 1 / 120, "compare_protocols": False}
 
 # ---------------------------------------------------------------------------------------------------- the paper
 #: Table VI of the paper: (mean, std) over 5 seeds of reward, steps alive, disturbance tolerance [N]

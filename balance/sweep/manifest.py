@@ -10,7 +10,7 @@ from pathlib import Path
 
 from ..modes import MODES
 from ..runs import CHECKPOINT_RE, UsageError, atomic_write
-from .common import (EVAL_DIR, EVAL_EXCLUDED, EVAL_NON_PROTOCOL, MANIFEST, RECORD_COLUMNS, RECORD_FILE, RECORDS, _now,
+from .common import (EVAL_DIR, EVAL_EXCLUDED, EVAL_LEGACY, EVAL_NON_PROTOCOL, MANIFEST, RECORD_COLUMNS, RECORD_FILE, RECORDS, _now,
                      _rel, _write_json)
 
 
@@ -153,8 +153,9 @@ def run_state(runs: Path, mode: str, seed: int, target: int, opts=None, out: Pat
                 oj = src / EVAL_DIR / "options.json"
                 saved = json.loads(oj.read_text()) if oj.is_file() else None
                 want = {k: v for k, v in asdict(opts).items() if k not in EVAL_NON_PROTOCOL + EVAL_EXCLUDED}
-                same_opts = saved is not None and {k: saved.get(k) for k in want} == want
-            st["evaluated"] = it is not None and e.get("iteration") == it and same_opts
+                same_opts = saved is not None and {k: saved.get(k, EVAL_LEGACY.get(k)) for k in want} == want
+            st["eval_settings_differ"] = not same_opts
+            st["evaluated"] = it is not None and e.get("iteration") == it and (same_opts or rec is not None)
         except (OSError, ValueError):
             pass
     return st
