@@ -1,7 +1,8 @@
 """Train a balance policy with PPO (rsl-rl): ``python train.py [task=balance] [mode=PLS-RP] [key=value ...]``.
 
 Config: ``configs/config.yaml`` with the groups ``task/``, ``mode/`` (FA, FL, PA, PL, PLS-R, PLS-RP) and
-``train/``; ``python train.py --cfg job`` prints it. Common overrides: ``num_envs=``, ``seed=``, ``max_iterations=``,
+``train/``, typed by :class:`balance.config.TrainConfig` (every default and its help); ``python train.py --cfg job``
+prints it. Common overrides: ``num_envs=``, ``seed=``, ``max_iterations=``,
 ``device=``, ``reward=reference``, ``board_attach=none``, ``schedule=fixed``, ``num_steps_per_env=``,
 ``run_dir=``, ``resume=<checkpoint or run dir>``. Bad input prints one ``error: ...`` line and exits 2.
 ``train=distill teacher=<checkpoint>`` distills a student (e.g. ``obs=deployable``) from a privileged PPO policy
@@ -16,6 +17,10 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
+from balance.config import ConfigError, check_overrides, register
+
+register()  # the schema (balance/config.py) that configs/config.yaml names, before @hydra.main composes
+
 
 @hydra.main(version_base="1.3", config_path="configs", config_name="config")
 def hydra_main(cfg: DictConfig) -> None:
@@ -24,8 +29,10 @@ def hydra_main(cfg: DictConfig) -> None:
     from balance import training
 
     try:
-        training.run(cfg, list(HydraConfig.get().overrides.task))
-    except training.UsageError as e:
+        overrides = list(HydraConfig.get().overrides.task)
+        check_overrides(overrides)  # also after Hydra's own flags (-m): +num_env=8 is no setting
+        training.run(cfg, overrides)
+    except (training.UsageError, ConfigError) as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)
     except KeyboardInterrupt:
@@ -39,7 +46,7 @@ def main() -> None:
 
         try:  # compose once up front so that a bad override is one clear line, not Hydra's report
             training.compose([a for a in args if not a.lstrip("+~").startswith("hydra.")])
-        except training.UsageError as e:
+        except (training.UsageError, ConfigError) as e:
             print(f"error: {e}", file=sys.stderr)
             sys.exit(2)
     hydra_main()

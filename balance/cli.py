@@ -39,15 +39,18 @@ def _describe(f) -> str:
 
 def main(argv: list[str] | None, usage: str, options: type, body: Callable[[list[str]], object]) -> int:
     """Run ``body(argv)``; ``-h``/``--help`` prints ``usage`` and the options with their defaults. Returns the exit
-    code: 0, or 2 with ``error: <message>`` on stderr for a :class:`UsageError`."""
+    code: 0, or 2 with ``error: <message>`` on stderr for a :class:`UsageError` or a
+    :class:`balance.config.ConfigError`."""
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv and argv[0] in ("-h", "--help"):
         print(usage)
         print("options (defaults): " + ", ".join(_describe(f) for f in fields(options)))
         return 0
+    from .config import ConfigError
+
     try:
         body(argv)
-    except UsageError as e:
+    except (UsageError, ConfigError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     return 0

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import MutableMapping
-from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 import torch
@@ -18,105 +17,17 @@ import warp as wp
 
 from . import kernels as K
 from . import robot_spec as spec
-from .modes import MODES, get_mode
-from .scene import Scene, SceneConfig
+from .config import EnvConfig  # the settings, their defaults and checks
+from .modes import get_mode
+from .scene import Scene
 
-REWARDS = ("paper", "reference")
 #: the env's own Warp modules, compiled with the physics' in one parallel batch (:func:`balance.scene.preload`)
 TASK_MODULES = tuple(f"balance.kernels.{m}" for m in
                      ("actions", "observations", "randomization", "reset", "rewards", "terminations"))
-OBS = ("paper", "deployable")
 #: sensor noise std of the deployable observation (sensor_noise=true): joint encoder position [rad], velocity
 #: [rad/s], gyro [rad/s], gravity direction [-], board IMU angle [rad], board IMU rate [rad/s], roller range
 #: finder [m]
 SENSOR_NOISE = (0.005, 0.05, 0.02, 0.01, 0.005, 0.02, 0.005)
-#: the longest observation history of the deployable actor (obs_history)
-MAX_OBS_HISTORY = 16
-
-
-@dataclass
-class EnvConfig:
-    """Task settings. Defaults follow the paper and the reference code (``shared/docs`` §5-§9)."""
-
-    mode: str = "PLS-R"
-    num_envs: int = 4096
-    seed: int = 42
-    reward: str = "reference"  # "reference": the sum the reference code computes (behind the paper's numbers;
-    # it learns, results/pls_r/NOTES.md); "paper": eq. 2-6 as printed
-    failure_reward: float = -1.0  # replaces the reward of a failure step
-    board_weight: float = 20.0
-    foot_weight: float = 20.0
-    max_episode_length: int = 1000  # control steps (16.7 s); a time-out is a truncation, not a failure
-    time_out: bool = True  # False: episodes end only by failure (the disturbance test)
-    torso_min_z: float = 0.35  # [m]
-    foot_max_dist: float = 0.08  # [m] left foot to its ideal spot
-    board_max_yaw_deg: float = 5.0  # [deg]
-    ground_eps: float = 0.002  # [m] board or robot body (not the feet) lower than this touches the ground
-    joint_pos_noise: float = 0.03  # [rad] U(+-) at reset (Table IV)
-    joint_vel_noise: float = 0.1  # [rad/s] U(+-) at reset (Table IV)
-    randomize: bool = True  # domain randomization (Table IV) on/off
-    action_noise: float = 0.003  # std of the additive Gaussian action noise
-    mass_range: tuple[float, float] = (0.85, 1.15)  # robot links and board, drawn once at start-up
-    kp_range: tuple[float, float] = (0.75, 1.25)  # PD stiffness, re-drawn at every reset of a world
-    kd_range: tuple[float, float] = (0.9, 1.1)  # PD damping, re-drawn at every reset of a world
-    obs: str = "paper"  # actor observation: "paper" (Table III) or "deployable" (on-board sensors only)
-    board_imu: bool = True  # deployable: add an IMU on the board (roll angle and rate)
-    sensor_noise: bool = False  # deployable: Gaussian noise with the stds of SENSOR_NOISE
-    obs_latency: int = 0  # deployable: control steps of sensor latency (0 or 1)
-    roller_sensor: bool = False  # deployable: a range finder on the board: where the roller is along it [m]
-    obs_history: int = 1  # deployable: the actor sees this many consecutive readings, newest first
-    capture: bool = True  # run each step as one captured graph (CUDA graph / Warp CPU graph)
-    capacity_check_every: int = 250  # control steps between buffer-overflow checks (one host sync)
-    scene: dict = field(default_factory=dict)  # SceneConfig overrides
-    # None: the per-world RNG streams come from ``seed``. A list of K seeds splits the worlds into K equal blocks;
-    # world w of block k gets the stream that world w of a standalone env with ``seed=seeds[k]`` and
-    # ``num_envs // K`` worlds gets (seed-batched training, balance/batched.py). ``seed`` is then unused.
-    seeds: list[int] | None = None
-
-    def __post_init__(self):
-        if self.mode not in MODES:
-            raise ValueError(f"unknown control mode {self.mode!r}; allowed: {', '.join(MODES)}")
-        if self.reward not in REWARDS:
-            raise ValueError(f"reward={self.reward!r} is not allowed; allowed: {', '.join(REWARDS)}")
-        if self.obs not in OBS:
-            raise ValueError(f"obs={self.obs!r} is not allowed; allowed: {', '.join(OBS)}")
-        if self.obs_latency not in (0, 1):
-            raise ValueError(f"obs_latency={self.obs_latency!r} is not allowed; allowed: 0, 1")
-        if isinstance(self.obs_history, bool) or not isinstance(self.obs_history, (int, np.integer)) \
-                or not 1 <= self.obs_history <= MAX_OBS_HISTORY:
-            raise ValueError(f"obs_history={self.obs_history!r} is not allowed; it must be an integer from 1 to "
-                             f"{MAX_OBS_HISTORY}")
-        for name in ("board_imu", "sensor_noise", "roller_sensor"):
-            if not isinstance(getattr(self, name), (bool, np.bool_)):
-                raise ValueError(f"{name}={getattr(self, name)!r} is not allowed; allowed: true, false")
-        if not isinstance(self.num_envs, (int, np.integer)) or self.num_envs < 1:
-            raise ValueError(f"num_envs={self.num_envs!r} is not allowed; it must be an integer >= 1")
-        if self.max_episode_length < 1:
-            raise ValueError(f"max_episode_length={self.max_episode_length} is not allowed; it must be >= 1")
-        for name in ("mass_range", "kp_range", "kd_range"):
-            lo, hi = getattr(self, name)
-            if not 0 < lo <= hi:
-                raise ValueError(f"{name}={getattr(self, name)!r} is not allowed; it must be (lo, hi) with 0 < lo <= hi")
-        self.mass_range, self.kp_range, self.kd_range = (tuple(map(float, getattr(self, n)))
-                                                         for n in ("mass_range", "kp_range", "kd_range"))
-        if self.seeds is not None:
-            self.seeds = [int(v) for v in self.seeds]
-            if not self.seeds or self.num_envs % len(self.seeds):
-                raise ValueError(f"seeds={self.seeds!r} is not allowed with num_envs={self.num_envs}; "
-                                 "it must be a non-empty list whose length divides num_envs")
-        self.scene = SceneConfig.from_dict(self.scene).to_dict() if not isinstance(self.scene, SceneConfig) \
-            else self.scene.to_dict()
-
-    @classmethod
-    def from_dict(cls, d: dict) -> EnvConfig:
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ValueError(f"unknown env setting(s) {', '.join(unknown)}; allowed: {', '.join(sorted(names))}")
-        return cls(**d)
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 def policy_obs_size(cfg: EnvConfig) -> int:
@@ -182,8 +93,7 @@ class BalanceEnv(VecEnv):
         wp.init()
         self.wp_device = wp.get_device(device or ("cuda:0" if wp.is_cuda_available() else "cpu"))
         self.device = _torch_device(self.wp_device)
-        self.scene = Scene(SceneConfig.from_dict(cfg.scene), num_worlds=cfg.num_envs, device=self.wp_device,
-                           preload_modules=TASK_MODULES)
+        self.scene = Scene(cfg.scene, num_worlds=cfg.num_envs, device=self.wp_device, preload_modules=TASK_MODULES)
         if self.scene.layout.robot_root_coord < 0 or "board" not in self.scene.layout.body:
             raise ValueError("the balance task needs scene.contents='all'")
         self.num_envs = cfg.num_envs
@@ -476,7 +386,8 @@ class BalanceEnv(VecEnv):
         return self
 
 
-def make_env(mode: str = "PLS-R", num_envs: int = 4096, device: str | None = "cuda:0", **overrides) -> BalanceEnv:
+def make_env(mode: str = EnvConfig.mode, num_envs: int = EnvConfig.num_envs, device: str | None = "cuda:0",
+             **overrides) -> BalanceEnv:
     """Build the balance env: ``make_env(mode="PLS-R", num_envs=4096, device="cuda:0", reward="reference")``.
     ``device=None`` picks ``cuda:0`` when there is one, else ``cpu``. Overrides are :class:`EnvConfig` fields
     (``scene={...}`` for :class:`balance.scene.SceneConfig`)."""

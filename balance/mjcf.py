@@ -36,12 +36,12 @@ from __future__ import annotations
 
 import math
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
 from . import robot_spec as spec
-from .scene import SceneConfig
+from .config import ConfigError, EffortLimit, OneOf, SceneConfig, Settings, field_like, setting
 
 #: Newton's default joint limit gains (``ModelBuilder.JointDofConfig.limit_ke / limit_kd``)
 LIMIT_KE = 1.0e4
@@ -50,8 +50,10 @@ SOLIMP = (0.9, 0.95, 0.001, 0.5, 2.0)  # MuJoCo's default, as Newton compiles it
 SOLREF = (0.02, 1.0)
 TORSIONAL, ROLLING = 0.005, 0.0001  # Newton's default torsional / rolling friction
 TOLERANCE, LS_TOLERANCE = 1e-6, 0.01
-EFFORT_LIMITS = ("joint", "actuator")
-CONTENTS = ("all", "robot")
+CONTENTS = ("all", "robot")  # the scene contents the MJCF model builds
+#: the scene's solver and integrator values -> MuJoCo's names
+SOLVERS = {"newton": "Newton", "cg": "CG"}
+INTEGRATORS = {"euler": "Euler", "rk4": "RK4", "implicit": "implicit", "implicitfast": "implicitfast"}
 
 # contact filter bits: (contype, conaffinity); two geoms touch if (ct1 & ca2) or (ct2 & ca1)
 _GROUND = (2, 5)
@@ -62,54 +64,54 @@ _BOARD = (4, 3)
 _ROLLER = (1, 6)
 
 
-_SCENE = SceneConfig()  # the defaults are the scene's: one source for both simulators
-
-
 @dataclass(frozen=True)
-class MjcfOptions:
-    """What the MJCF needs to know beyond the spec: the scene settings and the PD gains per canonical joint."""
+class MjcfOptions(Settings):
+    """What the MJCF needs to know beyond the spec: the scene settings (defaults and checks of
+    :class:`balance.scene.SceneConfig`, one source for both simulators) and the PD gains per canonical joint."""
 
-    board_attach: str = _SCENE.board_attach
-    contents: str = _SCENE.contents
-    roller_fixed: bool = _SCENE.roller_fixed
-    roller_inertia_scale: float = _SCENE.roller_inertia_scale
-    roller_shape: str = _SCENE.roller_shape
-    control_dt: float = _SCENE.control_dt
-    substeps: int = _SCENE.substeps
-    armature: float = _SCENE.armature
-    self_collisions: bool = _SCENE.self_collisions
-    friction: float = _SCENE.friction
-    rigid_gap: float = _SCENE.rigid_gap
-    clearance: float = _SCENE.clearance
-    iterations: int = _SCENE.iterations
-    ls_iterations: int = _SCENE.ls_iterations
-    solver: str = _SCENE.solver
-    integrator: str = _SCENE.integrator
-    cone: str = _SCENE.cone
-    multiccd: bool = _SCENE.multiccd
-    kp: tuple[float, ...] = (spec.GAINS.kp_held,) * 23
-    kd: tuple[float, ...] = (spec.GAINS.kd_held,) * 23
-    effort_limit: str = "joint"
+    board_attach: str = field_like(SceneConfig, "board_attach")
+    contents: str = field_like(SceneConfig, "contents")
+    roller_fixed: bool = field_like(SceneConfig, "roller_fixed")
+    roller_inertia_scale: float = field_like(SceneConfig, "roller_inertia_scale")
+    roller_shape: str = field_like(SceneConfig, "roller_shape")
+    control_dt: float = field_like(SceneConfig, "control_dt")
+    substeps: int = field_like(SceneConfig, "substeps")
+    armature: float = field_like(SceneConfig, "armature")
+    self_collisions: bool = field_like(SceneConfig, "self_collisions")
+    friction: float = field_like(SceneConfig, "friction")
+    rigid_gap: float = field_like(SceneConfig, "rigid_gap")
+    clearance: float = field_like(SceneConfig, "clearance")
+    iterations: int = field_like(SceneConfig, "iterations")
+    ls_iterations: int = field_like(SceneConfig, "ls_iterations")
+    solver: str = field_like(SceneConfig, "solver")
+    integrator: str = field_like(SceneConfig, "integrator")
+    cone: str = field_like(SceneConfig, "cone")
+    multiccd: bool = field_like(SceneConfig, "multiccd")
+    kp: tuple[float, ...] = setting((spec.GAINS.kp_held,) * 23, "[N m/rad] position gain per canonical joint")
+    kd: tuple[float, ...] = setting((spec.GAINS.kd_held,) * 23, "[N m s/rad] velocity gain per canonical joint")
+    effort_limit: str = setting("joint", "joint: actuatorfrcrange on the joint (as Newton compiles it) | actuator: "
+                                "forcerange", OneOf(EffortLimit))
+
+    def rules(self) -> None:
+        if self.contents not in CONTENTS:
+            raise ConfigError(f"contents={self.contents!r} is not supported by the MJCF model; allowed: "
+                              f"{', '.join(CONTENTS)}")
 
     @classmethod
-    def from_scene(cls, scene: dict | None = None, kp=None, kd=None, effort_limit: str = "joint") -> MjcfOptions:
-        """From a :class:`balance.scene.SceneConfig` (or its dict; validated there) and gains per canonical joint.
-        Settings that only size Newton's buffers (``nconmax``, ``njmax``) have no MuJoCo counterpart here."""
-        from .scene import SceneConfig
-
+    def from_scene(cls, scene: dict | SceneConfig | None = None, kp=None, kd=None,
+                   effort_limit: str | None = None) -> MjcfOptions:
+        """From a :class:`balance.scene.SceneConfig` (or its dict; checked there), gains per canonical joint (None:
+        the held gains) and ``effort_limit`` (None: the default). Settings that only size Newton's buffers
+        (``nconmax``, ``njmax``) or switch MuJoCo Warp's console notes have no counterpart here."""
         sc = scene if isinstance(scene, SceneConfig) else SceneConfig.from_dict(scene)
-        d = {k: getattr(sc, k) for k in ("board_attach", "contents", "roller_fixed", "roller_inertia_scale",
-                                         "roller_shape",
-                                         "control_dt", "substeps",
-                                         "armature", "self_collisions", "friction", "rigid_gap", "clearance",
-                                         "iterations", "ls_iterations", "solver", "integrator", "cone", "multiccd")}
-        if d["contents"] not in CONTENTS:
-            raise ValueError(f"contents={d['contents']!r} is not supported by the MJCF model; allowed: "
-                             f"{', '.join(CONTENTS)}")
-        held = (spec.GAINS.kp_held,) * 23, (spec.GAINS.kd_held,) * 23
-        kp = held[0] if kp is None else tuple(float(v) for v in np.broadcast_to(kp, (23,)))
-        kd = held[1] if kd is None else tuple(float(v) for v in np.broadcast_to(kd, (23,)))
-        return cls(**d, kp=kp, kd=kd, effort_limit=effort_limit)
+        d = {f.name: getattr(sc, f.name) for f in fields(cls) if f.name in SceneConfig.__dataclass_fields__}
+        if kp is not None:
+            d["kp"] = tuple(float(v) for v in np.broadcast_to(kp, (23,)))
+        if kd is not None:
+            d["kd"] = tuple(float(v) for v in np.broadcast_to(kd, (23,)))
+        if effort_limit is not None:
+            d["effort_limit"] = effort_limit
+        return cls(**d)
 
     @property
     def timestep(self) -> float:
@@ -165,19 +167,8 @@ def _board_xml(pos, free: bool, ind: str) -> list[str]:
 def scene_xml(opts: MjcfOptions | None = None, limit_solref: dict[str, tuple[float, float]] | None = None) -> str:
     """The MJCF text of the scene. ``limit_solref`` (joint name -> solref) is :func:`build_model`'s second pass;
     without it every joint limit gets MuJoCo's default solref."""
-    o = opts or MjcfOptions()
-    if o.board_attach not in ("right_foot", "none"):
-        raise ValueError(f"board_attach={o.board_attach!r} is not allowed; allowed: right_foot, none")
-    if o.contents not in CONTENTS:
-        raise ValueError(f"contents={o.contents!r} is not allowed; allowed: {', '.join(CONTENTS)}")
-    if o.effort_limit not in EFFORT_LIMITS:
-        raise ValueError(f"effort_limit={o.effort_limit!r} is not allowed; allowed: {', '.join(EFFORT_LIMITS)}")
-    solver = {"newton": "Newton", "cg": "CG", "pgs": "PGS"}.get(str(o.solver).lower())
-    integ = {"euler": "Euler", "implicit": "implicit", "implicitfast": "implicitfast", "rk4": "RK4"}.get(
-        str(o.integrator).lower())
-    cone = str(o.cone).lower()
-    if solver is None or integ is None or cone not in ("pyramidal", "elliptic"):
-        raise ValueError(f"solver={o.solver!r}, integrator={o.integrator!r}, cone={o.cone!r}: not MuJoCo settings")
+    o = opts or MjcfOptions()  # checked when it was made
+    solver, integ, cone = SOLVERS[o.solver], INTEGRATORS[o.integrator], o.cone
     welded = o.contents == "all" and o.board_attach == "right_foot"
     lay = spec.scene_layout(o.clearance)
     robot_pos = lay["robot"] if o.contents == "all" else (0.0, 0.0, spec.standing_height() + o.clearance)

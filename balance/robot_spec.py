@@ -339,11 +339,11 @@ def standing_height() -> float:
     return float(-(p[2] + SOLE_Z))
 
 
-def scene_layout(clearance: float = 0.0005) -> dict[str, tuple[float, float, float]]:
+def scene_layout(clearance: float) -> dict[str, tuple[float, float, float]]:
     """World positions of roller, board and robot at the start of an episode (robot facing +x, identity
     orientations): the roller rests on the ground, the board lies level on it with its centre over the roller
-    axis, the robot stands on the board with its right foot at the weld spot. ``clearance`` [m] separates the
-    stacked bodies so they start just out of contact."""
+    axis, the robot stands on the board with its right foot at the weld spot. ``clearance`` [m] (the scene's
+    ``SceneConfig.clearance``) separates the stacked bodies so they start just out of contact."""
     roller_z = ROLLER.radius
     board_top = 2 * ROLLER.radius + BOARD.thickness + clearance
     frames = forward_kinematics()

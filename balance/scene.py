@@ -14,21 +14,14 @@ Two variants (``SceneConfig.board_attach``):
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field
 
 import numpy as np
 import warp as wp
 
 from . import assets
 from . import robot_spec as spec
-
-BOARD_ATTACH = ("right_foot", "none")
-#: What a world holds: the full task, or parts of it (for tests and physics studies).
-CONTENTS = ("all", "robot", "roller", "board_roller")
-#: collision shape of the roller: the true cylinder, or a capsule of the same radius and overall length (the
-#: reference's Isaac Gym loads its cylinder as a capsule; MuJoCo collides capsules with boxes and the ground by
-#: closed-form primitives instead of the convex (GJK/EPA) path a cylinder-box pair takes)
-ROLLER_SHAPES = ("cylinder", "capsule")
+from .config import SceneConfig  # the settings, their defaults and checks
 
 # mujoco_warp.OverflowType bits that mean lost contacts or constraints (ITERATIONS / LS_ITERATIONS only say the
 # solver hit its iteration cap, which is not an error), plus Newton's SOLVER_NCONMAX bit.
@@ -67,73 +60,6 @@ def preload(device, names, max_workers: int | None = None) -> dict:
     workers = max_workers if max_workers is not None else min(os.cpu_count() or 1, 16)
     wp.force_load(device=device, modules=modules, max_workers=workers)
     return {m.name: [e.module_hash for (ctx, _), e in m.execs.items() if ctx == device.context] for m in modules}
-
-
-@dataclass
-class SceneConfig:
-    """Physics settings of the scene. Defaults are the measured choice recorded in ``results/physics_choice.md``."""
-
-    board_attach: str = "right_foot"
-    contents: str = "all"  # one of CONTENTS
-    roller_fixed: bool = False  # weld the roller to the ground (a plank on a fixed cylinder: a stable rocker)
-    # the roller's rotational inertia x this factor (1: the true solid cylinder). The reference's roller URDF has
-    # its symmetry axis mis-oriented: 0.0296 kg m^2 about the rolling axis, ~12x the true 0.0024 (reference facts
-    # section 4). 12 is the default: the roller the paper's numbers were trained on, and with the true roller PLS-R
-    # training collapses after ~25 M steps (results/pls_r/NOTES.md).
-    roller_inertia_scale: float = 12.0
-    roller_shape: str = "capsule"  # one of ROLLER_SHAPES (collision only; mass and inertia stay the cylinder's)
-    control_dt: float = 1.0 / 60.0  # [s] one policy step (paper: 60 Hz)
-    substeps: int = 3  # physics steps per control step: 180 Hz (4: 23 % more time per step; results/physics_choice.md)
-    armature: float = 0.01  # [kg m^2] added to every revolute joint (reflected rotor inertia)
-    self_collisions: bool = False  # robot-robot contacts (arms vs. legs, ...)
-    friction: float = spec.FRICTION
-    rigid_gap: float = 0.005  # [m] contact detection gap
-    clearance: float = 0.0005  # [m] initial air gap between roller, board and feet
-    iterations: int = 20
-    ls_iterations: int = 10
-    solver: str = "newton"
-    integrator: str = "implicitfast"
-    cone: str = "pyramidal"
-    multiccd: bool = True
-    # MuJoCo Warp's console notes "solver / linesearch iteration limit reached" (printed from the kernels, often
-    # many per step at thousands of worlds; they flag slow convergence, not lost data). Off by default.
-    solver_warnings: bool = False
-    nconmax: int = 48  # contacts per world
-    njmax: int = 256  # constraint rows per world
-
-    def __post_init__(self):
-        validate(self)
-
-    @classmethod
-    def from_dict(cls, d: dict | None) -> SceneConfig:
-        d = dict(d or {})
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ValueError(f"unknown scene setting(s) {', '.join(unknown)}; allowed: {', '.join(sorted(names))}")
-        return cls(**d)
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-
-def validate(cfg: SceneConfig) -> None:
-    if cfg.board_attach not in BOARD_ATTACH:
-        raise ValueError(f"board_attach={cfg.board_attach!r} is not allowed; allowed: {', '.join(BOARD_ATTACH)}")
-    if cfg.contents not in CONTENTS:
-        raise ValueError(f"contents={cfg.contents!r} is not allowed; allowed: {', '.join(CONTENTS)}")
-    if cfg.roller_shape not in ROLLER_SHAPES:
-        raise ValueError(f"roller_shape={cfg.roller_shape!r} is not allowed; allowed: {', '.join(ROLLER_SHAPES)}")
-    for name in ("substeps", "iterations", "ls_iterations", "nconmax", "njmax"):
-        v = getattr(cfg, name)
-        if not isinstance(v, (int, np.integer)) or v < 1:
-            raise ValueError(f"{name}={v!r} is not allowed; it must be an integer >= 1")
-    for name in ("control_dt", "friction", "roller_inertia_scale"):
-        if not getattr(cfg, name) > 0:
-            raise ValueError(f"{name}={getattr(cfg, name)!r} is not allowed; it must be > 0")
-    for name in ("armature", "rigid_gap", "clearance"):
-        if getattr(cfg, name) < 0:
-            raise ValueError(f"{name}={getattr(cfg, name)!r} is not allowed; it must be >= 0")
 
 
 class CapacityError(RuntimeError):
@@ -281,7 +207,7 @@ class Scene:
         import newton
 
         self.cfg = cfg = cfg or SceneConfig()
-        validate(cfg)
+        cfg.validate()
         if num_worlds < 1:
             raise ValueError(f"num_worlds={num_worlds} is not allowed; it must be >= 1")
         self.device = wp.get_device(device)

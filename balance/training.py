@@ -55,16 +55,14 @@ def quiet() -> None:
 
 # ---------------------------------------------------------------------------------------------------- config
 def compose(overrides=()):
-    """The composed Hydra config (``configs/config.yaml`` + groups) for a list of ``key=value`` overrides."""
-    from hydra import compose as hydra_compose
-    from hydra import initialize_config_dir
-    from hydra.errors import HydraException
+    """The composed Hydra config (``configs/config.yaml`` + groups, typed by :mod:`balance.config`'s schema) for a
+    list of ``key=value`` overrides; a bad key or value is a :class:`UsageError` of one line."""
+    from . import config
 
     try:
-        with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
-            return hydra_compose("config", overrides=list(overrides))
-    except HydraException as e:
-        raise UsageError(_one_line(str(e))) from None
+        return config.compose(overrides)
+    except config.ConfigError as e:
+        raise UsageError(str(e)) from None
 
 
 def _one_line(msg: str) -> str:
@@ -112,20 +110,14 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-#: scene settings whose default changed after they were introduced, with the value a saved training config that
-#: lacks the key was trained with (the cylinder roller was the only shape before ``scene.roller_shape``)
-LEGACY_SCENE = {"roller_shape": "cylinder"}
-
-
 def env_overrides(cfg) -> dict:
-    """:func:`balance.make_env` keyword overrides (EnvConfig fields) from a training config."""
-    env = dict(_plain(cfg.get("env", {})))
-    scene = dict(_plain(cfg.get("scene", {})))
-    scene["board_attach"] = cfg.board_attach
-    for key, trained_on in LEGACY_SCENE.items():  # a config saved before the setting existed
-        scene.setdefault(key, trained_on)
-    env.update(seed=int(cfg.seed), reward=cfg.reward, randomize=bool(cfg.randomize), obs=str(cfg.get("obs", "paper")),
-               max_episode_length=int(cfg.max_episode_length), time_out=bool(cfg.time_out), scene=scene)
+    """:func:`balance.make_env` keyword overrides (EnvConfig fields but mode and num_envs) from a training config,
+    read by :func:`balance.config.load_run_config` (a saved config that lacks a newer setting gets the value it was
+    trained with, :data:`balance.config.LEGACY`)."""
+    from .config import load_run_config
+
+    env = load_run_config(_plain(cfg)).env_config().to_dict()
+    del env["mode"], env["num_envs"]
     return env
 
 

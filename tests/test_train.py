@@ -1,8 +1,7 @@
-"""train.py and balance.training on the CPU: config groups, the PPO settings of Table II, a tiny run with
-checkpoints, metrics.csv and TensorBoard events, resume, atomic saves and clear errors."""
+"""train.py and balance.training on the CPU: the PPO settings of Table II, a tiny run with checkpoints,
+metrics.csv and TensorBoard events, resume, atomic saves and clear errors (the config tree: tests/test_config.py)."""
 
 import csv
-import dataclasses
 import math
 import os
 import re
@@ -17,8 +16,6 @@ from omegaconf import OmegaConf
 
 from balance import training
 from balance.env import EnvConfig
-from balance.modes import MODES
-from balance.scene import SceneConfig
 
 from _tiny_run import tiny_run
 
@@ -42,29 +39,6 @@ def run_dir(tmp_path_factory, cpu):
 
 
 # ---------------------------------------------------------------------------------------------------- config
-def test_config_groups_match_the_code():
-    assert sorted(p.stem for p in (ROOT / "configs" / "mode").glob("*.yaml")) == sorted(MODES)
-    for m in MODES:
-        assert training.compose([f"mode={m}"]).mode == m
-    cfg = training.compose([])
-    env_defaults = {f.name: f.default if f.default is not dataclasses.MISSING else f.default_factory()
-                    for f in dataclasses.fields(EnvConfig)}
-    for k, v in cfg.env.items():  # every other EnvConfig field, with its default
-        want = env_defaults[k]
-        assert (list(v) if isinstance(want, tuple) else v) == (list(want) if isinstance(want, tuple) else want), k
-    for k in ("reward", "randomize", "max_episode_length", "time_out", "obs"):
-        assert cfg[k] == env_defaults[k], k
-    scene_defaults = SceneConfig().to_dict()
-    assert cfg.board_attach == scene_defaults["board_attach"]
-    for k, v in cfg.scene.items():
-        assert v == pytest.approx(scene_defaults[k]) if isinstance(v, float) else v == scene_defaults[k], k
-    # all EnvConfig fields are reachable from the config
-    covered = set(cfg.env) | {"reward", "randomize", "max_episode_length", "time_out", "obs", "mode", "num_envs",
-                              "seed", "scene"}
-    assert covered == set(env_defaults)
-    assert set(cfg.scene) | {"board_attach", "contents"} == set(scene_defaults)
-
-
 def test_ppo_settings_follow_table_ii():
     cfg = training.compose(["mode=PLS-R"])
     rc = training.rslrl_config(cfg, 4096)
@@ -242,6 +216,9 @@ def test_train_script_runs_without_writing_into_the_cwd(tmp_path, cpu):
     (["foo=1"], r"foo"),
     (["resume=/nonexistent/model_9.pt"], r"does not exist"),
     (["reward=bad", "num_envs=1"], r"reward='bad' is not allowed"),
+    (["num_env=8"], r"^error: unknown key 'num_env'; did you mean num_envs\?$"),
+    (["+num_env=8"], r"^error: unknown key 'num_env'; did you mean num_envs\?$"),
+    (["env.sensor_nois=true"], r"^error: unknown key 'env.sensor_nois'; did you mean env.sensor_noise\?$"),
 ])
 def test_train_script_bad_input(args, message, tmp_path):
     r = _script("train.py", *args, cwd=tmp_path)
