@@ -764,8 +764,9 @@ class DistillConfig(PPOConfig):
     """Teacher-student distillation (rsl-rl 5.5.1's Distillation, DAgger-style): the student acts (its own mean
     plus fixed noise of std ``init_std``), the teacher -- a trained policy with the privileged Table III actor
     observation -- labels every visited state with its action, and the student regresses those actions from its
-    own observation (``obs=deployable``: on-board sensors only). PPO's settings, with these differences:
-    ``python train.py mode=PLS-R obs=deployable env.obs_history=8 train=distill teacher=<checkpoint or run dir>``."""
+    own observation (``obs=deployable``: on-board sensors only). PPO's settings, five of them with other defaults,
+    and the distillation's own: ``python train.py mode=PLS-R obs=deployable env.obs_history=8 train=distill
+    teacher=<checkpoint or run dir>``."""
 
     algo: str = field_like(PPOConfig, "algo", default="distill")
     max_iterations: int = field_like(PPOConfig, "max_iterations", default=300,
@@ -784,7 +785,6 @@ class DistillConfig(PPOConfig):
         Number(gt=0, text="a number > 0 or null", null=True))
     gradient_length: int = setting(4, "rollout steps (of num_envs transitions each) per optimizer step", Int(1))
     loss_type: str = setting("mse", "mse | huber, on the actions", OneOf(LossType))
-
 
 
 @dataclass
