@@ -13,7 +13,7 @@ import numpy as np
 from ..modes import MODES
 from ..runs import UsageError, atomic_write
 from .common import (EVAL_DIR, MANIFEST, PAPER_CROSSINGS, PAPER_EPISODES, PAPER_SEEDS, PAPER_STEPS, PAPER_TABLE_VI,
-                     THRESHOLD, _now, _rel, _write_json, _write_text)
+                     REFERENCE_TOLERANCES, THRESHOLD, _now, _rel, _write_json, _write_text)
 from .manifest import Manifest, _run_config, run_state, write_record
 from .plan import eval_options
 from .report import render_readme, table_vi, threshold_table
@@ -127,6 +127,10 @@ def summarize(seeds: list[dict], threshold: float = THRESHOLD) -> dict:
         def over(key, sub):
             return mean_std([(e.get(sub) or {}).get(f"{key}_mean") for e in evals])
 
+        def over_protocol(label):  # seeds evaluated with that protocol; None when any lacks it
+            vals = [((e.get("tolerances") or {}).get(label) or {}).get("tolerance_mean") for e in evals]
+            return mean_std(vals) if vals and None not in vals else None
+
         modes[m] = {
             "seeds": [r["seed"] for r in rows], "curve_seeds": [r["seed"] for r in rows if len(r["x"])],
             "grid": grid, "mean": mean, "std": std, "crossing": cross, "seed_crossings": per_seed_cross,
@@ -134,6 +138,7 @@ def summarize(seeds: list[dict], threshold: float = THRESHOLD) -> dict:
             "evaluated_seeds": [r["seed"] for r in rows if r["eval"]],
             "reward": over("reward", "validation"), "steps": over("steps", "validation"),
             "tolerance": over("tolerance", "tolerance"),
+            **{key: over_protocol(label) for key, label in REFERENCE_TOLERANCES},
             "iterations": sorted({r["iterations"] for r in rows}),
             "env_steps": sorted({r["env_steps"] for r in rows if r["env_steps"] is not None}),
         }
@@ -215,7 +220,8 @@ def aggregate(out: Path, runs: Path | None = None, threshold: float = THRESHOLD)
     # per_seed.csv
     cols = ["mode", "seed", "iterations", "env_steps", "finished", "crossing_env_steps", "eval_iteration",
             "reward_mean", "reward_std", "steps_mean", "steps_std", "tolerance_mean", "tolerance_std",
-            "validation_episodes", "tolerance_episodes", "run_dir"]
+            "validation_episodes", "tolerance_episodes", "run_dir"] + [
+            f"{key}_{x}" for key, _ in REFERENCE_TOLERANCES for x in ("mean", "std")]
 
     def per_seed(tmp):
         with open(tmp, "w", newline="") as f:
@@ -229,7 +235,9 @@ def aggregate(out: Path, runs: Path | None = None, threshold: float = THRESHOLD)
                             "" if c is None else int(round(c)), e.get("iteration", ""),
                             v.get("reward_mean", ""), v.get("reward_std", ""), v.get("steps_mean", ""),
                             v.get("steps_std", ""), t.get("tolerance_mean", ""), t.get("tolerance_std", ""),
-                            v.get("episodes", ""), t.get("episodes", ""), _rel(r["run_dir"], out)])
+                            v.get("episodes", ""), t.get("episodes", ""), _rel(r["run_dir"], out)]
+                           + [((e.get("tolerances") or {}).get(label) or {}).get(f"tolerance_{x}", "")
+                              for _, label in REFERENCE_TOLERANCES for x in ("mean", "std")])
 
     atomic_write(out / "per_seed.csv", per_seed)
 
@@ -254,18 +262,22 @@ def aggregate(out: Path, runs: Path | None = None, threshold: float = THRESHOLD)
             w = csv.writer(f)
             w.writerow(["mode", "seeds_evaluated", "reward_mean", "reward_std", "steps_mean", "steps_std",
                         "tolerance_mean", "tolerance_std", "paper_reward_mean", "paper_reward_std",
-                        "paper_steps_mean", "paper_steps_std", "paper_tolerance_mean", "paper_tolerance_std"])
+                        "paper_steps_mean", "paper_steps_std", "paper_tolerance_mean", "paper_tolerance_std"]
+                       + [f"{key}_{x}" for key, _ in REFERENCE_TOLERANCES for x in ("mean", "std")])
             for m in MODES:
                 v = modes.get(m, {})
                 ours = [x for k in ("reward", "steps", "tolerance") for x in (v.get(k) or ("", ""))]
-                w.writerow([m, len(v.get("evaluated_seeds", []))] + ours + [x for p in PAPER_TABLE_VI[m] for x in p])
+                ref = [x for key, _ in REFERENCE_TOLERANCES for x in (v.get(key) or ("", ""))]
+                w.writerow([m, len(v.get("evaluated_seeds", []))] + ours + [x for p in PAPER_TABLE_VI[m] for x in p]
+                           + ref)
 
     atomic_write(out / "table_vi.csv", tab_csv)
 
     summary = {
         "created": _now(), "threshold": threshold, "runs": str(data["runs"]),
         "modes": {m: {k: v[k] for k in ("seeds", "curve_seeds", "crossing", "max_mean", "evaluated_seeds", "reward",
-                                         "steps", "tolerance", "iterations", "env_steps")}
+                                         "steps", "tolerance", *(k for k, _ in REFERENCE_TOLERANCES), "iterations",
+                                         "env_steps")}
                   | {"seed_crossings": {str(s): c for s, c in v["seed_crossings"].items()}}
                   for m, v in modes.items()},
         "paper": {"table_vi": PAPER_TABLE_VI, "crossings": PAPER_CROSSINGS, "seeds": PAPER_SEEDS,

@@ -29,6 +29,9 @@ NON_PROTOCOL = {"seed", "seeds", "run_dir", "resume", "device", "console", "max_
                 "world_size", "save_interval", "stop_after_s"}
 EVAL_EXCLUDED = ("mode", "out_dir")  # set by the sweep
 EVAL_NON_PROTOCOL = ("device",)  # evaluating on another device does not make an evaluation stale
+#: Table VI's tolerance columns beside "ours" (eval.json "tolerances" labels, balance.evaluation): the reference
+#: code's test at its two possible push lengths; (summary key, label)
+REFERENCE_TOLERANCES = (("tolerance_reference", "reference 1/120 s"), ("tolerance_reference_60", "reference 1/60 s"))
 #: evaluation options an older evaluation's options.json lacks, with the value it ran with (one disturbance test,
 #: ours); a record-only run (no checkpoint to re-evaluate) counts as evaluated with the protocols it has
 EVAL_LEGACY = {"push_protocol": "ours", "push_duration_s": 1 / 120, "compare_protocols": False}

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from ..modes import MODES
 from .common import (EVAL_DIR, MANIFEST, PAPER_CROSSINGS, PAPER_EPISODES, PAPER_SEEDS, PAPER_STEPS, PAPER_TABLE_VI,
-                     RECORDS, THRESHOLD, _now, _rel, _shown)
+                     RECORDS, REFERENCE_TOLERANCES, THRESHOLD, _now, _rel, _shown)
 from .manifest import Manifest
 
 
@@ -63,22 +63,29 @@ def threshold_table(modes: dict, threshold: float = THRESHOLD) -> str:
 
 
 def table_vi(modes: dict) -> str:
-    lines = ["| Control mode | Seeds | Reward | Reward (paper) | Steps | Steps (paper) | Tolerance [N] | "
-             "Tolerance [N] (paper) |", "|---|---|---|---|---|---|---|---|"]
+    """Table VI beside the paper's: reward, steps, and the tolerance by our protocol and by the reference code's
+    (``reference 1/120 s`` and ``1/60 s``: balance.evaluation), next to the paper's tolerance column; ``–`` where a
+    seed's evaluation did not run that protocol."""
+    refs = " | ".join(f"Tolerance [N], {label}" for _, label in REFERENCE_TOLERANCES)
+    lines = ["| Control mode | Seeds | Reward | Reward (paper) | Steps | Steps (paper) | Tolerance [N], ours | "
+             f"{refs} | Tolerance [N] (paper) |", "|---|---|---|---|---|---|---|" + "---|" * len(REFERENCE_TOLERANCES)
+             + "---|"]
     for m in MODES:
         p = PAPER_TABLE_VI[m]
         v = modes.get(m)
+        k = 3 + len(REFERENCE_TOLERANCES)
         if v is None:
-            ours = ["not run"] * 3
+            ours = ["not run"] * k
             n = "–"
         elif not v["evaluated_seeds"]:
-            ours = ["not evaluated"] * 3
+            ours = ["not evaluated"] * k
             n = "0"
         else:
-            ours = [_pm(v["reward"]), _pm(v["steps"]), _pm(v["tolerance"])]
+            ours = [_pm(v["reward"]), _pm(v["steps"]), _pm(v["tolerance"])] + [
+                _pm(v.get(key)) for key, _ in REFERENCE_TOLERANCES]
             n = str(len(v["evaluated_seeds"]))
-        lines.append(f"| {m} | {n} | {ours[0]} | {_paper_pm(p[0])} | {ours[1]} | {_paper_pm(p[1])} | {ours[2]} | "
-                     f"{_paper_pm(p[2])} |")
+        lines.append(f"| {m} | {n} | {ours[0]} | {_paper_pm(p[0])} | {ours[1]} | {_paper_pm(p[1])} | "
+                     + " | ".join(ours[2:]) + f" | {_paper_pm(p[2])} |")
     return "\n".join(lines)
 
 
@@ -190,7 +197,9 @@ def render_readme(out: Path, data: dict, modes: dict, thr_md: str, tab_md: str, 
           f"{'on' if ev.get('randomize') else 'off'}, sampling `{ev.get('sampling')}`; pushes at the torso COM every "
           f"{t.get('push_interval_steps', '?')} steps (+{t.get('push_increment_n', '?')} N each), "
           f"`push_dir={t.get('push_dir', '?')}`, lasting {t.get('push_duration_steps', '?')} control step(s); "
-          f"tolerance = the last force survived. On {', '.join(ecards)}.")
+          f"tolerance = the last force survived (\"ours\"); the \"reference\" columns run the reference code's test "
+          f"on the same policy: 3-D pushes of 1/120 s or 1/60 s, counted as the next force after the last one applied "
+          f"(`push_protocol=reference`). On {', '.join(ecards)}.")
     a("* **Statistics**: Table VI cells are the mean ± std over seeds of each seed's eval.json means; the curves "
       "are each seed's `metrics.csv` `mean_reward` (rsl-rl's mean over the last 100 finished training episodes) "
       "interpolated onto the union of the seeds' env steps within the range all seeds cover, then mean ± std over "
