@@ -49,12 +49,11 @@ from typing import Any, Dict, List, Optional, Tuple
 
 from . import robot_spec as spec
 from .modes import MODES
+from .task import MAX_OBS_HISTORY  # the longest observation history of the deployable actor (env.obs_history)
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
 #: Hydra config groups of ``configs/`` (their option names are checked by Hydra)
 GROUPS = ("task", "mode", "train")
-#: the longest observation history of the deployable actor (``env.obs_history``)
-from .task import MAX_OBS_HISTORY  # noqa: E402  (the observation layout's)
 
 
 class ConfigError(ValueError):

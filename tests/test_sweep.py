@@ -20,6 +20,7 @@ import torch
 import yaml
 
 from balance import logger, sweep, training
+from balance.sweep import PAPER_TABLE_VI
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["modes=[PLS-R,PLS-RP]", "seeds=[1,2]", "num_envs=4", "num_steps_per_env=8", "max_iterations=2",
@@ -86,7 +87,14 @@ def test_a_tiny_sweep_writes_the_figure_the_tables_and_the_readme(first):
         st = [evals[(m, s)]["validation"]["steps_mean"] for s in (1, 2)]
         row = f"| {m} | 2 | {np.mean(r):.0f} ± {np.std(r):.0f} | {paper} | {np.mean(st):.0f} ± {np.std(st):.0f} |"
         assert row in table, (row, table)
-    assert "| FA | – | not run | 765 ± 62 | not run | 852 ± 66 | not run | 90 ± 11 |" in table
+        # the tolerance by our protocol and by the reference code's at both push lengths, beside the paper's
+        tols = [[evals[(m, s)]["tolerances"][k]["tolerance_mean"] for s in (1, 2)]
+                for k in ("ours", "reference 1/120 s", "reference 1/60 s")]
+        cells = " | ".join(f"{np.mean(t):.0f} ± {np.std(t):.0f}" for t in tols)
+        assert f"| {cells} | {PAPER_TABLE_VI[m][2][0]} ± {PAPER_TABLE_VI[m][2][1]} |" in table, (cells, table)
+    assert "| Tolerance [N], ours | Tolerance [N], reference 1/120 s | Tolerance [N], reference 1/60 s | " \
+        "Tolerance [N] (paper) |" in table
+    assert "| FA | – | not run | 765 ± 62 | not run | 852 ± 66 | not run | not run | not run | 90 ± 11 |" in table
     thr = first.files["thresholds.md"]
     assert re.search(r"^\| PLS-R \| 2 \| 64 \| not reached \(max -?\d+ at \d+\) \| ≈ 140 M \|", thr, re.M), thr
     assert re.search(r"^\| PLS-RP \| 2 \| 64 \| .* \| ≈ 210 M \|", thr, re.M)
@@ -295,8 +303,9 @@ def test_aggregate_on_synthetic_runs(tmp_path):
     assert re.search(r"^\| PL \| 1 \| 314\.6 M \| not reached \(max 500 at 50\.3 M\) \| not stated \|", thr, re.M), thr
     assert "| FL | – | not run |" in thr
     tab = (out / "table_vi.md").read_text()
-    assert "| PLS-R | 2 | 920 ± 10 | 922 ± 14 | 975 ± 5 | 974 ± 13 | 105 ± 5 | 104 ± 3 |" in tab, tab
-    assert "| PL | 1 | 480 ± 0 | 533 ± 203 | 600 ± 0 | 665 ± 255 | 30 ± 0 | 37 ± 9 |" in tab
+    # evaluations with our protocol alone (older eval.json files): the reference columns stay empty
+    assert "| PLS-R | 2 | 920 ± 10 | 922 ± 14 | 975 ± 5 | 974 ± 13 | 105 ± 5 | – | – | 104 ± 3 |" in tab, tab
+    assert "| PL | 1 | 480 ± 0 | 533 ± 203 | 600 ± 0 | 665 ± 255 | 30 ± 0 | – | – | 37 ± 9 |" in tab
     assert "| FA | 0 | not evaluated | 765 ± 62 |" in tab
     assert "| PLS-RP | – | not run | 900 ± 16 |" in tab
     curves = _rows(out / "fig5_curves.csv")

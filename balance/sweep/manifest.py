@@ -154,8 +154,10 @@ def run_state(runs: Path, mode: str, seed: int, target: int, opts=None, out: Pat
                 saved = json.loads(oj.read_text()) if oj.is_file() else None
                 want = {k: v for k, v in asdict(opts).items() if k not in EVAL_NON_PROTOCOL + EVAL_EXCLUDED}
                 same_opts = saved is not None and {k: saved.get(k, EVAL_LEGACY.get(k)) for k in want} == want
-            st["eval_settings_differ"] = not same_opts
-            st["evaluated"] = it is not None and e.get("iteration") == it and (same_opts or rec is not None)
+                if rec is not None and saved is not None and not same_opts:
+                    # a record cannot be re-evaluated: it counts with the protocols it ran, if nothing else differs
+                    same_opts = all(saved.get(k) == v for k, v in want.items() if k in saved or k not in EVAL_LEGACY)
+            st["evaluated"] = it is not None and e.get("iteration") == it and same_opts
         except (OSError, ValueError):
             pass
     return st
