@@ -1,51 +1,33 @@
-"""What the command-line front ends share (``play.py``, ``python -m balance.sim2sim``, ``train.py``): the one
-error type for bad input, ``key=value`` options checked against a dataclass, and the ``main()`` wrapper that turns
-bad input into one ``error: ...`` line and exit code 2."""
+"""What the command-line front ends share (``play.py``, ``python -m balance.sim2sim``, ``balance.sweep``,
+``balance.bench``, ``balance.curves``, ``balance.physics_study``, ``balance.mjcf``): :class:`UsageError`, the one
+error type for bad input besides :class:`balance.config.ConfigError`, and the ``main()`` wrapper that prints
+``--help`` (the usage line and every ``key=value`` option of the front end's dataclass, from
+:func:`balance.config.help_text`) and turns bad input into one ``error: ...`` line and exit code 2. The options
+themselves are parsed by :func:`balance.config.parse_options`. Nothing here imports more than
+:mod:`balance.config`, so that a front end of any layer can use it."""
 
 from __future__ import annotations
 
 import sys
-from dataclasses import MISSING, fields
 from typing import Callable
 
-from .runs import UsageError
 
-
-def split_options(args: list[str], options: type) -> list[tuple[str, str]]:
-    """``key=value`` strings -> ``(key, value)`` pairs, every key a field of the dataclass ``options``."""
-    allowed = [f.name for f in fields(options)]
-    out = []
-    for a in args:
-        if "=" not in a:
-            raise UsageError(f"unknown argument {a!r}: options are key=value; allowed keys: {', '.join(allowed)}")
-        key, value = a.split("=", 1)
-        key = key.lstrip("+")
-        if key.split(".", 1)[0] not in allowed:  # a dotted key sets an entry of a dict option (scene.x=...)
-            raise UsageError(f"unknown option {key!r}; allowed: {', '.join(allowed)}")
-        out.append((key, value))
-    return out
-
-
-def _describe(f) -> str:
-    """``name=default`` for --help; a dict option (``default_factory=dict``) reads ``name.<key>=<value>``."""
-    if f.default is not MISSING:
-        return f"{f.name}={f.default}"
-    if f.default_factory is dict:
-        return f"{f.name}.<key>=<value>"
-    return f"{f.name}={f.default_factory()}" if f.default_factory is not MISSING else f.name
+class UsageError(Exception):
+    """A bad option, path or checkpoint: the front ends print ``error: <message>`` and exit 2."""
 
 
 def main(argv: list[str] | None, usage: str, options: type, body: Callable[[list[str]], object]) -> int:
-    """Run ``body(argv)``; ``-h``/``--help`` prints ``usage`` and the options with their defaults. Returns the exit
-    code: 0, or 2 with ``error: <message>`` on stderr for a :class:`UsageError` or a
-    :class:`balance.config.ConfigError`."""
-    argv = sys.argv[1:] if argv is None else list(argv)
-    if argv and argv[0] in ("-h", "--help"):
-        print(usage)
-        print("options (defaults): " + ", ".join(_describe(f) for f in fields(options)))
-        return 0
-    from .config import ConfigError
+    """Run ``body(argv)``; ``-h``/``--help`` prints ``usage`` and the options of the dataclass ``options``, each with
+    its default and description. Returns the exit code: 0, or 2 with ``error: <message>`` on stderr for a
+    :class:`UsageError` or a :class:`balance.config.ConfigError`."""
+    from .config import ConfigError, help_text
 
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if any(a in ("-h", "--help") for a in argv):
+        print(usage)
+        print("\noptions (key=value, shown with the default):")
+        print(help_text(options))
+        return 0
     try:
         body(argv)
     except (UsageError, ConfigError) as e:

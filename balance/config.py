@@ -10,7 +10,8 @@ The dataclasses (each field written once, ``setting(default, help, check)``):
   algorithm make :class:`TrainConfig` and :class:`DistillTrainConfig`, the config ``python train.py`` composes:
   the task switches, ``mode``, the algorithm's keys and the run's keys at the top level, ``env.<key>`` and
   ``scene.<key>`` below,
-* :class:`EvalConfig` (evaluation episodes and the disturbance protocol of ``play.py``), :class:`SweepConfig`
+* :class:`EvalConfig` (evaluation episodes and the disturbance protocol of ``play.py``), :class:`Sim2SimConfig`
+  (``python -m balance.sim2sim``: the same evaluation in MuJoCo's C engine), :class:`SweepConfig`
   (``python -m balance.sweep``) and :class:`BenchConfig` (``python -m balance.bench``).
 
 Hydra: :func:`register` stores the training schema in the ConfigStore (``ppo_schema``: :class:`TrainConfig`;
@@ -41,6 +42,7 @@ import enum
 import functools
 import math
 import numbers
+import re
 import typing
 from collections.abc import Mapping
 from dataclasses import MISSING, dataclass, field, fields, is_dataclass
@@ -190,6 +192,14 @@ class PushDir(enum.StrEnum):
 
     HORIZONTAL = "horizontal"
     THREE_D = "3d"
+
+
+class PushProtocol(enum.StrEnum):
+    """The disturbance test (:mod:`balance.evaluation`): ours (pushes of whole control steps, the last force
+    survived) or the reference code's (3-D pushes of ``push_duration_s``, counted as the next force)."""
+
+    OURS = "ours"
+    REFERENCE = "reference"
 
 
 class Sampling(enum.StrEnum):
@@ -858,6 +868,17 @@ RECORD_KEYS = ("world_size",)
 
 
 # ---------------------------------------------------------------------------------------------------- other tools
+def _push_rules(cfg) -> None:
+    """The disturbance test's rules across fields (of an :class:`EvalConfig` or a :class:`Sim2SimConfig`): the
+    checks of :class:`balance.evaluation.PushSchedule`, at the scene's default control step."""
+    if not 1 <= cfg.push_duration <= cfg.push_interval:
+        raise ConfigError(f"push_duration={cfg.push_duration} is not allowed; it must be in 1..{cfg.push_interval}")
+    window = cfg.push_interval * SceneSettings.control_dt
+    if not 0 < cfg.push_duration_s <= window:
+        raise ConfigError(f"push_duration_s={cfg.push_duration_s!r} is not allowed; it must be in (0, {window:g}] "
+                          "(push_interval x the control step)")
+
+
 @dataclass
 class EvalConfig(Settings):
     """Evaluation of a checkpoint (``play.py``'s options): validation episodes and the disturbance protocol of
@@ -876,8 +897,13 @@ class EvalConfig(Settings):
                                          help="validation episodes: at most this many control steps (16.7 s at 60 Hz)")
     sampling: str = setting("quota", "quota: fixed episodes per env slot (unbiased); first: the first N to finish",
                             OneOf(Sampling))
-    push_dir: str = setting("horizontal", "horizontal | 3d", OneOf(PushDir))
-    push_duration: int = setting(1, "control steps each push lasts (1 = 1/60 s)")
+    push_protocol: str = setting("ours", "the headline disturbance test (eval.json \"tolerance\", Table VI's first "
+                                 "tolerance): ours | reference (the reference code's: 3-D pushes of push_duration_s, "
+                                 "the next force counted)", OneOf(PushProtocol))
+    push_duration_s: float = setting(1 / 120, "push_protocol=reference: each push's length [s] (1/120 or 1/60)")
+    compare_protocols: bool = setting(True, "also run the other protocols (ours, reference at 1/120 s and 1/60 s)")
+    push_dir: str = setting("horizontal", "push_protocol=ours: horizontal | 3d", OneOf(PushDir))
+    push_duration: int = setting(1, "push_protocol=ours: control steps each push lasts (1 = 1/60 s)")
     push_interval: int = setting(120, "control steps between pushes (2 s)", Int(1, text=">= 1", show_repr=False))
     push_increment: float = setting(10.0, "[N] per push", Number(gt=0))
     tolerance_max_steps: int = setting(24000, "safety cap on the disturbance test's length (censors what is still up)",
@@ -900,11 +926,44 @@ class EvalConfig(Settings):
                                     keys=SceneConfig)
 
     def rules(self) -> None:
-        if not 1 <= self.push_duration <= self.push_interval:
-            raise ConfigError(f"push_duration={self.push_duration} is not allowed; it must be in "
-                              f"1..{self.push_interval}")
+        _push_rules(self)
         if self.video and self.video_frames < 2:
             raise ConfigError("video_frames must be >= 2")
+
+
+@dataclass
+class Sim2SimConfig(Settings):
+    """The options of ``python -m balance.sim2sim`` (an exported policy in MuJoCo's C engine): the evaluation's
+    episodes and disturbance test (:class:`EvalConfig`'s settings, with fewer episodes: one CPU world) and the
+    second simulator's own."""
+
+    episodes: int = field_like(EvalConfig, "episodes", default=100,
+                               help="validation episodes (<= max_episode_length steps each; 0: skip)")
+    tolerance_episodes: int = field_like(EvalConfig, "tolerance_episodes", default=20)
+    seed: Optional[int] = field_like(EvalConfig, "seed")
+    mode: Optional[str] = field_like(EvalConfig, "mode", help="must match the run's mode when given")
+    config: Optional[str] = setting(None, "the run's config.yaml or checkpoint, when the path does not lead to it")
+    max_episode_length: int = field_like(EvalConfig, "max_episode_length")
+    push_protocol: str = field_like(EvalConfig, "push_protocol", help="the disturbance test: ours | reference (the "
+                                    "reference code's: 3-D pushes of push_duration_s, the next force counted)")
+    push_duration_s: float = field_like(EvalConfig, "push_duration_s")
+    push_dir: str = field_like(EvalConfig, "push_dir")
+    push_duration: int = field_like(EvalConfig, "push_duration")
+    push_interval: int = field_like(EvalConfig, "push_interval")
+    push_increment: float = field_like(EvalConfig, "push_increment")
+    tolerance_max_steps: int = field_like(EvalConfig, "tolerance_max_steps",
+                                          help="per episode (>= 1); an episode still up then is censored")
+    effort_limit: str = setting("joint", "joint: actuatorfrcrange on the joint (as Newton compiles it) | actuator: "
+                                "the actuator's forcerange", OneOf(EffortLimit))
+    out_dir: Optional[str] = field_like(EvalConfig, "out_dir", help="null: beside the checkpoint (the exported "
+                                        "folder's parent)")
+    sensor_noise: Optional[bool] = field_like(EvalConfig, "sensor_noise")
+    obs_latency: Optional[int] = field_like(EvalConfig, "obs_latency")
+
+    def rules(self) -> None:
+        if self.tolerance_max_steps < 1:
+            raise ConfigError(f"tolerance_max_steps={self.tolerance_max_steps} is not allowed; it must be >= 1")
+        _push_rules(self)
 
 
 @dataclass
@@ -912,11 +971,15 @@ class SweepConfig(Settings):
     """The options of a seed sweep (``python -m balance.sweep``) beyond its command and the train.py and play.py
     settings it passes on."""
 
+    #: a new sweep's runs folder and seeds (runs=null, seeds=null and nothing recorded)
+    DEFAULT_RUNS: typing.ClassVar[str] = "runs/sweep"
+    DEFAULT_SEEDS: typing.ClassVar[Tuple[int, ...]] = (1, 2, 3, 4, 5)
+
     modes: Optional[List[str]] = setting(None, "null: the sweep's recorded modes, else all six", Modes())
-    seeds: Optional[List[int]] = setting(None, "null: each mode's recorded seeds, else [1,2,3,4,5] (the paper's "
-                                         "count)", Seeds(single=True))
+    seeds: Optional[List[int]] = setting(None, f"null: each mode's recorded seeds, else {render(DEFAULT_SEEDS)} (the "
+                                         "paper's count)", Seeds(single=True))
     out: str = setting("results/repro", "the sweep's folder (sweep.json, figures, tables, records)", Folder())
-    runs: Optional[str] = setting(None, "null: the recorded runs folder, else runs/sweep (run dirs "
+    runs: Optional[str] = setting(None, f"null: the recorded runs folder, else {DEFAULT_RUNS} (run dirs "
                                   "<runs>/<mode>/s<seed>)", Folder(null=True))
     evaluate: bool = setting(True, "false: train only", Flag(show_raw=True))
     threshold: float = setting(800.0, "the reward line of Fig. 5 and the threshold crossings",
@@ -966,6 +1029,8 @@ class BenchConfig(Settings):
             raise ConfigError("ppo and profile need env=true")
         if self.profile is not None and self.profile not in self.worlds:
             raise ConfigError(f"profile={self.profile} must be one of worlds={render(self.worlds)}")
+        if "substeps" in self.scene:
+            raise ConfigError("scene.substeps is not a bench setting; use substeps=[...] (one set of rows each)")
 
 
 # ---------------------------------------------------------------------------------------------------- keys
@@ -1198,9 +1263,11 @@ def load_run_config(saved) -> TrainConfig:
 # ---------------------------------------------------------------------------------------------------- key=value
 def parse_options(argv, cls: type):
     """``key=value`` arguments -> an instance of the dataclass ``cls``, every check run. Values follow Hydra's
-    override grammar (``seeds=[1,2]``, ``x=null``, ``'a b'``); dotted keys reach nested dataclasses and dicts
-    (``scene.friction=0.8``); a leading ``+`` is ignored; a later value of a key replaces an earlier one. An unknown
-    key is ``unknown key ...; did you mean ...?``, a bad value the field's own one-line message."""
+    override grammar (``seeds=[1,2]``, ``x=null``, ``'a b'``), and a float setting also takes a fraction
+    (``push_duration_s=1/120``); dotted keys reach nested dataclasses and dicts (``scene.friction=0.8``); a leading
+    ``+`` is ignored; a later value of a key replaces an earlier one. An unknown key is ``unknown key ...; did you
+    mean ...?``, a bad value the field's own one-line message, a setting without a default that is not given
+    ``<key>= is required: <its help>``."""
     from omegaconf import OmegaConf
     from omegaconf.errors import OmegaConfBaseException
 
@@ -1215,7 +1282,10 @@ def parse_options(argv, cls: type):
             value = _parse([f"{key}={raw}"])[0].value()
         except ConfigError as e:
             raise ConfigError(f"{a!r} cannot be parsed: {e}") from None
-        items[key] = check_key(cls, key, value, raw)
+        items[key] = check_key(cls, key, _fraction(cls, key, value), raw)
+    for f in fields(cls):
+        if _default(f) is MISSING and f.name not in items:
+            raise ConfigError(f"{f.name}= is required: {f.metadata.get('help', f.name)}")
     try:
         cfg = OmegaConf.structured(cls)
         for key, value in items.items():
@@ -1223,6 +1293,23 @@ def parse_options(argv, cls: type):
         return OmegaConf.to_object(cfg)
     except OmegaConfBaseException as e:
         raise ConfigError(_omegaconf_line(e)) from None
+
+
+_NUMBER = r"(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+_FRACTION = re.compile(rf"\s*([-+]?{_NUMBER})\s*/\s*({_NUMBER})\s*")
+
+
+def _fraction(cls: type, key: str, value):
+    """``a/b`` given for a float setting (an entry of a dict of settings too): the number ``a / b``."""
+    if not isinstance(value, str):
+        return value
+    owner, name, entry = resolve_key(cls, key)
+    if entry is not None:
+        owner, name = owner.__dataclass_fields__[name].metadata.get("keys"), entry
+    match = _FRACTION.fullmatch(value) if owner is not None else None
+    if match is None or _strip_optional(_hints(owner)[name])[0] is not float or float(match[2]) == 0:
+        return value
+    return float(match[1]) / float(match[2])
 
 
 def _default(f):

@@ -1,6 +1,7 @@
 """The ``play.py`` front end: evaluate a checkpoint (paper §III-A, Table VI), render, record and export it.
 
-``python play.py <checkpoint or run dir> [key=value ...]``; the options are the fields of :class:`PlayConfig`.
+``python play.py <checkpoint or run dir> [key=value ...]``; the options are the fields of :class:`PlayConfig`, the
+config tree's :class:`balance.config.EvalConfig` (``python play.py --help`` lists them with their defaults).
 Everything about the policy and the env (mode, board variant, reward variant, physics) comes from the run's
 saved config (the checkpoint's ``infos["config"]``, else ``config.yaml`` beside it). Writes ``eval.json`` and
 ``table_vi.md`` beside the checkpoint (or in ``out_dir``).
@@ -10,55 +11,17 @@ from __future__ import annotations
 
 import datetime
 import json
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, Optional
 
 from . import runs, training
+from .config import EvalConfig, parse_options
 from .runs import UsageError
 
 USAGE = "usage: python play.py <checkpoint.pt | run_dir> [key=value ...]"
 
 
-@dataclass
-class PlayConfig:
-    """play.py options (``key=value`` after the checkpoint path)."""
-
-    episodes: int = 2048  # validation episodes (0: skip)
-    tolerance_episodes: int = 2048  # disturbance-test episodes (0: skip)
-    num_envs: Optional[int] = None  # None: min(episodes, 2048 on CUDA / 64 on CPU)
-    device: Optional[str] = None  # None: cuda:0 when there is one, else cpu
-    seed: Optional[int] = None  # None: the run's training seed
-    mode: Optional[str] = None  # must match the checkpoint's mode when given
-    randomize: bool = False  # training-time domain randomization during evaluation
-    max_episode_length: int = 1000  # validation episodes: at most 1000 control steps (16.7 s at 60 Hz)
-    sampling: str = "quota"  # quota: fixed episodes per env slot (unbiased); first: the first N to finish
-    # the disturbance test's headline protocol (eval.json "tolerance", the Table VI row's first tolerance): ours
-    # (horizontal pushes of push_duration steps, the last force survived) or reference (the reference code's test:
-    # 3-D pushes of push_duration_s, counted as the next force after the last one applied; balance.evaluation)
-    push_protocol: str = "ours"
-    push_duration_s: float = 1 / 120  # push_protocol=reference: each push's length [s] (1/120 s or 1/60 s)
-    compare_protocols: bool = True  # also run the other protocols (ours, reference at 1/120 s and 1/60 s)
-    push_dir: str = "horizontal"  # horizontal | 3d (push_protocol=ours)
-    push_duration: int = 1  # push_protocol=ours: control steps each push lasts (1 = 1/60 s)
-    push_interval: int = 120  # control steps between pushes (2 s)
-    push_increment: float = 10.0  # [N] per push
-    tolerance_max_steps: int = 24000  # safety cap on the disturbance test's length (censors what is still up)
-    video: bool = False  # MP4 + GIF of a few episodes (software renderer, headless)
-    video_frames: int = 1200  # 20 s at 60 Hz: a full 1000-step episode and the start of the next
-    video_width: int = 640
-    video_height: int = 480
-    record_usd: bool = False  # time-sampled USD of a rollout (usdview)
-    usd_frames: int = 300
-    export: bool = False  # exported/policy.onnx and exported/policy.pt (normalizer folded in), checked
-    out_dir: Optional[str] = None  # None: the checkpoint's folder
-    # sensors other than the run's, for an obs=deployable policy (None: as trained): Gaussian sensor noise
-    # (balance.env.SENSOR_NOISE) and one control step of latency
-    sensor_noise: Optional[bool] = None
-    obs_latency: Optional[int] = None
-    # physics other than the run's, e.g. scene.roller_shape=cylinder scene.friction=0.8 (robustness checks; the
-    # keys of balance.scene.SceneConfig); empty: exactly the scene the policy was trained in
-    scene: Dict[str, Any] = field(default_factory=dict)
+#: play.py's options: the evaluation settings of the config tree (``key=value`` after the checkpoint path)
+PlayConfig = EvalConfig
 
 
 #: the keys eval.json always has
@@ -69,49 +32,14 @@ EVAL_FIELDS = ("checkpoint", "iteration", "run_dir", "mode", "board_attach", "re
 
 
 def parse_args(argv: list[str]) -> tuple[Path, PlayConfig]:
-    from omegaconf import OmegaConf
-    from omegaconf.errors import OmegaConfBaseException
-
-    if not argv or argv[0] in ("-h", "--help"):
-        raise UsageError(f"missing checkpoint; {USAGE}" if not argv else USAGE)
+    """The checkpoint (or run dir) and the options, every option checked (the scene's keys and values by
+    :class:`balance.config.SceneConfig`) before the checkpoint is read."""
+    if not argv:
+        raise UsageError(f"missing checkpoint; {USAGE}")
     ckpt, rest = argv[0], argv[1:]
     if "=" in ckpt:
         raise UsageError(f"the first argument must be the checkpoint, got {ckpt!r}; {USAGE}")
-    from .cli import split_options
-
-    items = [f"{k}={v}" for k, v in split_options(rest, PlayConfig)]
-    try:
-        cfg = OmegaConf.merge(OmegaConf.structured(PlayConfig), OmegaConf.from_dotlist(items))
-        opts = PlayConfig(**OmegaConf.to_container(cfg))
-    except OmegaConfBaseException as e:
-        key = getattr(e, "full_key", None)
-        raise UsageError((f"{key}: " if key else "") + str(e).splitlines()[0]) from None
-    for key in ("episodes", "tolerance_episodes", "video_frames", "usd_frames", "tolerance_max_steps"):
-        if getattr(opts, key) < 0:
-            raise UsageError(f"{key}={getattr(opts, key)} is not allowed; it must be >= 0")
-    if opts.num_envs is not None and opts.num_envs < 1:
-        raise UsageError(f"num_envs={opts.num_envs} is not allowed; it must be >= 1")
-    from .evaluation import PUSH_DIRS, SAMPLINGS
-
-    if opts.push_dir not in PUSH_DIRS:
-        raise UsageError(f"push_dir={opts.push_dir!r} is not allowed; allowed: {', '.join(PUSH_DIRS)}")
-    if opts.sampling not in SAMPLINGS:
-        raise UsageError(f"sampling={opts.sampling!r} is not allowed; allowed: {', '.join(SAMPLINGS)}")
-    if not 1 <= opts.push_duration <= opts.push_interval:
-        raise UsageError(f"push_duration={opts.push_duration} is not allowed; it must be in 1..{opts.push_interval}")
-    try:  # the schedule's own checks (protocol, push length)
-        push_schedules(opts)
-    except ValueError as e:
-        raise UsageError(str(e)) from None
-    if opts.video and opts.video_frames < 2:
-        raise UsageError("video_frames must be >= 2")
-    from .scene import SceneConfig
-
-    try:  # the scene's own check of its keys and values, before the checkpoint is read
-        SceneConfig.from_dict(opts.scene)
-    except ValueError as e:
-        raise UsageError(str(e)) from None
-    return Path(ckpt), opts
+    return Path(ckpt), parse_options(rest, PlayConfig)
 
 
 def push_schedules(opts: PlayConfig, step_dt: float = 1 / 60) -> list:

@@ -1,7 +1,7 @@
 """Run directories and what is in them: their naming, checkpoints (find, load, the acting policy's weights, the
 config a checkpoint carries), atomic writes, ``config.yaml`` and the truncation of ``metrics.csv`` on resume; and
-:class:`UsageError`, the one error type for bad input. The bottom of the training code: nothing here imports the
-rest of the package (torch and yaml load on first use).
+:class:`UsageError`, the one error type for bad input (:mod:`balance.cli`'s). The bottom of the training code:
+nothing here imports the rest of the package but that error type (torch and yaml load on first use).
 
 A run directory ``runs/<mode>/<YYYYmmdd-HHMMSS>_s<seed>/`` holds
 
@@ -22,12 +22,10 @@ import os
 import re
 from pathlib import Path
 
+from .cli import UsageError  # noqa: F401 (raised here, and imported from here by the training code)
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
 CHECKPOINT_RE = re.compile(r"^model_(\d+)\.pt$")
-
-
-class UsageError(Exception):
-    """A bad option, path or checkpoint: the front ends print ``error: <message>`` and exit 2."""
 
 
 # ---------------------------------------------------------------------------------------------------- run directories

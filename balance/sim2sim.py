@@ -1,6 +1,7 @@
 """Sim-to-sim: an exported ONNX policy in a second simulator, MuJoCo's C engine (the ``mujoco`` package, CPU).
 
-``python -m balance.sim2sim <checkpoint | run dir | exported dir> [episodes=100] [tolerance_episodes=20] [seed=...]``
+``python -m balance.sim2sim <checkpoint | run dir | exported dir> [episodes=100] [tolerance_episodes=20] [seed=...]``;
+the options are ``key=value``, the fields of :class:`balance.config.Sim2SimConfig` (``--help`` lists them).
 
 The policy trained in Newton (MuJoCo Warp) runs in a scene that MuJoCo compiles from the same spec
 (:mod:`balance.mjcf`, built from :mod:`balance.robot_spec`), driven by the robot's own runtime and the evaluation's
@@ -36,18 +37,18 @@ import json
 import math
 import sys
 import time
-from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import TYPE_CHECKING, Optional
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import robot_spec as spec
-from .cli import UsageError, split_options
+from .config import Sim2SimConfig, parse_options
 from .deploy import (ActionMap, BodyPose, Observation, ObservationLayout, OnnxPolicy, PrivilegedState, euler_xyz,
                      simulated_readings)
 from .evaluation import PushSchedule, run_episode, tolerance_summary, validation_summary
 from .modes import get_mode
+from .runs import UsageError
 from .task import (BOARD_GROUND, BOARD_YAW, BODY_GROUND, FAILURES, FOOT_FAR, NON_FINITE, REASONS, TIME_OUT,
                    TORSO_LOW)
 
@@ -280,77 +281,15 @@ def tolerance(env: MujocoBalanceEnv, policy, n: int, push: PushSchedule, seed: i
 
 
 # ---------------------------------------------------------------------------------------------------- CLI
-@dataclass
-class Sim2SimConfig:
-    """``python -m balance.sim2sim`` options (``key=value`` after the path)."""
-
-    episodes: int = 100  # validation episodes (<= max_episode_length steps each; 0: skip)
-    tolerance_episodes: int = 20  # disturbance-test episodes (0: skip)
-    seed: Optional[int] = None  # None: the run's training seed
-    mode: Optional[str] = None  # must match the run's mode when given
-    config: Optional[str] = None  # the run's config.yaml or checkpoint, when the path does not lead to it
-    max_episode_length: int = 1000
-    push_protocol: str = "ours"  # ours | reference (balance.evaluation: 3-D pushes of push_duration_s, next-force count)
-    push_duration_s: float = 1 / 120  # push_protocol=reference: each push's length [s] (1/120 or 1/60)
-    push_dir: str = "horizontal"  # horizontal | 3d (push_protocol=ours)
-    push_duration: int = 1
-    push_interval: int = 120
-    push_increment: float = 10.0
-    tolerance_max_steps: int = 24000  # per episode; an episode still up then is censored
-    effort_limit: str = "joint"  # joint: actuatorfrcrange on the joint (as Newton compiles it) | actuator: forcerange
-    out_dir: Optional[str] = None  # None: beside the checkpoint (the exported folder's parent)
-    sensor_noise: Optional[bool] = None  # obs=deployable: sensor noise other than the run's (None: as trained)
-    obs_latency: Optional[int] = None  # obs=deployable: 0 or 1 control step of latency (None: as trained)
-
-
 def parse_args(argv: list[str]) -> tuple[Path, Sim2SimConfig]:
+    """The policy's path and the options (:class:`balance.config.Sim2SimConfig`), every option checked."""
     if not argv:
         raise UsageError(f"missing checkpoint or exported folder; {USAGE}")
     path, rest = argv[0], argv[1:]
     if "=" in path:
         raise UsageError(f"the first argument must be a checkpoint, run folder or exported folder, got {path!r}; "
                          f"{USAGE}")
-    types = {f.name: f.type for f in fields(Sim2SimConfig)}
-    vals = {}
-    for k, v in split_options(rest, Sim2SimConfig):
-        typ = str(types[k])
-        try:
-            if v.lower() in ("null", "none") and "Optional" in typ:
-                vals[k] = None
-            elif "bool" in typ:
-                if v.lower() not in ("true", "false"):
-                    raise UsageError(f"{k}={v!r} is not allowed; allowed: true, false")
-                vals[k] = v.lower() == "true"
-            elif "int" in typ:
-                vals[k] = int(v)
-            elif "float" in typ:
-                vals[k] = float(v)
-            else:
-                vals[k] = v
-        except ValueError:
-            raise UsageError(f"{k}={v!r} is not allowed; it must be {'an integer' if 'int' in typ else 'a number'}") \
-                from None
-    o = Sim2SimConfig(**vals)
-    for k in ("episodes", "tolerance_episodes"):
-        if getattr(o, k) < 0:
-            raise UsageError(f"{k}={getattr(o, k)} is not allowed; it must be >= 0")
-    for k in ("max_episode_length", "push_interval", "tolerance_max_steps"):
-        if getattr(o, k) < 1:
-            raise UsageError(f"{k}={getattr(o, k)} is not allowed; it must be >= 1")
-    if o.push_dir not in ("horizontal", "3d"):
-        raise UsageError(f"push_dir={o.push_dir!r} is not allowed; allowed: horizontal, 3d")
-    if not 1 <= o.push_duration <= o.push_interval:
-        raise UsageError(f"push_duration={o.push_duration} is not allowed; it must be in 1..{o.push_interval}")
-    if not o.push_increment > 0:
-        raise UsageError(f"push_increment={o.push_increment} is not allowed; it must be > 0")
-    try:  # the schedule's own checks (protocol, push length)
-        PushSchedule(interval=o.push_interval, increment=o.push_increment, duration=o.push_duration,
-                     direction=o.push_dir, protocol=o.push_protocol, duration_s=o.push_duration_s)
-    except ValueError as e:
-        raise UsageError(str(e)) from None
-    if o.effort_limit not in ("joint", "actuator"):
-        raise UsageError(f"effort_limit={o.effort_limit!r} is not allowed; allowed: joint, actuator")
-    return Path(path), o
+    return Path(path), parse_options(rest, Sim2SimConfig)
 
 
 def _config_from(path: Path) -> tuple[dict, Path | None]:

@@ -12,6 +12,7 @@ import yaml
 
 from balance import training
 from balance.cli import UsageError
+from balance.config import ConfigError
 from balance.runner import BalanceRunner
 
 TEACHER = ["mode=PLS-R", "num_envs=8", "num_steps_per_env=8", "max_iterations=2", "device=cpu", "seed=4"]
@@ -141,10 +142,9 @@ def test_play_and_sim2sim_evaluate_with_other_sensors(runs, tmp_path):
                                          "with obs=paper"):
         player.run(teacher / "model_1.pt", player.PlayConfig(episodes=1, tolerance_episodes=0, num_envs=1,
                                                              sensor_noise=True, out_dir=str(tmp_path / "t")))
-    with pytest.raises(UsageError, match="obs_latency=2 is not allowed; allowed: 0, 1"):
-        player.run(student / "model_4.pt", player.PlayConfig(episodes=1, tolerance_episodes=0, num_envs=1,
-                                                             obs_latency=2, out_dir=str(tmp_path / "t")))
-    with pytest.raises(UsageError, match="sensor_noise='maybe' is not allowed; allowed: true, false"):
+    with pytest.raises(ConfigError, match="obs_latency=2 is not allowed; allowed: 0, 1"):  # refused by the options
+        player.PlayConfig(episodes=1, tolerance_episodes=0, num_envs=1, obs_latency=2, out_dir=str(tmp_path / "t"))
+    with pytest.raises(ConfigError, match="sensor_noise='maybe' is not allowed; allowed: true, false"):
         sim2sim.parse_args([str(tmp_path / "play" / "exported"), "sensor_noise=maybe"])
 
 

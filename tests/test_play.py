@@ -321,10 +321,10 @@ def test_play_script_bad_input(case, ckpt, tmp_path):
         "corrupt": ([tmp_path / "bad.pt"], r"corrupt"),
         "truncated": ([tmp_path / "cut.pt"], r"corrupt"),
         "mode": ([ckpt, "mode=FA"], r"mode=FA does not match .* PLS-RP"),
-        "unknown": ([ckpt, "episods=3"], r"unknown option 'episods'; allowed: episodes"),
+        "unknown": ([ckpt, "episods=3"], r"^error: unknown key 'episods'; did you mean episodes\?$"),
         "value": ([ckpt, "push_dir=up"], r"push_dir='up' is not allowed"),
         "none": ([], r"missing checkpoint"),
-        "scene_key": ([ckpt, "scene.warp=1"], r"unknown scene setting\(s\) warp; allowed: armature"),
+        "scene_key": ([ckpt, "scene.warp=1"], r"unknown key 'scene.warp'; allowed: scene.roller_fixed, "),
         "scene_value": ([ckpt, "episodes=1", "tolerance_episodes=0", "scene.roller_shape=box"],
                         r"roller_shape='box' is not allowed; allowed: cylinder, capsule"),
         "protocol": ([ckpt, "push_protocol=isaac"], r"push_protocol='isaac' is not allowed; allowed: ours, reference"),
@@ -338,10 +338,3 @@ def test_play_script_bad_input(case, ckpt, tmp_path):
     assert len(errors) == 1 and re.search(pattern, errors[0]), r.stderr
     assert "Traceback" not in r.stderr
     assert not (tmp_path / "eval.json").exists()
-
-
-def test_play_help_lists_every_option(capsys):
-    assert player.main(["--help"]) == 0
-    line = capsys.readouterr().out.splitlines()[-1]
-    assert line.startswith("options (defaults): episodes=2048, ")
-    assert line.endswith("scene.<key>=<value>") and "MISSING" not in line

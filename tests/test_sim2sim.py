@@ -429,7 +429,7 @@ def test_cli_bad_input(case, exported, tmp_path, capsys):
         "none": ([], r"missing checkpoint"),
         "missing": ([tmp_path / "nope"], r"does not exist"),
         "no_policy": ([tmp_path], r"neither an exported policy"),
-        "unknown": ([exp, "episods=3"], r"unknown option 'episods'; allowed: episodes"),
+        "unknown": ([exp, "episods=3"], r"^error: unknown key 'episods'; did you mean episodes\?$"),
         "value": ([exp, "push_dir=up"], r"push_dir='up' is not allowed"),
         "protocol": ([exp, "push_protocol=isaac"], r"push_protocol='isaac' is not allowed; allowed: ours, reference"),
         "mode": ([exp, "mode=FA"], r"mode=FA does not match the run's mode PLS-RP"),
