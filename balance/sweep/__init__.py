@@ -8,7 +8,8 @@ threshold crossings and Table VI beside the paper's numbers.
     python -m balance.sweep status out=results/repro                   # what is trained / evaluated
     python -m balance.sweep aggregate out=results/repro                # only (re)write the figure, tables and README
 
-Commands: ``run`` (the default), ``aggregate``, ``status``. Options (``key=value``, train.py's syntax):
+Commands: ``run`` (the default), ``aggregate``, ``status``. Options (``key=value``, train.py's syntax; ``--help``
+lists the sweep's own, :class:`balance.config.SweepConfig`):
 
 * ``modes=[...]`` (default: the sweep's recorded modes, else all six), ``seeds=[...]`` (default: each mode's
   recorded seeds, else ``[1,2,3,4,5]``, the paper's count), ``out=`` (default ``results/repro``), ``runs=``
@@ -17,7 +18,8 @@ Commands: ``run`` (the default), ``aggregate``, ``status``. Options (``key=value
   stops with a checkpoint per seed and nothing new starts but the command's first batch; an evaluation under way
   finishes; rerun to continue);
 * ``eval.<key>=``: play.py's options for the evaluation of each final policy (``eval.episodes=``,
-  ``eval.tolerance_episodes=``, ``eval.num_envs=``, ``eval.push_dir=``, ...; defaults: play.py's, 2048 + 2048);
+  ``eval.tolerance_episodes=``, ``eval.num_envs=``, ``eval.push_dir=``, ``eval.scene.<key>=``, ...; defaults:
+  play.py's, 2048 + 2048; :class:`balance.config.EvalConfig`);
 * every other ``key=value`` is a train.py override (``num_envs=``, ``max_iterations=``, ``num_steps_per_env=``,
   ``device=``, ``board_attach=``, ...). ``reward=reference`` is the default here: the reward the reference code
   computed, the one behind the paper's Table VI and Fig. 5. ``mode``, ``seed``, ``run_dir`` and ``resume`` are
@@ -54,7 +56,6 @@ from __future__ import annotations
 
 import sys
 
-from ..runs import UsageError
 from .aggregation import aggregate, collect, first_crossing, mean_std, plot_fig5, read_metrics, seed_average, summarize
 from .common import (DEFAULT_OUT, DEFAULT_REWARD, DEFAULT_RUNS, DEFAULT_SEEDS, EVAL_DIR, EVAL_EXCLUDED,
                      EVAL_NON_PROTOCOL, FREE_KEYS, MANIFEST, NON_PROTOCOL, PAPER_CROSSINGS, PAPER_EPISODES, PAPER_SEEDS,
@@ -78,25 +79,23 @@ __all__ = [
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m balance.sweep``: returns the exit code (2 with one ``error: ...`` line for bad input)."""
-    argv = sys.argv[1:] if argv is None else list(argv)
-    if argv and argv[0] in ("-h", "--help"):
-        print(__doc__.strip().replace("::\n\n", ""))
-        return 0
-    try:
-        args = parse_args(argv)
+    """``python -m balance.sweep``: returns the exit code (2 with one ``error: ...`` line for bad input, 130 on
+    Ctrl-C)."""
+    from .. import cli
+    from ..config import SweepConfig
+
+    def body(args: list[str]) -> None:
+        args = parse_args(args)
         if args.command == "aggregate":
             aggregate(args.out, args.runs, args.threshold)
         elif args.command == "status":
             status(args)
         else:
             run_sweep(args)
-    except UsageError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+
+    try:
+        return cli.main(argv, USAGE, SweepConfig, body)
     except KeyboardInterrupt:
         print("\ninterrupted; rerun the same command to continue (finished runs are kept, unfinished ones resume "
               "from their latest checkpoint)", file=sys.stderr)
         return 130
-    return 0
-

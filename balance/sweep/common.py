@@ -8,6 +8,7 @@ import json
 import os
 from pathlib import Path
 
+from ..config import SweepConfig
 from ..runs import atomic_write
 
 MANIFEST = "sweep.json"
@@ -17,11 +18,12 @@ EVAL_DIR = "sweep_eval"  # per run dir: eval.json, table_vi.md (play.py's) and o
 RECORDS = "records"
 RECORD_FILE = "record.json"
 RECORD_COLUMNS = ("iteration", "env_steps", "wall_time_s", "mean_reward", "mean_episode_length")
-DEFAULT_OUT = "results/repro"
-DEFAULT_RUNS = "runs/sweep"
-DEFAULT_SEEDS = [1, 2, 3, 4, 5]
+#: the defaults of out= and threshold=, and a new sweep's runs folder and seeds (balance.config.SweepConfig)
+DEFAULT_OUT = SweepConfig.out
+DEFAULT_RUNS = SweepConfig.DEFAULT_RUNS
+DEFAULT_SEEDS = list(SweepConfig.DEFAULT_SEEDS)
+THRESHOLD = SweepConfig.threshold
 DEFAULT_REWARD = "reference"
-THRESHOLD = 800.0
 #: train.py keys a rerun may change without changing the sweep's training protocol
 FREE_KEYS = ("max_iterations", "device", "console", "save_interval")
 #: config keys that are not part of the protocol (per-seed, per-machine, derived or bookkeeping)

@@ -1,59 +1,80 @@
 """The command line of ``python -m balance.sweep``: the command and its ``key=value`` options, parsed into
-:class:`Args`; every mistake is one :class:`UsageError` line."""
+:class:`Args`. The sweep's own keys are :class:`balance.config.SweepConfig`'s (parsed and checked there),
+``eval.<key>`` names a setting of :class:`balance.config.EvalConfig` (play.py's; the values are checked together
+with the sweep's recorded ones, :func:`balance.sweep.plan.eval_options`), and every other key must be a train.py
+setting (its value is checked when the training config is composed). An unknown key gets the closest of all three
+(``unknown key 'episods'; did you mean eval.episodes?``); every mistake is one :class:`UsageError` line."""
 
 from __future__ import annotations
 
-import math
+import dataclasses
+import functools
+import typing
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-from ..modes import MODES
+from ..config import GROUPS, ConfigError, DistillTrainConfig, EvalConfig, SweepConfig, field_like, parse_options, \
+    resolve_key, setting
 from ..runs import UsageError
 from .common import DEFAULT_OUT, EVAL_EXCLUDED, THRESHOLD
 
-USAGE = ("usage: python -m balance.sweep [run|aggregate|status] [modes=[PLS-R,PLS-RP]] [seeds=[1,2,3,4,5]] "
-         "[max_iterations=N] [num_envs=N] [out=results/repro] [runs=runs/sweep] [eval.episodes=N] [key=value ...]")
+USAGE = """usage: python -m balance.sweep [run|aggregate|status] [modes=[PLS-R,PLS-RP]] [seeds=[1,2,3,4,5]]
+    [max_iterations=N] [num_envs=N] [out=results/repro] [runs=runs/sweep] [eval.episodes=N] [key=value ...]
+
+Commands: run (the default: train and evaluate what is missing, then aggregate), aggregate (only write the figure,
+tables and README), status. Besides the sweep's own options below, eval.<key>=<value> is a play.py option for the
+evaluation of each final policy (python play.py --help lists them; mode and out_dir are the sweep's), and every
+other key=value a train.py override (num_envs=, max_iterations=, device=, ...; reward=reference by default); mode,
+seed, run_dir and resume are set by the sweep."""
 COMMANDS = ("run", "aggregate", "status")
-SWEEP_KEYS = ("modes", "seeds", "out", "runs", "evaluate", "threshold", "stop_after_s")
+SWEEP_KEYS = tuple(f.name for f in fields(SweepConfig))
 RESERVED_KEYS = {"mode": "modes=[...]", "seed": "seeds=[...]", "run_dir": "runs=<folder>",
                  "resume": "rerunning the sweep command"}
 
 
 @dataclass
 class Args:
+    """A sweep command: the command, :class:`balance.config.SweepConfig`'s options (the folders as paths), and the
+    train.py overrides and play.py options it passes on."""
+
     command: str = "run"
     modes: list | None = None
     seeds: list | None = None
     out: Path = Path(DEFAULT_OUT)
     runs: Path | None = None
-    evaluate: bool = True
+    evaluate: bool = SweepConfig.evaluate
     threshold: float = THRESHOLD
     stop_after_s: float | None = None  # this command's time budget [s] (not part of the sweep's settings)
     train: dict = field(default_factory=dict)  # train.py key -> "key=value"
     eval: dict = field(default_factory=dict)  # PlayConfig key -> "key=value"
 
 
-def _eval_keys() -> list[str]:
-    from ..player import PlayConfig
+@functools.lru_cache(maxsize=None)
+def command_keys() -> type:
+    """A dataclass of every key a sweep command line takes (the sweep's own, train.py's but those the sweep sets, and
+    ``eval.<key>``): what an unknown key is matched against."""
+    def like(cls, skip=()):
+        hints = typing.get_type_hints(cls)
+        return [(f.name, hints[f.name], field_like(cls, f.name)) for f in fields(cls) if f.name not in skip]
 
-    return [f.name for f in fields(PlayConfig) if f.name not in EVAL_EXCLUDED]
+    train = like(DistillTrainConfig, skip=(*RESERVED_KEYS, *SWEEP_KEYS))
+    return dataclasses.make_dataclass("SweepCommandKeys", like(SweepConfig) + train + [
+        ("eval", EvalConfig, setting(EvalConfig, "play.py's options for each evaluation"))])
 
 
 def parse_args(argv: list[str]) -> Args:
     """Command and options; every mistake is a :class:`UsageError` with one line."""
-    from hydra.core.override_parser.overrides_parser import OverridesParser
-
     args = Args()
     argv = list(argv)
     if argv and "=" not in argv[0]:
         if argv[0] not in COMMANDS:
-            raise UsageError(f"unknown command {argv[0]!r}; commands: {', '.join(COMMANDS)} (default run); {USAGE}")
+            raise UsageError(f"unknown command {argv[0]!r}; commands: {', '.join(COMMANDS)} (default run); "
+                             f"{USAGE.splitlines()[0]}")
         args.command = argv.pop(0)
-    parser = OverridesParser.create()
-    seen = set()
+    seen, own = set(), []
     for a in argv:
         if "=" not in a or a.startswith(("-", "+", "~")):
-            raise UsageError(f"unknown argument {a!r}: options are key=value; {USAGE}")
+            raise UsageError(f"unknown argument {a!r}: options are key=value; {USAGE.splitlines()[0]}")
         key, raw = a.split("=", 1)
         if key in seen:
             raise UsageError(f"{key}= is given twice")
@@ -62,57 +83,32 @@ def parse_args(argv: list[str]) -> Args:
             raise UsageError(f"{key}= is set by the sweep; use {RESERVED_KEYS[key]}")
         if key.startswith("hydra.") or key == "hydra":
             raise UsageError(f"{key}= is not a sweep option")
-        if key in ("out", "runs"):
-            if not raw:
-                raise UsageError(f"{key}= needs a folder")
-            setattr(args, key, Path(raw).expanduser())
+        if key in SWEEP_KEYS:
+            own.append(a)
             continue
+        if key == "eval":
+            raise UsageError("eval= takes a key: eval.<key>=<value> (python play.py --help lists them)")
+        if key.split(".")[0] not in GROUPS:
+            try:
+                resolve_key(command_keys(), key)
+            except ConfigError as e:
+                raise UsageError(str(e)) from None
         if key.startswith("eval."):
             sub = key[len("eval."):]
-            allowed = _eval_keys()
-            if sub not in allowed:
-                raise UsageError(f"unknown evaluation option {key!r}; allowed: "
-                                 + ", ".join(f"eval.{k}" for k in allowed))
-            args.eval[sub] = f"{sub}={raw}"
-            continue
-        if key not in SWEEP_KEYS:
-            args.train[key] = a  # checked when composed with configs/ (unknown keys fail there)
-            continue
-        try:
-            value = parser.parse_overrides([a])[0].value()
-        except Exception as e:  # hydra's grammar errors
-            raise UsageError(f"{a!r} cannot be parsed: {str(e).splitlines()[0]}") from None
-        if key == "modes":
-            value = [value] if isinstance(value, str) else value
-            if not isinstance(value, list) or not value or not all(isinstance(m, str) for m in value):
-                raise UsageError(f"modes={raw} is not allowed; it must be a mode or a list, e.g. modes=[PLS-R,PLS-RP]")
-            for m in value:
-                if m not in MODES:
-                    raise UsageError(f"mode {m!r} is not allowed; allowed: {', '.join(MODES)}")
-            if len(set(value)) != len(value):
-                raise UsageError(f"modes={raw} is not allowed; the modes must differ")
-            args.modes = [m for m in MODES if m in value]
-        elif key == "seeds":
-            value = [value] if isinstance(value, int) and not isinstance(value, bool) else value
-            from ..batched import _seed_list
-
-            args.seeds = _seed_list(value)
-        elif key == "evaluate":
-            if not isinstance(value, bool):
-                raise UsageError(f"evaluate={raw} is not allowed; allowed: true, false")
-            args.evaluate = value
-        elif key == "stop_after_s":
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0 \
-                    or not math.isfinite(value):
-                raise UsageError(f"stop_after_s={raw} is not allowed; it must be a number of seconds > 0")
-            args.stop_after_s = float(value)
-        elif key == "threshold":
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise UsageError(f"threshold={raw} is not allowed; it must be a number")
-            args.threshold = float(value)
+            if sub.split(".")[0] in EVAL_EXCLUDED:
+                raise UsageError(f"{key}= is set by the sweep")
+            args.eval[sub] = f"{sub}={raw}"  # checked with the sweep's recorded ones (plan.eval_options)
+        else:
+            args.train[key] = a  # checked when composed with configs/
+    try:
+        cfg = parse_options(own, SweepConfig)
+    except ConfigError as e:
+        raise UsageError(str(e)) from None
+    args.modes, args.seeds, args.evaluate, args.stop_after_s = cfg.modes, cfg.seeds, cfg.evaluate, cfg.stop_after_s
+    args.out, args.runs = Path(cfg.out).expanduser(), Path(cfg.runs).expanduser() if cfg.runs else None
+    args.threshold = cfg.threshold
     if args.command != "run":
         extra = [k for k in seen if k not in ("out", "runs", "threshold")]
         if extra:
             raise UsageError(f"{args.command} takes only out=, runs= and threshold=, not {', '.join(sorted(extra))}=")
     return args
-

@@ -7,11 +7,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..config import ConfigError, EvalConfig, parse_options
 from ..modes import MODES
 from ..runs import UsageError
 from .common import DEFAULT_REWARD, DEFAULT_RUNS, DEFAULT_SEEDS, NON_PROTOCOL, _shown
 from .manifest import Manifest, _run_config, run_state
-from .options import SWEEP_KEYS, Args
+from .options import Args
 
 
 # ---------------------------------------------------------------------------------------------------- the protocol
@@ -64,20 +65,6 @@ def _compose(overrides: list[str], mode: str) -> dict:
     return OmegaConf.to_container(c, resolve=True)
 
 
-def _check_keys(keys) -> None:
-    """Every train.py key must exist in the composed default config (a clearer line than Hydra's)."""
-    from omegaconf import OmegaConf
-
-    from .. import train_config
-
-    base = train_config.compose([])
-    for k in keys:
-        if k in train_config.GROUPS or OmegaConf.select(base, k, default="__missing__") != "__missing__":
-            continue
-        raise UsageError(f"unknown option {k!r}: neither a sweep option ({', '.join(SWEEP_KEYS)}, eval.<key>) nor a "
-                         "train.py config key (python train.py --cfg job lists them)")
-
-
 def _check_env_config(config: dict) -> None:
     from omegaconf import OmegaConf
 
@@ -91,16 +78,14 @@ def _check_env_config(config: dict) -> None:
         raise UsageError(str(e).splitlines()[0]) from None
 
 
-def eval_options(eval_overrides: dict, device: str | None = None):
-    """The :class:`balance.player.PlayConfig` of the sweep's evaluations (play.py's own checks)."""
-    from .. import player
-
+def eval_options(eval_overrides: dict, device: str | None = None) -> EvalConfig:
+    """The play.py options (:class:`balance.config.EvalConfig`) of the sweep's evaluations, every value checked."""
     items = list(eval_overrides.values())
     if device is not None and "device" not in eval_overrides:
         items.append(f"device={device}")
     try:
-        return player.parse_args(["<checkpoint>"] + items)[1]
-    except UsageError as e:
+        return parse_options(items, EvalConfig)
+    except ConfigError as e:
         raise UsageError(f"eval.{e}") from None
 
 
@@ -125,7 +110,6 @@ def resolve_settings(args: Args, man: Manifest) -> Settings:
     plan = {m: list(args.seeds) if args.seeds else (sorted(s for x, s in members if x == m) or all_seeds)
             for m in modes}
     device = args.train["device"].split("=", 1)[1] if "device" in args.train else None
-    _check_keys(list(args.train))
     over = list(merged.values()) + ([max_it] if max_it else [])
     configs = {m: _compose(over + ([f"device={device}"] if device else []), m) for m in modes}
     for c in configs.values():
