@@ -1,30 +1,34 @@
 """Throughput benchmark: physics-only, full env step and end-to-end PPO steps per second, with a profile.
 
-    python -m balance.bench --worlds 1024 4096 16384 [--substeps 2 4] [--env] [--ppo 5] [--profile 4096]
-                            [--device cuda:0] [--json out.json] [--md out.md]
+    python -m balance.bench worlds=[1024,4096,16384] [substeps=[2,4]] [env=true] [ppo=5] [profile=4096]
+                            [device=cuda:0] [json=out.json] [md=out.md] [scene.<key>=<value> ...]
 
-Physics-only: one control step = ``substeps`` SolverMuJoCo steps of the full scene (robot + board + roller),
-captured in a CUDA graph (a Warp CPU graph on CPU) and replayed. With ``--env`` the rows come from one env build per setting:
-``BalanceEnv.step`` with random actions (action mapping, physics, observations, rewards, terminations and the
-masked reset, all captured), then the physics-only graph of the same scene. With ``--ppo K`` two more rows on
-the same env: rsl-rl's ``OnPolicyRunner.learn`` (the training config of ``train.py``: policy inference, storage,
-GAE, 4 epochs of updates, logging) over K timed iterations after one warm-up, once with our sync-free logger
-(what ``train.py`` uses) and once with rsl-rl's stock per-step bookkeeping (two host syncs per step);
-``--ppo-compile MODE`` and ``--ppo-update sync_free graph`` add a row each (torch.compile'd networks; each
-``ppo_update``).
-``--kernels N`` (CUDA) times every physics kernel over N eager control steps.
-``--profile N`` splits one training iteration at N worlds into its phases (each phase synchronised, so the sum
-is a little above the free-running iteration). Rates are control steps x worlds per second of wall time,
-synchronised. Memory is what the device has in use at the end of the row (cudaMemGetInfo), earlier rows freed.
+The options are ``key=value``, the fields of :class:`balance.config.BenchConfig` (``--help`` lists them with their
+defaults). Physics-only: one control step = ``substeps`` SolverMuJoCo steps of the full scene (robot + board +
+roller), captured in a CUDA graph (a Warp CPU graph on CPU) and replayed. With ``env=true`` the rows come from one
+env build per setting: ``BalanceEnv.step`` with random actions (action mapping, physics, observations, rewards,
+terminations and the masked reset, all captured), then the physics-only graph of the same scene. With ``ppo=K``
+two more rows on the same env: rsl-rl's ``OnPolicyRunner.learn`` (the training config of ``train.py``: policy
+inference, storage, GAE, 4 epochs of updates, logging) over K timed iterations after one warm-up, once with our
+sync-free logger (what ``train.py`` uses) and once with rsl-rl's stock per-step bookkeeping (two host syncs per
+step); ``ppo_compile=MODE`` and ``ppo_update=[sync_free,graph]`` add a row each (torch.compile'd networks; each
+``ppo_update``). ``kernels=N`` (CUDA) times every physics kernel over N eager control steps. ``profile=N`` splits
+one training iteration at N worlds into its phases (each phase synchronised, so the sum is a little above the
+free-running iteration). Rates are control steps x worlds per second of wall time, synchronised. Memory is what
+the device has in use at the end of the row (cudaMemGetInfo), earlier rows freed.
 """
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import sys
 import time
+
+from .config import BenchConfig, SceneConfig, parse_options
+from .runs import UsageError
+
+USAGE = "usage: python -m balance.bench [key=value ...], e.g. worlds=[1024,4096] substeps=[3,4] env=true ppo=3"
 
 
 def _device_name(device) -> str:
@@ -78,7 +82,7 @@ def _held_scene(worlds: int, substeps: int, device: str, **scene_kw):
     import numpy as np
 
     from . import robot_spec as spec
-    from .scene import Scene, SceneConfig
+    from .scene import Scene
 
     scene = Scene(SceneConfig(substeps=substeps, **scene_kw), num_worlds=worlds, device=device)
     scene.set_gains(np.full(23, spec.GAINS.kp_held), np.full(23, spec.GAINS.kd_held))
@@ -287,7 +291,7 @@ def kernel_profile(worlds: int, substeps: int, device: str, steps: int, warmup: 
     import warp as wp
 
     if not wp.get_device(device).is_cuda:
-        raise ValueError(f"--kernels needs a CUDA device, got {device!r}")
+        raise ValueError(f"kernels= needs a CUDA device, got {device!r}")
     scene = _held_scene(worlds, substeps, device, **scene_kw)
     for _ in range(warmup):
         scene.step()
@@ -322,64 +326,18 @@ def _failed(kind, n, sub, e) -> dict:
                 error=f"{type(e).__name__}: {e}"[:300])
 
 
-def _scene_overrides(ap, items: list[str]) -> dict:
-    """``key=value`` strings -> SceneConfig overrides (values parsed as YAML scalars), checked by SceneConfig."""
-    import yaml
-
-    from .scene import SceneConfig
-
-    out = {}
-    for it in items:
-        if "=" not in it:
-            ap.error(f"--scene {it!r}: expected key=value")
-        k, v = it.split("=", 1)
-        if k == "substeps":
-            ap.error("--scene substeps=...: use --substeps")
-        out[k] = yaml.safe_load(v)
-    try:
-        SceneConfig.from_dict(out)
-    except (ValueError, TypeError) as e:
-        ap.error(f"--scene: {e}")
-    return out
-
-
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--worlds", type=int, nargs="+", default=[1024, 4096, 16384])
-    ap.add_argument("--substeps", type=int, nargs="+", default=None,
-                    help="substeps per control step, one set of rows each (default: the scene's default)")
-    ap.add_argument("--device", default=None, help="warp device (default: cuda:0 if present, else cpu)")
-    ap.add_argument("--steps", type=int, default=200, help="timed control steps per row")
-    ap.add_argument("--warmup", type=int, default=20)
-    ap.add_argument("--env", action="store_true", help="also time the full env step (random actions)")
-    ap.add_argument("--ppo", type=int, default=0, metavar="K",
-                    help="with --env: also time end-to-end PPO training over K iterations (0: off)")
-    ap.add_argument("--ppo-compile", default=None, choices=["default", "max-autotune-no-cudagraphs"],
-                    help="with --ppo: one more PPO row with torch.compile'd actor and critic")
-    ap.add_argument("--ppo-update", nargs="+", default=[], choices=["rsl_rl", "sync_free", "graph"],
-                    help="with --ppo: one more PPO row per ppo_update (balance/fast_ppo.py)")
-    ap.add_argument("--profile", type=int, default=None, metavar="N",
-                    help="with --env: split one training iteration at N worlds (one of --worlds) into its phases")
-    ap.add_argument("--kernels", type=int, default=0, metavar="STEPS",
-                    help="CUDA: also time every physics kernel over STEPS eager control steps at the first --worlds "
-                         "and --substeps (0: off)")
-    ap.add_argument("--mode", default="PLS-R")
-    ap.add_argument("--scene", nargs="+", default=[], metavar="KEY=VALUE",
-                    help="scene settings for every row, e.g. --scene iterations=10 ls_iterations=20 cone=elliptic")
-    ap.add_argument("--json", default=None, help="write the rows to this JSON file")
-    ap.add_argument("--md", default=None, help="write the table to this Markdown file")
-    args = ap.parse_args(argv)
-    if (args.ppo_compile or args.ppo_update) and not args.ppo:
-        ap.error("--ppo-compile and --ppo-update need --ppo")
-    if (args.ppo or args.profile is not None) and not args.env:
-        ap.error("--ppo and --profile need --env")
-    if args.profile is not None and args.profile not in args.worlds:
-        ap.error(f"--profile {args.profile} must be one of --worlds {args.worlds}")
-    scene = _scene_overrides(ap, args.scene)
-    if args.substeps is None:
-        from .scene import SceneConfig
+    """``python -m balance.bench``: returns the exit code (2 with one ``error: ...`` line for bad input)."""
+    from . import cli
 
-        args.substeps = [SceneConfig.substeps]
+    return cli.main(argv, USAGE, BenchConfig, lambda args: run(parse_options(args, BenchConfig)))
+
+
+def run(args: BenchConfig) -> list[dict]:
+    """Time every row of ``args`` (printed as they finish; the table and rows written to ``md`` and ``json``);
+    returns the rows."""
+    scene = dict(args.scene)
+    substeps = args.substeps if args.substeps is not None else [SceneConfig.substeps]
 
     import warp as wp
 
@@ -387,7 +345,7 @@ def main(argv=None) -> int:
     wp.init()
     device = args.device or ("cuda:0" if wp.is_cuda_available() else "cpu")
     if args.kernels and not wp.get_device(device).is_cuda:
-        ap.error(f"--kernels needs a CUDA device (Warp's CUDA activity timing), got {device!r}")
+        raise UsageError(f"kernels= needs a CUDA device (Warp's CUDA activity timing), got {device!r}")
     name = _device_name(device)
     rows = []
     header = ["| device | kind | worlds | substeps | env steps/s | ms/step | GPU mem used [GiB] |",
@@ -396,7 +354,7 @@ def main(argv=None) -> int:
         header = [f"Scene settings: {' '.join(f'{k}={v}' for k, v in scene.items())}", ""] + header
     lines = list(header)
     print("\n".join(header))
-    for sub in args.substeps:
+    for sub in substeps:
         for n in args.worlds:
             got = []
             if args.env:
@@ -434,9 +392,9 @@ def main(argv=None) -> int:
         print("\n".join(lines[-len(p) - 5:]), flush=True)
     if args.kernels:
         try:
-            kp = kernel_profile(args.worlds[0], args.substeps[0], device, args.kernels, args.warmup, **scene)
+            kp = kernel_profile(args.worlds[0], substeps[0], device, args.kernels, args.warmup, **scene)
         except ValueError as e:
-            ap.error(str(e))
+            raise UsageError(str(e)) from None
         rows.append(dict(kind="kernel profile", device=name, scene=scene, **kp))
         tab = kernel_table(kp, name)
         lines += tab
@@ -447,7 +405,7 @@ def main(argv=None) -> int:
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=1)
-    return 0
+    return rows
 
 
 if __name__ == "__main__":

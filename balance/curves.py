@@ -1,21 +1,40 @@
 """Training curves of one or more runs as one PNG: mean episode length and mean reward vs env steps.
 
-    python -m balance.curves runs/PLS-R/<run> [more runs or metrics.csv ...] [--labels a b ...] --out curve.png
+    python -m balance.curves runs/PLS-R/<run> [more runs or metrics.csv ...] out=curve.png [labels=[a,b,...]]
 
 Reads each run's ``metrics.csv`` (what ``train.py`` writes, resumes included), draws the episode-length target
-(``--target``, default 950 of 1000 steps) and prints, per run, the env steps at which the mean episode length
-first reached it (or its best value).
+(``target=``, default 950 of 1000 steps) and prints, per run, the env steps at which the mean episode length
+first reached it (or its best value). The options after the runs are ``key=value``, the fields of
+:class:`CurvesConfig` (``--help`` lists them); a label or title with spaces or commas is quoted, e.g.
+``'labels=["run 5, seed 42",run6]'``.
 """
 
 from __future__ import annotations
 
-import argparse
 import csv
 import math
 import sys
+from dataclasses import MISSING, dataclass
 from pathlib import Path
+from typing import List, Optional
 
 import numpy as np
+
+from .config import Number, Settings, parse_options, setting
+from .runs import UsageError
+
+USAGE = "usage: python -m balance.curves <run dir | metrics.csv> [...] out=<png> [key=value ...]"
+
+
+@dataclass
+class CurvesConfig(Settings):
+    """``python -m balance.curves`` options (``key=value`` after the runs)."""
+
+    out: str = setting(MISSING, "the PNG to write")
+    labels: Optional[List[str]] = setting(None, "one legend label per run (null: each run's folder name)")
+    target: float = setting(950.0, "the episode-length line and the first-reach report [control steps]",
+                            Number(text="a number", finite=True))
+    title: str = setting("", "the figure's title")
 
 
 def read(path: str | Path) -> dict[str, np.ndarray]:
@@ -69,31 +88,39 @@ def plot(runs: list[dict], labels: list[str], path: str | Path, target: float = 
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("runs", nargs="+", help="run directories or metrics.csv files")
-    ap.add_argument("--labels", nargs="+", default=None)
-    ap.add_argument("--out", required=True, help="PNG to write")
-    ap.add_argument("--target", type=float, default=950.0, help="episode-length line and first-reach report")
-    ap.add_argument("--title", default="")
-    args = ap.parse_args(argv)
-    labels = args.labels or [Path(r).name if Path(r).is_dir() else Path(r).parent.name for r in args.runs]
-    if len(labels) != len(args.runs):
-        print(f"error: {len(labels)} labels for {len(args.runs)} runs", file=sys.stderr)
-        return 2
+    """``python -m balance.curves``: returns the exit code (2 with one ``error: ...`` line for bad input)."""
+    from . import cli
+
+    return cli.main(argv, USAGE, CurvesConfig, lambda args: run(*parse_args(args)))
+
+
+def parse_args(argv: list[str]) -> tuple[list[str], CurvesConfig]:
+    """The runs (the arguments before the first ``key=value``) and the options."""
+    n = next((i for i, a in enumerate(argv) if "=" in a), len(argv))
+    paths, rest = list(argv[:n]), argv[n:]
+    if not paths:
+        raise UsageError(f"no run given; {USAGE}")
+    opts = parse_options(rest, CurvesConfig)
+    if opts.labels is not None and len(opts.labels) != len(paths):
+        raise UsageError(f"{len(opts.labels)} labels for {len(paths)} runs")
+    return paths, opts
+
+
+def run(paths: list[str], opts: CurvesConfig) -> None:
+    """Read the runs, print each one's report line and write the PNG."""
+    labels = opts.labels or [Path(r).name if Path(r).is_dir() else Path(r).parent.name for r in paths]
     try:
-        runs = [read(r) for r in args.runs]
+        runs = [read(r) for r in paths]
     except (OSError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+        raise UsageError(str(e)) from None
     for m, lab in zip(runs, labels):
-        hit = first_reach(m["env_steps"], m["mean_episode_length"], args.target)
+        hit = first_reach(m["env_steps"], m["mean_episode_length"], opts.target)
         best = int(np.nanargmax(m["mean_episode_length"]))
         print(f"{lab}: {m['env_steps'][-1] / 1e6:.1f} M steps; episode length "
-              + (f"first >= {args.target:g} at {hit / 1e6:.1f} M" if hit is not None else "never reached the target")
+              + (f"first >= {opts.target:g} at {hit / 1e6:.1f} M" if hit is not None else "never reached the target")
               + f"; best {m['mean_episode_length'][best]:.1f} at {m['env_steps'][best] / 1e6:.1f} M; "
               f"last {m['mean_episode_length'][-1]:.1f}")
-    plot(runs, labels, args.out, args.target, args.title)
-    return 0
+    plot(runs, labels, opts.out, opts.target, opts.title)
 
 
 if __name__ == "__main__":

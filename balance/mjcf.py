@@ -31,8 +31,8 @@ model from the Newton model, this file makes the same one, so both simulators ru
 :func:`model_ids` indexes a compiled model (bodies, joint addresses, the shapes of the "body on the ground"
 termination); :func:`state_from_newton` converts a Newton world's state into its ``qpos`` / ``qvel``.
 
-``python -m balance.mjcf [--board-attach none] [--mode PLS-R] [--out scene.xml]`` writes the XML (it loads in
-MuJoCo's ``simulate`` viewer).
+``python -m balance.mjcf [board_attach=none] [mode=PLS-R] [out=scene.xml]`` writes the XML (it loads in MuJoCo's
+``simulate`` viewer); its options are ``key=value``, the fields of :class:`MjcfCommand` (``--help`` lists them).
 """
 
 from __future__ import annotations
@@ -40,11 +40,13 @@ from __future__ import annotations
 import math
 import sys
 from dataclasses import dataclass, fields
+from typing import Optional
 
 import numpy as np
 
 from . import robot_spec as spec
-from .config import ConfigError, EffortLimit, OneOf, SceneConfig, Settings, field_like, setting
+from .config import (ConfigError, EffortLimit, EnvConfig, OneOf, SceneConfig, Settings, field_like, parse_options,
+                     setting)
 from .task import body_ground_shapes
 
 #: Newton's default joint limit gains (``ModelBuilder.JointDofConfig.limit_ke / limit_kd``)
@@ -359,26 +361,41 @@ def build_model(opts: MjcfOptions | None = None):
     return mujoco.MjModel.from_xml_string(build_xml(opts))
 
 
+@dataclass
+class MjcfCommand(Settings):
+    """``python -m balance.mjcf`` options: which scene to write, and where."""
+
+    board_attach: str = field_like(SceneConfig, "board_attach")
+    contents: str = field_like(MjcfOptions, "contents", help=f"what the model holds: {' | '.join(CONTENTS)}")
+    mode: str = field_like(EnvConfig, "mode", help="the control mode whose PD gains the actuators get")
+    effort_limit: str = field_like(MjcfOptions, "effort_limit")
+    out: Optional[str] = setting(None, "the XML file to write (null: stdout)")
+
+    def rules(self) -> None:
+        MjcfOptions.rules(self)
+
+
 def main(argv=None) -> int:
-    import argparse
+    """``python -m balance.mjcf``: returns the exit code (2 with one ``error: ...`` line for bad input)."""
+    from . import cli
 
-    from .modes import MODES, get_mode
+    return cli.main(argv, "usage: python -m balance.mjcf [key=value ...], e.g. board_attach=none out=scene.xml",
+                    MjcfCommand, lambda args: write(parse_options(args, MjcfCommand)))
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--board-attach", default="right_foot", choices=("right_foot", "none"))
-    ap.add_argument("--contents", default="all", choices=CONTENTS)
-    ap.add_argument("--mode", default="PLS-R", choices=MODES, help="PD gains of this control mode")
-    ap.add_argument("--out", default=None, help="output file (default: stdout)")
-    a = ap.parse_args(argv)
-    kp, kd = get_mode(a.mode).gains()
-    xml = build_xml(MjcfOptions.from_scene({"board_attach": a.board_attach, "contents": a.contents}, kp, kd))
-    if a.out:
-        with open(a.out, "w") as f:
+
+def write(cmd: MjcfCommand) -> None:
+    """Write the XML of ``cmd``'s scene to ``cmd.out`` (or stdout)."""
+    from .modes import get_mode
+
+    kp, kd = get_mode(cmd.mode).gains()
+    xml = build_xml(MjcfOptions.from_scene({"board_attach": cmd.board_attach, "contents": cmd.contents}, kp, kd,
+                                           effort_limit=cmd.effort_limit))
+    if cmd.out:
+        with open(cmd.out, "w") as f:
             f.write(xml)
-        print(f"wrote {a.out}")
+        print(f"wrote {cmd.out}")
     else:
         sys.stdout.write(xml)
-    return 0
 
 
 if __name__ == "__main__":

@@ -6,7 +6,7 @@
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 WARP_CACHE_PATH=/tmp/wc
 [ $# -gt 0 ] || set -- 3 4
 for n in "$@"; do
-  python -m balance.bench --worlds 1024 4096 8192 16384 --substeps "$n" --env --ppo 3 --ppo-update rsl_rl \
-    --profile 4096 --steps 100 --warmup 10 --json "$OUT/bench_s$n.json" --md "$OUT/bench_s$n.md" 2>&1 \
+  python -m balance.bench worlds=[1024,4096,8192,16384] substeps="[$n]" env=true ppo=3 ppo_update=[rsl_rl] \
+    profile=4096 steps=100 warmup=10 json="$OUT/bench_s$n.json" md="$OUT/bench_s$n.md" 2>&1 \
     | grep --line-buffered -v -e '^Module' -e linesearch | tee "$OUT/bench_s$n.log" | grep '^|'
 done

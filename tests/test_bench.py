@@ -1,4 +1,5 @@
-"""The benchmark script runs end to end on the CPU and writes its table (numbers are not asserted here)."""
+"""The benchmark script runs end to end on the CPU and writes its table (numbers are not asserted here); its options
+are key=value (balance.config.BenchConfig), bad ones one error line."""
 
 import json
 
@@ -10,8 +11,8 @@ from balance.scene import SceneConfig
 
 def test_bench_writes_table(tmp_path, capsys):
     out_json, out_md = tmp_path / "b.json", tmp_path / "b.md"
-    assert bench.main(["--worlds", "2", "--substeps", "2", "--env", "--ppo", "1", "--profile", "2", "--steps", "3",
-                       "--warmup", "1", "--device", "cpu", "--json", str(out_json), "--md", str(out_md)]) == 0
+    assert bench.main(["worlds=[2]", "substeps=[2]", "env=true", "ppo=1", "profile=2", "steps=3", "warmup=1",
+                       "device=cpu", f"json={out_json}", f"md={out_md}"]) == 0
     rows = json.loads(out_json.read_text())
     # train.py's default update, ppo_update=graph, is the sync-free update off CUDA, and its rows say so
     assert [r["kind"] for r in rows] == ["physics", "env (PLS-R)", "ppo (CUDA-graph update: sync-free off CUDA)",
@@ -27,34 +28,36 @@ def test_bench_writes_table(tmp_path, capsys):
     assert "| env_step |" in md
 
 
-def test_bench_rejects_bad_options(capsys):
-    with pytest.raises(SystemExit):
-        bench.main(["--worlds", "2", "--ppo", "1"])  # --ppo without --env
-    assert "--ppo and --profile need --env" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        bench.main(["--worlds", "2", "--env", "--profile", "3"])
-    assert "must be one of --worlds" in capsys.readouterr().err
+@pytest.mark.parametrize("argv, message", [
+    (["worlds=[2]", "ppo=1"], "ppo and profile need env=true"),  # ppo without env
+    (["worlds=[2]", "env=true", "profile=3"], "profile=3 must be one of worlds=[2]"),
+    (["worlds=[2]", "scene.warp_speed=9"], "unknown key 'scene.warp_speed'; allowed: scene.roller_fixed, "),
+    (["worlds=[2]", "scene.substeps=2"], "scene.substeps is not a bench setting; use substeps=[...]"),
+    (["--worlds", "2"], "unknown argument '--worlds': options are key=value"),
+])
+def test_bench_rejects_bad_options(argv, message, tmp_path, capsys):
+    assert bench.main(argv + [f"json={tmp_path / 'b.json'}"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith(f"error: {message}"), err
+    assert not (tmp_path / "b.json").exists()
 
 
 def test_bench_scene_settings(tmp_path, capsys):
     out_json = tmp_path / "b.json"
-    assert bench.main(["--worlds", "2", "--steps", "2", "--warmup", "1", "--device", "cpu",
-                       "--scene", "iterations=5", "cone=elliptic", "--json", str(out_json)]) == 0
+    assert bench.main(["worlds=[2]", "steps=2", "warmup=1", "device=cpu", "scene.iterations=5", "scene.cone=elliptic",
+                       f"json={out_json}"]) == 0
     rows = json.loads(out_json.read_text())
     assert rows[0]["scene"] == {"iterations": 5, "cone": "elliptic"} and rows[0]["steps_per_s"] > 0
-    assert [r["substeps"] for r in rows] == [SceneConfig.substeps]  # no --substeps: the scene's default
+    assert [r["substeps"] for r in rows] == [SceneConfig.substeps]  # no substeps=: the scene's default
     assert "Scene settings: iterations=5 cone=elliptic" in capsys.readouterr().out
-    with pytest.raises(SystemExit):
-        bench.main(["--worlds", "2", "--scene", "warp_speed=9"])
-    assert "unknown scene setting(s) warp_speed" in capsys.readouterr().err
 
 
 def test_bench_ppo_compiled_row(tmp_path):
-    """--ppo-compile adds a PPO row with torch.compile'd actor and critic (compiled in the warm-up)."""
+    """ppo_compile= adds a PPO row with torch.compile'd actor and critic (compiled in the warm-up)."""
     out_json = tmp_path / "b.json"
-    assert bench.main(["--worlds", "2", "--substeps", "2", "--env", "--ppo", "1", "--ppo-compile", "default",
-                       "--ppo-update", "rsl_rl", "sync_free", "graph", "--steps", "2", "--warmup", "1", "--device",
-                       "cpu", "--json", str(out_json)]) == 0
+    assert bench.main(["worlds=[2]", "substeps=[2]", "env=true", "ppo=1", "ppo_compile=default",
+                       "ppo_update=[rsl_rl,sync_free,graph]", "steps=2", "warmup=1", "device=cpu",
+                       f"json={out_json}"]) == 0
     rows = json.loads(out_json.read_text())
     assert [r["kind"] for r in rows][-4:] == ["ppo (torch.compile default) (CUDA-graph update: sync-free off CUDA)",
                                              "ppo (rsl-rl update)", "ppo (sync-free update)",
@@ -82,6 +85,6 @@ def test_kernel_timing_aggregate_against_hand_sums():
 
 
 def test_bench_kernels_needs_cuda(capsys):
-    with pytest.raises(SystemExit):
-        bench.main(["--worlds", "2", "--kernels", "3", "--device", "cpu"])
-    assert "--kernels needs a CUDA device" in capsys.readouterr().err
+    assert bench.main(["worlds=[2]", "kernels=3", "device=cpu"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert err == ["error: kernels= needs a CUDA device (Warp's CUDA activity timing), got 'cpu'"]
