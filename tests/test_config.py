@@ -1,7 +1,6 @@
 """The typed config tree (balance/config.py): one default per setting, the schema Hydra composes with, the
 documented overrides, one-line errors with did-you-mean, saved run configs read back, and the key=value parser."""
 
-import argparse
 import dataclasses
 import glob
 import re
@@ -111,6 +110,7 @@ def test_enums_name_the_values_the_code_uses():
     from balance import evaluation
 
     assert C.values(C.PushDir) == evaluation.PUSH_DIRS and C.values(C.Sampling) == evaluation.SAMPLINGS
+    assert C.values(C.PushProtocol) == evaluation.PUSH_PROTOCOLS
     cfg = C.compose(["mode=PLS-RP", "ppo_update=sync_free"])
     assert type(cfg.mode) is str and cfg.mode == "PLS-RP" and C.to_object(cfg).ppo_update == C.PpoUpdate.SYNC_FREE
     assert C.SceneConfig(roller_shape=C.RollerShape.CYLINDER).roller_shape == "cylinder"
@@ -379,6 +379,21 @@ def test_parse_options_reads_hydra_values_into_the_dataclass():
     assert e.scene.substeps == 2 and e.kp_range == (0.5, 1.5) and isinstance(e.scene, C.SceneConfig)
 
 
+def test_parse_options_takes_a_fraction_for_a_float():
+    o = C.parse_options(["push_duration_s=1/120", "scene.control_dt= 1 / 60"], C.EvalConfig)
+    assert o.push_duration_s == 1 / 120 == C.EvalConfig().push_duration_s and o.scene == {"control_dt": 1 / 60}
+    assert C.parse_options(["push_duration_s=0.008333"], C.EvalConfig).push_duration_s == 0.008333
+    assert C.parse_options(["push_protocol=reference", "push_duration_s=1/60"], C.Sim2SimConfig).push_duration_s == \
+        1 / 60
+    assert C.parse_options(["push_increment=2.5e1/2"], C.EvalConfig).push_increment == 12.5
+    assert C.parse_options(["device=1/2"], C.EvalConfig).device == "1/2"  # a string setting keeps its text
+    for argv, message in ((["push_duration_s=1/0"], "push_duration_s='1/0' is not allowed; it must be a number"),
+                          (["episodes=4/2"], "episodes=4/2 is not allowed; it must be >= 0"),
+                          (["push_increment=-1/2"], "push_increment=-0.5 is not allowed; it must be > 0")):
+        with pytest.raises(C.ConfigError, match=re.escape(message)):
+            C.parse_options(argv, C.EvalConfig)
+
+
 @pytest.mark.parametrize("cls, argv, message", [
     (C.EvalConfig, ["episods=3"], "unknown key 'episods'; did you mean episodes?"),
     (C.EvalConfig, ["+episods=3"], "unknown key 'episods'; did you mean episodes?"),
@@ -397,6 +412,15 @@ def test_parse_options_reads_hydra_values_into_the_dataclass():
     (C.EvalConfig, ["scene.roller_shape=box"], "roller_shape='box' is not allowed; allowed: cylinder, capsule"),
     (C.EvalConfig, ["mode=XX"], "unknown control mode 'XX'; allowed: FA, FL, PA, PL, PLS-R, PLS-RP"),
     (C.EvalConfig, ["randomize=maybe"], "randomize='maybe' is not allowed; allowed: true, false"),
+    (C.EvalConfig, ["push_protocol=isaac"], "push_protocol='isaac' is not allowed; allowed: ours, reference"),
+    (C.EvalConfig, ["push_duration_s=0"], "push_duration_s=0.0 is not allowed; it must be in (0, 2] (push_interval x "
+                                          "the control step)"),
+    (C.EvalConfig, ["push_interval=2", "push_duration_s=1/20"], "push_duration_s=0.05 is not allowed; it must be in "
+                                                                "(0, 0.0333333]"),
+    (C.Sim2SimConfig, ["episods=3"], "unknown key 'episods'; did you mean episodes?"),
+    (C.Sim2SimConfig, ["tolerance_max_steps=0"], "tolerance_max_steps=0 is not allowed; it must be >= 1"),
+    (C.Sim2SimConfig, ["effort_limit=both"], "effort_limit='both' is not allowed; allowed: joint, actuator"),
+    (C.Sim2SimConfig, ["push_duration=3", "push_interval=2"], "push_duration=3 is not allowed; it must be in 1..2"),
     (C.SweepConfig, ["modes=[FOO]"], "mode 'FOO' is not allowed; allowed: FA, FL, PA, PL, PLS-R, PLS-RP"),
     (C.SweepConfig, ["modes=[FA,FA]"], "modes=[FA,FA] is not allowed; the modes must differ"),
     (C.SweepConfig, ["seeds=[1,1]"], "seeds=[1, 1] is not allowed; the seeds must differ"),
@@ -412,6 +436,7 @@ def test_parse_options_reads_hydra_values_into_the_dataclass():
                                                      "default, max-autotune-no-cudagraphs"),
     (C.BenchConfig, ["scene.warp_speed=1"], "unknown key 'scene.warp_speed'; allowed: scene.roller_fixed, "),
     (C.BenchConfig, ["worlds=[]"], "worlds=[] is not allowed; it must be a non-empty list of integers >= 1"),
+    (C.BenchConfig, ["scene.substeps=2"], "scene.substeps is not a bench setting; use substeps=[...]"),
 ])
 def test_parse_options_errors_are_one_line(cls, argv, message):
     with pytest.raises(C.ConfigError) as e:
@@ -430,23 +455,32 @@ def test_help_text_lists_every_option_with_its_default_and_help():
     train = C.help_text(C.TrainConfig)
     assert re.search(r"^  scene\.roller_inertia_scale=12\.0 +x the true solid-cylinder inertia", train, re.M)
     assert re.search(r"^  seeds=null +e\.g\. \[1,2,3\]", train, re.M) and "  hidden_dims=[256,128,64]" in train
-    assert all(f.metadata.get("help") for cls in (C.TrainConfig, C.DistillTrainConfig, C.EvalConfig, C.SweepConfig,
-                                                   C.BenchConfig, C.EnvConfig, C.SceneConfig)
+    assert all(f.metadata.get("help") for cls in (C.TrainConfig, C.DistillTrainConfig, C.EvalConfig, C.Sim2SimConfig,
+                                                   C.SweepConfig, C.BenchConfig, C.EnvConfig, C.SceneConfig)
                for f in dataclasses.fields(cls))
 
 
-# ---------------------------------------------------------------------------------------------------- the copies
-def test_eval_config_is_play_configs_fields_and_defaults():
-    from balance.player import PlayConfig
+# ---------------------------------------------------------------------------------------------------- the front ends
+def test_the_front_ends_take_their_options_from_the_tree(monkeypatch):
+    """play.py's options are EvalConfig; sim2sim's hold EvalConfig's settings (default, help, check) but for their
+    own episode counts; the bench runs what parse_options makes of its command line."""
+    from balance import bench, player, sim2sim
 
-    def defaults(cls):
-        return [(f.name, f.default if f.default is not dataclasses.MISSING else f.default_factory())
-                for f in dataclasses.fields(cls)]
+    assert player.PlayConfig is C.EvalConfig and sim2sim.Sim2SimConfig is C.Sim2SimConfig
+    shared = [f for f in dataclasses.fields(C.Sim2SimConfig) if f.name in C.EvalConfig.__dataclass_fields__]
+    assert len(shared) == 15
+    for f in shared:
+        e = C.EvalConfig.__dataclass_fields__[f.name]
+        assert f.metadata.get("check") is e.metadata.get("check"), f.name
+        assert (f.default == e.default) == (f.name not in ("episodes", "tolerance_episodes")), f.name
+    assert (C.Sim2SimConfig().episodes, C.Sim2SimConfig().tolerance_episodes) == (100, 20)
+    seen = []
+    monkeypatch.setattr(bench, "run", seen.append)
+    assert bench.main(["worlds=[8,16]", "env=true", "ppo=2", "scene.cone=elliptic"]) == 0
+    assert seen == [C.BenchConfig(worlds=[8, 16], env=True, ppo=2, scene={"cone": "elliptic"})]
 
-    assert defaults(C.EvalConfig) == defaults(PlayConfig)
 
-
-def test_sweep_config_is_the_sweeps_options():
+def test_the_sweeps_defaults_are_written_once():
     from balance import sweep
 
     args = sweep.Args()
@@ -454,27 +488,11 @@ def test_sweep_config_is_the_sweeps_options():
         want = getattr(args, f.name)
         assert (str(want) if isinstance(want, Path) else want) == getattr(C.SweepConfig(), f.name), f.name
     assert set(sweep.SWEEP_KEYS) == {f.name for f in dataclasses.fields(C.SweepConfig)}
-
-
-def test_bench_config_is_the_benchmarks_options(monkeypatch):
-    from balance import bench
-
-    seen = {}
-
-    class Stop(Exception):
-        pass
-
-    def parse_args(self, argv=None):
-        seen.update(vars(argparse.ArgumentParser.parse_known_args(self, [])[0]))
-        raise Stop
-
-    monkeypatch.setattr(argparse.ArgumentParser, "parse_args", parse_args)
-    with pytest.raises(Stop):
-        bench.main([])
-    got = dataclasses.asdict(C.BenchConfig())
-    assert set(seen) == set(got)
-    assert seen.pop("scene") == [] and got.pop("scene") == {}  # --scene KEY=VALUE ... / scene.<key>=<value>
-    assert {k: seen[k] for k in got} == got
+    assert (sweep.DEFAULT_OUT, sweep.THRESHOLD) == (C.SweepConfig().out, C.SweepConfig().threshold)
+    assert (sweep.DEFAULT_RUNS, sweep.DEFAULT_SEEDS) == ("runs/sweep", [1, 2, 3, 4, 5])
+    code = "\n".join(p.read_text() for p in (ROOT / "balance" / "sweep").glob("*.py"))
+    for value in (r"['\"]results/repro['\"]", r"['\"]runs/sweep['\"]", r"800\.0", r"\[1, 2, 3, 4, 5\]"):
+        assert not re.search(rf"^\s*\w+\s*(:[^=\n]+)?=\s*{value}", code, re.M), value
 
 
 def test_train_script_refuses_an_unknown_key_after_hydras_flags_too(tmp_path):
