@@ -1,8 +1,9 @@
 """Train a balance policy with PPO (rsl-rl): ``python train.py [task=balance] [mode=PLS-RP] [key=value ...]``.
 
 Config: ``configs/config.yaml`` with the groups ``task/``, ``mode/`` (FA, FL, PA, PL, PLS-R, PLS-RP) and
-``train/``, typed by :class:`balance.config.TrainConfig` (every default and its help); ``python train.py --cfg job``
-prints it. Common overrides: ``num_envs=``, ``seed=``, ``max_iterations=``,
+``train/``, typed by :class:`balance.config.TrainConfig` (every default and its help): ``python train.py --help``
+lists the groups and every setting with its default and description, ``python train.py --cfg job`` prints the
+composed config. Common overrides: ``num_envs=``, ``seed=``, ``max_iterations=``,
 ``device=``, ``reward=reference``, ``board_attach=none``, ``schedule=fixed``, ``num_steps_per_env=``,
 ``run_dir=``, ``resume=<checkpoint or run dir>``. Bad input prints one ``error: ...`` line and exits 2.
 ``train=distill teacher=<checkpoint>`` distills a student (e.g. ``obs=deployable``) from a privileged PPO policy
@@ -17,12 +18,13 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
-from balance.config import ConfigError, check_overrides, register
+from balance.config import CONFIG_DIR, UsageError, check_overrides, register, train_help
 
-register()  # the schema (balance/config.py) that configs/config.yaml names, before @hydra.main composes
+register()  # the schema (balance.config.schema) that configs/config.yaml names, before @hydra.main composes
+HELP_FLAGS = ("--help", "-h")  # ours; Hydra's own stays at --hydra-help
 
 
-@hydra.main(version_base="1.3", config_path="configs", config_name="config")
+@hydra.main(version_base="1.3", config_path=str(CONFIG_DIR), config_name="config")
 def hydra_main(cfg: DictConfig) -> None:
     from hydra.core.hydra_config import HydraConfig
 
@@ -32,7 +34,7 @@ def hydra_main(cfg: DictConfig) -> None:
         overrides = list(HydraConfig.get().overrides.task)
         check_overrides(overrides)  # also after Hydra's own flags (-m): +num_env=8 is no setting
         training.run(cfg, overrides)
-    except (training.UsageError, ConfigError) as e:
+    except UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)
     except KeyboardInterrupt:
@@ -41,12 +43,15 @@ def hydra_main(cfg: DictConfig) -> None:
 
 def main() -> None:
     args = sys.argv[1:]
-    if not any(a.startswith("-") for a in args):  # Hydra's own flags (--cfg, --help, -m) go straight to Hydra
+    if any(a in HELP_FLAGS for a in args):
+        print(train_help())
+        return
+    if not any(a.startswith("-") for a in args):  # Hydra's own flags (--cfg, -m) go straight to Hydra
         from balance import training
 
         try:  # compose once up front so that a bad override is one clear line, not Hydra's report
             training.compose([a for a in args if not a.lstrip("+~").startswith("hydra.")])
-        except (training.UsageError, ConfigError) as e:
+        except UsageError as e:
             print(f"error: {e}", file=sys.stderr)
             sys.exit(2)
     hydra_main()

@@ -31,7 +31,9 @@ continues several seeds' runs together on one env (each as its standalone resume
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import datetime
+import functools
 import os
 import random
 import sys
@@ -42,12 +44,13 @@ import numpy as np
 import torch
 from rsl_rl.env import VecEnv
 
+from .config import Algo, EnvConfig, Seeds
 from .logger import quiet
 from .runner import BalanceRunner
-from .runs import (CHECKPOINT_RE, UsageError, _truncate_metrics, _write_yaml, checkpoint_config, default_run_dir,
-                   find_checkpoint, load_checkpoint)
-from .train_config import (_validate, apply_overrides, compose, env_overrides, num_mini_batches, resolve_device,
-                           rslrl_config, seed_everything)
+from .runs import (CHECKPOINT_RE, UsageError, checkpoint_config, default_run_dir, find_checkpoint, load_checkpoint,
+                   truncate_metrics, write_yaml)
+from .train_config import (apply_overrides, compose, env_overrides, num_mini_batches, record, resolve_device,
+                           rslrl_config, seed_everything, typed)
 
 
 class RngState:
@@ -131,7 +134,7 @@ class BatchedTrainer:
         self.stop_at = stop_at  # time.time() after which training stops at the end of an iteration (all seeds)
         self.stopped_after = None  # the iteration it stopped after, when stop_at cut it short
 
-    def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
+    def learn(self, num_learning_iterations: int, *, init_at_random_ep_len: bool) -> None:
         env, runners, rngs = self.env, self.runners, self.rngs
         for r, g in zip(runners, rngs):
             if init_at_random_ep_len:
@@ -189,50 +192,38 @@ class BatchedTrainer:
                 r.logger.stop_logging_writer()
 
 
-def _seed_list(value) -> list[int]:
-    from omegaconf import ListConfig
-
-    if not isinstance(value, (list, tuple, ListConfig)) or not value \
-            or any(not isinstance(s, int) or isinstance(s, bool) for s in value):
-        raise UsageError(f"seeds={value!r} is not allowed; it must be a non-empty list of integers, e.g. seeds=[1,2,3]")
-    seeds = [int(s) for s in value]
-    if len(set(seeds)) != len(seeds):
-        raise UsageError(f"seeds={seeds} is not allowed; the seeds must differ")
-    return seeds
+#: the seeds check of :class:`balance.config.RunConfig` (a non-empty list of different integers) as a function
+_seed_list = functools.partial(Seeds(), "seeds")
 
 
 def run_batched(cfg, overrides=(), stop_at: float | None = None) -> list[Path]:
-    """Train one policy per seed of ``cfg.seeds`` on one env; returns their run directories (in seed order).
-    ``overrides`` is accepted for symmetry with :func:`balance.training.run` (a batch cannot be resumed through
-    ``resume=``; :func:`resume_batched` continues the seeds of a batch together). The seeds stop together, each
-    with a checkpoint, after the iteration that passes ``stop_at`` (a ``time.time()``) or, without it, the
-    config's ``stop_after_s`` counted from this call."""
-    from omegaconf import OmegaConf
-
+    """Train one policy per seed of ``cfg.seeds`` (a composed config or its typed tree) on one env; returns their
+    run directories (in seed order). ``overrides`` is accepted for symmetry with :func:`balance.training.run` (a
+    batch cannot be resumed through ``resume=``; :func:`resume_batched` continues the seeds of a batch together).
+    The seeds stop together, each with a checkpoint, after the iteration that passes ``stop_at`` (a
+    ``time.time()``) or, without it, the config's ``stop_after_s`` counted from this call."""
     t_start = time.time()
     quiet()
-    if cfg.get("resume"):
+    base = typed(cfg)
+    if base.resume:
         raise UsageError("a seed-batched run cannot be resumed as a batch; resume each seed's run directory on its "
                          "own (python train.py resume=<run dir>)")
-    base = OmegaConf.to_container(cfg, resolve=True)  # detach from Hydra
-    if base.get("algo", "ppo") != "ppo":
-        raise UsageError(f"seeds=[...] (seed-batched training) trains PPO only, not algo={base.get('algo')}; train "
+    if base.algo != Algo.PPO:
+        raise UsageError(f"seeds=[...] (seed-batched training) trains PPO only, not algo={base.algo}; train "
                          "one seed at a time (seed=<s>)")
-    seeds = _seed_list(base["seeds"])
-    device = resolve_device(base.get("device"))
+    seeds = _seed_list(base.seeds)
+    device = resolve_device(base.device)
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     cfgs = []
     for s in seeds:
-        c = OmegaConf.create(dict(base, seed=s, seeds=None))  # the equivalent standalone run's config
-        run_dir = Path(base["run_dir"]).expanduser() / f"s{s}" if base.get("run_dir") else default_run_dir(c, stamp)
-        _validate(c)
+        c = dataclasses.replace(base, seed=s, seeds=None)  # the equivalent standalone run's config
+        run_dir = Path(base.run_dir).expanduser() / f"s{s}" if base.run_dir else default_run_dir(c, stamp)
         c.device = device
         c.run_dir = str(Path(run_dir).resolve())
         c.num_mini_batches = num_mini_batches(c, c.num_envs)
         cfgs.append(c)
-    stop = base.get("stop_after_s")
-    if stop_at is None and stop is not None:
-        stop_at = t_start + float(stop)
+    if stop_at is None and base.stop_after_s is not None:
+        stop_at = t_start + float(base.stop_after_s)
     return _train_batch(cfgs, device, stop_at=stop_at)
 
 
@@ -257,7 +248,7 @@ def resume_batched(run_dirs, overrides=(), stop_at: float | None = None) -> list
         ckpt_path = find_checkpoint(d)
         ckpt = load_checkpoint(ckpt_path)
         c = apply_overrides(checkpoint_config(ckpt, ckpt_path), overrides)
-        if c.get("seeds") is not None:
+        if c.seeds is not None:
             raise UsageError(f"{ckpt_path}: its config is a batch's (seeds={list(c.seeds)}), not one seed's")
         c.resume = str(ckpt_path)
         c.run_dir = str(ckpt_path.parent.resolve())
@@ -266,10 +257,9 @@ def resume_batched(run_dirs, overrides=(), stop_at: float | None = None) -> list
         env_steps = int(infos.get("env_steps", start_it * c.num_envs * c.num_steps_per_env))
         resumes.append((ckpt_path, start_it, env_steps, float(infos.get("wall_time_s", 0.0))))
         del ckpt
-        _validate(c)
         cfgs.append(c)
     _seed_list([int(c.seed) for c in cfgs])  # distinct seeds
-    shared = [{k: v for k, v in c.items() if k not in PER_SEED_KEYS} for c in cfgs]
+    shared = [{k: v for k, v in record(c).items() if k not in PER_SEED_KEYS} for c in cfgs]
     for c, sh in zip(cfgs[1:], shared[1:]):
         diff = sorted(k for k in set(sh) | set(shared[0]) if sh.get(k) != shared[0].get(k))
         if diff:
@@ -288,16 +278,12 @@ def resume_batched(run_dirs, overrides=(), stop_at: float | None = None) -> list
 
 
 def _train_batch(cfgs, device: str, resumes=None, stop_at: float | None = None) -> list[Path]:
-    """Build one env for the seeds of ``cfgs`` (one standalone config per seed), a runner per seed (loading
+    """Build one env for the seeds of ``cfgs`` (one standalone typed config per seed), a runner per seed (loading
     ``resumes[k] = (checkpoint, start_it, env_steps, wall_time)`` when given) and train them together."""
-    from omegaconf import OmegaConf
-
-    configs = [OmegaConf.to_container(c, resolve=True) for c in cfgs]
-    seeds = [int(c.seed) for c in cfgs]
-    n, k_count = int(cfgs[0].num_envs), len(seeds)
+    seeds = [c.seed for c in cfgs]
+    n, k_count = cfgs[0].num_envs, len(seeds)
 
     from . import make_env
-    from .env import EnvConfig
 
     seed_everything(seeds[0])  # building the env draws from none of the global RNGs; RngState seeds each policy
     try:
@@ -308,7 +294,7 @@ def _train_batch(cfgs, device: str, resumes=None, stop_at: float | None = None) 
 
     runners, rngs = [], []
     start_it = 0
-    for k, (s, c, config) in enumerate(zip(seeds, cfgs, configs)):
+    for k, (s, c) in enumerate(zip(seeds, cfgs)):
         run_dir = Path(c.run_dir)
         run_dir.mkdir(parents=True, exist_ok=True)
         slice_cfg = EnvConfig.from_dict(dict(env.cfg.to_dict(), num_envs=n, seed=s, seeds=None))
@@ -316,8 +302,7 @@ def _train_batch(cfgs, device: str, resumes=None, stop_at: float | None = None) 
         rng = RngState(s, device)
         with rng.active():  # the network initialization of a standalone run with this seed
             runner = BalanceRunner(EnvSlice(env, k, n, slice_cfg), rslrl_config(c, n), log_dir=str(run_dir),
-                                   device=device, config=config, console=c.console, env_steps=env_steps,
-                                   wall_time=wall_time)
+                                   device=device, config=c, env_steps=env_steps, wall_time=wall_time)
         if ckpt_path is not None:
             try:
                 runner.load(str(ckpt_path), map_location=device)
@@ -325,14 +310,14 @@ def _train_batch(cfgs, device: str, resumes=None, stop_at: float | None = None) 
                 raise UsageError(f"checkpoint {ckpt_path} does not fit this config: {str(e).splitlines()[0]}") \
                     from None
             runner.current_learning_iteration = start_it
-            _truncate_metrics(run_dir / "metrics.csv", start_it)
+            truncate_metrics(run_dir / "metrics.csv", start_it)
         runner.logger.label = f"s{s} "
-        _write_yaml(run_dir / "config.yaml", config)
+        write_yaml(run_dir / "config.yaml", runner.config)
         runners.append(runner)
         rngs.append(rng)
     run_dirs = [Path(c.run_dir) for c in cfgs]
 
-    iters = int(cfgs[0].max_iterations)
+    iters = cfgs[0].max_iterations
     print(f"batch of {k_count} seeds {seeds}: mode {cfgs[0].mode}, {env.num_envs} envs on {device} ({n} per seed), "
           f"obs {env.num_obs}, actions {env.num_actions}, {runners[0].cfg['algorithm']['num_mini_batches']} "
           f"mini-batches, iterations {start_it}..{iters - 1}"
@@ -345,7 +330,7 @@ def _train_batch(cfgs, device: str, resumes=None, stop_at: float | None = None) 
         return run_dirs
     trainer = BatchedTrainer(env, runners, rngs, stop_at=stop_at)
     try:
-        trainer.learn(iters - start_it, init_at_random_ep_len=bool(cfgs[0].init_at_random_ep_len) and not resumes)
+        trainer.learn(iters - start_it, init_at_random_ep_len=cfgs[0].init_at_random_ep_len and not resumes)
     except KeyboardInterrupt:
         print("\ninterrupted; continue a seed on its own with python train.py resume=<its run dir>:", file=sys.stderr)
         for s, d in zip(seeds, run_dirs):
@@ -366,6 +351,6 @@ def _train_batch(cfgs, device: str, resumes=None, stop_at: float | None = None) 
 def main(overrides=()) -> list[Path]:
     """In-process entry point (tests): compose ``configs/`` with ``overrides`` (which include ``seeds=[...]``)."""
     cfg = compose(overrides)
-    if cfg.get("seeds") is None:
+    if cfg.seeds is None:
         raise UsageError("seed-batched training needs seeds=[...]")
     return run_batched(cfg, overrides)

@@ -17,6 +17,8 @@ from pathlib import Path
 
 from rsl_rl.utils.logger import Logger
 
+from .config import Console
+
 
 class StopTraining(Exception):
     """Raised by :class:`RunLogger` after the iteration that passes ``stop_after_s``."""
@@ -46,10 +48,10 @@ METRIC_COLUMNS = (
 
 
 class RunLogger(Logger):
-    """rsl-rl's logger (TensorBoard) plus ``metrics.csv`` and one console line per iteration."""
+    """rsl-rl's logger (TensorBoard) plus ``metrics.csv`` and, with ``console="line"``, one console line per iteration
+    instead of rsl-rl's block (``console="full"``: both; :class:`balance.config.RunConfig`)."""
 
-    def __init__(self, *args, csv_path: Path, console: str = "line", env_steps: int = 0, wall_time: float = 0.0,
-                 **kwargs):
+    def __init__(self, *args, csv_path: Path, console: str, env_steps: int = 0, wall_time: float = 0.0, **kwargs):
         super().__init__(*args, **kwargs)
         self.csv_path = Path(csv_path)
         self.console = console
@@ -156,7 +158,7 @@ class RunLogger(Logger):
                 s[1] += v.numel()
         vals = {k: float(s[0]) for k, s in sums.items()}
         means = {k: float(s[0]) / max(s[1], 1) for k, s in sums.items()}
-        with contextlib.redirect_stdout(io.StringIO()) if self.console == "line" else contextlib.nullcontext():
+        with contextlib.redirect_stdout(io.StringIO()) if self.console == Console.LINE else contextlib.nullcontext():
             super().log(it, start_it, total_it, collect_time, learn_time, loss_dict, learning_rate, action_std,
                         rnd_weight, **kwargs)
         size = self.cfg["num_steps_per_env"] * self.num_envs * self.gpu_world_size
@@ -186,7 +188,7 @@ class RunLogger(Logger):
         self._append_row(row)
         if self.after_iteration is not None:
             self.after_iteration(it)
-        if self.console == "line":
+        if self.console == Console.LINE:
             done = it + 1 - start_it
             eta = statistics.mean(self._iter_times) * (total_it - start_it - done)
             print(f"{self.label}it {it:>5}/{total_it - 1}  {sps:>9,.0f} steps/s  reward {mean_rew:8.2f}  "

@@ -13,13 +13,14 @@ from pathlib import Path
 from rsl_rl.algorithms import PPO, Distillation
 from rsl_rl.runners import OnPolicyRunner
 
+from .config import PpoUpdate, RunConfig, TrainConfig
 from .fast_ppo import GraphPPO, SyncFreePPO
 from .logger import RunLogger
 from .runs import REPO_ROOT, atomic_write
-from .train_config import PPO_UPDATES, learning_rate_at
+from .train_config import PPO_UPDATES, learning_rate_at, record
 
 #: ppo_update -> the algorithm class rsl-rl trains with
-PPO_CLASSES = {"rsl_rl": PPO, "sync_free": SyncFreePPO, "graph": GraphPPO}
+PPO_CLASSES = {PpoUpdate.RSL_RL: PPO, PpoUpdate.SYNC_FREE: SyncFreePPO, PpoUpdate.GRAPH: GraphPPO}
 #: a train config's ``algorithm.class_name`` (:data:`~balance.train_config.PPO_UPDATES`, ``Distillation``) -> the
 #: class itself, which rsl-rl takes as it takes a name
 ALGORITHMS = {**{PPO_UPDATES[k]: c for k, c in PPO_CLASSES.items()}, "Distillation": Distillation}
@@ -27,28 +28,34 @@ ALGORITHMS = {**{PPO_UPDATES[k]: c for k, c in PPO_CLASSES.items()}, "Distillati
 
 class BalanceRunner(OnPolicyRunner):
     """``OnPolicyRunner`` with atomic checkpoints that carry the run's config, and :class:`RunLogger`. The algorithm
-    that ``train_cfg`` names is handed to rsl-rl as its class (:data:`ALGORITHMS`)."""
+    that ``train_cfg`` names is handed to rsl-rl as its class (:data:`ALGORITHMS`). ``config`` is the run's typed
+    tree (its console output, the distillation's learning-rate schedule, and :attr:`config`, the dict checkpoints
+    carry); without it (benchmarks, tests) the console is the schema's default and checkpoints carry no config."""
 
-    def __init__(self, env, train_cfg: dict, log_dir: str | None, device: str, *, config: dict | None = None,
-                 console: str = "line", env_steps: int = 0, wall_time: float = 0.0):
+    def __init__(self, env, train_cfg: dict, log_dir: str | None, device: str, *, config: TrainConfig | None = None,
+                 env_steps: int = 0, wall_time: float = 0.0):
         alg = train_cfg["algorithm"]
         train_cfg = {**train_cfg, "algorithm": {**alg, "class_name": ALGORITHMS.get(alg["class_name"],
                                                                                    alg["class_name"])}}
         with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl prints both networks
             super().__init__(env, train_cfg, log_dir=log_dir, device=device)
-        self.config = config or {}
+        self.run_config = config
+        #: the run's config as saved (``config.yaml``, ``infos["config"]``); torchrun adds its number of processes
+        self.config = {} if config is None else \
+            record(config, **({"world_size": self.gpu_world_size} if self.is_distributed else {}))
         if log_dir is not None:
             self.logger = RunLogger(
                 log_dir=log_dir, cfg=self.cfg, env_cfg=env.cfg, num_envs=env.num_envs,
                 is_distributed=self.is_distributed, gpu_world_size=self.gpu_world_size,
-                gpu_global_rank=self.gpu_global_rank, device=self.device,
-                csv_path=Path(log_dir) / "metrics.csv", console=console, env_steps=env_steps, wall_time=wall_time)
+                gpu_global_rank=self.gpu_global_rank, device=self.device, csv_path=Path(log_dir) / "metrics.csv",
+                console=RunConfig.console if config is None else config.console,  # the schema's default, or the run's
+                env_steps=env_steps, wall_time=wall_time)
             self.logger.git_status_repos = [str(REPO_ROOT)]  # not rsl_rl's install (a pip package)
             self.logger.after_iteration = lambda it: self.set_learning_rate(it + 1)
 
     def set_learning_rate(self, it: int) -> None:
         """Apply :func:`learning_rate_at` for iteration ``it`` to the optimizer (nothing for a constant rate)."""
-        lr = learning_rate_at(self.config, it) if self.config else None
+        lr = learning_rate_at(self.run_config, it) if self.run_config is not None else None
         if lr is None:
             return
         for group in self.alg.optimizer.param_groups:

@@ -1,7 +1,8 @@
 """Run directories and what is in them: their naming, checkpoints (find, load, the acting policy's weights, the
 config a checkpoint carries), atomic writes, ``config.yaml`` and the truncation of ``metrics.csv`` on resume; and
-:class:`UsageError`, the one error type for bad input. The bottom of the training code: nothing here imports the
-rest of the package (torch and yaml load on first use).
+:class:`UsageError`, the one error type for bad input (defined by :mod:`balance.config`, the lowest layer that
+raises it). The bottom of the training code: nothing here imports the rest of the package but that error type
+(torch and yaml load on first use).
 
 A run directory ``runs/<mode>/<YYYYmmdd-HHMMSS>_s<seed>/`` holds
 
@@ -22,12 +23,10 @@ import os
 import re
 from pathlib import Path
 
+from .config import UsageError
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
 CHECKPOINT_RE = re.compile(r"^model_(\d+)\.pt$")
-
-
-class UsageError(Exception):
-    """A bad option, path or checkpoint: the front ends print ``error: <message>`` and exit 2."""
 
 
 # ---------------------------------------------------------------------------------------------------- run directories
@@ -36,7 +35,7 @@ def default_run_dir(cfg, stamp: str | None = None) -> Path:
     return REPO_ROOT / "runs" / str(cfg.mode) / f"{stamp}_s{cfg.seed}"
 
 
-def _truncate_metrics(path: Path, start_it: int) -> None:
+def truncate_metrics(path: Path, start_it: int) -> None:
     """Drop rows of iterations >= ``start_it`` (a resume from an earlier checkpoint redoes them)."""
     if not path.exists():
         return
@@ -116,7 +115,8 @@ def atomic_write(path: Path, write) -> None:
             tmp.unlink()
 
 
-def _write_yaml(path: Path, data: dict) -> None:
+def write_yaml(path: Path, data: dict) -> None:
+    """``data`` as YAML (keys in their order), written atomically (:func:`atomic_write`)."""
     import yaml
 
     def write(tmp):

@@ -1,11 +1,12 @@
 # python train.py [task=balance] [mode=PLS-R] [train=ppo|distill] [key=value ...]
-# Every setting, its default and its one-line help live in balance/config.py (TrainConfig: the ppo_schema entry
-# below; train=distill: DistillTrainConfig); the files here hold the groups and only what differs from those
-# defaults. Any key can be overridden as key=value; `python train.py --cfg job` prints the composed config.
+# Every setting, its default and its one-line help live in balance/config/schema.py (TrainConfig: the ppo_schema
+# entry below; train=distill: DistillTrainConfig); the files here hold the groups and only what differs from those
+# defaults. Any key can be overridden as key=value; `python train.py --help` lists every setting with its default
+# and help, `python train.py --cfg job` prints the composed config.
 # Groups: task/ (env settings), mode/ (the six control modes), train/ (ppo: PPO; distill: a student distilled
 # from a privileged teacher=<checkpoint>).
 defaults:
-  - ppo_schema  # first: balance/config.py TrainConfig types every value merged after it
+  - ppo_schema  # first: balance/config/schema.py TrainConfig types every value merged after it
   - train: ppo
   - task: balance
   - mode: PLS-R

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 import yaml
 from omegaconf import OmegaConf
 
@@ -62,12 +63,14 @@ def test_the_composed_defaults_are_the_dataclass_defaults():
 
 
 def test_every_default_is_written_once():
-    """A default of the training tree appears as a literal only in balance/config.py: not in the YAML files nor in
-    the scene, env and MJCF modules that held copies of it."""
-    files = [ROOT / "train.py"] + [ROOT / "balance" / f for f in ("scene.py", "env.py", "mjcf.py")]
+    """A default of the training tree appears as a literal only in balance/config/: not in the YAML files nor in
+    the scene, env and MJCF modules that held copies of it, nor in the training modules that read the tree."""
+    files = [ROOT / "train.py"] + [ROOT / "balance" / f for f in ("scene.py", "env.py", "mjcf.py", "train_config.py",
+                                                                  "training.py", "batched.py", "runner.py",
+                                                                  "logger.py")]
     yaml_text = "\n".join(p.read_text() for p in (ROOT / "configs").rglob("*.yaml"))
     code = "\n".join(p.read_text() for p in files)
-    own = (ROOT / "balance" / "config.py").read_text()
+    own = "\n".join(p.read_text() for p in sorted((ROOT / "balance" / "config").glob("*.py")))
     checked = 0
     for cls in (C.SceneSettings, C.SceneConfig, C.EnvSettings, C.EnvConfig, C.PPOConfig, C.RunConfig):
         for f in dataclasses.fields(cls):
@@ -104,10 +107,18 @@ def test_env_config_of_a_training_config():
 def test_enums_name_the_values_the_code_uses():
     """The choices are str enums whose values are what the code and configs hold (OmegaConf would match an Enum
     field by member *name*: PLS-R and 3d are no identifiers, so the fields are str checked against the values)."""
-    assert C.values(C.ControlMode) == MODES
-    assert set(C.values(C.PpoUpdate)) == set(training.PPO_UPDATES)
-    assert (None,) + C.values(C.TorchCompileMode) == training.COMPILE_MODES
-    assert C.values(C.Algo) == training.ALGOS and C.values(C.LossType) == training.LOSS_TYPES
+    assert C.values(C.ControlMode) == MODES and C.ControlMode.PLS_RP == "PLS-RP"
+    from balance import runner, train_config
+
+    assert set(train_config.PPO_UPDATES) == set(C.values(C.PpoUpdate))  # each update names its rsl-rl class
+    assert set(runner.ALGORITHMS) == set(train_config.PPO_UPDATES.values()) | {"Distillation"}
+    assert set(C.TRAIN_SCHEMAS) == set(C.values(C.Algo))
+    from rsl_rl.utils import compile_model  # rsl-rl rejects the CUDA-graph modes; ours are the others
+
+    for m in C.values(C.TorchCompileMode):
+        compile_model(torch.nn.Linear(1, 1), m)
+    with pytest.raises(ValueError, match="CUDA graphs"):
+        compile_model(torch.nn.Linear(1, 1), "reduce-overhead")
     from balance import evaluation
 
     assert C.values(C.PushDir) == evaluation.PUSH_DIRS and C.values(C.Sampling) == evaluation.SAMPLINGS
@@ -273,6 +284,23 @@ def test_a_bad_override_is_one_line(overrides, message):
         training.compose(overrides)
 
 
+def test_one_error_type_for_bad_input():
+    """One error type for bad input, defined by the config: the front ends' UsageError is the config's, whose
+    checks raise it as ConfigError (also a ValueError, as a bad value given to the scene or the env is), so
+    ``except UsageError`` catches what the config raises."""
+    from balance import cli, runs
+
+    assert C.UsageError is runs.UsageError is training.UsageError is cli.UsageError
+    assert issubclass(C.ConfigError, runs.UsageError) and issubclass(C.ConfigError, ValueError)
+    assert not issubclass(runs.UsageError, ValueError)  # a bad path or checkpoint is no bad value
+    with pytest.raises(runs.UsageError, match=re.escape("unknown key 'num_env'; did you mean num_envs?")):
+        C.compose(["num_env=8"])
+    with pytest.raises(runs.UsageError, match="substeps=0 is not allowed"):
+        C.SceneConfig(substeps=0)
+    with pytest.raises(runs.UsageError, match="not a training config"):
+        training.env_overrides({"mode": "PLS-R"})
+
+
 @pytest.mark.parametrize("overrides, message", [
     (["train=distill", "gradient_length=3"], "gradient_length=3 must divide num_learning_epochs x num_steps_per_env = "
                                              "64 (else rollout steps are never learned from)"),
@@ -328,6 +356,49 @@ def test_an_older_run_config_gets_the_settings_it_was_trained_with():
     d = C.load_run_config(yaml.safe_load((ROOT / "results/deployable/distill_h8_s42/config.yaml").read_text()))
     assert isinstance(d, C.DistillTrainConfig) and isinstance(d.teacher_model, C.TeacherModel)
     assert d.learning_rate_final is None and d.obs == "deployable"
+
+
+def test_a_runs_record_is_its_composed_config():
+    """What a run saves (config.yaml, a checkpoint's infos["config"]) is the composed config, key for key and in
+    its order, and reads back as the same tree."""
+    from balance import train_config
+
+    for overrides in ([], ["train=distill", "env.mass_range=[1,2]", "learning_rate_final=1e-4"],
+                      ["mode=FA", "seeds=[3,1]", "scene.roller_inertia_scale=1", "stop_after_s=5"]):
+        cfg = C.compose(overrides)
+        tree = C.to_object(cfg)
+        rec = train_config.record(tree, world_size=2)
+        composed = OmegaConf.to_container(cfg)
+        assert rec == dict(composed, world_size=2) and list(rec) == list(composed) + ["world_size"]
+        assert C.load_run_config(rec) == tree and train_config.typed(rec) == tree
+
+
+def test_a_resumed_runs_overrides_are_checked_against_its_schema():
+    """apply_overrides: the saved config as load_run_config reads it, the overrides checked against the run's own
+    schema (a distillation takes its own keys), a group's option must be the run's, and a saved time budget is
+    dropped."""
+    from balance import train_config
+
+    old = yaml.safe_load((ROOT / "results/pls_r/run1_baseline/config.yaml").read_text())
+    tree = train_config.apply_overrides(dict(old, stop_after_s=60.0), ["max_iterations=5", "scene.substeps=2",
+                                                                       "mode=PLS-R", "resume=elsewhere"])
+    assert type(tree) is C.TrainConfig and tree.max_iterations == 5 and tree.scene.substeps == 2
+    assert tree.scene.roller_shape == "cylinder" and tree.ppo_update == "rsl_rl"  # what it was trained with
+    assert tree.stop_after_s is None and tree.seed == old["seed"] and tree.resume == old["resume"]
+    distill = yaml.safe_load((ROOT / "results/deployable/distill_h8_s42/config.yaml").read_text())
+    d = train_config.apply_overrides(distill, ["train=distill", "learning_rate_final=1e-4"])
+    assert type(d) is C.DistillTrainConfig and d.learning_rate_final == 1e-4 and d.teacher == distill["teacher"]
+    for saved, overrides, message in [
+        (old, ["num_env=8"], "unknown key 'num_env'; did you mean num_envs?"),
+        (old, ["mode=FA"], "mode=FA does not match the resumed run (mode=PLS-R)"),
+        (old, ["train=distill"], "train=distill does not match the resumed run (algo=ppo)"),
+        (old, ["learning_rate_final=1e-4"], "learning_rate_final is for train=distill only"),
+        (old, ["num_envs=0"], "num_envs=0 is not allowed; it must be an integer >= 1"),
+        (old, ["~seed"], "~seed: settings cannot be deleted"),
+        (distill, ["gradient_length=3"], "gradient_length=3 must divide num_learning_epochs x num_steps_per_env"),
+    ]:
+        with pytest.raises(C.UsageError, match=re.escape(message)):
+            train_config.apply_overrides(saved, overrides)
 
 
 def test_a_checkpoints_config_loads_like_the_yaml_beside_it():

@@ -19,13 +19,13 @@ ROOT = Path(__file__).resolve().parents[1] / PACKAGE
 #: the layers, lowest first: a module may import its own layer and those below it, never one above
 LAYERS = {
     "spec": ["balance.robot_spec", "balance.modes", "balance.task"],  # the robot, the modes, the task's layouts
-    "config": ["balance.config", "balance.config.*"],  # every setting: defaults, types, checks, the CLI grammar
+    "config": ["balance.config", "balance.config.*"],  # every setting: defaults, checks, the CLI, the error type
     "assets": ["balance.assets"],
     "scene": ["balance.scene", "balance.mjcf"],
     "kernels": ["balance.kernels", "balance.kernels.*"],
     "env": ["balance.env", "balance"],  # the package itself: make_env, BalanceEnv, EnvConfig
-    "runs": ["balance.runs", "balance.cli"],  # run directories, checkpoints, file IO, the error type for bad input
-    "train_config": ["balance.train_config"],  # the training config: composition, validation, rsl-rl dicts
+    "runs": ["balance.runs", "balance.cli"],  # run directories, checkpoints, file IO
+    "train_config": ["balance.train_config"],  # a run's typed config, its saved dict, the rsl-rl dicts, resume
     "learning": ["balance.logger", "balance.runner", "balance.fast_ppo", "balance.batched", "balance.distributed"],
     "training": ["balance.training"],  # train.py's run assembly
     "top": ["balance.player", "balance.evaluation", "balance.deploy", "balance.export", "balance.recording",

@@ -73,7 +73,7 @@ def test_torch_compile_mode_reaches_rsl_rl():
     cfg = training.compose(["torch_compile_mode=default"])
     assert training.rslrl_config(cfg, 8)["torch_compile_mode"] == "default"
     with pytest.raises(training.UsageError, match="torch_compile_mode='reduce-overhead' is not allowed"):
-        training._validate(training.compose(["torch_compile_mode=reduce-overhead"]))
+        training.compose(["torch_compile_mode=reduce-overhead"])
 
 
 def test_default_run_dir_and_device():
@@ -104,7 +104,7 @@ def test_atomic_write_keeps_the_old_file_when_a_save_dies(tmp_path):
 def test_resume_from_an_earlier_checkpoint_drops_the_later_rows(tmp_path):
     p = tmp_path / "metrics.csv"
     p.write_text("iteration,env_steps\n0,32\n1,64\n2,96\n3,128\n")
-    runs._truncate_metrics(p, 2)
+    runs.truncate_metrics(p, 2)
     assert p.read_text().split() == ["iteration,env_steps", "0,32", "1,64"]
     assert runs.find_checkpoint(tmp_path / "metrics.csv") == tmp_path / "metrics.csv"
     for it in (2, 10, 9):
@@ -211,6 +211,40 @@ def test_train_script_runs_without_writing_into_the_cwd(tmp_path, cpu):
     assert yaml.safe_load((run / "config.yaml").read_text())["board_attach"] == "none"
 
 
+def test_train_script_help_lists_the_groups_and_every_setting(tmp_path):
+    """``train.py --help`` (and ``-h``) is ours: the config groups with their options and defaults, every setting
+    with its default and one-line description, then what train=distill sets otherwise; ``--cfg job`` stays
+    Hydra's."""
+    import dataclasses
+
+    from balance import config as C
+
+    r = _script("train.py", "--help", cwd=tmp_path)
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr[-2000:]
+    out = r.stdout
+    assert "Hydra" not in out.split("\n", 3)[3] and "== Flags ==" not in out
+    assert re.search(r"^  task=balance +default balance: the task", out, re.M)
+    assert re.search(r"^  mode=FA\|FL\|PA\|PL\|PLS-R\|PLS-RP +default PLS-R: control mode", out, re.M)
+    assert re.search(r"^  train=distill\|ppo +default ppo: the training algorithm", out, re.M)
+    settings, distill = out.split("settings (key=default):\n")[1].split("train=distill: ")
+    keys = [ln.split()[0].split("=")[0] for ln in settings.splitlines() if re.match(r"  \S", ln)]
+    tree, want = C.TrainConfig(), []
+    for f in dataclasses.fields(tree):
+        v = getattr(tree, f.name)
+        want += [f"{f.name}.{g.name}" for g in dataclasses.fields(v)] if dataclasses.is_dataclass(v) else [f.name]
+    assert keys == want
+    assert re.search(r"^  scene\.roller_inertia_scale=12\.0 +x the true solid-cylinder inertia", settings, re.M)
+    assert re.search(r"^  num_envs=4096 +parallel worlds$", settings, re.M)
+    assert re.search(r"^  max_iterations=300 +300 x 32", distill, re.M)
+    assert re.search(r"^  teacher=null +required: a checkpoint", distill, re.M) and "  seed=" not in distill
+    assert _script("train.py", "-h", cwd=tmp_path).stdout == out
+    job = _script("train.py", "--cfg", "job", "mode=FA", "num_envs=8", cwd=tmp_path)
+    assert job.returncode == 0, job.stderr[-2000:]
+    composed = yaml.safe_load(job.stdout)
+    assert composed["mode"] == "FA" and composed["num_envs"] == 8 and composed["ppo_update"] == "graph"
+    assert list(tmp_path.iterdir()) == []
+
+
 @pytest.mark.parametrize("args, message", [
     (["mode=XX"], r"mode/XX.*FA, FL, PA, PL, PLS-R, PLS-RP"),
     (["foo=1"], r"foo"),
@@ -253,7 +287,7 @@ def test_sync_free_logger_keeps_the_last_episodes(tmp_path):
     n, steps = 16, 400
     cfg = {"algorithm": {}, "num_steps_per_env": 8}
     lg = RunLogger(log_dir=str(tmp_path), cfg=cfg, env_cfg={}, num_envs=n, is_distributed=False, gpu_world_size=1,
-                   gpu_global_rank=0, device="cpu", csv_path=tmp_path / "m.csv")
+                   gpu_global_rank=0, device="cpu", csv_path=tmp_path / "m.csv", console="line")
     lg.writer = object()  # as after init_logging_writer
     gen = torch.Generator().manual_seed(3)
     ref_r, ref_l = deque(maxlen=RunLogger.RING), deque(maxlen=RunLogger.RING)
@@ -299,7 +333,7 @@ def test_sync_free_logger_sums_the_env_log_on_the_device(tmp_path):
     for free in (True, False):
         d = tmp_path / str(free)
         lg = RunLogger(log_dir=str(d), cfg=cfg, env_cfg={}, num_envs=n, is_distributed=False, gpu_world_size=1,
-                       gpu_global_rank=0, device="cpu", csv_path=d / "m.csv")
+                       gpu_global_rank=0, device="cpu", csv_path=d / "m.csv", console="line")
         lg.init_logging_writer()
         lg.sync_free = free
         for it in range(2):

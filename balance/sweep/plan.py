@@ -54,14 +54,10 @@ class Settings:
 
 
 def _compose(overrides: list[str], mode: str) -> dict:
-    from omegaconf import OmegaConf
-
     from .. import train_config
 
     cfg = train_config.compose(list(overrides) + [f"mode={mode}"])
-    c = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))
-    train_config._validate(c)
-    return OmegaConf.to_container(c, resolve=True)
+    return train_config.record(train_config.typed(cfg))  # every check run
 
 
 def _check_keys(keys) -> None:

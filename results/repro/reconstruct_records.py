@@ -35,7 +35,7 @@ sys.path.insert(0, str(HERE.parents[1]))
 from omegaconf import OmegaConf  # noqa: E402
 
 from balance import sweep  # noqa: E402
-from balance.runs import _write_yaml  # noqa: E402
+from balance.runs import write_yaml  # noqa: E402
 from balance.sweep.common import _now, _write_json  # noqa: E402
 from balance.sweep.plan import _compose  # noqa: E402
 from balance.train_config import num_mini_batches  # noqa: E402
@@ -106,7 +106,7 @@ def main() -> int:
                 w.writerows([i, x, y] for i, (x, y) in enumerate(rows))
             cfg = dict(base, seed=s, seeds=None, device=c["device"], run_dir=f"runs/sweep/{m}/s{s}")
             cfg["num_mini_batches"] = num_mini_batches(OmegaConf.create(cfg), int(cfg["num_envs"]))  # as batched.py
-            _write_yaml(rec / "config.yaml", cfg)
+            write_yaml(rec / "config.yaml", cfg)
             eval_json = {
                 "reconstructed": SOURCE + "; from per_seed.csv and the evaluation's console lines in "
                                           "logs/share2_h100.log.gz",
