@@ -33,7 +33,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import datetime
-import functools
 import os
 import random
 import sys
@@ -192,10 +191,6 @@ class BatchedTrainer:
                 r.logger.stop_logging_writer()
 
 
-#: the seeds check of :class:`balance.config.RunConfig` (a non-empty list of different integers) as a function
-_seed_list = functools.partial(Seeds(), "seeds")
-
-
 def run_batched(cfg, overrides=(), stop_at: float | None = None) -> list[Path]:
     """Train one policy per seed of ``cfg.seeds`` (a composed config or its typed tree) on one env; returns their
     run directories (in seed order). ``overrides`` is accepted for symmetry with :func:`balance.training.run` (a
@@ -211,7 +206,9 @@ def run_batched(cfg, overrides=(), stop_at: float | None = None) -> list[Path]:
     if base.algo != Algo.PPO:
         raise UsageError(f"seeds=[...] (seed-batched training) trains PPO only, not algo={base.algo}; train "
                          "one seed at a time (seed=<s>)")
-    seeds = _seed_list(base.seeds)
+    if base.seeds is None:
+        raise UsageError("seed-batched training needs seeds=[...]")
+    seeds = base.seeds  # a non-empty list of different integers (checked by the tree)
     device = resolve_device(base.device)
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     cfgs = []
@@ -258,7 +255,7 @@ def resume_batched(run_dirs, overrides=(), stop_at: float | None = None) -> list
         resumes.append((ckpt_path, start_it, env_steps, float(infos.get("wall_time_s", 0.0))))
         del ckpt
         cfgs.append(c)
-    _seed_list([int(c.seed) for c in cfgs])  # distinct seeds
+    Seeds()("seeds", [c.seed for c in cfgs])  # distinct seeds
     shared = [{k: v for k, v in record(c).items() if k not in PER_SEED_KEYS} for c in cfgs]
     for c, sh in zip(cfgs[1:], shared[1:]):
         diff = sorted(k for k in set(sh) | set(shared[0]) if sh.get(k) != shared[0].get(k))
@@ -350,7 +347,4 @@ def _train_batch(cfgs, device: str, resumes=None, stop_at: float | None = None) 
 
 def main(overrides=()) -> list[Path]:
     """In-process entry point (tests): compose ``configs/`` with ``overrides`` (which include ``seeds=[...]``)."""
-    cfg = compose(overrides)
-    if cfg.seeds is None:
-        raise UsageError("seed-batched training needs seeds=[...]")
-    return run_batched(cfg, overrides)
+    return run_batched(compose(overrides), overrides)
