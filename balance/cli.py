@@ -1,6 +1,5 @@
 """What the command-line front ends share (``play.py``, ``python -m balance.sim2sim``, ``balance.sweep``,
-``balance.bench``, ``balance.curves``, ``balance.physics_study``, ``balance.mjcf``): :class:`UsageError`, the one
-error type for bad input besides :class:`balance.config.ConfigError`, and the ``main()`` wrapper that prints
+``balance.bench``, ``balance.curves``, ``balance.physics_study``, ``balance.mjcf``): the ``main()`` wrapper that prints
 ``--help`` (the usage line and every ``key=value`` option of the front end's dataclass, from
 :func:`balance.config.help_text`) and turns bad input into one ``error: ...`` line and exit code 2. The options
 themselves are parsed by :func:`balance.config.parse_options`. Nothing here imports more than
@@ -11,16 +10,14 @@ from __future__ import annotations
 import sys
 from typing import Callable
 
-
-class UsageError(Exception):
-    """A bad option, path or checkpoint: the front ends print ``error: <message>`` and exit 2."""
+from .config import UsageError  # the one error type for bad input (config's checks raise its ConfigError)
 
 
 def main(argv: list[str] | None, usage: str, options: type, body: Callable[[list[str]], object]) -> int:
     """Run ``body(argv)``; ``-h``/``--help`` prints ``usage`` and the options of the dataclass ``options``, each with
     its default and description. Returns the exit code: 0, or 2 with ``error: <message>`` on stderr for a
-    :class:`UsageError` or a :class:`balance.config.ConfigError`."""
-    from .config import ConfigError, help_text
+    :class:`UsageError` (a :class:`balance.config.ConfigError` is one)."""
+    from .config import help_text
 
     argv = sys.argv[1:] if argv is None else list(argv)
     if any(a in ("-h", "--help") for a in argv):
@@ -30,7 +27,7 @@ def main(argv: list[str] | None, usage: str, options: type, body: Callable[[list
         return 0
     try:
         body(argv)
-    except (UsageError, ConfigError) as e:
+    except UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     return 0

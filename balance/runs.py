@@ -1,7 +1,8 @@
 """Run directories and what is in them: their naming, checkpoints (find, load, the acting policy's weights, the
 config a checkpoint carries), atomic writes, ``config.yaml`` and the truncation of ``metrics.csv`` on resume; and
-:class:`UsageError`, the one error type for bad input (:mod:`balance.cli`'s). The bottom of the training code:
-nothing here imports the rest of the package but that error type (torch and yaml load on first use).
+:class:`UsageError`, the one error type for bad input (defined by :mod:`balance.config`, the lowest layer that
+raises it). The bottom of the training code: nothing here imports the rest of the package but that error type
+(torch and yaml load on first use).
 
 A run directory ``runs/<mode>/<YYYYmmdd-HHMMSS>_s<seed>/`` holds
 
@@ -22,7 +23,7 @@ import os
 import re
 from pathlib import Path
 
-from .cli import UsageError  # noqa: F401 (raised here, and imported from here by the training code)
+from .config import UsageError
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 CHECKPOINT_RE = re.compile(r"^model_(\d+)\.pt$")
@@ -34,7 +35,7 @@ def default_run_dir(cfg, stamp: str | None = None) -> Path:
     return REPO_ROOT / "runs" / str(cfg.mode) / f"{stamp}_s{cfg.seed}"
 
 
-def _truncate_metrics(path: Path, start_it: int) -> None:
+def truncate_metrics(path: Path, start_it: int) -> None:
     """Drop rows of iterations >= ``start_it`` (a resume from an earlier checkpoint redoes them)."""
     if not path.exists():
         return
@@ -114,7 +115,8 @@ def atomic_write(path: Path, write) -> None:
             tmp.unlink()
 
 
-def _write_yaml(path: Path, data: dict) -> None:
+def write_yaml(path: Path, data: dict) -> None:
+    """``data`` as YAML (keys in their order), written atomically (:func:`atomic_write`)."""
     import yaml
 
     def write(tmp):
