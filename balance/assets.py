@@ -33,7 +33,8 @@ def _pxr():
     try:
         from pxr import Gf, Sdf, Usd, UsdGeom, UsdPhysics
     except ImportError as e:  # pragma: no cover - install problem
-        raise SystemExit(f"usd-core is required to write the assets ({e}); pip install 'usd-core>=25.5,<26.9'")
+        raise SystemExit(f"usd-core is required to write the assets ({e}); pip install 'usd-core>=25.5,<26.9'") \
+            from None
     return Gf, Sdf, Usd, UsdGeom, UsdPhysics
 
 

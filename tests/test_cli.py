@@ -87,7 +87,7 @@ def _documented_command_lines() -> list[tuple[str, str, list[str]]]:
         b = re.search(r'^B="(python -m balance\.\w+[^"]*)"', text, re.M)
         for line in text.splitlines():
             if b is not None:
-                line = re.sub(r"^(\s*)\$B\b", lambda m: m[1] + b[1], line)
+                line = re.sub(r"^(\s*)\$B\b", lambda m, b=b: m[1] + b[1], line)
             for m in re.finditer(r"python -m balance\.(bench|curves|physics_study|mjcf|sim2sim)\b([^`\n]*)", line):
                 if m.start() > 0 and line[m.start() - 1] == '"':
                     continue  # the definition of $B

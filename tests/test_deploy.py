@@ -297,7 +297,7 @@ def test_controller_runs_the_loop(exported):
                                gyro=rng.normal(size=3), gravity=np.array([0.0, 0.0, -1.0]), board_angle=0.05,
                                board_rate=-0.2, roller_offset=0.01)
 
-    for episode in range(2):
+    for _episode in range(2):
         prev = None
         for t in range(3):
             r = readings()

@@ -53,7 +53,7 @@ def import_graph(files: dict[str, Path], package: str = PACKAGE) -> dict[str, di
         is_package = path.name == "__init__.py"
         edges: dict[str, int] = {}
 
-        def add(target: str, line: int) -> None:
+        def add(target: str, line: int, name: str = name, edges: dict = edges) -> None:
             while target not in files and "." in target:  # ``from .x import attr`` -> x
                 target = target.rsplit(".", 1)[0]
             if target in files and target != name:

@@ -349,7 +349,7 @@ def test_sync_free_logger_sums_the_env_log_on_the_device(tmp_path):
         ea = EventAccumulator(str(d))
         ea.Reload()
         scalars[free] = {t: [e.value for e in ea.Scalars(t)] for t in ea.Tags()["scalars"] if t.startswith("Episode")}
-    vec = torch.stack([l.vector for l in logs]).double()
+    vec = torch.stack([log.vector for log in logs]).double()
     for it in range(2):
         a, b = rows[True][it], rows[False][it]
         part = vec[8 * it:8 * it + 8]

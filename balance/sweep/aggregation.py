@@ -124,10 +124,10 @@ def summarize(seeds: list[dict], threshold: float = THRESHOLD) -> dict:
                           for r in rows}
         evals = [r["eval"] for r in rows if r["eval"]]
 
-        def over(key, sub):
+        def over(key, sub, evals=evals):
             return mean_std([(e.get(sub) or {}).get(f"{key}_mean") for e in evals])
 
-        def over_protocol(label):  # seeds evaluated with that protocol; None when any lacks it
+        def over_protocol(label, evals=evals):  # seeds evaluated with that protocol; None when any lacks it
             vals = [((e.get("tolerances") or {}).get(label) or {}).get("tolerance_mean") for e in evals]
             return mean_std(vals) if vals and None not in vals else None
 

@@ -121,7 +121,7 @@ def write_record(out: Path, mode: str, seed: int, run_dir: Path, iteration: int)
     for name in names:
         if (run_dir / name).is_file():
             data = (run_dir / name).read_bytes()
-            atomic_write(rec / name, lambda tmp: tmp.write_bytes(data))
+            atomic_write(rec / name, lambda tmp, data=data: tmp.write_bytes(data))
     steps = next((int(float(r[cols.index("env_steps")])) for r in rows
                   if "env_steps" in cols and int(r[cols.index("iteration")]) == iteration), None)
     _write_json(rec / RECORD_FILE, {"mode": mode, "seed": seed, "iteration": int(iteration), "env_steps": steps,
