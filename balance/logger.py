@@ -17,6 +17,7 @@ from pathlib import Path
 
 from rsl_rl.utils.logger import Logger
 
+from . import task
 from .config import Console
 
 
@@ -34,8 +35,8 @@ def quiet() -> None:
     warnings.filterwarnings("ignore", message="Joint order is not in depth-first")
 
 
-TERM_NAMES = ("board_level", "upright", "board_velocity", "foot")  # balance.kernels.rewards.TERMS
-REASON_NAMES = ("torso_low", "board_ground", "foot_far", "board_yaw", "body_ground", "time_out", "non_finite")
+TERM_NAMES = task.REWARD_TERMS  # the env's reward terms, in the order of its log vector
+REASON_NAMES = tuple(task.REASONS.values())  # the episode-end reasons, in the order of their bits
 #: metrics.csv columns, one row per iteration
 METRIC_COLUMNS = (
     ["iteration", "env_steps", "wall_time_s", "steps_per_s", "collect_time_s", "learn_time_s",

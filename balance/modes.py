@@ -31,7 +31,7 @@ PARALLEL_FOLLOWERS = {
     "r_knee_pitch_joint": ("r_hip_pitch_joint", -2.0), "r_ankle_pitch_joint": ("r_hip_pitch_joint", 1.0),
 }
 
-#: mode -> (scheme, controlled joint set); Table V sizes are asserted in tests/test_modes.py
+#: mode -> (scheme, controlled joint set); Table V sizes are asserted in tests/test_env.py (TABLE_V)
 MODE_TABLE = {
     "FA": ("free", spec.JOINT_NAMES),
     "FL": ("free", LOWER_BODY),
