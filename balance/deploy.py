@@ -6,8 +6,9 @@
   and, as trained, an IMU and a roller range finder on the board, with a history of readings);
 * :class:`Readings`: one control step's sensor readings; :class:`Observation` turns them and the controller's
   previous targets into the observation vector, with the env's sensor noise, latency and history options;
-* :class:`Policy`: the exported policy (``exported/`` of ``python play.py <checkpoint> export=true``): the ONNX file
-  through onnxruntime when installed, or the numpy MLP of ``policy.npz``;
+* :class:`Policy`: the exported policy (``exported/model_<it>/`` of ``python play.py <checkpoint> export=true``): the
+  ONNX file through onnxruntime when installed, or the numpy MLP of ``policy.npz``, checked against the folder's
+  ``manifest.json`` (:func:`read_manifest`) when it has one;
 * :class:`ActionMap`: actions -> PD targets of all 23 joints (paper §II-C: clip, free joints ``mid + a * half``,
   the parallel legs, held joints, limits);
 * :class:`Controller`: the loop, ``Controller.step(readings) -> joint targets``.
@@ -262,6 +263,48 @@ class ActionMap:
 
 
 # ---------------------------------------------------------------------------------------------------- policy
+def read_manifest(folder) -> dict | None:
+    """An exported folder's ``manifest.json`` (:func:`balance.export.write_manifest`), or None for a folder without
+    one (an older export). Raises ``ValueError`` for an unreadable one."""
+    import json
+
+    path = Path(folder) / "manifest.json"
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{path} is not readable JSON ({type(e).__name__})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("files"), dict) or "observation" not in data:
+        raise ValueError(f"{path} is not an export manifest (it lacks files or observation)")
+    return data
+
+
+def check_file(manifest: dict | None, path) -> None:
+    """Refuse (``ValueError``) an exported file whose sha256 is not the one its manifest lists."""
+    if manifest is None:
+        return
+    from .outputs import sha256
+
+    path = Path(path)
+    want = (manifest["files"].get(path.name) or {}).get("sha256")
+    if want is None:
+        raise ValueError(f"{path.name} is not listed in {path.parent / 'manifest.json'}")
+    if sha256(path) != want:
+        raise ValueError(f"{path} does not match its manifest (sha256 {sha256(path)[:12]}…, the manifest lists "
+                         f"{want[:12]}…); export the checkpoint again")
+
+
+def layout_from_manifest(manifest: dict) -> ObservationLayout:
+    """The :class:`ObservationLayout` a manifest describes (its size checked)."""
+    o = manifest["observation"]
+    lay = ObservationLayout(mode=str(manifest["mode"]), obs=str(o["obs"]), board_imu=bool(o["board_imu"]),
+                            roller_sensor=bool(o["roller_sensor"]), history=int(o["history"]))
+    if lay.size != int(o["size"]):
+        raise ValueError(f"the manifest's observation has size {o['size']}, its layout {lay.size}")
+    return lay
+
+
 class Policy:
     """An exported policy, one observation at a time: ``policy(obs (num_obs,)) -> actions (num_actions,)``, the
     deterministic mean before the action map's clipping. :meth:`load` picks the backend."""
@@ -269,12 +312,13 @@ class Policy:
     backend = ""
     num_obs: int | None = None
     num_actions: int | None = None
+    manifest: dict | None = None  # the exported folder's manifest.json, when it has one
 
     @staticmethod
     def load(path, backend: str = "auto") -> Policy:
         """``path``: an exported folder or its ``policy.onnx`` / ``policy.npz``. ``backend``: ``onnx``
         (onnxruntime), ``numpy`` (policy.npz) or ``auto`` (onnxruntime when installed and the ONNX file is there,
-        else numpy)."""
+        else numpy). With a ``manifest.json`` in the folder the file's sha256 and sizes are checked against it."""
         path = Path(path)
         folder = path.parent if path.is_file() else path
         onnx = path if path.suffix == ".onnx" else folder / "policy.onnx"
@@ -283,14 +327,22 @@ class Policy:
             import importlib.util
 
             backend = "onnx" if onnx.is_file() and importlib.util.find_spec("onnxruntime") else "numpy"
-        if backend == "onnx":
-            return OnnxPolicy(onnx)
-        if backend == "numpy":
-            if not npz.is_file():
-                raise ValueError(f"no policy.npz at {folder} (export it with python play.py <checkpoint> export=true, "
-                                 "or run policy.onnx with onnxruntime)")
-            return MlpPolicy(npz)
-        raise ValueError(f"backend={backend!r} is not allowed; allowed: auto, onnx, numpy")
+        if backend not in ("onnx", "numpy"):
+            raise ValueError(f"backend={backend!r} is not allowed; allowed: auto, onnx, numpy")
+        if backend == "numpy" and not npz.is_file():
+            raise ValueError(f"no policy.npz at {folder} (export it with python play.py <checkpoint> export=true, "
+                             "or run policy.onnx with onnxruntime)")
+        manifest = read_manifest(folder)
+        file = onnx if backend == "onnx" else npz
+        if file.is_file():
+            check_file(manifest, file)
+        policy = OnnxPolicy(onnx) if backend == "onnx" else MlpPolicy(npz)
+        if manifest is not None:
+            for key in ("num_obs", "num_actions"):
+                if getattr(policy, key) not in (None, manifest.get(key)):
+                    raise ValueError(f"{file} has {key} {getattr(policy, key)}, its manifest {manifest.get(key)}")
+            policy.manifest = manifest
+        return policy
 
 
 class OnnxPolicy(Policy):
@@ -387,9 +439,16 @@ class Controller:
 
     @classmethod
     def load(cls, exported, config=None, backend: str = "auto") -> Controller:
-        """From an exported folder and its run's ``config.yaml`` (``config``: a path or a dict; default: the
-        folder's or its parent's config.yaml)."""
+        """From an exported folder: the observation layout of its ``manifest.json``, or (``config``: a path or a
+        dict, or a folder without a manifest) of the run's ``config.yaml`` (default: the folder's or its parent's)."""
         exported = Path(exported)
+        policy = Policy.load(exported, backend)
+        if config is None and policy.manifest is not None:
+            lay = layout_from_manifest(policy.manifest)
+            joints = policy.manifest.get("actions", {}).get("controlled_joints")
+            if joints is not None and tuple(joints) != get_mode(lay.mode).controlled:
+                raise ValueError(f"the manifest's controlled joints are not mode {lay.mode}'s")
+            return cls(lay, policy)
         if config is None:
             found = [c for c in (exported / "config.yaml", exported.parent / "config.yaml") if c.is_file()]
             if not found:
@@ -399,7 +458,7 @@ class Controller:
             import yaml
 
             config = yaml.safe_load(Path(config).read_text())
-        return cls(ObservationLayout.from_config(config), Policy.load(exported, backend))
+        return cls(ObservationLayout.from_config(config), policy)
 
     def reset(self) -> None:
         self.observation.reset()

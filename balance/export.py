@@ -13,7 +13,6 @@ from __future__ import annotations
 import contextlib
 import copy
 import io
-import json
 import logging
 import sys
 import warnings
@@ -97,7 +96,7 @@ def _onnx_run(path: Path, x: np.ndarray) -> tuple[np.ndarray, str]:
 def export_policy(actor, out_dir: Path, sample_obs: torch.Tensor | None = None, atol: float = 1e-4) -> dict:
     """Write ``out_dir/policy.onnx``, ``out_dir/policy.pt`` and (an MLP of known layers) ``out_dir/policy.npz``;
     check them against ``actor`` (eval mode) on ``sample_obs`` (real observations, if given) and random ones.
-    Raises ``RuntimeError`` on a mismatch."""
+    Raises ``RuntimeError`` on a mismatch. :func:`write_manifest` describes the folder."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     model = FoldedPolicy(actor).eval()
@@ -162,9 +161,77 @@ def export_policy(actor, out_dir: Path, sample_obs: torch.Tensor | None = None, 
         "normalizer": "folded into the first linear layer", "onnx_runtime": runtime, "checked_samples": int(x.shape[0]),
         "max_abs_error": err, "atol": atol,
     }
-    with open(out_dir / "export.json", "w") as f:
-        json.dump(info, f, indent=2)
     bad = {k: v for k, v in err.items() if not v <= atol}
     if bad:
         raise RuntimeError(f"exported policy does not match the torch policy: max abs error {bad} > {atol}")
     return info
+
+
+def action_mapping(mode_name: str) -> dict:
+    """What :class:`balance.deploy.ActionMap` does for a mode, as data: per controlled joint the action driving it,
+    its weight, mid range and scale (``target = mid + weight * clip(a[action], -1, 1) * scale``), the parallel
+    followers, the held joints' targets, every joint's limits and PD gains (canonical order)."""
+    from . import robot_spec as spec
+    from .modes import get_mode
+
+    m = get_mode(mode_name)
+    kp, kd = m.gains()
+    followers = [{"joint": m.controlled[i], "follows": m.actions[int(m.ctrl_action[i])],
+                  "weight": float(m.ctrl_weight[i])} for i in range(m.num_controlled)
+                 if m.controlled[i] != m.actions[int(m.ctrl_action[i])]]
+    return {
+        "num_actions": m.num_actions, "scheme": m.scheme, "actions": list(m.actions), "clip": [-1.0, 1.0],
+        "controlled_joints": list(m.controlled), "action_index": [int(i) for i in m.ctrl_action],
+        "weight": [float(w) for w in m.ctrl_weight], "mid": [float(v) for v in m.ctrl_mid],
+        "scale": [float(v) for v in m.ctrl_scale], "parallel_followers": followers,
+        "held_joints": [spec.JOINT_NAMES[int(i)] for i in m.held_joint],
+        "held_targets": [float(v) for v in m.held_target], "joint_names": list(spec.JOINT_NAMES),
+        "lower": [float(j.lower) for j in spec.REVOLUTE_JOINTS],
+        "upper": [float(j.upper) for j in spec.REVOLUTE_JOINTS],
+        "kp": [float(v) for v in kp], "kd": [float(v) for v in kd],
+        "targets": "PD targets of joint_names, each clamped to [lower, upper]",
+    }
+
+
+def observation_layout(run_cfg: dict) -> dict:
+    """The policy's observation (:class:`balance.deploy.ObservationLayout` of the run config): variant, size and
+    every term's slice (``[start, stop)``; older readings as ``<name>[t-k]``)."""
+    from .deploy import ObservationLayout
+
+    lay = ObservationLayout.from_config(run_cfg)
+    return {
+        "obs": lay.obs, "board_imu": lay.board_imu, "roller_sensor": lay.roller_sensor, "history": lay.history,
+        "frame_size": lay.frame_size, "size": lay.size,
+        "terms": [{"name": k, "start": s.start, "stop": s.stop} for k, s in lay.slices.items()],
+    }
+
+
+def write_manifest(out_dir: Path, info: dict, *, checkpoint: Path, checkpoint_sha256: str, iteration: int,
+                   run_cfg: dict, versions: dict) -> dict:
+    """``out_dir/manifest.json``: what a third-party evaluator or a robot needs of an export (:func:`export_policy`'s
+    ``info``): the checkpoint (relative to its run dir, the run dir relative to ``out_dir``) and its sha256, the
+    iteration and mode, the observation layout, the action mapping, the folded normalizer, every file's sha256, the
+    export check and the package versions. Returns the manifest."""
+    from .outputs import relative, sha256
+
+    out_dir, checkpoint = Path(out_dir), Path(checkpoint)
+    files = {}
+    for name in ("policy.onnx", "policy.pt", "policy.npz"):
+        if (out_dir / name).is_file():
+            files[name] = {"sha256": sha256(out_dir / name), "bytes": (out_dir / name).stat().st_size}
+    manifest = {
+        "checkpoint": checkpoint.name, "checkpoint_sha256": checkpoint_sha256,
+        "run_dir": relative(checkpoint.parent, out_dir), "iteration": int(iteration), "mode": run_cfg["mode"],
+        "board_attach": run_cfg.get("board_attach"), "reward": run_cfg.get("reward"), "train_seed": run_cfg.get("seed"),
+        "observation": observation_layout(run_cfg), "actions": action_mapping(run_cfg["mode"]),
+        "input": info["input"], "output": info["output"], "normalizer": info["normalizer"],
+        "normalizer_folded": True, "onnx_input_shape": info["onnx_input_shape"], "num_obs": info["num_obs"],
+        "num_actions": info["num_actions"], "files": files,
+        "check": {"max_abs_error": info["max_abs_error"], "atol": info["atol"], "onnx_runtime": info["onnx_runtime"],
+                  "checked_samples": info["checked_samples"]},
+        "versions": versions,
+    }
+    from .outputs import write_json
+
+    write_json(out_dir / "manifest.json", manifest)
+    return manifest

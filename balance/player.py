@@ -3,17 +3,23 @@
 ``python play.py <checkpoint or run dir> [key=value ...]``; the options are the fields of :class:`PlayConfig`, the
 config tree's :class:`balance.config.EvalConfig` (``python play.py --help`` lists them with their defaults).
 Everything about the policy and the env (mode, board variant, reward variant, physics) comes from the run's
-saved config (the checkpoint's ``infos["config"]``, else ``config.yaml`` beside it). Writes ``eval.json`` and
-``table_vi.md`` beside the checkpoint (or in ``out_dir``).
+saved config (the checkpoint's ``infos["config"]``, else ``config.yaml`` beside it).
+
+Writes ``eval.json`` and ``table_vi.md`` (and the video, the USD) into ``<run dir>/eval/model_<it>/`` for the
+default settings, ``<run dir>/eval/model_<it>-<options that differ, e.g. scene.friction=0.7,episodes=64>/``
+otherwise (:mod:`balance.outputs`; the options of :data:`NOT_IN_NAME` are not part of the name), or into
+``out_dir``, which may not hold the eval.json of another checkpoint or other settings. ``export=true`` writes
+``<run dir>/exported/model_<it>/`` (``<out_dir>/exported/`` with ``out_dir``) with its ``manifest.json``. eval.json
+records every option as run (``options``, ``out_dir`` aside), the checkpoint's sha256, and paths relative to its
+folder.
 """
 
 from __future__ import annotations
 
 import datetime
-import json
 from pathlib import Path
 
-from . import runs, training
+from . import outputs, runs, training
 from .config import EvalConfig, parse_options
 from .runs import UsageError
 
@@ -25,10 +31,16 @@ PlayConfig = EvalConfig
 
 
 #: the keys eval.json always has
-EVAL_FIELDS = ("checkpoint", "iteration", "run_dir", "mode", "board_attach", "reward", "train_seed", "seed",
-               "device", "num_envs", "randomize", "deterministic", "sampling", "scene_overrides", "sensor_overrides",
-               "validation", "tolerance", "tolerances", "table_vi_row", "video", "usd", "export", "created",
-               "versions")
+EVAL_FIELDS = ("checkpoint", "checkpoint_sha256", "iteration", "run_dir", "mode", "board_attach", "reward",
+               "train_seed", "seed", "device", "num_envs", "randomize", "deterministic", "sampling", "scene_overrides",
+               "sensor_overrides", "options", "validation", "tolerance", "tolerances", "table_vi_row", "video", "usd", "export",
+               "created", "versions")
+
+#: options that do not change the numbers: left out of an evaluation folder's name and of the check that an
+#: ``out_dir`` holds the same settings (eval.json's ``options`` records them all the same); ``mode`` only has to
+#: match the checkpoint's
+NOT_IN_NAME = ("device", "mode", "video", "video_frames", "video_width", "video_height", "record_usd", "usd_frames",
+               "export", "out_dir")
 
 
 def parse_args(argv: list[str]) -> tuple[Path, PlayConfig]:
@@ -106,12 +118,20 @@ def _versions() -> dict:
     return out
 
 
-def run(checkpoint, opts: PlayConfig) -> dict:
-    """Evaluate ``checkpoint`` per ``opts``; returns the eval.json dict (also written to disk)."""
+def run(checkpoint, opts: PlayConfig, replace: bool = False) -> dict:
+    """Evaluate ``checkpoint`` per ``opts``; returns the eval.json dict (also written to disk, :func:`out_folder`;
+    not when only exporting), with ``path`` (eval.json's, or None) and ``export_dir`` (or None) added.
+    ``replace``: an explicit ``out_dir`` may hold another checkpoint's evaluation or one with other settings (the
+    sweep's folder of each run's latest evaluation)."""
     import gc
+    import shutil
 
-    from .evaluation import table_vi_header, table_vi_row, tolerance_episodes, validation_episodes
+    from .evaluation import table_vi_header, table_vi_row
 
+    evaluates = bool(opts.episodes or opts.tolerance_episodes or opts.video or opts.record_usd)
+    if not evaluates and not opts.export:
+        raise UsageError("nothing to do: episodes=0 and tolerance_episodes=0 without video=true, record_usd=true or "
+                         "export=true")
     training.quiet()
     ckpt_path = training.find_checkpoint(checkpoint)
     ckpt = training.load_checkpoint(ckpt_path, map_location="cpu")
@@ -121,6 +141,13 @@ def run(checkpoint, opts: PlayConfig) -> dict:
     if opts.mode is not None and opts.mode != cfg["mode"]:
         raise UsageError(f"mode={opts.mode} does not match checkpoint {ckpt_path.name}, trained in mode {cfg['mode']}")
     sensors = training.sensor_overrides(cfg, opts.sensor_noise, opts.obs_latency)  # checked before any work
+    sha = outputs.sha256(ckpt_path)
+    options = outputs.settings(opts, ("out_dir",))
+    out_dir, exp_dir = out_folder(ckpt_path, opts), export_folder(ckpt_path, opts)
+    if evaluates and not (replace and opts.out_dir):
+        outputs.check_folder(out_dir, "eval.json", {"checkpoint_sha256": sha}, options, NOT_IN_NAME)
+    if opts.export:
+        outputs.check_folder(exp_dir, "manifest.json", {"checkpoint_sha256": sha}, {}, ())
     device = training.resolve_device(opts.device)
     seed = int(cfg.get("seed", 0) if opts.seed is None else opts.seed)
     training.seed_everything(seed)
@@ -130,8 +157,63 @@ def run(checkpoint, opts: PlayConfig) -> dict:
     except Exception as e:
         raise UsageError(f"checkpoint {ckpt_path} does not match its config: {str(e).splitlines()[0]}") from None
     actor.eval()
-    out_dir = Path(opts.out_dir) if opts.out_dir else ckpt_path.parent
-    out_dir.mkdir(parents=True, exist_ok=True)
+    staged = evaluates and not opts.out_dir  # a folder named by the settings: written beside it, then swapped in
+    work = exp_work = None
+    try:
+        if evaluates:
+            work = outputs.staging(out_dir) if staged else out_dir
+            work.mkdir(parents=True, exist_ok=True)
+        result = _evaluate(ckpt, ckpt_path, cfg, opts, device, seed, sensors, actor, work, out_dir)
+        result.update(checkpoint=outputs.relative(ckpt_path, out_dir), checkpoint_sha256=sha,
+                      run_dir=outputs.relative(ckpt_path.parent, out_dir), options=options)
+        if opts.export:
+            exp_work = outputs.staging(exp_dir)
+            result["export"] = _export(actor, exp_work, exp_dir, out_dir, result.pop("_sample_obs"), ckpt_path, sha,
+                                       int(ckpt["iter"]), cfg)
+            outputs.replace_folder(exp_work, exp_dir)
+        result.pop("_sample_obs", None)
+        labels = list(result["tolerances"]) or [s.label for s in push_schedules(opts)]
+        row = table_vi_row(cfg["mode"], result["validation"], *[result["tolerances"].get(k) for k in labels])
+        result["table_vi_row"] = row
+        result["created"] = datetime.datetime.now().isoformat(timespec="seconds")
+        result["versions"] = _versions()
+        if evaluates:
+            outputs.write_json(work / "eval.json", result)
+            runs.atomic_write(work / "table_vi.md", lambda tmp: tmp.write_text(f"{table_vi_header(labels)}\n{row}\n"))
+            if staged:
+                outputs.replace_folder(work, out_dir)
+            print(f"eval: {out_dir / 'eval.json'}", flush=True)
+    finally:
+        for tmp in (work if staged else None, exp_work):
+            if tmp is not None and tmp.exists():
+                shutil.rmtree(tmp, ignore_errors=True)
+        gc.collect()
+    print(row, flush=True)
+    return dict(result, path=str(out_dir / "eval.json") if evaluates else None,
+                export_dir=str(exp_dir) if opts.export else None)
+
+
+def out_folder(ckpt_path: Path, opts: PlayConfig) -> Path:
+    """Where play.py writes an evaluation: ``out_dir``, else ``<run dir>/eval/<checkpoint stem>[-<settings>]``
+    (:func:`balance.outputs.folder_name`, without the options of :data:`NOT_IN_NAME`)."""
+    if opts.out_dir:
+        return Path(opts.out_dir)
+    return Path(ckpt_path).parent / "eval" / outputs.folder_name(Path(ckpt_path).stem, opts, NOT_IN_NAME)
+
+
+def export_folder(ckpt_path: Path, opts: PlayConfig) -> Path:
+    """Where ``export=true`` writes: ``<out_dir>/exported``, else ``<run dir>/exported/<checkpoint stem>``."""
+    if opts.out_dir:
+        return Path(opts.out_dir) / "exported"
+    return Path(ckpt_path).parent / "exported" / Path(ckpt_path).stem
+
+
+def _evaluate(ckpt, ckpt_path, cfg, opts, device, seed, sensors, actor, work, shown) -> dict:
+    """The episodes, video and USD of :func:`run` (files into ``work``, shown at ``shown``)."""
+    import gc
+
+    from .evaluation import tolerance_episodes, validation_episodes
+
     n_max = max(opts.episodes, opts.tolerance_episodes, 1)
     num_envs = opts.num_envs or min(n_max, 2048 if device.startswith("cuda") else 64)
     mode = cfg["mode"]
@@ -139,19 +221,17 @@ def run(checkpoint, opts: PlayConfig) -> dict:
           f"reward {cfg.get('reward')}; {num_envs} envs on {device}, randomize={opts.randomize}"
           + "".join(f", scene.{k}={v}" for k, v in opts.scene.items())
           + "".join(f", {k}={v}" for k, v in sensors.items()), flush=True)
-
     result = {
-        "checkpoint": str(ckpt_path.resolve()), "iteration": int(ckpt["iter"]),
-        "run_dir": str(ckpt_path.parent.resolve()), "mode": mode, "board_attach": cfg.get("board_attach"),
-        "reward": cfg.get("reward"), "train_seed": cfg.get("seed"), "seed": seed, "device": device,
-        "num_envs": num_envs, "randomize": bool(opts.randomize), "deterministic": True, "sampling": opts.sampling,
-        "scene_overrides": dict(opts.scene), "sensor_overrides": sensors, "validation": None, "tolerance": None,
-        "tolerances": {}, "table_vi_row": None, "video": None, "usd": None, "export": None,
+        "checkpoint": None, "checkpoint_sha256": None, "iteration": int(ckpt["iter"]), "run_dir": None, "mode": mode,
+        "board_attach": cfg.get("board_attach"), "reward": cfg.get("reward"), "train_seed": cfg.get("seed"),
+        "seed": seed, "device": device, "num_envs": num_envs, "randomize": bool(opts.randomize), "deterministic": True,
+        "sampling": opts.sampling, "scene_overrides": dict(opts.scene), "sensor_overrides": sensors, "options": None,
+        "validation": None, "tolerance": None, "tolerances": {}, "table_vi_row": None, "video": None, "usd": None,
+        "export": None, "_sample_obs": None,
     }
-    sample_obs = None
     if opts.episodes or opts.video or opts.record_usd:
         env = _make_env(cfg, opts, num_envs, device, seed, time_out=True)
-        sample_obs = env.get_observations()["policy"][:64].cpu()
+        result["_sample_obs"] = env.get_observations()["policy"][:64].cpu()
         if opts.episodes:
             v = validation_episodes(env, actor, opts.episodes, sampling=opts.sampling)
             result["validation"] = v
@@ -164,12 +244,13 @@ def run(checkpoint, opts: PlayConfig) -> dict:
                 gc.collect()
                 env = _make_env(cfg, opts, 1, device, seed, time_out=True)
             if opts.video:
-                result["video"] = _video(env, actor, opts, out_dir, mode, ckpt_path)
+                result["video"] = _video(env, actor, opts, work, shown, mode, ckpt_path)
             if opts.record_usd:
                 from .recording import record_usd
 
-                result["usd"] = record_usd(env, actor, out_dir / f"{ckpt_path.stem}_rollout.usd", opts.usd_frames)
-                print(f"usd: {result['usd']['path']} ({opts.usd_frames} frames)", flush=True)
+                usd = record_usd(env, actor, work / f"{ckpt_path.stem}_rollout.usd", opts.usd_frames)
+                result["usd"] = dict(usd, path=Path(usd["path"]).name)
+                print(f"usd: {shown / result['usd']['path']} ({opts.usd_frames} frames)", flush=True)
         del env
         gc.collect()
     if opts.tolerance_episodes:
@@ -187,41 +268,55 @@ def run(checkpoint, opts: PlayConfig) -> dict:
                   flush=True)
         del env
         gc.collect()
-    if opts.export:
-        from .export import export_policy
-
-        try:
-            result["export"] = export_policy(actor, out_dir / "exported", sample_obs=sample_obs)
-        except RuntimeError as e:
-            raise UsageError(str(e)) from None
-        err = result["export"]["max_abs_error"]
-        npz = f", numpy {err['numpy']:.1e}" if "numpy" in err else ""
-        print(f"export: {out_dir / 'exported'} (policy.onnx, policy.pt{', policy.npz' if npz else ''}; max abs error "
-              f"onnx {err['onnx']:.1e}, torchscript {err['torchscript']:.1e}{npz})", flush=True)
-    labels = list(result["tolerances"]) or [s.label for s in push_schedules(opts)]
-    row = table_vi_row(mode, result["validation"], *[result["tolerances"].get(k) for k in labels])
-    result["table_vi_row"] = row
-    result["created"] = datetime.datetime.now().isoformat(timespec="seconds")
-    result["versions"] = _versions()
-    runs.atomic_write(out_dir / "eval.json", lambda tmp: tmp.write_text(json.dumps(result, indent=2) + "\n"))
-    header = table_vi_header(labels)
-    runs.atomic_write(out_dir / "table_vi.md", lambda tmp: tmp.write_text(f"{header}\n{row}\n"))
-    print(row, flush=True)
     return result
 
 
-def _video(env, actor, opts: PlayConfig, out_dir: Path, mode: str, ckpt_path: Path) -> dict:
+def _export(actor, work: Path, final: Path, out_dir: Path, sample_obs, ckpt_path: Path, sha: str, iteration: int,
+            cfg: dict) -> dict:
+    """The policy's export into ``work`` (to become ``final``) with its manifest; eval.json's ``export`` entry
+    (paths relative to ``out_dir``)."""
+    from .export import export_policy, write_manifest
+
+    try:
+        info = export_policy(actor, work, sample_obs=sample_obs)
+    except RuntimeError as e:
+        raise UsageError(str(e)) from None
+    write_manifest(work, info, checkpoint=ckpt_path, checkpoint_sha256=sha, iteration=iteration, run_cfg=cfg,
+                   versions=dict(_versions(), **_export_versions()))
+    err = info["max_abs_error"]
+    npz = f", numpy {err['numpy']:.1e}" if "numpy" in err else ""
+    print(f"export: {final} (policy.onnx, policy.pt{', policy.npz' if npz else ''}, manifest.json; max abs error "
+          f"onnx {err['onnx']:.1e}, torchscript {err['torchscript']:.1e}{npz})", flush=True)
+    rel = lambda name: outputs.relative(final / name, out_dir)
+    return dict(info, folder=outputs.relative(final, out_dir), manifest=rel("manifest.json"), onnx=rel("policy.onnx"),
+                torchscript=rel("policy.pt"), numpy=rel("policy.npz") if info["numpy"] else None)
+
+
+def _export_versions() -> dict:
+    import importlib.metadata as md
+
+    out = {}
+    for p in ("onnx", "onnxruntime", "numpy"):
+        try:
+            out[p] = md.version(p)
+        except md.PackageNotFoundError:
+            out[p] = None
+    return out
+
+
+def _video(env, actor, opts: PlayConfig, work: Path, shown: Path, mode: str, ckpt_path: Path) -> dict:
     from .recording import rollout_frames, write_video
 
     frames, info = rollout_frames(env, actor, opts.video_frames, width=opts.video_width, height=opts.video_height,
                                   label=f"{mode}  {ckpt_path.name}")
-    mp4, gif = out_dir / f"{ckpt_path.stem}.mp4", out_dir / f"{ckpt_path.stem}.gif"
+    mp4, gif = f"{ckpt_path.stem}.mp4", f"{ckpt_path.stem}.gif"
     try:
-        write_video(frames, mp4, fps=round(1.0 / env.step_dt), gif_path=gif)
+        write_video(frames, work / mp4, fps=round(1.0 / env.step_dt), gif_path=work / gif)
     except RuntimeError as e:
         raise UsageError(str(e)) from None
-    print(f"video: {mp4} ({len(frames)} frames, {info['episodes_started']} episode(s)), {gif}", flush=True)
-    return dict(info, mp4=str(mp4), gif=str(gif), width=opts.video_width, height=opts.video_height,
+    print(f"video: {shown / mp4} ({len(frames)} frames, {info['episodes_started']} episode(s)), {shown / gif}",
+          flush=True)
+    return dict(info, mp4=mp4, gif=gif, width=opts.video_width, height=opts.video_height,
                 fps=round(1.0 / env.step_dt))
 
 

@@ -26,8 +26,14 @@ Disturbance tolerance as :mod:`balance.evaluation` (its :class:`~balance.evaluat
 ``push_interval`` steps for ``push_duration`` steps in a fresh random direction, tolerance = the last force
 survived; an episode still up after ``tolerance_max_steps`` steps is censored at the last force it survived.
 
-Writes ``sim2sim.json`` beside the checkpoint (or in ``out_dir``) and prints one line. Bad input: one
-``error: ...`` line on stderr, exit 2.
+The policy is the export of the checkpoint given (``<run dir>/exported/model_<it>/``, made by ``python play.py
+<checkpoint> export=true``), or an exported folder, whose ``manifest.json`` names its checkpoint (a checkpoint of
+another sha256 there is refused). Writes ``sim2sim.json`` into ``<run dir>/sim2sim/model_<it>/`` for the default
+settings, ``<run dir>/sim2sim/model_<it>-<options that differ>/`` otherwise (:mod:`balance.outputs`), or into
+``out_dir`` (not over the results of another policy or other settings; beside a loose exported folder whose
+checkpoint is unknown), with paths relative to that folder; the Newton comparison (``newton_eval``) is play.py's
+evaluation of the same checkpoint with the default settings (``<run dir>/eval/model_<it>/eval.json``). Prints one
+line. Bad input: one ``error: ...`` line on stderr, exit 2.
 """
 
 from __future__ import annotations
@@ -44,10 +50,12 @@ import numpy as np
 
 from . import robot_spec as spec
 from .config import Sim2SimConfig, parse_options
-from .deploy import (ActionMap, BodyPose, Observation, ObservationLayout, OnnxPolicy, PrivilegedState, euler_xyz,
-                     simulated_readings)
+from .deploy import (ActionMap, BodyPose, Observation, ObservationLayout, OnnxPolicy, PrivilegedState, check_file,
+                     euler_xyz, read_manifest, simulated_readings)
 from .evaluation import PushSchedule, run_episode, tolerance_summary, validation_summary
 from .modes import get_mode
+from .outputs import check_folder, folder_name, relative, settings, sha256, write_json
+from .outputs import resolve as resolve_path  # noqa: I001 (beside this module's own resolve)
 from .runs import UsageError
 from .task import (BOARD_GROUND, BOARD_YAW, BODY_GROUND, FAILURES, FOOT_FAR, NON_FINITE, REASONS, TIME_OUT,
                    TORSO_LOW)
@@ -311,18 +319,24 @@ def _config_from(path: Path) -> tuple[dict, Path | None]:
         raise UsageError(str(e)) from None
 
 
+#: options that do not change the numbers or name files: left out of an output folder's name and of the check
+#: that an ``out_dir`` holds the same settings (``config`` is recorded as a path of its own)
+NOT_IN_NAME = ("mode", "config", "out_dir")
+
+
 def resolve(path: Path, opts: Sim2SimConfig) -> dict:
-    """The policy file, the run config and where to write, from the command line's path."""
+    """The policy file, the run config, the checkpoint (when known) and where to write, from the command line's
+    path: a checkpoint or run dir uses the export of that checkpoint (``<run dir>/exported/model_<it>/``); an
+    exported folder names its checkpoint in its manifest, whose sha256 must match the checkpoint's."""
     path = path.expanduser()
     if not path.exists():
         raise UsageError(f"{path} does not exist")
     ckpt = None
     if path.is_file() and path.suffix == ".onnx":
-        exported = path.parent
-        onnx = path
+        exported, onnx = path.parent, path
     elif path.is_file():
         ckpt = path
-        exported = path.parent / "exported"
+        exported = path.parent / "exported" / path.stem
         onnx = exported / "policy.onnx"
     elif (path / "policy.onnx").is_file():
         exported, onnx = path, path / "policy.onnx"
@@ -331,17 +345,30 @@ def resolve(path: Path, opts: Sim2SimConfig) -> dict:
         if not found:
             raise UsageError(f"{path} holds neither an exported policy (policy.onnx) nor checkpoints (model_<it>.pt)")
         ckpt = found[-1][1]
-        exported = path / "exported"
+        exported = path / "exported" / ckpt.stem
         onnx = exported / "policy.onnx"
     if not onnx.is_file():
-        raise UsageError(f"no exported policy at {onnx}; export it first: python play.py {ckpt or path} export=true "
-                         "episodes=0 tolerance_episodes=0")
-    cfg = None
+        raise UsageError(f"no exported policy of {ckpt.name if ckpt else path} at {onnx}; export it first: python "
+                         f"play.py {ckpt or path} export=true episodes=0 tolerance_episodes=0")
+    try:
+        manifest = read_manifest(exported)
+        check_file(manifest, onnx)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    if manifest is not None:
+        named = resolve_path(manifest.get("run_dir"), exported) / str(manifest.get("checkpoint"))
+        ckpt = ckpt or (named if named.is_file() else None)
+        if ckpt is not None and sha256(ckpt) != manifest.get("checkpoint_sha256"):
+            raise UsageError(f"the export {exported} is not of checkpoint {ckpt} (its manifest lists sha256 "
+                             f"{str(manifest.get('checkpoint_sha256'))[:12]}…, the checkpoint has "
+                             f"{sha256(ckpt)[:12]}…); export it again: python play.py {ckpt} export=true "
+                             "episodes=0 tolerance_episodes=0")
+    cfg = config_path = None
     if opts.config is not None:
-        c = Path(opts.config).expanduser()
-        if not c.is_file():
-            raise UsageError(f"config={c} does not exist")
-        cfg, ck = _config_from(c)
+        config_path = Path(opts.config).expanduser()
+        if not config_path.is_file():
+            raise UsageError(f"config={config_path} does not exist")
+        cfg, ck = _config_from(config_path)
         ckpt = ckpt or ck
     elif ckpt is not None:
         cfg, _ = _config_from(ckpt)
@@ -351,9 +378,9 @@ def resolve(path: Path, opts: Sim2SimConfig) -> dict:
                 cfg, _ = _config_from(c)
                 break
         else:
-            ev = exported.parent / "eval.json"  # play.py's eval.json names the checkpoint it exported
+            ev = exported.parent / "eval.json"  # an older play.py's eval.json names the checkpoint it exported
             try:
-                ck = Path(json.loads(ev.read_text())["checkpoint"]) if ev.is_file() else None
+                ck = resolve_path(json.loads(ev.read_text())["checkpoint"], ev.parent) if ev.is_file() else None
             except (ValueError, KeyError, TypeError):
                 ck = None
             if ck is not None and ck.is_file():
@@ -361,9 +388,34 @@ def resolve(path: Path, opts: Sim2SimConfig) -> dict:
     if not isinstance(cfg, dict) or "mode" not in cfg:
         raise UsageError(f"no run config found for {path} (config.yaml beside the policy or its checkpoint, or "
                          "play.py's eval.json); pass config=<config.yaml or checkpoint>")
-    beside = exported.parent  # the checkpoint's folder when the policy sits in its exported/ (play.py's layout)
-    out = Path(opts.out_dir) if opts.out_dir else beside
-    return dict(onnx=onnx, cfg=cfg, checkpoint=ckpt, out_dir=out, beside=beside)
+    if opts.out_dir:
+        out = Path(opts.out_dir)
+    elif ckpt is not None:
+        out = ckpt.parent / "sim2sim" / folder_name(ckpt.stem, opts, NOT_IN_NAME)
+    else:
+        out = exported.parent  # a loose exported folder: beside it
+    newton = ckpt.parent / "eval" / ckpt.stem / "eval.json" if ckpt is not None else None  # the default settings
+    return dict(onnx=onnx, cfg=cfg, checkpoint=ckpt, out_dir=out, newton_eval=newton, config=config_path,
+                manifest=manifest)
+
+
+def newton_eval(ev: Path | None, ckpt_sha: str | None, out: Path) -> dict | None:
+    """The Newton numbers of the same checkpoint (play.py's default-settings eval.json), for comparison; None when
+    there are none or they are of another checkpoint."""
+    if ev is None or not ev.is_file():
+        return None
+    try:
+        e = json.loads(ev.read_text())
+        if e.get("checkpoint_sha256") != ckpt_sha:
+            return None
+        v, t = e.get("validation") or {}, e.get("tolerance") or {}
+    except (ValueError, AttributeError):
+        return None
+    if not (v or t):
+        return None
+    return {"file": relative(ev, out), "episodes": v.get("episodes"), "steps_mean": v.get("steps_mean"),
+            "steps_std": v.get("steps_std"), "tolerance_episodes": t.get("episodes"),
+            "tolerance_mean": t.get("tolerance_mean"), "tolerance_std": t.get("tolerance_std")}
 
 
 def env_config(run_cfg: dict, max_episode_length: int, time_out: bool, sensors: dict | None = None) -> dict:
@@ -401,8 +453,6 @@ def _versions() -> dict:
 
 def run(path, opts: Sim2SimConfig) -> dict:
     """Evaluate the exported policy in MuJoCo C; returns the sim2sim.json dict (also written)."""
-    import os
-
     r = resolve(Path(path), opts)
     cfg = r["cfg"]
     mode = cfg["mode"]
@@ -426,9 +476,17 @@ def run(path, opts: Sim2SimConfig) -> dict:
         raise UsageError(f"{r['onnx']} gives {policy.num_actions} actions but mode {mode} takes {env.num_actions}")
     import mujoco
 
+    out = r["out_dir"]
+    ck = r["checkpoint"]
+    ck_sha, policy_sha = (sha256(ck) if ck else None), sha256(r["onnx"])
+    options = settings(opts, ("out_dir", "config"))
+    check_folder(out, "sim2sim.json", {"checkpoint_sha256": ck_sha, "policy_sha256": policy_sha}, options,
+                 NOT_IN_NAME)
     result = {
-        "simulator": f"MuJoCo {mujoco.__version__} (C engine, CPU, float64)", "policy": str(r["onnx"].resolve()),
-        "checkpoint": str(r["checkpoint"].resolve()) if r["checkpoint"] else None, "mode": mode,
+        "simulator": f"MuJoCo {mujoco.__version__} (C engine, CPU, float64)", "policy": relative(r["onnx"], out),
+        "policy_sha256": policy_sha, "checkpoint": relative(ck, out) if ck else None, "checkpoint_sha256": ck_sha,
+        "run_dir": relative(ck.parent, out) if ck else None, "iteration": (r["manifest"] or {}).get("iteration"),
+        "config": relative(r["config"], out) if r["config"] else None, "options": options, "mode": mode,
         "board_attach": val_cfg["scene"]["board_attach"], "reward": val_cfg["reward"], "obs": val_cfg["obs"],
         "train_seed": cfg.get("seed"), "seed": seed, "deterministic": True, "randomize": False,
         "effort_limit": opts.effort_limit, "timestep": env.opts.timestep, "substeps": env.substeps,
@@ -443,25 +501,13 @@ def run(path, opts: Sim2SimConfig) -> dict:
                             direction=opts.push_dir, protocol=opts.push_protocol, duration_s=opts.push_duration_s,
                             step_dt=env.opts.control_dt)
         result["tolerance"] = tolerance(tenv, policy, opts.tolerance_episodes, push, seed, opts.tolerance_max_steps)
-    ev = r["beside"] / "eval.json"
-    if ev.is_file():  # the Newton numbers of the same checkpoint, for comparison
-        try:
-            e = json.loads(ev.read_text())
-            v, t = e.get("validation") or {}, e.get("tolerance") or {}
-            if v or t:
-                result["newton_eval"] = {
-                    "file": str(ev.resolve()), "episodes": v.get("episodes"), "steps_mean": v.get("steps_mean"),
-                    "steps_std": v.get("steps_std"), "tolerance_episodes": t.get("episodes"),
-                    "tolerance_mean": t.get("tolerance_mean"), "tolerance_std": t.get("tolerance_std")}
-        except (ValueError, AttributeError):
-            pass
+    ne = newton_eval(r["newton_eval"], ck_sha, out)
+    if ne is not None:
+        result["newton_eval"] = ne
     result["created"] = datetime.datetime.now().isoformat(timespec="seconds")
     result["versions"] = _versions()
-    out = r["out_dir"]
     out.mkdir(parents=True, exist_ok=True)
-    tmp = out / f".sim2sim.json.tmp{os.getpid()}"
-    tmp.write_text(json.dumps(result, indent=2) + "\n")
-    os.replace(tmp, out / "sim2sim.json")
+    write_json(out / "sim2sim.json", result)
     result["path"] = str(out / "sim2sim.json")
     return result
 

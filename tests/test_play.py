@@ -16,7 +16,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from balance import evaluation, player
+from balance import evaluation, outputs, player
 from balance.evaluation import PushSchedule
 
 from _tiny_run import tiny_run
@@ -199,7 +199,10 @@ def test_eval_json_has_every_field(played, ckpt):
     res, out = played
     data = json.loads((out / "eval.json").read_text())
     assert set(player.EVAL_FIELDS) <= set(data)
-    assert data["mode"] == "PLS-RP" and data["iteration"] == 1 and data["checkpoint"] == str(ckpt.resolve())
+    assert data["mode"] == "PLS-RP" and data["iteration"] == 1 and (out / data["checkpoint"]).resolve() == ckpt.resolve()
+    assert data["checkpoint_sha256"] == outputs.sha256(ckpt) and (out / data["run_dir"]).resolve() == ckpt.parent.resolve()
+    assert data["options"]["episodes"] == 6 and data["options"]["video"] is True and "out_dir" not in data["options"]
+    assert not _absolute_paths(data)
     assert data["randomize"] is False and data["deterministic"] is True and data["seed"] == 3
     v, t = data["validation"], data["tolerance"]
     assert v["episodes"] == 6 and t["episodes"] == 4
@@ -234,7 +237,7 @@ def test_video_has_the_requested_frames(played):
     import imageio
 
     res, out = played
-    mp4 = Path(res["video"]["mp4"])
+    mp4 = out / res["video"]["mp4"]
     reader = imageio.get_reader(str(mp4), format="FFMPEG")
     frames = [f for f in reader]
     reader.close()
@@ -242,7 +245,7 @@ def test_video_has_the_requested_frames(played):
     assert np.abs(frames[0].astype(int) - frames[-1].astype(int)).mean() > 0.5  # the robot moved
     from PIL import Image
 
-    gif = Image.open(res["video"]["gif"])
+    gif = Image.open(out / res["video"]["gif"])
     assert gif.n_frames >= 2 and gif.size[0] == 320
 
 
@@ -250,7 +253,7 @@ def test_usd_recording_has_time_samples(played):
     from pxr import Usd
 
     res, out = played
-    stage = Usd.Stage.Open(res["usd"]["path"])
+    stage = Usd.Stage.Open(str(out / res["usd"]["path"]))
     assert stage.GetStartTimeCode() == 0 and stage.GetEndTimeCode() == 7 and stage.GetTimeCodesPerSecond() == 60
     moving = [a for p in stage.Traverse() for a in p.GetAttributes()
               if a.GetName() == "xformOp:translate" and a.GetNumTimeSamples() == 8]
@@ -264,6 +267,20 @@ def test_export_matches_the_policy(played, ckpt):
     e = res["export"]
     assert e["onnx_input_shape"][0] == "batch" and e["onnx_input_shape"][1] == 66
     assert not (out / "exported" / "policy.onnx.data").exists()  # a single file
+    assert e["folder"] == "exported" and e["onnx"] == "exported/policy.onnx"
+    man = json.loads((out / "exported" / "manifest.json").read_text())
+    assert man["checkpoint"] == "model_1.pt" and man["checkpoint_sha256"] == outputs.sha256(ckpt)
+    assert (out / "exported" / man["run_dir"]).resolve() == ckpt.parent.resolve() and man["iteration"] == 1
+    assert man["mode"] == "PLS-RP" and man["normalizer_folded"] is True and man["num_obs"] == 66
+    assert man["observation"]["size"] == 66 and man["observation"]["terms"][0] == {"name": "joint_pos", "start": 0,
+                                                                                   "stop": 14}
+    acts = man["actions"]
+    assert acts["num_actions"] == e["num_actions"] == len(acts["actions"]) and len(acts["joint_names"]) == 23
+    assert {f["joint"] for f in acts["parallel_followers"]} == {"l_knee_pitch_joint", "l_ankle_pitch_joint",
+                                                               "r_knee_pitch_joint", "r_ankle_pitch_joint"}
+    for name in ("policy.onnx", "policy.pt", "policy.npz"):
+        assert man["files"][name]["sha256"] == outputs.sha256(out / "exported" / name)
+    assert man["versions"]["torch"] and not _absolute_paths(man)
     ck = torch.load(ckpt, weights_only=False)
     actor = player.build_actor(ck["infos"]["config"], "cpu")
     actor.load_state_dict(ck["actor_state_dict"])
@@ -277,6 +294,92 @@ def test_export_matches_the_policy(played, ckpt):
     for batch in (x, x[:1]):
         y, _ = _onnx_run(out / "exported" / "policy.onnx", batch.numpy())
         np.testing.assert_allclose(y, ref[: len(batch)], atol=1e-4)
+
+
+# ---------------------------------------------------------------------------------------------------- where results go
+def _absolute_paths(data) -> list:
+    """Every string in a JSON value that starts with ``/``."""
+    if isinstance(data, dict):
+        return [p for v in data.values() for p in _absolute_paths(v)]
+    if isinstance(data, list):
+        return [p for v in data for p in _absolute_paths(v)]
+    return [data] if isinstance(data, str) and data.startswith("/") else []
+
+
+@pytest.fixture
+def run_copy(ckpt, tmp_path):
+    """A copy of the tiny run's checkpoints and config in a folder of the test's own."""
+    import shutil
+
+    run = tmp_path / "run"
+    run.mkdir()
+    for name in ("model_0.pt", "model_1.pt", "config.yaml"):
+        shutil.copy(ckpt.parent / name, run / name)
+    return run
+
+
+def _one_error(capsys) -> str:
+    err = capsys.readouterr().err
+    errors = [ln for ln in err.splitlines() if ln.startswith("error:")]
+    assert len(errors) == 1 and "Traceback" not in err, err
+    return errors[0]
+
+
+def test_evaluations_are_kept_apart_by_checkpoint_and_settings(run_copy):
+    """Each evaluation in <run>/eval/<checkpoint>-<the options that differ>/: other settings or another checkpoint
+    never replace it; the same settings again (on any device) replace their own folder."""
+    few = ["episodes=2", "tolerance_episodes=0", "num_envs=2"]
+    assert player.main([str(run_copy / "model_1.pt"), *few]) == 0
+    assert player.main([str(run_copy / "model_1.pt"), *few, "scene.friction=0.7"]) == 0
+    assert player.main([str(run_copy / "model_0.pt"), *few]) == 0
+    name = "episodes=2,tolerance_episodes=0,num_envs=2"
+    folders = {p.name for p in (run_copy / "eval").iterdir()}
+    assert folders == {f"model_1-{name}", f"model_1-{name},scene.friction=0.7", f"model_0-{name}"}
+    for folder, ckpt, scene in ((f"model_1-{name}", "model_1.pt", {}),
+                                (f"model_1-{name},scene.friction=0.7", "model_1.pt", {"friction": 0.7}),
+                                (f"model_0-{name}", "model_0.pt", {})):
+        data = json.loads((run_copy / "eval" / folder / "eval.json").read_text())
+        assert data["checkpoint"] == f"../../{ckpt}" and data["run_dir"] == "../.."
+        assert data["checkpoint_sha256"] == outputs.sha256(run_copy / ckpt) and data["iteration"] == int(ckpt[6])
+        assert data["options"]["scene"] == scene == data["scene_overrides"] and data["options"]["episodes"] == 2
+        assert data["validation"]["episodes"] == 2 and not _absolute_paths(data)
+        assert (run_copy / "eval" / folder / "table_vi.md").read_text().splitlines()[-1] == data["table_vi_row"]
+    first = json.loads((run_copy / "eval" / f"model_1-{name}" / "eval.json").read_text())
+    assert player.main([str(run_copy / "model_1.pt"), *few, "device=cpu"]) == 0  # the same settings: replaced
+    assert {p.name for p in (run_copy / "eval").iterdir()} == folders  # no other folder, no temp folder left
+    again = json.loads((run_copy / "eval" / f"model_1-{name}" / "eval.json").read_text())
+    assert again["options"]["device"] == "cpu" and first["options"]["device"] is None
+    assert (again["validation"]["steps_mean"], again["validation"]["reward_mean"]) == (first["validation"]["steps_mean"],
+                                                                                first["validation"]["reward_mean"])
+    assert outputs.folder_name("model_1", player.PlayConfig()) == "model_1"
+    assert outputs.folder_name("model_1", player.PlayConfig(video=True, export=True, device="cpu", out_dir="x"),
+                               player.NOT_IN_NAME) == "model_1"
+    assert outputs.folder_name("model_1", player.PlayConfig(push_protocol="reference", push_duration_s=1 / 60),
+                               player.NOT_IN_NAME) == "model_1-push_protocol=reference,push_duration_s=0.0166666666667"
+
+
+def test_out_dir_refuses_another_checkpoints_or_settings_evaluation(run_copy, tmp_path, capsys):
+    out = tmp_path / "out"
+    few = ["episodes=1", "tolerance_episodes=0", "num_envs=1", f"out_dir={out}"]
+    assert player.main([str(run_copy / "model_1.pt"), *few]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert set(before) == {"eval.json", "table_vi.md"}
+    capsys.readouterr()
+    assert player.main([str(run_copy / "model_0.pt"), *few]) == 2
+    line = _one_error(capsys)
+    assert str(out / "eval.json") in line and "another checkpoint" in line and "model_1.pt" in line, line
+    assert player.main([str(run_copy / "model_1.pt"), *few, "episodes=3"]) == 2
+    line = _one_error(capsys)
+    assert "other settings: episodes=1 (now 3)" in line and str(out) in line, line
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # nothing written
+    assert player.main([str(run_copy / "model_1.pt"), *few, "device=cpu"]) == 0  # the same numbers: allowed
+
+
+def test_nothing_to_do_is_an_error(run_copy, capsys):
+    capsys.readouterr()
+    assert player.main([str(run_copy / "model_1.pt"), "episodes=0", "tolerance_episodes=0"]) == 2
+    assert "nothing to do" in _one_error(capsys)
+    assert sorted(p.name for p in run_copy.iterdir()) == ["config.yaml", "model_0.pt", "model_1.pt"]
 
 
 # ---------------------------------------------------------------------------------------------------- subprocesses

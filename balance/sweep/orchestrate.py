@@ -167,7 +167,7 @@ def evaluate_mode(st: Settings, man: Manifest, mode: str, device: str, card: str
         out.mkdir(parents=True, exist_ok=True)
         o = player.PlayConfig(**dict(asdict(opts), out_dir=str(out)))
         t0 = time.time()
-        res = player.run(rd / f"model_{state['iteration']}.pt", o)
+        res = player.run(rd / f"model_{state['iteration']}.pt", o, replace=True)  # the run's latest evaluation
         _write_json(out / "options.json", {k: v for k, v in asdict(opts).items() if k not in EVAL_EXCLUDED})
         write_record(st.out, mode, s, rd, state["iteration"])
         man.data["evaluations"].append({"mode": mode, "seed": s, "iteration": state["iteration"],
