@@ -49,7 +49,7 @@ def resolve(value, start) -> Path | None:
     if value is None:
         return None
     p = Path(value)
-    return p if p.is_absolute() else Path(start) / p
+    return p if p.is_absolute() else Path(os.path.normpath(Path(start) / p))
 
 
 def _text(v) -> str:

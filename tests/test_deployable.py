@@ -170,7 +170,7 @@ def test_train_and_play_with_deployable_actor(tmp_path):
     from balance import player
 
     player.main([str(run / "model_0.pt"), "episodes=2", "tolerance_episodes=1", "num_envs=2"])
-    assert (run / "eval.json").exists()
+    assert (run / "eval" / "model_0-episodes=2,tolerance_episodes=1,num_envs=2" / "eval.json").exists()
 
 
 def test_history_and_range_finder_train_export_and_run_in_mujoco(tmp_path):

@@ -23,6 +23,7 @@ from balance import sim2sim as S
 from balance import task
 from balance.evaluation import PushSchedule
 from balance.modes import MODES, get_mode
+from balance.outputs import sha256
 
 from _tiny_run import tiny_run
 
@@ -368,7 +369,7 @@ def test_robot_alone_on_the_ground_agrees_for_20_steps(cpu):
 # ---------------------------------------------------------------------------------------------------- CLI
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory, cpu):
-    """The shared tiny run, exported by play.py into a folder of its own (eval.json there names the checkpoint)."""
+    """The shared tiny run, exported by play.py into a folder of its own (its manifest names the checkpoint)."""
     from balance import player
 
     ckpt = tiny_run(tmp_path_factory.getbasetemp()) / "model_1.pt"
@@ -387,9 +388,12 @@ def test_cli_end_to_end_on_an_exported_policy(exported, tmp_path):
     lines = r.stdout.strip().splitlines()
     assert len(lines) == 1 and re.search(r"steps alive \d+\.\d ± \d+\.\d over 2 episodes; "
                                          r"tolerance \d+\.\d ± \d+\.\d N over 1 episodes", lines[0]), r.stdout
-    data = json.loads((exp.parent / "sim2sim.json").read_text())
+    where = ckpt.parent / "sim2sim" / "model_1-episodes=2,tolerance_episodes=1"  # the checkpoint's, by settings
+    assert lines[0].endswith(f"-> {where / 'sim2sim.json'}")
+    data = json.loads((where / "sim2sim.json").read_text())
     assert data["mode"] == "PLS-RP" and data["board_attach"] == "right_foot" and data["seed"] == 3
-    assert data["checkpoint"] == str(ckpt.resolve())
+    assert (where / data["checkpoint"]).resolve() == ckpt.resolve() and data["checkpoint_sha256"] == sha256(ckpt)
+    assert (where / data["policy"]).resolve() == (exp / "policy.onnx").resolve() and not _absolute_paths(data)
     v, t = data["validation"], data["tolerance"]
     assert v["episodes"] == 2 and t["episodes"] == 1
     for x in (v["steps_mean"], v["steps_std"], v["reward_mean"], t["tolerance_mean"], t["tolerance_std"]):
@@ -402,18 +406,20 @@ def test_run_dir_input_and_deterministic_seed(exported, tmp_path):
     run = tmp_path / "run"
     run.mkdir()
     shutil.copy(ckpt, run / "model_1.pt")
-    shutil.copytree(exp, run / "exported")
+    shutil.copytree(exp, run / "exported" / "model_1")
     args = ["episodes=2", "tolerance_episodes=0", "seed=5"]
     assert S.main([str(run), *args]) == 0
-    first = json.loads((run / "sim2sim.json").read_text())
+    out = run / "sim2sim" / "model_1-episodes=2,tolerance_episodes=0,seed=5"
+    first = json.loads((out / "sim2sim.json").read_text())
     assert S.main([str(run / "model_1.pt"), *args]) == 0
-    again = json.loads((run / "sim2sim.json").read_text())
+    assert [p.name for p in (run / "sim2sim").iterdir()] == [out.name]
+    again = json.loads((out / "sim2sim.json").read_text())
     assert first["validation"]["steps"] == again["validation"]["steps"] and first["seed"] == 5
     assert first["tolerance"] is None
 
 
 @pytest.mark.parametrize("case", ["none", "missing", "no_policy", "unknown", "value", "protocol", "mode", "obs",
-                                  "corrupt", "no_config", "bad_config"])
+                                  "corrupt", "no_config", "bad_config", "tampered", "not_exported", "onnx_changed"])
 def test_cli_bad_input(case, exported, tmp_path, capsys):
     ckpt, exp = exported
     lone = tmp_path / "lone"
@@ -425,6 +431,16 @@ def test_cli_bad_input(case, exported, tmp_path, capsys):
     (tmp_path / "other.yaml").write_text("mode: PLS-R\nseed: 1\nboard_attach: right_foot\nreward: paper\n"
                                          "randomize: true\nmax_episode_length: 1000\ntime_out: true\n")
     (tmp_path / "partial.yaml").write_text("mode: PLS-RP\n")
+    run = tmp_path / "run"  # a run whose export's manifest lists another checkpoint's sha256
+    (run / "exported").mkdir(parents=True)
+    shutil.copy(ckpt, run / "model_1.pt")
+    shutil.copytree(exp, run / "exported" / "model_1")
+    man = json.loads((exp / "manifest.json").read_text())
+    (run / "exported" / "model_1" / "manifest.json").write_text(json.dumps(dict(man, checkpoint_sha256="0" * 64)))
+    shutil.copy(ckpt, run / "model_2.pt")  # a checkpoint of the run that was never exported
+    changed = tmp_path / "changed"
+    shutil.copytree(exp, changed)
+    (changed / "policy.onnx").write_bytes((changed / "policy.onnx").read_bytes() + b"\0")
     args, pattern = {
         "none": ([], r"missing checkpoint"),
         "missing": ([tmp_path / "nope"], r"does not exist"),
@@ -437,6 +453,11 @@ def test_cli_bad_input(case, exported, tmp_path, capsys):
         "corrupt": ([bad, f"config={tmp_path / 'other.yaml'}"], r"not a loadable ONNX model"),
         "no_config": ([lone], r"no run config found"),
         "bad_config": ([lone, f"config={tmp_path / 'partial.yaml'}"], r"not a training config.yaml"),
+        "tampered": ([run / "model_1.pt"], r"the export .*model_1 is not of checkpoint .*model_1.pt \(its manifest "
+                     r"lists sha256 000000000000…, the checkpoint has [0-9a-f]{12}…\); export it again"),
+        "not_exported": ([run / "model_2.pt"], r"no exported policy of model_2.pt at .*exported/model_2/policy.onnx; "
+                         r"export it first: python play.py .*model_2.pt export=true"),
+        "onnx_changed": ([changed], r"policy.onnx does not match its manifest"),
     }[case]
     capsys.readouterr()
     assert S.main([str(a) for a in args]) == 2
@@ -444,3 +465,88 @@ def test_cli_bad_input(case, exported, tmp_path, capsys):
     errors = [ln for ln in err.splitlines() if ln.startswith("error:")]
     assert len(errors) == 1 and re.search(pattern, errors[0]), err
     assert not list(tmp_path.rglob("sim2sim.json"))
+
+
+def _absolute_paths(data) -> list:
+    """Every string in a JSON value that starts with ``/``."""
+    if isinstance(data, dict):
+        return [p for v in data.values() for p in _absolute_paths(v)]
+    if isinstance(data, list):
+        return [p for v in data for p in _absolute_paths(v)]
+    return [data] if isinstance(data, str) and data.startswith("/") else []
+
+
+@pytest.fixture(scope="module")
+def two_exports(tmp_path_factory, cpu):
+    """A copy of the tiny run with both checkpoints exported by play.py's default layout, model_1 last."""
+    from balance import player
+
+    src = tiny_run(tmp_path_factory.getbasetemp())
+    run = tmp_path_factory.mktemp("two") / "run"
+    run.mkdir()
+    for name in ("model_0.pt", "model_1.pt", "config.yaml"):
+        shutil.copy(src / name, run / name)
+    for name in ("model_0.pt", "model_1.pt"):
+        res = player.run(run / name, player.PlayConfig(episodes=0, tolerance_episodes=0, export=True))
+        assert res["path"] is None and res["export_dir"] == str(run / "exported" / name[:-3])
+    return run
+
+
+def test_each_checkpoint_has_its_own_export_and_manifest(two_exports):
+    run = two_exports
+    assert sorted(p.name for p in (run / "exported").iterdir()) == ["model_0", "model_1"]
+    assert not (run / "eval").exists()  # an export alone evaluates nothing
+    for it in (0, 1):
+        folder = run / "exported" / f"model_{it}"
+        man = json.loads((folder / "manifest.json").read_text())
+        assert man["checkpoint"] == f"model_{it}.pt" and man["run_dir"] == "../.." and man["iteration"] == it
+        assert man["checkpoint_sha256"] == sha256(run / f"model_{it}.pt")
+        assert {k: v["sha256"] for k, v in man["files"].items()} == {
+            n: sha256(folder / n) for n in ("policy.onnx", "policy.pt", "policy.npz")}
+        assert man["observation"]["size"] == man["num_obs"] == 66 and not _absolute_paths(man)
+        # the runtime reads it: the layout without a config.yaml, and the same layout as the run's config gives
+        ctl = deploy.Controller.load(folder, backend="numpy")
+        assert ctl.layout == deploy.ObservationLayout.from_config(
+            torch.load(run / f"model_{it}.pt", weights_only=False)["infos"]["config"])
+    assert sha256(run / "model_0.pt") != sha256(run / "model_1.pt")
+
+
+def test_sim2sim_runs_the_export_of_the_checkpoint_it_is_given(two_exports):
+    """After model_1 was exported last, sim2sim of model_0 runs model_0's policy (its outputs are model_0's torch
+    policy's, not model_1's) and says so; its Newton comparison is model_0's default-settings evaluation only."""
+    from tensordict import TensorDict
+
+    from balance import player
+
+    run = two_exports
+    opts = S.Sim2SimConfig(episodes=1, tolerance_episodes=0)
+    r = S.resolve(run / "model_0.pt", opts)
+    assert r["onnx"] == run / "exported" / "model_0" / "policy.onnx"
+    assert r["newton_eval"] == run / "eval" / "model_0" / "eval.json"
+    x = np.random.default_rng(0).normal(size=(4, 66)).astype(np.float32)
+    onnx = deploy.OnnxPolicy(r["onnx"])
+    got = np.stack([onnx(row) for row in x])
+    want = {}
+    for it in (0, 1):
+        ck = torch.load(run / f"model_{it}.pt", weights_only=False)
+        actor = player.build_actor(ck["infos"]["config"], "cpu")
+        actor.load_state_dict(ck["actor_state_dict"])
+        with torch.inference_mode():
+            want[it] = actor(TensorDict({"policy": torch.from_numpy(x)}, batch_size=[4])).numpy()
+    np.testing.assert_allclose(got, want[0], atol=1e-4)
+    assert np.abs(want[0] - want[1]).max() > 1e-3  # the two checkpoints' policies differ
+    res = S.run(run / "model_0.pt", opts)
+    out = run / "sim2sim" / "model_0-episodes=1,tolerance_episodes=0"
+    data = json.loads((out / "sim2sim.json").read_text())
+    assert res["path"] == str(out / "sim2sim.json") and data["checkpoint"] == "../../model_0.pt"
+    assert data["policy"] == "../../exported/model_0/policy.onnx" and data["iteration"] == 0
+    assert data["checkpoint_sha256"] == sha256(run / "model_0.pt") and not _absolute_paths(data)
+    assert "newton_eval" not in data
+    # the Newton numbers: the default-settings eval.json of the same checkpoint, never another checkpoint's
+    ev = {"checkpoint_sha256": sha256(run / "model_0.pt"), "validation": {"episodes": 2048, "steps_mean": 990.0},
+          "tolerance": {"episodes": 2048, "tolerance_mean": 80.0}}
+    (run / "eval" / "model_0").mkdir(parents=True)
+    (run / "eval" / "model_0" / "eval.json").write_text(json.dumps(ev))
+    got = S.newton_eval(r["newton_eval"], sha256(run / "model_0.pt"), out)
+    assert got["file"] == "../../eval/model_0/eval.json" and got["steps_mean"] == 990.0
+    assert S.newton_eval(r["newton_eval"], sha256(run / "model_1.pt"), out) is None
