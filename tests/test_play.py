@@ -199,8 +199,9 @@ def test_eval_json_has_every_field(played, ckpt):
     res, out = played
     data = json.loads((out / "eval.json").read_text())
     assert set(player.EVAL_FIELDS) <= set(data)
-    assert data["mode"] == "PLS-RP" and data["iteration"] == 1 and (out / data["checkpoint"]).resolve() == ckpt.resolve()
-    assert data["checkpoint_sha256"] == outputs.sha256(ckpt) and (out / data["run_dir"]).resolve() == ckpt.parent.resolve()
+    assert data["mode"] == "PLS-RP" and data["iteration"] == 1
+    assert (out / data["checkpoint"]).resolve() == ckpt.resolve() and data["checkpoint_sha256"] == outputs.sha256(ckpt)
+    assert (out / data["run_dir"]).resolve() == ckpt.parent.resolve()
     assert data["options"]["episodes"] == 6 and data["options"]["video"] is True and "out_dir" not in data["options"]
     assert not _absolute_paths(data)
     assert data["randomize"] is False and data["deterministic"] is True and data["seed"] == 3
@@ -349,8 +350,8 @@ def test_evaluations_are_kept_apart_by_checkpoint_and_settings(run_copy):
     assert {p.name for p in (run_copy / "eval").iterdir()} == folders  # no other folder, no temp folder left
     again = json.loads((run_copy / "eval" / f"model_1-{name}" / "eval.json").read_text())
     assert again["options"]["device"] == "cpu" and first["options"]["device"] is None
-    assert (again["validation"]["steps_mean"], again["validation"]["reward_mean"]) == (first["validation"]["steps_mean"],
-                                                                                first["validation"]["reward_mean"])
+    for key in ("steps_mean", "reward_mean"):
+        assert again["validation"][key] == first["validation"][key]
     assert outputs.folder_name("model_1", player.PlayConfig()) == "model_1"
     assert outputs.folder_name("model_1", player.PlayConfig(video=True, export=True, device="cpu", out_dir="x"),
                                player.NOT_IN_NAME) == "model_1"
