@@ -25,7 +25,7 @@ LAYERS = {
     "scene": ["balance.scene", "balance.mjcf"],
     "kernels": ["balance.kernels", "balance.kernels.*"],
     "env": ["balance.env", "balance"],  # the package itself: make_env, BalanceEnv, EnvConfig
-    "runs": ["balance.runs"],  # run directories, checkpoints, file IO
+    "runs": ["balance.runs", "balance.outputs"],  # run directories, checkpoints, file IO, evaluation folders
     "train_config": ["balance.train_config"],  # a run's typed config, its saved dict, the rsl-rl dicts, resume
     "learning": ["balance.logger", "balance.runner", "balance.fast_ppo", "balance.batched", "balance.distributed"],
     "training": ["balance.training"],  # train.py's run assembly

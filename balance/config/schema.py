@@ -386,8 +386,10 @@ class EvalConfig(Settings):
     video_height: int = setting(480, "video height [px]")
     record_usd: bool = setting(False, "time-sampled USD of a rollout (usdview)")
     usd_frames: int = setting(300, "frames of the USD rollout", Int(0, text=">= 0", show_repr=False))
-    export: bool = setting(False, "exported/policy.onnx and exported/policy.pt (normalizer folded in), checked")
-    out_dir: Optional[str] = setting(None, "null: the checkpoint's folder")
+    export: bool = setting(False, "<run>/exported/model_<it>/: policy.onnx, policy.pt, policy.npz (normalizer folded "
+                           "in, checked) and manifest.json")
+    out_dir: Optional[str] = setting(None, "null: <run>/eval/model_<it>[-<the settings that differ>]/; a folder: "
+                                     "written there (refused if it holds another checkpoint's or settings' eval)")
     sensor_noise: Optional[bool] = setting(None, "obs=deployable: Gaussian sensor noise other than the run's (null: "
                                            "as trained)")
     obs_latency: Optional[int] = setting(None, "obs=deployable: 0 or 1 control step of latency (null: as trained)",
@@ -426,8 +428,8 @@ class Sim2SimConfig(Settings):
                                           help="per episode (>= 1); an episode still up then is censored")
     effort_limit: str = setting("joint", "joint: actuatorfrcrange on the joint (as Newton compiles it) | actuator: "
                                 "the actuator's forcerange", OneOf(EffortLimit))
-    out_dir: Optional[str] = field_like(EvalConfig, "out_dir", help="null: beside the checkpoint (the exported "
-                                        "folder's parent)")
+    out_dir: Optional[str] = field_like(EvalConfig, "out_dir", help="null: <run>/sim2sim/model_<it>[-<the settings "
+                                        "that differ>]/")
     sensor_noise: Optional[bool] = field_like(EvalConfig, "sensor_noise")
     obs_latency: Optional[int] = field_like(EvalConfig, "obs_latency")
 
