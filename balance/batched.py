@@ -46,10 +46,27 @@ from rsl_rl.env import VecEnv
 from .config import Algo, EnvConfig, Seeds
 from .logger import quiet
 from .runner import BalanceRunner
-from .runs import (CHECKPOINT_RE, UsageError, checkpoint_config, default_run_dir, find_checkpoint, load_checkpoint,
-                   truncate_metrics, write_yaml)
-from .train_config import (apply_overrides, compose, env_overrides, num_mini_batches, record, resolve_device,
-                           rslrl_config, seed_everything, typed)
+from .runs import (
+    CHECKPOINT_RE,
+    UsageError,
+    checkpoint_config,
+    default_run_dir,
+    find_checkpoint,
+    load_checkpoint,
+    truncate_metrics,
+    write_yaml,
+)
+from .train_config import (
+    apply_overrides,
+    compose,
+    env_overrides,
+    num_mini_batches,
+    record,
+    resolve_device,
+    rslrl_config,
+    seed_everything,
+    typed,
+)
 
 
 class RngState:
@@ -138,8 +155,9 @@ class BatchedTrainer:
         for r, g in zip(runners, rngs):
             if init_at_random_ep_len:
                 with g.active():
-                    r.env.episode_length_buf = torch.randint_like(r.env.episode_length_buf,
-                                                                  high=int(r.env.max_episode_length))
+                    r.env.episode_length_buf = torch.randint_like(
+                        r.env.episode_length_buf, high=int(r.env.max_episode_length)
+                    )
         full = env.get_observations()
         obs = [full[r.env.rows].clone().to(r.device) for r in runners]
         for r in runners:
@@ -177,9 +195,17 @@ class BatchedTrainer:
                     loss_dict = r.alg.update()
                 learn_time = time.time() - t0
                 r.current_learning_iteration = it
-                r.logger.log(it=it, start_it=start_it, total_it=total_it, collect_time=collect_time,
-                             learn_time=learn_time, loss_dict=loss_dict, learning_rate=r.alg.learning_rate,
-                             action_std=r.alg.get_policy().output_std, rnd_weight=None)
+                r.logger.log(
+                    it=it,
+                    start_it=start_it,
+                    total_it=total_it,
+                    collect_time=collect_time,
+                    learn_time=learn_time,
+                    loss_dict=loss_dict,
+                    learning_rate=r.alg.learning_rate,
+                    action_std=r.alg.get_policy().output_std,
+                    rnd_weight=None,
+                )
                 if r.logger.writer is not None and it % r.cfg["save_interval"] == 0:
                     r.save(os.path.join(r.logger.log_dir, f"model_{it}.pt"))
             if self.stop_at is not None and time.time() >= self.stop_at and it + 1 < total_it:
@@ -201,11 +227,15 @@ def run_batched(cfg, overrides=(), stop_at: float | None = None) -> list[Path]:
     quiet()
     base = typed(cfg)
     if base.resume:
-        raise UsageError("a seed-batched run cannot be resumed as a batch; resume each seed's run directory on its "
-                         "own (python train.py resume=<run dir>)")
+        raise UsageError(
+            "a seed-batched run cannot be resumed as a batch; resume each seed's run directory on its "
+            "own (python train.py resume=<run dir>)"
+        )
     if base.algo != Algo.PPO:
-        raise UsageError(f"seeds=[...] (seed-batched training) trains PPO only, not algo={base.algo}; train "
-                         "one seed at a time (seed=<s>)")
+        raise UsageError(
+            f"seeds=[...] (seed-batched training) trains PPO only, not algo={base.algo}; train "
+            "one seed at a time (seed=<s>)"
+        )
     if base.seeds is None:
         raise UsageError("seed-batched training needs seeds=[...]")
     seeds = base.seeds  # a non-empty list of different integers (checked by the tree)
@@ -261,8 +291,10 @@ def resume_batched(run_dirs, overrides=(), stop_at: float | None = None) -> list
         diff = sorted(k for k in set(sh) | set(shared[0]) if sh.get(k) != shared[0].get(k))
         if diff:
             k = diff[0]
-            raise UsageError(f"{c.run_dir} and {cfgs[0].run_dir} differ in {k} ({sh.get(k)!r} vs "
-                             f"{shared[0].get(k)!r}); only runs of one config resume together")
+            raise UsageError(
+                f"{c.run_dir} and {cfgs[0].run_dir} differ in {k} ({sh.get(k)!r} vs "
+                f"{shared[0].get(k)!r}); only runs of one config resume together"
+            )
     starts = sorted({r[1] for r in resumes})
     if len(starts) > 1:
         at = ", ".join(f"{c.run_dir}: {r[0].name}" for c, r in zip(cfgs, resumes))
@@ -284,8 +316,9 @@ def _train_batch(cfgs, device: str, resumes=None, stop_at: float | None = None) 
 
     seed_everything(seeds[0])  # building the env draws from none of the global RNGs; RngState seeds each policy
     try:
-        env = make_env(mode=cfgs[0].mode, num_envs=n * k_count, device=device,
-                       **dict(env_overrides(cfgs[0]), seeds=seeds))
+        env = make_env(
+            mode=cfgs[0].mode, num_envs=n * k_count, device=device, **dict(env_overrides(cfgs[0]), seeds=seeds)
+        )
     except ValueError as e:
         raise UsageError(str(e)) from None
 
@@ -298,14 +331,20 @@ def _train_batch(cfgs, device: str, resumes=None, stop_at: float | None = None) 
         ckpt_path, start_it, env_steps, wall_time = resumes[k] if resumes else (None, 0, 0, 0.0)
         rng = RngState(s, device)
         with rng.active():  # the network initialization of a standalone run with this seed
-            runner = BalanceRunner(EnvSlice(env, k, n, slice_cfg), rslrl_config(c, n), log_dir=str(run_dir),
-                                   device=device, config=c, env_steps=env_steps, wall_time=wall_time)
+            runner = BalanceRunner(
+                EnvSlice(env, k, n, slice_cfg),
+                rslrl_config(c, n),
+                log_dir=str(run_dir),
+                device=device,
+                config=c,
+                env_steps=env_steps,
+                wall_time=wall_time,
+            )
         if ckpt_path is not None:
             try:
                 runner.load(str(ckpt_path), map_location=device)
             except (RuntimeError, KeyError, ValueError) as e:
-                raise UsageError(f"checkpoint {ckpt_path} does not fit this config: {str(e).splitlines()[0]}") \
-                    from None
+                raise UsageError(f"checkpoint {ckpt_path} does not fit this config: {str(e).splitlines()[0]}") from None
             runner.current_learning_iteration = start_it
             truncate_metrics(run_dir / "metrics.csv", start_it)
         runner.logger.label = f"s{s} "
@@ -315,15 +354,21 @@ def _train_batch(cfgs, device: str, resumes=None, stop_at: float | None = None) 
     run_dirs = [Path(c.run_dir) for c in cfgs]
 
     iters = cfgs[0].max_iterations
-    print(f"batch of {k_count} seeds {seeds}: mode {cfgs[0].mode}, {env.num_envs} envs on {device} ({n} per seed), "
-          f"obs {env.num_obs}, actions {env.num_actions}, {runners[0].cfg['algorithm']['num_mini_batches']} "
-          f"mini-batches, iterations {start_it}..{iters - 1}"
-          + (f" (resumed from model_{start_it - 1}.pt)" if resumes else ""), flush=True)
+    print(
+        f"batch of {k_count} seeds {seeds}: mode {cfgs[0].mode}, {env.num_envs} envs on {device} ({n} per seed), "
+        f"obs {env.num_obs}, actions {env.num_actions}, {runners[0].cfg['algorithm']['num_mini_batches']} "
+        f"mini-batches, iterations {start_it}..{iters - 1}"
+        + (f" (resumed from model_{start_it - 1}.pt)" if resumes else ""),
+        flush=True,
+    )
     for s, d in zip(seeds, run_dirs):
         print(f"  s{s}: {d}", flush=True)
     if iters - start_it <= 0:
-        print(f"nothing to do: the runs have {start_it} iterations and max_iterations={iters}"
-              if resumes else "nothing to do: max_iterations=0")
+        print(
+            f"nothing to do: the runs have {start_it} iterations and max_iterations={iters}"
+            if resumes
+            else "nothing to do: max_iterations=0"
+        )
         return run_dirs
     trainer = BatchedTrainer(env, runners, rngs, stop_at=stop_at)
     try:
@@ -332,14 +377,20 @@ def _train_batch(cfgs, device: str, resumes=None, stop_at: float | None = None) 
         print("\ninterrupted; continue a seed on its own with python train.py resume=<its run dir>:", file=sys.stderr)
         for s, d in zip(seeds, run_dirs):
             done = sorted(int(m.group(1)) for f in d.iterdir() if (m := CHECKPOINT_RE.match(f.name)))
-            print(f"  s{s}: {d} (latest checkpoint: {f'model_{done[-1]}.pt' if done else 'none yet'})",
-                  file=sys.stderr, flush=True)
+            print(
+                f"  s{s}: {d} (latest checkpoint: {f'model_{done[-1]}.pt' if done else 'none yet'})",
+                file=sys.stderr,
+                flush=True,
+            )
         raise
     for s, r, d in zip(seeds, runners, run_dirs):
         it = r.current_learning_iteration
         if trainer.stopped_after is not None:
-            print(f"stopped s{s} after iteration {it} (time budget); checkpoint {d / f'model_{it}.pt'}; continue "
-                  f"with: python train.py resume={d}", flush=True)
+            print(
+                f"stopped s{s} after iteration {it} (time budget); checkpoint {d / f'model_{it}.pt'}; continue "
+                f"with: python train.py resume={d}",
+                flush=True,
+            )
         else:
             print(f"done s{s}: {it + 1} iterations, checkpoint {d / f'model_{it}.pt'}", flush=True)
     return run_dirs

@@ -96,13 +96,24 @@ def bench_physics(worlds: int, substeps: int, device: str, steps: int, warmup: i
     scene.capture()
     dt = _timeit(scene.step, lambda: wp.synchronize_device(device), steps, warmup)
     scene.check_capacity()
-    return dict(kind="physics", worlds=worlds, substeps=substeps, steps_per_s=steps * worlds / dt,
-                ms_per_step=1e3 * dt / steps)
+    return dict(
+        kind="physics", worlds=worlds, substeps=substeps, steps_per_s=steps * worlds / dt, ms_per_step=1e3 * dt / steps
+    )
 
 
-def bench_env(worlds: int, substeps: int, device: str, steps: int, warmup: int, mode: str = "PLS-R",
-              ppo_iterations: int = 0, profile: bool = False, scene: dict | None = None,
-              ppo_compile: str | None = None, ppo_updates: tuple = ()) -> list[dict]:
+def bench_env(
+    worlds: int,
+    substeps: int,
+    device: str,
+    steps: int,
+    warmup: int,
+    mode: str = "PLS-R",
+    ppo_iterations: int = 0,
+    profile: bool = False,
+    scene: dict | None = None,
+    ppo_compile: str | None = None,
+    ppo_updates: tuple = (),
+) -> list[dict]:
     """Full env step with random actions, then physics-only on the same scene (one build for both rows), then
     (``ppo_iterations`` > 0) end-to-end PPO on the same env and (``profile``) the phase split of one iteration."""
     import torch
@@ -126,10 +137,22 @@ def bench_env(worlds: int, substeps: int, device: str, steps: int, warmup: int, 
     dt_phys = _timeit(env.scene.step, sync, steps, warmup)
     env.scene.check_capacity()
     env.scene.graph = None  # the physics rows are done; free their graph
-    rows = [dict(kind="physics", worlds=worlds, substeps=substeps, steps_per_s=steps * worlds / dt_phys,
-                 ms_per_step=1e3 * dt_phys / steps),
-            dict(kind=f"env ({mode})", worlds=worlds, substeps=substeps, steps_per_s=steps * worlds / dt_env,
-                 ms_per_step=1e3 * dt_env / steps)]
+    rows = [
+        dict(
+            kind="physics",
+            worlds=worlds,
+            substeps=substeps,
+            steps_per_s=steps * worlds / dt_phys,
+            ms_per_step=1e3 * dt_phys / steps,
+        ),
+        dict(
+            kind=f"env ({mode})",
+            worlds=worlds,
+            substeps=substeps,
+            steps_per_s=steps * worlds / dt_env,
+            ms_per_step=1e3 * dt_env / steps,
+        ),
+    ]
     if ppo_iterations > 0 or profile:
         env.reset_all()
         if ppo_iterations > 0:
@@ -140,8 +163,7 @@ def bench_env(worlds: int, substeps: int, device: str, steps: int, warmup: int, 
                 try:
                     rows.append(bench_ppo(env, ppo_iterations, **kw))
                 except Exception as e:
-                    rows.append(_failed(_ppo_kind(True, kw.get("compile_mode"), kw.get("update")),
-                                        worlds, substeps, e))
+                    rows.append(_failed(_ppo_kind(True, kw.get("compile_mode"), kw.get("update")), worlds, substeps, e))
         if profile:
             rows[-1]["profile"] = profile_iteration(env)
     return rows
@@ -152,9 +174,11 @@ def _runner(env, sync_free: bool, log_dir: str, compile_mode: str | None = None,
     from .runner import BalanceRunner
     from .train_config import compose, rslrl_config
 
-    cfg = compose([f"mode={env.cfg.mode}", f"num_envs={env.num_envs}"]
-                  + ([f"ppo_update={update}"] if update else [])
-                  + ([f"torch_compile_mode={compile_mode}"] if compile_mode else []))
+    cfg = compose(
+        [f"mode={env.cfg.mode}", f"num_envs={env.num_envs}"]
+        + ([f"ppo_update={update}"] if update else [])
+        + ([f"torch_compile_mode={compile_mode}"] if compile_mode else [])
+    )
     runner = BalanceRunner(env, rslrl_config(cfg, env.num_envs), log_dir=log_dir, device=str(env.device))
     runner.logger.sync_free = sync_free
     return runner
@@ -174,8 +198,14 @@ def _sync(env):
         torch.cuda.synchronize(env.device)
 
 
-def bench_ppo(env, iterations: int, sync_free: bool = True, warmup: int | None = None,
-              compile_mode: str | None = None, update: str | None = None) -> dict:
+def bench_ppo(
+    env,
+    iterations: int,
+    sync_free: bool = True,
+    warmup: int | None = None,
+    compile_mode: str | None = None,
+    update: str | None = None,
+) -> dict:
     """End-to-end PPO: ``runner.learn`` wall time over ``iterations`` after ``warmup`` (env steps per second;
     default 1, 2 for the CUDA-graph update, which records its graph in its second update);
     ``compile_mode``: torch.compile actor and critic (the compilation happens in the warm-up); ``update``: the
@@ -201,10 +231,14 @@ def bench_ppo(env, iterations: int, sync_free: bool = True, warmup: int | None =
         _sync(env)
         dt = time.perf_counter() - t
         n_steps = iterations * runner.cfg["num_steps_per_env"] * env.num_envs
-        row = dict(kind=_ppo_kind(sync_free, compile_mode, update), worlds=env.num_envs,
-                   substeps=env.scene.cfg.substeps, steps_per_s=n_steps / dt,
-                   ms_per_step=1e3 * dt / (iterations * runner.cfg["num_steps_per_env"]),
-                   iteration_s=dt / iterations)
+        row = dict(
+            kind=_ppo_kind(sync_free, compile_mode, update),
+            worlds=env.num_envs,
+            substeps=env.scene.cfg.substeps,
+            steps_per_s=n_steps / dt,
+            ms_per_step=1e3 * dt / (iterations * runner.cfg["num_steps_per_env"]),
+            iteration_s=dt / iterations,
+        )
         with open(f"{d}/metrics.csv") as f:
             m = list(csv.DictReader(f))[warmup:]
         row["collect_s"] = sum(float(r["collect_time_s"]) for r in m) / max(len(m), 1)
@@ -213,15 +247,22 @@ def bench_ppo(env, iterations: int, sync_free: bool = True, warmup: int | None =
     return row
 
 
-_UPDATE_LABEL = {"rsl_rl": " (rsl-rl update)", "sync_free": " (sync-free update)", "graph": " (CUDA-graph update)",
-                 "graph_eager": " (CUDA-graph update: sync-free off CUDA)"}
+_UPDATE_LABEL = {
+    "rsl_rl": " (rsl-rl update)",
+    "sync_free": " (sync-free update)",
+    "graph": " (CUDA-graph update)",
+    "graph_eager": " (CUDA-graph update: sync-free off CUDA)",
+}
 
 
 def _ppo_kind(sync_free: bool, compile_mode: str | None, update: str | None) -> str:
     """Row label; ``update``: a ``ppo_update`` (None: train.py's default)."""
-    return ("ppo" + ("" if sync_free else " (rsl-rl logger)") + (f" (torch.compile {compile_mode})" if compile_mode
-                                                                  else "")
-            + _UPDATE_LABEL.get(update, ""))
+    return (
+        "ppo"
+        + ("" if sync_free else " (rsl-rl logger)")
+        + (f" (torch.compile {compile_mode})" if compile_mode else "")
+        + _UPDATE_LABEL.get(update, "")
+    )
 
 
 def profile_iteration(env, iterations: int = 2) -> dict:
@@ -263,8 +304,19 @@ def profile_iteration(env, iterations: int = 2) -> dict:
                     timed("logger", lg.process_env_step, rew, dones, extras, None)
                 timed("returns", alg.compute_returns, obs)
             loss = timed("update", alg.update)
-            timed("log", lg.log, it, 0, iterations + 1, 1.0, 1.0, loss, alg.learning_rate,
-                  alg.get_policy().output_std, None)
+            timed(
+                "log",
+                lg.log,
+                it,
+                0,
+                iterations + 1,
+                1.0,
+                1.0,
+                loss,
+                alg.learning_rate,
+                alg.get_policy().output_std,
+                None,
+            )
         _close(runner)
     ms = {k: 1e3 * v / iterations for k, v in tot.items()}
     ms["total"] = sum(ms.values())
@@ -306,15 +358,22 @@ def kernel_profile(worlds: int, substeps: int, device: str, steps: int, warmup: 
 
 
 def kernel_table(prof: dict, name: str, top: int = 25) -> list[str]:
-    lines = ["", f"GPU time per kernel, physics-only control step at {prof['worlds']} worlds "
-             f"({prof['substeps']} substeps, eager) on {name}: {prof['ms_per_step']:.2f} ms of kernels per step", "",
-             "| kernel | launches per step | ms per step | share |", "|---|---|---|---|"]
+    lines = [
+        "",
+        f"GPU time per kernel, physics-only control step at {prof['worlds']} worlds "
+        f"({prof['substeps']} substeps, eager) on {name}: {prof['ms_per_step']:.2f} ms of kernels per step",
+        "",
+        "| kernel | launches per step | ms per step | share |",
+        "|---|---|---|---|",
+    ]
     for r in prof["kernels"][:top]:
         lines.append(f"| {r['name']} | {r['calls']:.0f} | {r['ms']:.3f} | {100 * r['share']:.1f} % |")
     rest = prof["kernels"][top:]
     if rest:
-        lines.append(f"| ({len(rest)} others) | {sum(r['calls'] for r in rest):.0f} | "
-                     f"{sum(r['ms'] for r in rest):.3f} | {100 * sum(r['share'] for r in rest):.1f} % |")
+        lines.append(
+            f"| ({len(rest)} others) | {sum(r['calls'] for r in rest):.0f} | "
+            f"{sum(r['ms'] for r in rest):.3f} | {100 * sum(r['share'] for r in rest):.1f} % |"
+        )
     return lines
 
 
@@ -322,8 +381,14 @@ def _failed(kind, n, sub, e) -> dict:
     import traceback
 
     traceback.print_exc()
-    return dict(kind=kind, worlds=n, substeps=sub, steps_per_s=float("nan"), ms_per_step=float("nan"),
-                error=f"{type(e).__name__}: {e}"[:300])
+    return dict(
+        kind=kind,
+        worlds=n,
+        substeps=sub,
+        steps_per_s=float("nan"),
+        ms_per_step=float("nan"),
+        error=f"{type(e).__name__}: {e}"[:300],
+    )
 
 
 def main(argv=None) -> int:
@@ -348,8 +413,10 @@ def run(args: BenchConfig) -> list[dict]:
         raise UsageError(f"kernels= needs a CUDA device (Warp's CUDA activity timing), got {device!r}")
     name = _device_name(device)
     rows = []
-    header = ["| device | kind | worlds | substeps | env steps/s | ms/step | GPU mem used [GiB] |",
-              "|---|---|---|---|---|---|---|"]
+    header = [
+        "| device | kind | worlds | substeps | env steps/s | ms/step | GPU mem used [GiB] |",
+        "|---|---|---|---|---|---|---|",
+    ]
     if scene:
         header = [f"Scene settings: {' '.join(f'{k}={v}' for k, v in scene.items())}", ""] + header
     lines = list(header)
@@ -359,9 +426,19 @@ def run(args: BenchConfig) -> list[dict]:
             got = []
             if args.env:
                 try:
-                    got = bench_env(n, sub, device, args.steps, args.warmup, mode=args.mode,
-                                    ppo_iterations=args.ppo, profile=args.profile == n, scene=scene,
-                                    ppo_compile=args.ppo_compile, ppo_updates=tuple(args.ppo_update))
+                    got = bench_env(
+                        n,
+                        sub,
+                        device,
+                        args.steps,
+                        args.warmup,
+                        mode=args.mode,
+                        ppo_iterations=args.ppo,
+                        profile=args.profile == n,
+                        scene=scene,
+                        ppo_compile=args.ppo_compile,
+                        ppo_updates=tuple(args.ppo_update),
+                    )
                 except Exception as e:  # report and go on: one row failing (e.g. memory) is a result too
                     got = [_failed(f"env ({args.mode})", n, sub, e)]
             if not args.env or "error" in got[0]:
@@ -375,8 +452,11 @@ def run(args: BenchConfig) -> list[dict]:
                 row["mem_gib"] = mem
                 row["scene"] = scene
                 rows.append(row)
-                line = (f"| {name} | {row['kind']} | {n} | {sub} | {row['steps_per_s']:,.0f} | "
-                        f"{row['ms_per_step']:.2f} | {row['mem_gib']:.2f} |" + (f" {row['error']}" if "error" in row else ""))
+                line = (
+                    f"| {name} | {row['kind']} | {n} | {sub} | {row['steps_per_s']:,.0f} | "
+                    f"{row['ms_per_step']:.2f} | {row['mem_gib']:.2f} |"
+                    + (f" {row['error']}" if "error" in row else "")
+                )
                 lines.append(line)
                 print(line, flush=True)
             del got
@@ -385,11 +465,17 @@ def run(args: BenchConfig) -> list[dict]:
     if prof:
         r = prof[0]
         p = r["profile"]
-        lines += ["", f"One PPO iteration at {r['worlds']} worlds ({r['substeps']} substeps) on {name}, "
-                  "each phase synchronised [ms]:", "", "| phase | ms per iteration | share |", "|---|---|---|"]
+        lines += [
+            "",
+            f"One PPO iteration at {r['worlds']} worlds ({r['substeps']} substeps) on {name}, "
+            "each phase synchronised [ms]:",
+            "",
+            "| phase | ms per iteration | share |",
+            "|---|---|---|",
+        ]
         lines += [f"| {k} | {v:.1f} | {100 * v / p['total']:.0f} % |" for k, v in p.items() if k != "total"]
         lines.append(f"| total | {p['total']:.1f} | 100 % |")
-        print("\n".join(lines[-len(p) - 5:]), flush=True)
+        print("\n".join(lines[-len(p) - 5 :]), flush=True)
     if args.kernels:
         try:
             kp = kernel_profile(args.worlds[0], substeps[0], device, args.kernels, args.warmup, **scene)

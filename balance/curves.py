@@ -32,8 +32,11 @@ class CurvesConfig(Settings):
 
     out: str = setting(MISSING, "the PNG to write")
     labels: Optional[List[str]] = setting(None, "one legend label per run (null: each run's folder name)")
-    target: float = setting(950.0, "the episode-length line and the first-reach report [control steps]",
-                            Number(text="a number", finite=True))
+    target: float = setting(
+        950.0,
+        "the episode-length line and the first-reach report [control steps]",
+        Number(text="a number", finite=True),
+    )
     title: str = setting("", "the figure's title")
 
 
@@ -116,10 +119,12 @@ def run(paths: list[str], opts: CurvesConfig) -> None:
     for m, lab in zip(runs, labels):
         hit = first_reach(m["env_steps"], m["mean_episode_length"], opts.target)
         best = int(np.nanargmax(m["mean_episode_length"]))
-        print(f"{lab}: {m['env_steps'][-1] / 1e6:.1f} M steps; episode length "
-              + (f"first >= {opts.target:g} at {hit / 1e6:.1f} M" if hit is not None else "never reached the target")
-              + f"; best {m['mean_episode_length'][best]:.1f} at {m['env_steps'][best] / 1e6:.1f} M; "
-              f"last {m['mean_episode_length'][-1]:.1f}")
+        print(
+            f"{lab}: {m['env_steps'][-1] / 1e6:.1f} M steps; episode length "
+            + (f"first >= {opts.target:g} at {hit / 1e6:.1f} M" if hit is not None else "never reached the target")
+            + f"; best {m['mean_episode_length'][best]:.1f} at {m['env_steps'][best] / 1e6:.1f} M; "
+            f"last {m['mean_episode_length'][-1]:.1f}"
+        )
     plot(runs, labels, opts.out, opts.target, opts.title)
 
 

@@ -66,8 +66,9 @@ class ObservationLayout:
         task.tail_terms(self.obs)
         h = self.history
         if isinstance(h, bool) or not isinstance(h, (int, np.integer)) or not 1 <= h <= task.MAX_OBS_HISTORY:
-            raise ValueError(f"obs_history={h!r} is not allowed; it must be an integer from 1 to "
-                             f"{task.MAX_OBS_HISTORY}")
+            raise ValueError(
+                f"obs_history={h!r} is not allowed; it must be an integer from 1 to {task.MAX_OBS_HISTORY}"
+            )
         if self.obs == "paper":
             object.__setattr__(self, "history", 1)
 
@@ -76,8 +77,13 @@ class ObservationLayout:
         """From an env config (``EnvConfig.to_dict()``) or a run's ``config.yaml`` (its ``env`` section): ``mode``,
         ``obs``, ``board_imu``, ``roller_sensor``, ``obs_history``, the env's defaults where missing."""
         env = {**cfg, **(cfg.get("env") or {})}
-        return cls(mode=str(cfg["mode"]), obs=str(cfg.get("obs", "paper")), board_imu=bool(env.get("board_imu", True)),
-                   roller_sensor=bool(env.get("roller_sensor", False)), history=int(env.get("obs_history", 1)))
+        return cls(
+            mode=str(cfg["mode"]),
+            obs=str(cfg.get("obs", "paper")),
+            board_imu=bool(env.get("board_imu", True)),
+            roller_sensor=bool(env.get("roller_sensor", False)),
+            history=int(env.get("obs_history", 1)),
+        )
 
     @property
     def num_controlled(self) -> int:
@@ -155,20 +161,34 @@ def simulated_readings(joint_pos, joint_vel, state: PrivilegedState) -> Readings
     gyro and gravity direction in the torso frame, the board's roll and its rate about its own x axis, the roller
     centre in the board frame along y; ``state`` kept for ``obs=paper``."""
     rot, brot = state.torso.rot, state.board.rot
-    return Readings(joint_pos=joint_pos, joint_vel=joint_vel, gyro=rot.T @ state.torso_ang_vel,
-                    gravity=rot.T @ np.array([0.0, 0.0, -1.0]), board_angle=euler_xyz(state.board.quat)[0],
-                    board_rate=(brot.T @ state.board_ang_vel)[0],
-                    roller_offset=(brot.T @ (state.roller_pos - state.board.pos))[1], state=state)
+    return Readings(
+        joint_pos=joint_pos,
+        joint_vel=joint_vel,
+        gyro=rot.T @ state.torso_ang_vel,
+        gravity=rot.T @ np.array([0.0, 0.0, -1.0]),
+        board_angle=euler_xyz(state.board.quat)[0],
+        board_rate=(brot.T @ state.board_ang_vel)[0],
+        roller_offset=(brot.T @ (state.roller_pos - state.board.pos))[1],
+        state=state,
+    )
 
 
 def paper_terms(state: PrivilegedState) -> dict:
     """Table III's terms after the joint terms (kernels/observations.py compute_observations)."""
     t, b = state.torso, state.board
     ideal = b.pos + b.rot @ np.asarray(spec.IDEAL_LEFT_FOOT_IN_BOARD)
-    return {"root_ang_vel": state.torso_ang_vel, "root_euler": euler_xyz(t.quat), "root_pos": t.pos,
-            "l_foot_rel": state.l_foot_pos - t.pos, "r_foot_rel": state.r_foot_pos - t.pos,
-            "l_foot_dist": np.linalg.norm(state.l_foot_pos - ideal), "up_proj": t.rot[2, 2], "board_pos": b.pos,
-            "board_angle": euler_xyz(b.quat)[0], "roller_pos": state.roller_pos}
+    return {
+        "root_ang_vel": state.torso_ang_vel,
+        "root_euler": euler_xyz(t.quat),
+        "root_pos": t.pos,
+        "l_foot_rel": state.l_foot_pos - t.pos,
+        "r_foot_rel": state.r_foot_pos - t.pos,
+        "l_foot_dist": np.linalg.norm(state.l_foot_pos - ideal),
+        "up_proj": t.rot[2, 2],
+        "board_pos": b.pos,
+        "board_angle": euler_xyz(b.quat)[0],
+        "roller_pos": state.roller_pos,
+    }
 
 
 class Observation:
@@ -179,8 +199,13 @@ class Observation:
     controller holds them), and the last ``layout.history`` readings, newest first. At the first call and after
     :meth:`reset` (or ``reset=True``) the current reading fills every slot and nothing is delayed."""
 
-    def __init__(self, layout: ObservationLayout, sensor_noise: bool = False, latency: int = 0,
-                 rng: np.random.Generator | None = None):
+    def __init__(
+        self,
+        layout: ObservationLayout,
+        sensor_noise: bool = False,
+        latency: int = 0,
+        rng: np.random.Generator | None = None,
+    ):
         if latency not in (0, 1):
             raise ValueError(f"obs_latency={latency!r} is not allowed; allowed: 0, 1")
         self.layout, self.terms, self.latency = layout, layout.terms, int(latency)
@@ -198,8 +223,13 @@ class Observation:
         r = readings
         values = {"joint_pos": r.joint_pos, "joint_vel": r.joint_vel, "prev_target": prev_target}
         if self.deployable:
-            values.update(imu_ang_vel=r.gyro, imu_gravity=r.gravity, board_imu_angle=r.board_angle,
-                          board_imu_rate=r.board_rate, roller_offset=r.roller_offset)
+            values.update(
+                imu_ang_vel=r.gyro,
+                imu_gravity=r.gravity,
+                board_imu_angle=r.board_angle,
+                board_imu_rate=r.board_rate,
+                roller_offset=r.roller_offset,
+            )
         elif r.state is None:
             raise ValueError("obs=paper needs readings.state (the simulator's privileged state)")
         else:
@@ -291,15 +321,22 @@ def check_file(manifest: dict | None, path) -> None:
     if want is None:
         raise ValueError(f"{path.name} is not listed in {path.parent / 'manifest.json'}")
     if sha256(path) != want:
-        raise ValueError(f"{path} does not match its manifest (sha256 {sha256(path)[:12]}…, the manifest lists "
-                         f"{want[:12]}…); export the checkpoint again")
+        raise ValueError(
+            f"{path} does not match its manifest (sha256 {sha256(path)[:12]}…, the manifest lists "
+            f"{want[:12]}…); export the checkpoint again"
+        )
 
 
 def layout_from_manifest(manifest: dict) -> ObservationLayout:
     """The :class:`ObservationLayout` a manifest describes (its size checked)."""
     o = manifest["observation"]
-    lay = ObservationLayout(mode=str(manifest["mode"]), obs=str(o["obs"]), board_imu=bool(o["board_imu"]),
-                            roller_sensor=bool(o["roller_sensor"]), history=int(o["history"]))
+    lay = ObservationLayout(
+        mode=str(manifest["mode"]),
+        obs=str(o["obs"]),
+        board_imu=bool(o["board_imu"]),
+        roller_sensor=bool(o["roller_sensor"]),
+        history=int(o["history"]),
+    )
     if lay.size != int(o["size"]):
         raise ValueError(f"the manifest's observation has size {o['size']}, its layout {lay.size}")
     return lay
@@ -330,8 +367,10 @@ class Policy:
         if backend not in ("onnx", "numpy"):
             raise ValueError(f"backend={backend!r} is not allowed; allowed: auto, onnx, numpy")
         if backend == "numpy" and not npz.is_file():
-            raise ValueError(f"no policy.npz at {folder} (export it with python play.py <checkpoint> export=true, "
-                             "or run policy.onnx with onnxruntime)")
+            raise ValueError(
+                f"no policy.npz at {folder} (export it with python play.py <checkpoint> export=true, "
+                "or run policy.onnx with onnxruntime)"
+            )
         manifest = read_manifest(folder)
         file = onnx if backend == "onnx" else npz
         if file.is_file():
@@ -360,8 +399,9 @@ class OnnxPolicy(Policy):
         try:
             self.session = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
         except Exception as e:
-            raise ValueError(f"{path} is not a loadable ONNX model ({type(e).__name__}: "
-                             f"{(str(e).splitlines() or [''])[0][:160]})") from None
+            raise ValueError(
+                f"{path} is not a loadable ONNX model ({type(e).__name__}: {(str(e).splitlines() or [''])[0][:160]})"
+            ) from None
         inp, outs = self.session.get_inputs(), self.session.get_outputs()
         if len(inp) != 1 or inp[0].name != "obs" or not any(o.name == "actions" for o in outs):
             raise ValueError(f"{path} is not an exported policy (expected input 'obs' and output 'actions')")
@@ -378,8 +418,9 @@ class OnnxPolicy(Policy):
 ACTIVATIONS = {
     "identity": lambda x, p: x,
     "elu": lambda x, p: np.where(x > 0, x, p * np.expm1(np.minimum(x, 0))),
-    "selu": lambda x, p: np.float32(1.0507009873554805) * np.where(x > 0, x, np.float32(1.6732632423543772)
-                                                                   * np.expm1(np.minimum(x, 0))),
+    "selu": lambda x, p: (
+        np.float32(1.0507009873554805) * np.where(x > 0, x, np.float32(1.6732632423543772) * np.expm1(np.minimum(x, 0)))
+    ),
     "relu": lambda x, p: np.maximum(x, 0),
     "leaky_relu": lambda x, p: np.where(x >= 0, x, p * x),
     "tanh": lambda x, p: np.tanh(x),
@@ -404,9 +445,12 @@ class MlpPolicy(Policy):
         kinds = [str(k) for k in data.get("layers", [])]
         if "linear" not in kinds or not set(kinds) <= {"linear", *ACTIVATIONS}:
             raise ValueError(f"{path}: layers {kinds} are not linear layers and {', '.join(ACTIVATIONS)}")
-        self.layers = [(k, data[f"weight_{i}"].astype(np.float32), data[f"bias_{i}"].astype(np.float32))
-                       if k == "linear" else (k, np.float32(data.get(f"param_{i}", 0.0)), None)
-                       for i, k in enumerate(kinds)]
+        self.layers = [
+            (k, data[f"weight_{i}"].astype(np.float32), data[f"bias_{i}"].astype(np.float32))
+            if k == "linear"
+            else (k, np.float32(data.get(f"param_{i}", 0.0)), None)
+            for i, k in enumerate(kinds)
+        ]
         linear = [w for k, w, _ in self.layers if k == "linear"]
         self.num_obs, self.num_actions = int(linear[0].shape[1]), int(linear[-1].shape[0])
 
@@ -426,14 +470,22 @@ class Controller:
     reset does the same). ``sensor_noise`` / ``latency`` add the env's simulated sensor effects (off on a robot,
     whose sensors have their own)."""
 
-    def __init__(self, layout: ObservationLayout, policy: Policy, sensor_noise: bool = False, latency: int = 0,
-                 rng: np.random.Generator | None = None):
+    def __init__(
+        self,
+        layout: ObservationLayout,
+        policy: Policy,
+        sensor_noise: bool = False,
+        latency: int = 0,
+        rng: np.random.Generator | None = None,
+    ):
         self.layout, self.policy = layout, policy
         self.action_map = ActionMap(layout.mode)
         na = self.action_map.mode.num_actions
         if policy.num_obs not in (None, layout.size) or policy.num_actions not in (None, na):
-            raise ValueError(f"the policy takes {policy.num_obs} observations and gives {policy.num_actions} actions; "
-                             f"the layout (mode {layout.mode}, obs={layout.obs}) has {layout.size}, the mode {na}")
+            raise ValueError(
+                f"the policy takes {policy.num_obs} observations and gives {policy.num_actions} actions; "
+                f"the layout (mode {layout.mode}, obs={layout.obs}) has {layout.size}, the mode {na}"
+            )
         self.observation = Observation(layout, sensor_noise, latency, rng)
         self.prev_target = self.obs = None
 

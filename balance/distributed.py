@@ -40,8 +40,10 @@ def dist_info(environ=None) -> DistInfo:
 
     info = DistInfo(rank=get("RANK", 0), local_rank=get("LOCAL_RANK", 0), world_size=get("WORLD_SIZE", 1))
     if info.world_size < 1 or not 0 <= info.rank < info.world_size or info.local_rank < 0:
-        raise ValueError(f"inconsistent torchrun environment: RANK={info.rank}, LOCAL_RANK={info.local_rank}, "
-                         f"WORLD_SIZE={info.world_size}")
+        raise ValueError(
+            f"inconsistent torchrun environment: RANK={info.rank}, LOCAL_RANK={info.local_rank}, "
+            f"WORLD_SIZE={info.world_size}"
+        )
     return info
 
 
@@ -51,8 +53,9 @@ def rank_device(info: DistInfo, device: str | None, cuda_count: int) -> str | No
         return device
     want = f"cuda:{info.local_rank}"
     if device not in (None, "", "auto", "cuda", want):
-        raise ValueError(f"device={device!r} cannot be used with torchrun: rank {info.rank} runs on {want} "
-                         "(leave device unset)")
+        raise ValueError(
+            f"device={device!r} cannot be used with torchrun: rank {info.rank} runs on {want} (leave device unset)"
+        )
     if info.local_rank >= cuda_count:
         raise ValueError(f"LOCAL_RANK={info.local_rank} needs {info.local_rank + 1} GPUs; this host has {cuda_count}")
     return want

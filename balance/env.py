@@ -23,8 +23,9 @@ from .modes import get_mode
 from .scene import Scene
 
 #: the env's own Warp modules, compiled with the physics' in one parallel batch (:func:`balance.scene.preload`)
-TASK_MODULES = tuple(f"balance.kernels.{m}" for m in
-                     ("actions", "observations", "randomization", "reset", "rewards", "terminations"))
+TASK_MODULES = tuple(
+    f"balance.kernels.{m}" for m in ("actions", "observations", "randomization", "reset", "rewards", "terminations")
+)
 OBS = task.OBS
 #: sensor noise std of the deployable observation (sensor_noise=true): joint encoder position [rad], velocity
 #: [rad/s], gyro [rad/s], gravity direction [-], board IMU angle [rad], board IMU rate [rad/s], roller range
@@ -37,8 +38,9 @@ MAX_OBS_HISTORY = task.MAX_OBS_HISTORY
 def policy_obs_size(cfg: EnvConfig) -> int:
     """Size of the actor ("policy") observation for a config: 3 N + 24 (Table III) or the deployable
     (3 N + 6, + 2 with the board IMU, + 1 with the roller range finder) x obs_history (:mod:`balance.task`)."""
-    return task.policy_obs_size(get_mode(cfg.mode).num_controlled, cfg.obs, cfg.board_imu, cfg.roller_sensor,
-                                cfg.obs_history)
+    return task.policy_obs_size(
+        get_mode(cfg.mode).num_controlled, cfg.obs, cfg.board_imu, cfg.roller_sensor, cfg.obs_history
+    )
 
 
 def _torch_device(device: wp.context.Device) -> torch.device:
@@ -47,11 +49,14 @@ def _torch_device(device: wp.context.Device) -> torch.device:
 
 from rsl_rl.env import VecEnv  # noqa: E402
 
-
 #: the entries of extras["log"], in the order of their vector: the last finished episode's total and per-term
 #: rewards and its length (``last_sum`` columns), then the episode ends of the step per reason
-_LOG_NAMES = (("Episode_Reward/total",) + tuple(f"Episode_Reward/{t}" for t in K.TERMS) + ("Episode/length_last",)
-              + tuple(f"Episode_Termination/{r}" for r in K.REASONS.values()))
+_LOG_NAMES = (
+    ("Episode_Reward/total",)
+    + tuple(f"Episode_Reward/{t}" for t in K.TERMS)
+    + ("Episode/length_last",)
+    + tuple(f"Episode_Termination/{r}" for r in K.REASONS.values())
+)
 
 
 class PackedLog(MutableMapping):
@@ -120,10 +125,17 @@ class BalanceEnv(VecEnv):
         ints = lambda a: wp.array(np.asarray(a, dtype=np.int32), dtype=int, device=d)  # noqa: E731
         floats = lambda a: wp.array(np.asarray(a, dtype=np.float32), dtype=float, device=d)  # noqa: E731
         self._m = dict(
-            ctrl_joint=ints(ctrl), ctrl_action=ints(m.ctrl_action), ctrl_weight=floats(m.ctrl_weight),
-            ctrl_scale=floats(m.ctrl_scale), ctrl_mid=floats(m.ctrl_mid), held_joint=ints(m.held_joint),
-            held_target=floats(m.held_target), ctrl_coord=ints(lay.joint_coord[ctrl]),
-            ctrl_dof=ints(lay.joint_dof[ctrl]), joint_coord=ints(lay.joint_coord), joint_dof=ints(lay.joint_dof),
+            ctrl_joint=ints(ctrl),
+            ctrl_action=ints(m.ctrl_action),
+            ctrl_weight=floats(m.ctrl_weight),
+            ctrl_scale=floats(m.ctrl_scale),
+            ctrl_mid=floats(m.ctrl_mid),
+            held_joint=ints(m.held_joint),
+            held_target=floats(m.held_target),
+            ctrl_coord=ints(lay.joint_coord[ctrl]),
+            ctrl_dof=ints(lay.joint_dof[ctrl]),
+            joint_coord=ints(lay.joint_coord),
+            joint_dof=ints(lay.joint_dof),
             lower=floats([j.lower for j in spec.REVOLUTE_JOINTS]),
             upper=floats([j.upper for j in spec.REVOLUTE_JOINTS]),
         )
@@ -131,17 +143,21 @@ class BalanceEnv(VecEnv):
         self.base_kp, self.base_kd = floats(kp), floats(kd)
         # robot collision shapes other than the feet, for the "body touches the ground" termination
         shapes = task.body_ground_shapes()
-        self._shapes = dict(body=ints([lay.body[s[0]] for s in shapes]), kind=ints([s[1] for s in shapes]),
-                            pos=wp.array([s[2] for s in shapes], dtype=wp.vec3, device=d),
-                            size=wp.array([tuple(map(float, s[3])) for s in shapes], dtype=wp.vec3, device=d))
+        self._shapes = dict(
+            body=ints([lay.body[s[0]] for s in shapes]),
+            kind=ints([s[1] for s in shapes]),
+            pos=wp.array([s[2] for s in shapes], dtype=wp.vec3, device=d),
+            size=wp.array([tuple(map(float, s[3])) for s in shapes], dtype=wp.vec3, device=d),
+        )
         b = spec.BOARD
         self._board_center, self._board_half = wp.vec3(*b.com), wp.vec3(*b.half_extents)
         self._ideal = wp.vec3(*spec.IDEAL_LEFT_FOOT_IN_BOARD)
         self.default_q = wp.array(self.scene.model.joint_q.numpy()[: lay.coords_per_world], dtype=float, device=d)
         # per-world RNG streams, seeded from the env seed (or per block of worlds from cfg.seeds)
         seeds, block = ([self.cfg.seed], n) if self.cfg.seeds is None else (self.cfg.seeds, n // len(self.cfg.seeds))
-        streams = np.concatenate([np.random.default_rng(s).integers(1, 2**32 - 1, block, dtype=np.uint32)
-                                  for s in seeds])
+        streams = np.concatenate(
+            [np.random.default_rng(s).integers(1, 2**32 - 1, block, dtype=np.uint32) for s in seeds]
+        )
         self.rng = wp.array(streams, dtype=wp.uint32, device=d)
         z = lambda *shape, dtype=float: wp.zeros(shape, dtype=dtype, device=d)  # noqa: E731
         self.actions = z(n, self.num_actions)
@@ -150,8 +166,11 @@ class BalanceEnv(VecEnv):
         cfg = self.cfg
         self.deployable = cfg.obs == "deployable"
         self.actor_obs = z(n, self.num_obs) if self.deployable else self.obs
-        frame = task.deployable_frame_size(self.mode.num_controlled, cfg.board_imu, cfg.roller_sensor) \
-            if self.deployable else self.num_obs
+        frame = (
+            task.deployable_frame_size(self.mode.num_controlled, cfg.board_imu, cfg.roller_sensor)
+            if self.deployable
+            else self.num_obs
+        )
         self.held_obs = z(n, frame)  # the deployable sensors' last readings (one frame)
         self.sensor_noise = floats(SENSOR_NOISE if cfg.sensor_noise else (0.0,) * len(SENSOR_NOISE))
         self.reward = z(n)
@@ -186,10 +205,19 @@ class BalanceEnv(VecEnv):
             randomized[lay.robot_bodies] = 1
             randomized[lay.body["board"]] = 1
             lo, hi = self.cfg.mass_range
-            wp.launch(K.scale_masses, dim=n, device=d,
-                      inputs=[self.rng, wp.array(randomized, dtype=int, device=d), lo, hi, lay.bodies_per_world],
-                      outputs=[model.body_mass, model.body_inertia, model.body_inv_mass, model.body_inv_inertia,
-                               self.mass_scale])
+            wp.launch(
+                K.scale_masses,
+                dim=n,
+                device=d,
+                inputs=[self.rng, wp.array(randomized, dtype=int, device=d), lo, hi, lay.bodies_per_world],
+                outputs=[
+                    model.body_mass,
+                    model.body_inertia,
+                    model.body_inv_mass,
+                    model.body_inv_inertia,
+                    self.mass_scale,
+                ],
+            )
             import newton
 
             sc.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES)
@@ -201,72 +229,207 @@ class BalanceEnv(VecEnv):
         import newton
 
         c, lay = self.cfg, self.scene.layout
-        wp.launch(K.randomize_gains, dim=self.num_envs, device=self.wp_device,
-                  inputs=[mask, self.rng, self.base_kp, self.base_kd, c.kp_range[0], c.kp_range[1], c.kd_range[0],
-                          c.kd_range[1], self._m["joint_dof"], lay.dofs_per_world],
-                  outputs=[self.scene.model.joint_target_ke, self.scene.model.joint_target_kd])
+        wp.launch(
+            K.randomize_gains,
+            dim=self.num_envs,
+            device=self.wp_device,
+            inputs=[
+                mask,
+                self.rng,
+                self.base_kp,
+                self.base_kd,
+                c.kp_range[0],
+                c.kp_range[1],
+                c.kd_range[0],
+                c.kd_range[1],
+                self._m["joint_dof"],
+                lay.dofs_per_world,
+            ],
+            outputs=[self.scene.model.joint_target_ke, self.scene.model.joint_target_kd],
+        )
         self.scene.solver.notify_model_changed(newton.ModelFlags.JOINT_DOF_FORCE_PROPERTIES)
 
     # ------------------------------------------------------------------ the step, as kernels
     def _launch_actions(self):
         m, lay = self._m, self.scene.layout
         noise = self.cfg.action_noise if self.cfg.randomize else 0.0
-        wp.launch(K.map_actions, dim=self.num_envs, device=self.wp_device,
-                  inputs=[self.actions, noise, self.rng, m["ctrl_joint"], m["ctrl_action"], m["ctrl_weight"],
-                          m["ctrl_scale"], m["ctrl_mid"], m["held_joint"], m["held_target"], m["joint_coord"],
-                          m["lower"], m["upper"], lay.coords_per_world],
-                  outputs=[self.scene.control.joint_target_q, self.prev_target])
+        wp.launch(
+            K.map_actions,
+            dim=self.num_envs,
+            device=self.wp_device,
+            inputs=[
+                self.actions,
+                noise,
+                self.rng,
+                m["ctrl_joint"],
+                m["ctrl_action"],
+                m["ctrl_weight"],
+                m["ctrl_scale"],
+                m["ctrl_mid"],
+                m["held_joint"],
+                m["held_target"],
+                m["joint_coord"],
+                m["lower"],
+                m["upper"],
+                lay.coords_per_world,
+            ],
+            outputs=[self.scene.control.joint_target_q, self.prev_target],
+        )
 
     def _launch_post(self):
         c, lay, s = self.cfg, self.scene.layout, self.scene.state_0
         b = lay.body
-        wp.launch(K.compute_terminations, dim=self.num_envs, device=self.wp_device,
-                  inputs=[s.joint_q, s.joint_qd, s.body_q, self.ep_len, c.max_episode_length, lay.coords_per_world,
-                          lay.dofs_per_world, lay.bodies_per_world, b["torso_link"], b["l_foot_link"], b["board"],
-                          self._ideal, self._board_center, self._board_half, self._shapes["body"],
-                          self._shapes["kind"], self._shapes["pos"], self._shapes["size"], c.torso_min_z,
-                          c.foot_max_dist, math.radians(c.board_max_yaw_deg), c.ground_eps, int(c.time_out)],
-                  outputs=[self.reason, self.failed, self.done, self.time_out])
-        wp.launch(K.compute_rewards, dim=self.num_envs, device=self.wp_device,
-                  inputs=[s.body_q, s.body_qd, self.failed, self.reason, lay.bodies_per_world, b["torso_link"],
-                          b["l_foot_link"], b["board"], self._ideal, K.REFERENCE if c.reward == "reference" else K.PAPER,
-                          c.board_weight, c.foot_weight, c.failure_reward],
-                  outputs=[self.reward, self.terms])
-        wp.launch(K.episode_bookkeeping, dim=self.num_envs, device=self.wp_device,
-                  inputs=[self.done, self.reason, self.reward, self.terms, self.ep_len],
-                  outputs=[self.ep_sum, self.last_sum, self.counts])
+        wp.launch(
+            K.compute_terminations,
+            dim=self.num_envs,
+            device=self.wp_device,
+            inputs=[
+                s.joint_q,
+                s.joint_qd,
+                s.body_q,
+                self.ep_len,
+                c.max_episode_length,
+                lay.coords_per_world,
+                lay.dofs_per_world,
+                lay.bodies_per_world,
+                b["torso_link"],
+                b["l_foot_link"],
+                b["board"],
+                self._ideal,
+                self._board_center,
+                self._board_half,
+                self._shapes["body"],
+                self._shapes["kind"],
+                self._shapes["pos"],
+                self._shapes["size"],
+                c.torso_min_z,
+                c.foot_max_dist,
+                math.radians(c.board_max_yaw_deg),
+                c.ground_eps,
+                int(c.time_out),
+            ],
+            outputs=[self.reason, self.failed, self.done, self.time_out],
+        )
+        wp.launch(
+            K.compute_rewards,
+            dim=self.num_envs,
+            device=self.wp_device,
+            inputs=[
+                s.body_q,
+                s.body_qd,
+                self.failed,
+                self.reason,
+                lay.bodies_per_world,
+                b["torso_link"],
+                b["l_foot_link"],
+                b["board"],
+                self._ideal,
+                K.REFERENCE if c.reward == "reference" else K.PAPER,
+                c.board_weight,
+                c.foot_weight,
+                c.failure_reward,
+            ],
+            outputs=[self.reward, self.terms],
+        )
+        wp.launch(
+            K.episode_bookkeeping,
+            dim=self.num_envs,
+            device=self.wp_device,
+            inputs=[self.done, self.reason, self.reward, self.terms, self.ep_len],
+            outputs=[self.ep_sum, self.last_sum, self.counts],
+        )
 
     def _launch_reset(self, mask):
         import newton
 
         c, lay, m, sc = self.cfg, self.scene.layout, self._m, self.scene
-        wp.launch(K.masks_from_done, dim=sc.model.articulation_count, device=self.wp_device,
-                  inputs=[mask, sc.model.articulation_world], outputs=[self.world_mask, self.art_mask])
+        wp.launch(
+            K.masks_from_done,
+            dim=sc.model.articulation_count,
+            device=self.wp_device,
+            inputs=[mask, sc.model.articulation_world],
+            outputs=[self.world_mask, self.art_mask],
+        )
         sc.solver.reset(sc.state_0, self.world_mask)
-        wp.launch(K.reset_worlds, dim=self.num_envs, device=self.wp_device,
-                  inputs=[mask, self.rng, self.default_q, m["joint_coord"], m["joint_dof"], m["lower"], m["upper"],
-                          c.joint_pos_noise, c.joint_vel_noise, lay.coords_per_world, lay.dofs_per_world,
-                          m["ctrl_coord"]],
-                  outputs=[sc.state_0.joint_q, sc.state_0.joint_qd, self.ep_len, self.prev_target])
+        wp.launch(
+            K.reset_worlds,
+            dim=self.num_envs,
+            device=self.wp_device,
+            inputs=[
+                mask,
+                self.rng,
+                self.default_q,
+                m["joint_coord"],
+                m["joint_dof"],
+                m["lower"],
+                m["upper"],
+                c.joint_pos_noise,
+                c.joint_vel_noise,
+                lay.coords_per_world,
+                lay.dofs_per_world,
+                m["ctrl_coord"],
+            ],
+            outputs=[sc.state_0.joint_q, sc.state_0.joint_qd, self.ep_len, self.prev_target],
+        )
         if c.randomize:
             self._launch_gains(mask)
         newton.eval_fk(sc.model, sc.state_0.joint_q, sc.state_0.joint_qd, sc.state_0, mask=self.art_mask)
 
     def _launch_obs(self, reset):
         lay, s, m, b = self.scene.layout, self.scene.state_0, self._m, self.scene.layout.body
-        wp.launch(K.compute_observations, dim=self.num_envs, device=self.wp_device,
-                  inputs=[s.joint_q, s.joint_qd, s.body_q, s.body_qd, self.prev_target, m["ctrl_coord"],
-                          m["ctrl_dof"], lay.coords_per_world, lay.dofs_per_world, lay.bodies_per_world,
-                          b["torso_link"], b["l_foot_link"], b["r_foot_link"], b["board"], b["roller"], self._ideal],
-                  outputs=[self.obs])
+        wp.launch(
+            K.compute_observations,
+            dim=self.num_envs,
+            device=self.wp_device,
+            inputs=[
+                s.joint_q,
+                s.joint_qd,
+                s.body_q,
+                s.body_qd,
+                self.prev_target,
+                m["ctrl_coord"],
+                m["ctrl_dof"],
+                lay.coords_per_world,
+                lay.dofs_per_world,
+                lay.bodies_per_world,
+                b["torso_link"],
+                b["l_foot_link"],
+                b["r_foot_link"],
+                b["board"],
+                b["roller"],
+                self._ideal,
+            ],
+            outputs=[self.obs],
+        )
         if self.deployable:
-            wp.launch(K.compute_deployable_observations, dim=self.num_envs, device=self.wp_device,
-                      inputs=[s.joint_q, s.joint_qd, s.body_q, s.body_qd, self.prev_target, m["ctrl_coord"],
-                              m["ctrl_dof"], lay.coords_per_world, lay.dofs_per_world, lay.bodies_per_world,
-                              b["torso_link"], b["board"], b["roller"], int(self.cfg.board_imu),
-                              int(self.cfg.roller_sensor), self.sensor_noise, self.rng, int(self.cfg.obs_latency),
-                              reset, self.held_obs],
-                      outputs=[self.actor_obs])
+            wp.launch(
+                K.compute_deployable_observations,
+                dim=self.num_envs,
+                device=self.wp_device,
+                inputs=[
+                    s.joint_q,
+                    s.joint_qd,
+                    s.body_q,
+                    s.body_qd,
+                    self.prev_target,
+                    m["ctrl_coord"],
+                    m["ctrl_dof"],
+                    lay.coords_per_world,
+                    lay.dofs_per_world,
+                    lay.bodies_per_world,
+                    b["torso_link"],
+                    b["board"],
+                    b["roller"],
+                    int(self.cfg.board_imu),
+                    int(self.cfg.roller_sensor),
+                    self.sensor_noise,
+                    self.rng,
+                    int(self.cfg.obs_latency),
+                    reset,
+                    self.held_obs,
+                ],
+                outputs=[self.actor_obs],
+            )
 
     def _step_body(self):
         wp.launch(K.count_steps, dim=self.num_envs, inputs=[self.ep_len], device=self.wp_device)
@@ -302,9 +465,24 @@ class BalanceEnv(VecEnv):
 
     def _snapshot(self):
         s = self.scene
-        arrays = [s.state_0.joint_q, s.state_0.joint_qd, s.state_0.body_q, s.state_0.body_qd, self.rng,
-                  self.prev_target, self.obs, self.actor_obs, self.held_obs, self.ep_len, s.model.joint_target_ke, s.model.joint_target_kd,
-                  s.control.joint_target_q, self.ep_sum, self.last_sum, self.counts]
+        arrays = [
+            s.state_0.joint_q,
+            s.state_0.joint_qd,
+            s.state_0.body_q,
+            s.state_0.body_qd,
+            self.rng,
+            self.prev_target,
+            self.obs,
+            self.actor_obs,
+            self.held_obs,
+            self.ep_len,
+            s.model.joint_target_ke,
+            s.model.joint_target_kd,
+            s.control.joint_target_q,
+            self.ep_sum,
+            self.last_sum,
+            self.counts,
+        ]
         return [(a, wp.clone(a)) for a in arrays]
 
     @staticmethod
@@ -376,8 +554,9 @@ class BalanceEnv(VecEnv):
         return self
 
 
-def make_env(mode: str = EnvConfig.mode, num_envs: int = EnvConfig.num_envs, device: str | None = "cuda:0",
-             **overrides) -> BalanceEnv:
+def make_env(
+    mode: str = EnvConfig.mode, num_envs: int = EnvConfig.num_envs, device: str | None = "cuda:0", **overrides
+) -> BalanceEnv:
     """Build the balance env: ``make_env(mode="PLS-R", num_envs=4096, device="cuda:0", reward="reference")``.
     ``device=None`` picks ``cuda:0`` when there is one, else ``cpu``. Overrides are :class:`EnvConfig` fields
     (``scene={...}`` for :class:`balance.scene.SceneConfig`)."""

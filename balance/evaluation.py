@@ -76,8 +76,10 @@ class PushSchedule:
         if int(self.interval) < 1 or not self.increment > 0:
             raise ValueError("push_interval must be >= 1 and push_increment > 0")
         if not (self.step_dt > 0 and 0 < self.duration_s <= self.interval * self.step_dt):
-            raise ValueError(f"push_duration_s={self.duration_s!r} is not allowed; it must be in (0, "
-                             f"{self.interval * self.step_dt:g}] (push_interval x the control step)")
+            raise ValueError(
+                f"push_duration_s={self.duration_s!r} is not allowed; it must be in (0, "
+                f"{self.interval * self.step_dt:g}] (push_interval x the control step)"
+            )
         if self.protocol == "reference":
             self.direction = "3d"
 
@@ -161,8 +163,9 @@ class PushSchedule:
         return dirs * (self.level(t).to(dirs.dtype) * self.increment * self.active(t).to(dirs.dtype)).unsqueeze(1)
 
 
-def run_episode(env, policy, rng: np.random.Generator, push: PushSchedule | None = None,
-                max_steps: int | None = None) -> dict:
+def run_episode(
+    env, policy, rng: np.random.Generator, push: PushSchedule | None = None, max_steps: int | None = None
+) -> dict:
     """One episode of a one-world env (``env.reset(rng) -> obs``; ``env.step(action, force, coverage=1) -> (obs,
     reward, reason bits)`` with ``force`` [N] at the torso COM, world frame, or None, acting for the part
     ``coverage`` of the step, from its start) until a failure, a time-out, a
@@ -181,8 +184,9 @@ def run_episode(env, policy, rng: np.random.Generator, push: PushSchedule | None
             obs, r, reason = env.step(policy(obs), push.force_at(t, direction), push.coverage(t))
         total += r
         if reason & (FAILURES | TIME_OUT | NON_FINITE):
-            return dict(length=t + 1, last_t=t, reward=total, reason=reason, failed=bool(reason & FAILURES),
-                        censored=False)
+            return dict(
+                length=t + 1, last_t=t, reward=total, reason=reason, failed=bool(reason & FAILURES), censored=False
+            )
         t += 1
     return dict(length=t, last_t=t, reward=total, reason=reason, failed=False, censored=True)
 
@@ -195,8 +199,16 @@ def _quotas(n: int, slots: int, device):
     return q
 
 
-def collect_episodes(env, policy, n: int, *, before_step=None, sampling: str = "quota", max_steps: int | None = None,
-                     check_every: int = 16) -> dict[str, np.ndarray]:
+def collect_episodes(
+    env,
+    policy,
+    n: int,
+    *,
+    before_step=None,
+    sampling: str = "quota",
+    max_steps: int | None = None,
+    check_every: int = 16,
+) -> dict[str, np.ndarray]:
     """Run ``policy`` on ``env`` until exactly ``n`` episodes are counted (see the module docstring).
 
     ``before_step(t)`` is called with the 0-based episode step index of every env (``env.episode_length_buf``)
@@ -220,9 +232,16 @@ def collect_episodes(env, policy, n: int, *, before_step=None, sampling: str = "
     width = int(quota.max()) if quota is not None else 0
     count = torch.zeros(E, dtype=torch.long, device=dev)
     rows = torch.arange(E, device=dev)
-    buf = {k: torch.zeros(E, max(width, 1), dtype=dt, device=dev) for k, dt in
-           (("reward", torch.float64), ("length", torch.long), ("failed", torch.bool), ("truncated", torch.bool),
-            ("last_t", torch.long))}
+    buf = {
+        k: torch.zeros(E, max(width, 1), dtype=dt, device=dev)
+        for k, dt in (
+            ("reward", torch.float64),
+            ("length", torch.long),
+            ("failed", torch.bool),
+            ("truncated", torch.bool),
+            ("last_t", torch.long),
+        )
+    }
     first: list[dict] = []  # sampling="first": host-side records in finishing order
     steps = 0
     with torch.inference_mode():
@@ -239,15 +258,28 @@ def collect_episodes(env, policy, n: int, *, before_step=None, sampling: str = "
             if quota is not None:
                 rec = d & (count < quota)
                 col = count.clamp(max=width - 1)
-                for k, v in (("reward", ret), ("length", length), ("failed", d & ~to), ("truncated", to),
-                             ("last_t", t)):
+                for k, v in (
+                    ("reward", ret),
+                    ("length", length),
+                    ("failed", d & ~to),
+                    ("truncated", to),
+                    ("last_t", t),
+                ):
                     buf[k][rows, col] = torch.where(rec, v, buf[k][rows, col])
                 count += rec.long()
             elif bool(d.any()):
                 for i in d.nonzero().flatten().tolist():
                     if len(first) < n:
-                        first.append(dict(reward=float(ret[i]), length=int(length[i]), failed=bool(d[i] & ~to[i]),
-                                          truncated=bool(to[i]), last_t=int(t[i]), slot=i))
+                        first.append(
+                            dict(
+                                reward=float(ret[i]),
+                                length=int(length[i]),
+                                failed=bool(d[i] & ~to[i]),
+                                truncated=bool(to[i]),
+                                last_t=int(t[i]),
+                                slot=i,
+                            )
+                        )
             ret = torch.where(d, torch.zeros_like(ret), ret)
             length = torch.where(d, torch.zeros_like(length), length)
             if steps % check_every == 0 or quota is None:
@@ -274,30 +306,36 @@ def collect_episodes(env, policy, n: int, *, before_step=None, sampling: str = "
                 out["censored"].append(True)
         res = {k: np.asarray(v) for k, v in out.items()}
     else:
-        res = {k: np.asarray([r[k] for r in first]) for k in ("reward", "length", "failed", "truncated", "last_t",
-                                                                "slot")}
+        res = {
+            k: np.asarray([r[k] for r in first]) for k in ("reward", "length", "failed", "truncated", "last_t", "slot")
+        }
         res["censored"] = np.zeros(len(first), dtype=bool)
     res["steps"] = steps
     return res
 
 
-def validation_summary(reward, length, failures: int, time_outs: int, non_finite: int,
-                       max_episode_length: int) -> dict:
+def validation_summary(reward, length, failures: int, time_outs: int, non_finite: int, max_episode_length: int) -> dict:
     """Table VI "Reward" and "Steps" of finished episodes (per-episode reward sums and lengths): mean, population
     std, min and max, and the counts of episode ends given."""
     m = len(length)
     return {
         "episodes": int(m),
         "max_episode_length": int(max_episode_length),
-        "reward_mean": _mean(reward), "reward_std": _std(reward),
-        "steps_mean": _mean(length), "steps_std": _std(length),
-        "steps_min": int(np.min(length)) if m else None, "steps_max": int(np.max(length)) if m else None,
-        "failures": int(failures), "time_outs": int(time_outs), "non_finite": int(non_finite),
+        "reward_mean": _mean(reward),
+        "reward_std": _std(reward),
+        "steps_mean": _mean(length),
+        "steps_std": _std(length),
+        "steps_min": int(np.min(length)) if m else None,
+        "steps_max": int(np.max(length)) if m else None,
+        "failures": int(failures),
+        "time_outs": int(time_outs),
+        "non_finite": int(non_finite),
     }
 
 
-def tolerance_summary(schedule: PushSchedule, step_dt: float, survived, last_t, censored, non_finite: int,
-                      length) -> dict:
+def tolerance_summary(
+    schedule: PushSchedule, step_dt: float, survived, last_t, censored, non_finite: int, length
+) -> dict:
     """Table VI "Tolerance" of finished episodes: ``survived`` (:meth:`PushSchedule.survived` of each episode's
     ``last_t``), mean ± std, min, max; the force that felled them (the push of their last window, censored ones
     left out), how many fell before the first push, were censored, or hit the non-finite guard; steps alive."""
@@ -310,15 +348,19 @@ def tolerance_summary(schedule: PushSchedule, step_dt: float, survived, last_t, 
     ours = schedule.protocol == "ours"
     return {
         "episodes": int(m),
-        "push_protocol": schedule.protocol, "protocol_label": schedule.label,
+        "push_protocol": schedule.protocol,
+        "protocol_label": schedule.label,
         "counted": "last force survived" if ours else "the next force after the last one applied (the reference's)",
         "push_dir": schedule.direction if ours else "3d (normalised Gaussian)",
         "push_duration_steps": int(schedule.duration) if ours else schedule.duration_s / step_dt,
         "push_duration_s": float(schedule.duration * step_dt if ours else schedule.duration_s),
         "push_interval_steps": int(schedule.interval),
-        "push_increment_n": float(schedule.increment), "push_point": "torso_link COM (the robot's root), world frame",
-        "tolerance_mean": _mean(survived), "tolerance_std": _std(survived),
-        "tolerance_min": float(survived.min()) if m else None, "tolerance_max": float(survived.max()) if m else None,
+        "push_increment_n": float(schedule.increment),
+        "push_point": "torso_link COM (the robot's root), world frame",
+        "tolerance_mean": _mean(survived),
+        "tolerance_std": _std(survived),
+        "tolerance_min": float(survived.min()) if m else None,
+        "tolerance_max": float(survived.max()) if m else None,
         "fatal_force_mean": _mean(fatal[~censored]) if m else None,
         "fell_before_first_push": int(((level == 0) & ~censored).sum()),
         "censored": int(censored.sum()),
@@ -334,16 +376,20 @@ def validation_episodes(env, policy, n: int, sampling: str = "quota") -> dict:
     t0 = time.time()
     r = collect_episodes(env, policy, n, sampling=sampling)
     out = validation_summary(
-        r["reward"], r["length"], r["failed"].sum(),
+        r["reward"],
+        r["length"],
+        r["failed"].sum(),
         time_outs=(r["truncated"] & (r["length"] >= env.max_episode_length)).sum(),
         non_finite=(r["truncated"] & (r["length"] < env.max_episode_length)).sum(),
-        max_episode_length=env.max_episode_length)
+        max_episode_length=env.max_episode_length,
+    )
     out.update(env_steps=int(r["steps"]) * env.num_envs, wall_time_s=round(time.time() - t0, 3))
     return out
 
 
-def tolerance_episodes(env, policy, n: int, schedule: PushSchedule, seed: int = 0, sampling: str = "quota",
-                       max_steps: int = 24000) -> dict:
+def tolerance_episodes(
+    env, policy, n: int, schedule: PushSchedule, seed: int = 0, sampling: str = "quota", max_steps: int = 24000
+) -> dict:
     """Table VI "Tolerance": the last push force survived [N], mean ± std over ``n`` episodes. ``env`` must have
     no time limit (``time_out=False``). Episodes still up after ``max_steps`` steps count as censored at the last
     force they survived."""
@@ -371,8 +417,9 @@ def tolerance_episodes(env, policy, n: int, schedule: PushSchedule, seed: int = 
     finally:
         env.push_coverage.fill_(1.0)
     survived = schedule.survived(torch.as_tensor(r["last_t"]).long()).numpy()
-    out = tolerance_summary(schedule, env.step_dt, survived, r["last_t"], r["censored"], r["truncated"].sum(),
-                            r["length"])
+    out = tolerance_summary(
+        schedule, env.step_dt, survived, r["last_t"], r["censored"], r["truncated"].sum(), r["length"]
+    )
     out.update(env_steps=int(r["steps"]) * env.num_envs, wall_time_s=round(time.time() - t0, 3))
     return out
 

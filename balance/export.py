@@ -41,8 +41,9 @@ class FoldedPolicy(nn.Module):
                 first.bias.copy_((first.bias.detach().double() - (w * scale) @ mean).float())
                 first.weight.copy_((w * scale).float())
         self.mlp = mlp
-        self.head = actor.distribution.as_deterministic_output_module() if actor.distribution is not None \
-            else nn.Identity()
+        self.head = (
+            actor.distribution.as_deterministic_output_module() if actor.distribution is not None else nn.Identity()
+        )
         self.num_obs = int(actor.obs_dim)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
@@ -50,8 +51,14 @@ class FoldedPolicy(nn.Module):
 
 
 #: torch activation modules without parameters -> their name in policy.npz
-_NUMPY_ACTIVATIONS = {nn.SELU: "selu", nn.ReLU: "relu", nn.Tanh: "tanh", nn.Sigmoid: "sigmoid", nn.SiLU: "silu",
-                      nn.Identity: "identity"}
+_NUMPY_ACTIVATIONS = {
+    nn.SELU: "selu",
+    nn.ReLU: "relu",
+    nn.Tanh: "tanh",
+    nn.Sigmoid: "sigmoid",
+    nn.SiLU: "silu",
+    nn.Identity: "identity",
+}
 
 
 def numpy_layers(model: FoldedPolicy) -> dict[str, np.ndarray] | None:
@@ -64,8 +71,9 @@ def numpy_layers(model: FoldedPolicy) -> dict[str, np.ndarray] | None:
         if isinstance(m, nn.Linear):
             kinds.append("linear")
             arrays[f"weight_{i}"] = m.weight.detach().cpu().float().numpy()
-            arrays[f"bias_{i}"] = (m.bias.detach().cpu().float().numpy() if m.bias is not None
-                                   else np.zeros(m.out_features, np.float32))
+            arrays[f"bias_{i}"] = (
+                m.bias.detach().cpu().float().numpy() if m.bias is not None else np.zeros(m.out_features, np.float32)
+            )
         elif isinstance(m, nn.ELU):
             kinds.append("elu")
             arrays[f"param_{i}"] = np.float32(m.alpha)
@@ -109,9 +117,18 @@ def export_policy(actor, out_dir: Path, sample_obs: torch.Tensor | None = None, 
     try:
         with torch.no_grad(), contextlib.redirect_stdout(log), warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            torch.onnx.export(model, (torch.zeros(2, n),), str(onnx_path), input_names=["obs"],
-                              output_names=["actions"], opset_version=18, external_data=False, dynamo=True,
-                              dynamic_shapes=({0: torch.export.Dim("batch")},), verbose=False)
+            torch.onnx.export(
+                model,
+                (torch.zeros(2, n),),
+                str(onnx_path),
+                input_names=["obs"],
+                output_names=["actions"],
+                opset_version=18,
+                external_data=False,
+                dynamo=True,
+                dynamic_shapes=({0: torch.export.Dim("batch")},),
+                verbose=False,
+            )
             torch.jit.script(model).save(str(jit_path))
     except Exception:
         sys.stderr.write(log.getvalue())
@@ -154,12 +171,19 @@ def export_policy(actor, out_dir: Path, sample_obs: torch.Tensor | None = None, 
 
     dims = [d.dim_param or d.dim_value for d in onnx.load(str(onnx_path)).graph.input[0].type.tensor_type.shape.dim]
     info = {
-        "onnx": str(onnx_path), "onnx_input_shape": dims, "torchscript": str(jit_path),
-        "numpy": str(npz_path) if layers is not None else None, "num_obs": n, "num_actions": int(ref.shape[1]),
+        "onnx": str(onnx_path),
+        "onnx_input_shape": dims,
+        "torchscript": str(jit_path),
+        "numpy": str(npz_path) if layers is not None else None,
+        "num_obs": n,
+        "num_actions": int(ref.shape[1]),
         "input": "obs (batch, num_obs): the env's 'policy' observation, unnormalized",
         "output": "actions (batch, num_actions): the policy mean, before the env's clipping",
-        "normalizer": "folded into the first linear layer", "onnx_runtime": runtime, "checked_samples": int(x.shape[0]),
-        "max_abs_error": err, "atol": atol,
+        "normalizer": "folded into the first linear layer",
+        "onnx_runtime": runtime,
+        "checked_samples": int(x.shape[0]),
+        "max_abs_error": err,
+        "atol": atol,
     }
     bad = {k: v for k, v in err.items() if not v <= atol}
     if bad:
@@ -176,19 +200,29 @@ def action_mapping(mode_name: str) -> dict:
 
     m = get_mode(mode_name)
     kp, kd = m.gains()
-    followers = [{"joint": m.controlled[i], "follows": m.actions[int(m.ctrl_action[i])],
-                  "weight": float(m.ctrl_weight[i])} for i in range(m.num_controlled)
-                 if m.controlled[i] != m.actions[int(m.ctrl_action[i])]]
+    followers = [
+        {"joint": m.controlled[i], "follows": m.actions[int(m.ctrl_action[i])], "weight": float(m.ctrl_weight[i])}
+        for i in range(m.num_controlled)
+        if m.controlled[i] != m.actions[int(m.ctrl_action[i])]
+    ]
     return {
-        "num_actions": m.num_actions, "scheme": m.scheme, "actions": list(m.actions), "clip": [-1.0, 1.0],
-        "controlled_joints": list(m.controlled), "action_index": [int(i) for i in m.ctrl_action],
-        "weight": [float(w) for w in m.ctrl_weight], "mid": [float(v) for v in m.ctrl_mid],
-        "scale": [float(v) for v in m.ctrl_scale], "parallel_followers": followers,
+        "num_actions": m.num_actions,
+        "scheme": m.scheme,
+        "actions": list(m.actions),
+        "clip": [-1.0, 1.0],
+        "controlled_joints": list(m.controlled),
+        "action_index": [int(i) for i in m.ctrl_action],
+        "weight": [float(w) for w in m.ctrl_weight],
+        "mid": [float(v) for v in m.ctrl_mid],
+        "scale": [float(v) for v in m.ctrl_scale],
+        "parallel_followers": followers,
         "held_joints": [spec.JOINT_NAMES[int(i)] for i in m.held_joint],
-        "held_targets": [float(v) for v in m.held_target], "joint_names": list(spec.JOINT_NAMES),
+        "held_targets": [float(v) for v in m.held_target],
+        "joint_names": list(spec.JOINT_NAMES),
         "lower": [float(j.lower) for j in spec.REVOLUTE_JOINTS],
         "upper": [float(j.upper) for j in spec.REVOLUTE_JOINTS],
-        "kp": [float(v) for v in kp], "kd": [float(v) for v in kd],
+        "kp": [float(v) for v in kp],
+        "kd": [float(v) for v in kd],
         "targets": "PD targets of joint_names, each clamped to [lower, upper]",
     }
 
@@ -200,14 +234,26 @@ def observation_layout(run_cfg: dict) -> dict:
 
     lay = ObservationLayout.from_config(run_cfg)
     return {
-        "obs": lay.obs, "board_imu": lay.board_imu, "roller_sensor": lay.roller_sensor, "history": lay.history,
-        "frame_size": lay.frame_size, "size": lay.size,
+        "obs": lay.obs,
+        "board_imu": lay.board_imu,
+        "roller_sensor": lay.roller_sensor,
+        "history": lay.history,
+        "frame_size": lay.frame_size,
+        "size": lay.size,
         "terms": [{"name": k, "start": s.start, "stop": s.stop} for k, s in lay.slices.items()],
     }
 
 
-def write_manifest(out_dir: Path, info: dict, *, checkpoint: Path, checkpoint_sha256: str, iteration: int,
-                   run_cfg: dict, versions: dict) -> dict:
+def write_manifest(
+    out_dir: Path,
+    info: dict,
+    *,
+    checkpoint: Path,
+    checkpoint_sha256: str,
+    iteration: int,
+    run_cfg: dict,
+    versions: dict,
+) -> dict:
     """``out_dir/manifest.json``: what a third-party evaluator or a robot needs of an export (:func:`export_policy`'s
     ``info``): the checkpoint (relative to its run dir, the run dir relative to ``out_dir``) and its sha256, the
     iteration and mode, the observation layout, the action mapping, the folded normalizer, every file's sha256, the
@@ -220,15 +266,30 @@ def write_manifest(out_dir: Path, info: dict, *, checkpoint: Path, checkpoint_sh
         if (out_dir / name).is_file():
             files[name] = {"sha256": sha256(out_dir / name), "bytes": (out_dir / name).stat().st_size}
     manifest = {
-        "checkpoint": checkpoint.name, "checkpoint_sha256": checkpoint_sha256,
-        "run_dir": relative(checkpoint.parent, out_dir), "iteration": int(iteration), "mode": run_cfg["mode"],
-        "board_attach": run_cfg.get("board_attach"), "reward": run_cfg.get("reward"), "train_seed": run_cfg.get("seed"),
-        "observation": observation_layout(run_cfg), "actions": action_mapping(run_cfg["mode"]),
-        "input": info["input"], "output": info["output"], "normalizer": info["normalizer"],
-        "normalizer_folded": True, "onnx_input_shape": info["onnx_input_shape"], "num_obs": info["num_obs"],
-        "num_actions": info["num_actions"], "files": files,
-        "check": {"max_abs_error": info["max_abs_error"], "atol": info["atol"], "onnx_runtime": info["onnx_runtime"],
-                  "checked_samples": info["checked_samples"]},
+        "checkpoint": checkpoint.name,
+        "checkpoint_sha256": checkpoint_sha256,
+        "run_dir": relative(checkpoint.parent, out_dir),
+        "iteration": int(iteration),
+        "mode": run_cfg["mode"],
+        "board_attach": run_cfg.get("board_attach"),
+        "reward": run_cfg.get("reward"),
+        "train_seed": run_cfg.get("seed"),
+        "observation": observation_layout(run_cfg),
+        "actions": action_mapping(run_cfg["mode"]),
+        "input": info["input"],
+        "output": info["output"],
+        "normalizer": info["normalizer"],
+        "normalizer_folded": True,
+        "onnx_input_shape": info["onnx_input_shape"],
+        "num_obs": info["num_obs"],
+        "num_actions": info["num_actions"],
+        "files": files,
+        "check": {
+            "max_abs_error": info["max_abs_error"],
+            "atol": info["atol"],
+            "onnx_runtime": info["onnx_runtime"],
+            "checked_samples": info["checked_samples"],
+        },
         "versions": versions,
     }
     from .outputs import write_json

@@ -55,8 +55,13 @@ class SyncFreePPO(PPO):
         """rsl-rl's adaptive learning-rate step on the device: ``lr`` (float64) in place, ``lr32`` its copy."""
         up = kl_mean > self.desired_kl * 2.0
         down = (kl_mean < self.desired_kl / 2.0) & (kl_mean > 0.0)
-        lr.copy_(torch.where(up, torch.clamp(lr / LR_FACTOR, min=LR_MIN),
-                             torch.where(down, torch.clamp(lr * LR_FACTOR, max=LR_MAX), lr)))
+        lr.copy_(
+            torch.where(
+                up,
+                torch.clamp(lr / LR_FACTOR, min=LR_MIN),
+                torch.where(down, torch.clamp(lr * LR_FACTOR, max=LR_MAX), lr),
+            )
+        )
         lr32.copy_(lr)
 
     def _losses(self, log_prob, old_log_prob, adv, values, old_values, returns, entropy):
@@ -82,8 +87,9 @@ class SyncFreePPO(PPO):
         self.optimizer.step()
 
     def _covered(self) -> bool:
-        return not (self.rnd or self.symmetry or self.is_multi_gpu or self.actor.is_recurrent
-                    or self.critic.is_recurrent)
+        return not (
+            self.rnd or self.symmetry or self.is_multi_gpu or self.actor.is_recurrent or self.critic.is_recurrent
+        )
 
     def _mini_batch_size(self) -> int:
         return self.storage.num_envs * self.storage.num_transitions_per_env // self.num_mini_batches
@@ -91,10 +97,15 @@ class SyncFreePPO(PPO):
     def _flat_storage(self) -> dict:
         """The rollout as ``RolloutStorage.mini_batch_generator`` flattens it (steps x envs in one axis)."""
         st = self.storage
-        return {"obs": st.observations.flatten(0, 1), "actions": st.actions.flatten(0, 1),
-                "values": st.values.flatten(0, 1), "returns": st.returns.flatten(0, 1),
-                "log_prob": st.actions_log_prob.flatten(0, 1), "advantages": st.advantages.flatten(0, 1),
-                "params": tuple(p.flatten(0, 1) for p in st.distribution_params)}
+        return {
+            "obs": st.observations.flatten(0, 1),
+            "actions": st.actions.flatten(0, 1),
+            "values": st.values.flatten(0, 1),
+            "returns": st.returns.flatten(0, 1),
+            "log_prob": st.actions_log_prob.flatten(0, 1),
+            "advantages": st.advantages.flatten(0, 1),
+            "params": tuple(p.flatten(0, 1) for p in st.distribution_params),
+        }
 
     def _finish(self, sums: torch.Tensor) -> dict[str, float]:
         """rsl-rl's end of an update: the normalizers learn the rollout, the mean losses (the update's one read
@@ -123,14 +134,17 @@ class SyncFreePPO(PPO):
         try:
             for _ in range(self.num_learning_epochs):
                 for i in range(self.num_mini_batches):
-                    idx = indices[i * mbs:(i + 1) * mbs]
+                    idx = indices[i * mbs : (i + 1) * mbs]
                     obs = b["obs"][idx]
                     adv = b["advantages"][idx]
                     if self.normalize_advantage_per_mini_batch:
                         with torch.no_grad():
                             adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-                    with torch.amp.autocast(device_type=torch.device(self.device).type,
-                                            enabled=self.use_mixed_precision, dtype=torch.bfloat16):
+                    with torch.amp.autocast(
+                        device_type=torch.device(self.device).type,
+                        enabled=self.use_mixed_precision,
+                        dtype=torch.bfloat16,
+                    ):
                         self.actor(obs, stochastic_output=True)
                         log_prob = self.actor.get_output_log_prob(b["actions"][idx])
                         values = self.critic(obs)
@@ -140,8 +154,9 @@ class SyncFreePPO(PPO):
                             with torch.no_grad():
                                 kl = self.actor.get_kl_divergence(tuple(p[idx] for p in b["params"]), params)
                                 self._schedule(torch.mean(kl), lr, lr32)
-                        loss, stats = self._losses(log_prob, b["log_prob"][idx], adv, values, b["values"][idx],
-                                                   b["returns"][idx], entropy)
+                        loss, stats = self._losses(
+                            log_prob, b["log_prob"][idx], adv, values, b["values"][idx], b["returns"][idx], entropy
+                        )
                     self._step_optimizer(loss, self.actor, self.critic, set_to_none=True)
                     sums += stats
         finally:
@@ -203,7 +218,7 @@ class GraphPPO(SyncFreePPO):
         self._sums.zero_()
         for _ in range(self.num_learning_epochs):
             for i in range(self.num_mini_batches):
-                self._idx.copy_(indices[i * mbs:(i + 1) * mbs])
+                self._idx.copy_(indices[i * mbs : (i + 1) * mbs])
                 self._graph.replay()
         self.learning_rate = float(self._lr)
         for g in self.optimizer.param_groups:  # what a checkpoint stores (the recorded step reads self._lr32)
@@ -226,8 +241,11 @@ class GraphPPO(SyncFreePPO):
             a.copy_(b)
 
     def _normalizers(self):
-        return [m.obs_normalizer for m in (self._raw_actor, self._raw_critic)
-                if hasattr(getattr(m, "obs_normalizer", None), "_std")]
+        return [
+            m.obs_normalizer
+            for m in (self._raw_actor, self._raw_critic)
+            if hasattr(getattr(m, "obs_normalizer", None), "_std")
+        ]
 
     def _restore_normalizer_buffers(self) -> None:
         for norm, std in zip(self._normalizers(), self._norm_std):
@@ -253,16 +271,20 @@ class GraphPPO(SyncFreePPO):
             with torch.no_grad():
                 kl = actor.get_kl_divergence(tuple(p[idx] for p in s["params"]), params)
                 self._schedule(torch.mean(kl), self._lr, self._lr32)
-        loss, stats = self._losses(log_prob, s["log_prob"][idx], adv, values, s["values"][idx], s["returns"][idx],
-                                   entropy)
+        loss, stats = self._losses(
+            log_prob, s["log_prob"][idx], adv, values, s["values"][idx], s["returns"][idx], entropy
+        )
         self._step_optimizer(loss, actor, critic, set_to_none=False)  # the recorded gradients stay in place
         self._sums += stats
 
     def _capture(self, src: dict) -> None:
         """Static buffers, a warm-up of the step on a side stream (its effect on weights and optimizer undone),
         then the recording."""
-        self._static = {"obs": src["obs"].clone(), "params": tuple(p.clone() for p in src["params"]),
-                        **{k: src[k].clone() for k in ("actions", "values", "returns", "log_prob", "advantages")}}
+        self._static = {
+            "obs": src["obs"].clone(),
+            "params": tuple(p.clone() for p in src["params"]),
+            **{k: src[k].clone() for k in ("actions", "values", "returns", "log_prob", "advantages")},
+        }
         self._idx = torch.arange(self._mini_batch_size(), device=self.device)
         self._lr = torch.tensor(self.learning_rate, dtype=torch.float64, device=self.device)
         self._lr32 = self._lr.float()

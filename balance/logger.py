@@ -39,12 +39,28 @@ TERM_NAMES = task.REWARD_TERMS  # the env's reward terms, in the order of its lo
 REASON_NAMES = tuple(task.REASONS.values())  # the episode-end reasons, in the order of their bits
 #: metrics.csv columns, one row per iteration
 METRIC_COLUMNS = (
-    ["iteration", "env_steps", "wall_time_s", "steps_per_s", "collect_time_s", "learn_time_s",
-     "mean_reward", "mean_episode_length"]
-    + [f"reward_{t}" for t in TERM_NAMES] + ["reward_total"]
-    + ["episodes", "failures", "time_outs"] + [f"ends_{r}" for r in REASON_NAMES]
-    + ["learning_rate", "loss_value", "loss_surrogate", "loss_entropy", "action_std",
-       "loss_behavior"]  # algo=distill: the student's regression loss on the teacher's actions
+    [
+        "iteration",
+        "env_steps",
+        "wall_time_s",
+        "steps_per_s",
+        "collect_time_s",
+        "learn_time_s",
+        "mean_reward",
+        "mean_episode_length",
+    ]
+    + [f"reward_{t}" for t in TERM_NAMES]
+    + ["reward_total"]
+    + ["episodes", "failures", "time_outs"]
+    + [f"ends_{r}" for r in REASON_NAMES]
+    + [
+        "learning_rate",
+        "loss_value",
+        "loss_surrogate",
+        "loss_entropy",
+        "action_std",
+        "loss_behavior",
+    ]  # algo=distill: the student's regression loss on the teacher's actions
 )
 
 
@@ -127,8 +143,19 @@ class RunLogger(Logger):
         self._dones = d if self._dones is None else self._dones + d  # stays on device: no sync per step
         self._time_outs = t if self._time_outs is None else self._time_outs + t
 
-    def log(self, it, start_it, total_it, collect_time, learn_time, loss_dict, learning_rate, action_std,
-            rnd_weight, **kwargs):
+    def log(
+        self,
+        it,
+        start_it,
+        total_it,
+        collect_time,
+        learn_time,
+        loss_dict,
+        learning_rate,
+        action_std,
+        rnd_weight,
+        **kwargs,
+    ):
         import statistics
 
         import torch
@@ -160,8 +187,18 @@ class RunLogger(Logger):
         vals = {k: float(s[0]) for k, s in sums.items()}
         means = {k: float(s[0]) / max(s[1], 1) for k, s in sums.items()}
         with contextlib.redirect_stdout(io.StringIO()) if self.console == Console.LINE else contextlib.nullcontext():
-            super().log(it, start_it, total_it, collect_time, learn_time, loss_dict, learning_rate, action_std,
-                        rnd_weight, **kwargs)
+            super().log(
+                it,
+                start_it,
+                total_it,
+                collect_time,
+                learn_time,
+                loss_dict,
+                learning_rate,
+                action_std,
+                rnd_weight,
+                **kwargs,
+            )
         size = self.cfg["num_steps_per_env"] * self.num_envs * self.gpu_world_size
         self.env_steps += size
         it_time = collect_time + learn_time
@@ -173,14 +210,24 @@ class RunLogger(Logger):
         time_outs = int(self._time_outs) if self._time_outs is not None else 0
         self._dones = self._time_outs = None
         row = {
-            "iteration": it, "env_steps": self.env_steps, "wall_time_s": round(self.wall_time, 3),
-            "steps_per_s": round(sps, 1), "collect_time_s": round(collect_time, 4),
-            "learn_time_s": round(learn_time, 4), "mean_reward": mean_rew, "mean_episode_length": mean_len,
+            "iteration": it,
+            "env_steps": self.env_steps,
+            "wall_time_s": round(self.wall_time, 3),
+            "steps_per_s": round(sps, 1),
+            "collect_time_s": round(collect_time, 4),
+            "learn_time_s": round(learn_time, 4),
+            "mean_reward": mean_rew,
+            "mean_episode_length": mean_len,
             "reward_total": means.get("Episode_Reward/total", math.nan),
-            "episodes": episodes, "failures": episodes - time_outs, "time_outs": time_outs,
-            "learning_rate": learning_rate, "loss_value": loss_dict.get("value", math.nan),
-            "loss_surrogate": loss_dict.get("surrogate", math.nan), "loss_entropy": loss_dict.get("entropy", math.nan),
-            "action_std": float(action_std.detach().mean()), "loss_behavior": loss_dict.get("behavior", math.nan),
+            "episodes": episodes,
+            "failures": episodes - time_outs,
+            "time_outs": time_outs,
+            "learning_rate": learning_rate,
+            "loss_value": loss_dict.get("value", math.nan),
+            "loss_surrogate": loss_dict.get("surrogate", math.nan),
+            "loss_entropy": loss_dict.get("entropy", math.nan),
+            "action_std": float(action_std.detach().mean()),
+            "loss_behavior": loss_dict.get("behavior", math.nan),
         }
         for t in TERM_NAMES:
             row[f"reward_{t}"] = means.get(f"Episode_Reward/{t}", math.nan)
@@ -192,11 +239,17 @@ class RunLogger(Logger):
         if self.console == Console.LINE:
             done = it + 1 - start_it
             eta = statistics.mean(self._iter_times) * (total_it - start_it - done)
-            print(f"{self.label}it {it:>5}/{total_it - 1}  {sps:>9,.0f} steps/s  reward {mean_rew:8.2f}  "
-                  f"len {mean_len:7.1f}  fail {episodes - time_outs:>4} t/o {time_outs:>4}  lr {learning_rate:.2e}  "
-                  + (f"value {row['loss_value']:.3g}" if math.isnan(row["loss_behavior"]) else
-                     f"behavior {row['loss_behavior']:.3g}")
-                  + f"  {_hms(self.wall_time)} elapsed  ETA {_hms(eta)}", flush=True)
+            print(
+                f"{self.label}it {it:>5}/{total_it - 1}  {sps:>9,.0f} steps/s  reward {mean_rew:8.2f}  "
+                f"len {mean_len:7.1f}  fail {episodes - time_outs:>4} t/o {time_outs:>4}  lr {learning_rate:.2e}  "
+                + (
+                    f"value {row['loss_value']:.3g}"
+                    if math.isnan(row["loss_behavior"])
+                    else f"behavior {row['loss_behavior']:.3g}"
+                )
+                + f"  {_hms(self.wall_time)} elapsed  ETA {_hms(eta)}",
+                flush=True,
+            )
         if self.stop_at is not None and time.time() >= self.stop_at:
             raise StopTraining(it)
 

@@ -45,8 +45,17 @@ from typing import Optional
 import numpy as np
 
 from . import robot_spec as spec
-from .config import (ConfigError, EffortLimit, EnvConfig, OneOf, SceneConfig, Settings, field_like, parse_options,
-                     setting)
+from .config import (
+    ConfigError,
+    EffortLimit,
+    EnvConfig,
+    OneOf,
+    SceneConfig,
+    Settings,
+    field_like,
+    parse_options,
+    setting,
+)
 from .task import body_ground_shapes
 
 #: Newton's default joint limit gains (``ModelBuilder.JointDofConfig.limit_ke / limit_kd``)
@@ -95,17 +104,22 @@ class MjcfOptions(Settings):
     multiccd: bool = field_like(SceneConfig, "multiccd")
     kp: tuple[float, ...] = setting((spec.GAINS.kp_held,) * 23, "[N m/rad] position gain per canonical joint")
     kd: tuple[float, ...] = setting((spec.GAINS.kd_held,) * 23, "[N m s/rad] velocity gain per canonical joint")
-    effort_limit: str = setting("joint", "joint: actuatorfrcrange on the joint (as Newton compiles it) | actuator: "
-                                "forcerange", OneOf(EffortLimit))
+    effort_limit: str = setting(
+        "joint",
+        "joint: actuatorfrcrange on the joint (as Newton compiles it) | actuator: forcerange",
+        OneOf(EffortLimit),
+    )
 
     def rules(self) -> None:
         if self.contents not in CONTENTS:
-            raise ConfigError(f"contents={self.contents!r} is not supported by the MJCF model; allowed: "
-                              f"{', '.join(CONTENTS)}")
+            raise ConfigError(
+                f"contents={self.contents!r} is not supported by the MJCF model; allowed: {', '.join(CONTENTS)}"
+            )
 
     @classmethod
-    def from_scene(cls, scene: dict | SceneConfig | None = None, kp=None, kd=None,
-                   effort_limit: str | None = None) -> MjcfOptions:
+    def from_scene(
+        cls, scene: dict | SceneConfig | None = None, kp=None, kd=None, effort_limit: str | None = None
+    ) -> MjcfOptions:
         """From a :class:`balance.scene.SceneConfig` (or its dict; checked there), gains per canonical joint (None:
         the held gains) and ``effort_limit`` (None: the default). Settings that only size Newton's buffers
         (``nconmax``, ``njmax``) or switch MuJoCo Warp's console notes have no counterpart here."""
@@ -134,8 +148,11 @@ def _quat_wxyz(q_xyzw) -> np.ndarray:
 
 
 # rotation taking a capsule's / cylinder's local z (MuJoCo's axis) onto the spec's local X / Y / Z axis
-_AXIS_QUAT = {"Z": (1.0, 0.0, 0.0, 0.0), "X": (math.sqrt(0.5), 0.0, math.sqrt(0.5), 0.0),
-              "Y": (math.sqrt(0.5), -math.sqrt(0.5), 0.0, 0.0)}
+_AXIS_QUAT = {
+    "Z": (1.0, 0.0, 0.0, 0.0),
+    "X": (math.sqrt(0.5), 0.0, math.sqrt(0.5), 0.0),
+    "Y": (math.sqrt(0.5), -math.sqrt(0.5), 0.0, 0.0),
+}
 
 
 def _geom_xml(shape: spec.Shape, name: str, contact: tuple[int, int]) -> str:
@@ -145,15 +162,16 @@ def _geom_xml(shape: spec.Shape, name: str, contact: tuple[int, int]) -> str:
         return f'<geom name="{name}" type="box" pos="{_f(shape.pos)}" size="{size}" contype="{ct}" conaffinity="{ca}"/>'
     if shape.kind == "capsule":
         r, length = shape.size
-        return (f'<geom name="{name}" type="capsule" pos="{_f(shape.pos)}" quat="{_f(_AXIS_QUAT[shape.axis])}" '
-                f'size="{_f([r, 0.5 * length])}" contype="{ct}" conaffinity="{ca}"/>')
+        return (
+            f'<geom name="{name}" type="capsule" pos="{_f(shape.pos)}" quat="{_f(_AXIS_QUAT[shape.axis])}" '
+            f'size="{_f([r, 0.5 * length])}" contype="{ct}" conaffinity="{ca}"/>'
+        )
     raise ValueError(f"unknown shape kind {shape.kind!r}; allowed: box, capsule")  # pragma: no cover
 
 
 def _inertial_xml(mass, com, inertia6) -> str:
     ixx, iyy, izz, ixy, ixz, iyz = inertia6
-    return (f'<inertial pos="{_f(com)}" mass="{_f(mass)}" '
-            f'fullinertia="{_f([ixx, iyy, izz, ixy, ixz, iyz])}"/>')
+    return f'<inertial pos="{_f(com)}" mass="{_f(mass)}" fullinertia="{_f([ixx, iyy, izz, ixy, ixz, iyz])}"/>'
 
 
 def _board_xml(pos, free: bool, ind: str) -> list[str]:
@@ -163,10 +181,12 @@ def _board_xml(pos, free: bool, ind: str) -> list[str]:
     out = [f'{ind}<body name="board" pos="{_f(pos)}">']
     if free:
         out.append(f'{ind}  <freejoint name="board_root"/>')
-    out += [f'{ind}  {_inertial_xml(b.mass, b.com, (ixx, iyy, izz, 0, 0, 0))}',
-            f'{ind}  <geom name="board" type="box" pos="{_f(b.com)}" size="{_f(b.half_extents)}" contype="{ct}" '
-            f'conaffinity="{ca}"/>',
-            f'{ind}</body>']
+    out += [
+        f"{ind}  {_inertial_xml(b.mass, b.com, (ixx, iyy, izz, 0, 0, 0))}",
+        f'{ind}  <geom name="board" type="box" pos="{_f(b.com)}" size="{_f(b.half_extents)}" contype="{ct}" '
+        f'conaffinity="{ca}"/>',
+        f"{ind}</body>",
+    ]
     return out
 
 
@@ -197,11 +217,16 @@ def scene_xml(opts: MjcfOptions | None = None, limit_solref: dict[str, tuple[flo
             out = [f'{ind}<body name="{name}" pos="{_f(joint.xyz)}" quat="{_f(quat)}">']
             if not joint.fixed:
                 sr = limit_solref.get(joint.name, SOLREF)
-                frc = (f' actuatorfrclimited="true" actuatorfrcrange="{_f([-joint.effort, joint.effort])}"'
-                       if o.effort_limit == "joint" else "")
-                out.append(f'{ind}  <joint name="{joint.name}" type="hinge" axis="{_f(joint.axis)}" '
-                           f'range="{_f([joint.lower, joint.upper])}" limited="true" armature="{_f(o.armature)}" '
-                           f'solreflimit="{_f(sr)}"{frc}/>')
+                frc = (
+                    f' actuatorfrclimited="true" actuatorfrcrange="{_f([-joint.effort, joint.effort])}"'
+                    if o.effort_limit == "joint"
+                    else ""
+                )
+                out.append(
+                    f'{ind}  <joint name="{joint.name}" type="hinge" axis="{_f(joint.axis)}" '
+                    f'range="{_f([joint.lower, joint.upper])}" limited="true" armature="{_f(o.armature)}" '
+                    f'solreflimit="{_f(sr)}"{frc}/>'
+                )
         out.append(f"{ind}  {_inertial_xml(lk.mass, lk.com, lk.inertia)}")
         for k, s in enumerate(lk.shapes):
             out.append(f"{ind}  {_geom_xml(s, f'{name}_{k}', link_contact(name))}")
@@ -212,7 +237,7 @@ def scene_xml(opts: MjcfOptions | None = None, limit_solref: dict[str, tuple[flo
         out.append(f"{ind}</body>")
         return out
 
-    flags = (f'<flag multiccd="{"enable" if o.multiccd else "disable"}" autoreset="disable"/>')
+    flags = f'<flag multiccd="{"enable" if o.multiccd else "disable"}" autoreset="disable"/>'
     gct, gca = _GROUND
     rct, rca = _ROLLER
     lines = [
@@ -239,15 +264,16 @@ def scene_xml(opts: MjcfOptions | None = None, limit_solref: dict[str, tuple[flo
         if not o.roller_fixed:
             lines.append('      <freejoint name="roller_root"/>')
         inertia = tuple(o.roller_inertia_scale * v for v in r.inertia)
-        lines += [f'      {_inertial_xml(r.mass, (0, 0, 0), (*inertia, 0, 0, 0))}',
-                  f'      <geom name="roller" type="{o.roller_shape}" quat="{_f(_AXIS_QUAT["X"])}" '
-                  f'size="{_f([r.radius, 0.5 * r.length - (r.radius if o.roller_shape == "capsule" else 0.0)])}" '
-                  f'contype="{rct}" conaffinity="{rca}"/>',
-                  "    </body>"]
+        lines += [
+            f"      {_inertial_xml(r.mass, (0, 0, 0), (*inertia, 0, 0, 0))}",
+            f'      <geom name="roller" type="{o.roller_shape}" quat="{_f(_AXIS_QUAT["X"])}" '
+            f'size="{_f([r.radius, 0.5 * r.length - (r.radius if o.roller_shape == "capsule" else 0.0)])}" '
+            f'contype="{rct}" conaffinity="{rca}"/>',
+            "    </body>",
+        ]
     lines += ["  </worldbody>", "  <actuator>"]
     for i, j in enumerate(spec.REVOLUTE_JOINTS):
-        frc = (f' forcelimited="true" forcerange="{_f([-j.effort, j.effort])}"'
-               if o.effort_limit == "actuator" else "")
+        frc = f' forcelimited="true" forcerange="{_f([-j.effort, j.effort])}"' if o.effort_limit == "actuator" else ""
         lines.append(f'    <position name="{j.name}" joint="{j.name}" kp="{_f(o.kp[i])}" kv="{_f(o.kd[i])}"{frc}/>')
     lines += ["  </actuator>", "</mujoco>", ""]
     return "\n".join(lines)
@@ -307,11 +333,20 @@ def model_ids(model) -> Ids:
         j = jid(name)
         return int(model.jnt_qposadr[j]) if j >= 0 else -1
 
-    return Ids(torso=bid("torso_link"), l_foot=bid("l_foot_link"), r_foot=bid("r_foot_link"), board=bid("board"),
-               roller=bid("roller"), qadr=np.array([model.jnt_qposadr[j] for j in jids]),
-               vadr=np.array([model.jnt_dofadr[j] for j in jids]), root_q=qadr("root"),
-               root_v=int(model.jnt_dofadr[jid("root")]), board_q=qadr("board_root"), roller_q=qadr("roller_root"),
-               shapes=shapes)
+    return Ids(
+        torso=bid("torso_link"),
+        l_foot=bid("l_foot_link"),
+        r_foot=bid("r_foot_link"),
+        board=bid("board"),
+        roller=bid("roller"),
+        qadr=np.array([model.jnt_qposadr[j] for j in jids]),
+        vadr=np.array([model.jnt_dofadr[j] for j in jids]),
+        root_q=qadr("root"),
+        root_v=int(model.jnt_dofadr[jid("root")]),
+        board_q=qadr("board_root"),
+        roller_q=qadr("roller_root"),
+        shapes=shapes,
+    )
 
 
 def state_from_newton(model, ids: Ids, scene, world: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -335,14 +370,14 @@ def state_from_newton(model, ids: Ids, scene, world: int = 0) -> tuple[np.ndarra
             continue
         b = lay.body[name]
         p, q = bq[b, :3], bq[b, 3:]
-        qpos[qa:qa + 3] = p
-        qpos[qa + 3:qa + 7] = (q[3], q[0], q[1], q[2])
+        qpos[qa : qa + 3] = p
+        qpos[qa + 3 : qa + 7] = (q[3], q[0], q[1], q[2])
         rot = spec.rot_from_quat(q)
         v_com, w = bqd[b, :3], bqd[b, 3:]
         body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
         va = int(model.jnt_dofadr[model.body_jntadr[body]])
-        qvel[va:va + 3] = v_com - np.cross(w, rot @ model.body_ipos[body])
-        qvel[va + 3:va + 6] = rot.T @ w
+        qvel[va : va + 3] = v_com - np.cross(w, rot @ model.body_ipos[body])
+        qvel[va + 3 : va + 6] = rot.T @ w
     return qpos, qvel
 
 
@@ -379,8 +414,12 @@ def main(argv=None) -> int:
     """``python -m balance.mjcf``: returns the exit code (2 with one ``error: ...`` line for bad input)."""
     from . import cli
 
-    return cli.main(argv, "usage: python -m balance.mjcf [key=value ...], e.g. board_attach=none out=scene.xml",
-                    MjcfCommand, lambda args: write(parse_options(args, MjcfCommand)))
+    return cli.main(
+        argv,
+        "usage: python -m balance.mjcf [key=value ...], e.g. board_attach=none out=scene.xml",
+        MjcfCommand,
+        lambda args: write(parse_options(args, MjcfCommand)),
+    )
 
 
 def write(cmd: MjcfCommand) -> None:
@@ -388,8 +427,11 @@ def write(cmd: MjcfCommand) -> None:
     from .modes import get_mode
 
     kp, kd = get_mode(cmd.mode).gains()
-    xml = build_xml(MjcfOptions.from_scene({"board_attach": cmd.board_attach, "contents": cmd.contents}, kp, kd,
-                                           effort_limit=cmd.effort_limit))
+    xml = build_xml(
+        MjcfOptions.from_scene(
+            {"board_attach": cmd.board_attach, "contents": cmd.contents}, kp, kd, effort_limit=cmd.effort_limit
+        )
+    )
     if cmd.out:
         with open(cmd.out, "w") as f:
             f.write(xml)

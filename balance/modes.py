@@ -21,14 +21,17 @@ import numpy as np
 
 from . import robot_spec as spec
 
-LOWER_BODY = tuple(f"{s}_{j}_joint" for s in "lr" for j in ("hip_roll", "hip_pitch", "knee_pitch", "ankle_pitch",
-                                                              "ankle_roll"))
+LOWER_BODY = tuple(
+    f"{s}_{j}_joint" for s in "lr" for j in ("hip_roll", "hip_pitch", "knee_pitch", "ankle_pitch", "ankle_roll")
+)
 SHOULDER_ROLL = ("l_shoulder_roll_joint", "r_shoulder_roll_joint")
 SHOULDER_PITCH = ("l_shoulder_pitch_joint", "r_shoulder_pitch_joint")
 #: joints driven by the parallel scheme: joint -> (the same leg's hip pitch, weight on its scaled action)
 PARALLEL_FOLLOWERS = {
-    "l_knee_pitch_joint": ("l_hip_pitch_joint", -2.0), "l_ankle_pitch_joint": ("l_hip_pitch_joint", 1.0),
-    "r_knee_pitch_joint": ("r_hip_pitch_joint", -2.0), "r_ankle_pitch_joint": ("r_hip_pitch_joint", 1.0),
+    "l_knee_pitch_joint": ("l_hip_pitch_joint", -2.0),
+    "l_ankle_pitch_joint": ("l_hip_pitch_joint", 1.0),
+    "r_knee_pitch_joint": ("r_hip_pitch_joint", -2.0),
+    "r_ankle_pitch_joint": ("r_hip_pitch_joint", 1.0),
 }
 
 #: mode -> (scheme, controlled joint set); Table V sizes are asserted in tests/test_env.py (TABLE_V)
@@ -103,13 +106,19 @@ def get_mode(name: str) -> Mode:
         ctrl_scale.append(half(src))
     held = [i for i, n in enumerate(spec.JOINT_NAMES) if n not in controlled]
     return Mode(
-        name=name, scheme=scheme, controlled=controlled, actions=actions,
+        name=name,
+        scheme=scheme,
+        controlled=controlled,
+        actions=actions,
         ctrl_joint=np.array([spec.JOINT_NAMES.index(n) for n in controlled], dtype=np.int32),
         ctrl_action=np.array(ctrl_action, dtype=np.int32),
         ctrl_weight=np.array(ctrl_weight, dtype=np.float32),
         ctrl_scale=np.array(ctrl_scale, dtype=np.float32),
         ctrl_mid=np.array([mid(n) for n in controlled], dtype=np.float32),
         held_joint=np.array(held, dtype=np.int32),
-        held_target=np.clip(np.zeros(len(held)), [lim[spec.JOINT_NAMES[i]][0] for i in held],
-                            [lim[spec.JOINT_NAMES[i]][1] for i in held]).astype(np.float32),
+        held_target=np.clip(
+            np.zeros(len(held)),
+            [lim[spec.JOINT_NAMES[i]][0] for i in held],
+            [lim[spec.JOINT_NAMES[i]][1] for i in held],
+        ).astype(np.float32),
     )

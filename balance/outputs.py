@@ -113,18 +113,22 @@ def check_folder(folder: Path, filename: str, identity: dict, options: dict, ign
     for key, value in identity.items():
         if old.get(key) != value:
             what = old.get("checkpoint") or "an unknown checkpoint"
-            raise UsageError(f"{old_path} holds the results of another checkpoint ({what}, {key} "
-                             f"{str(old.get(key))[:12]}… != {str(value)[:12]}…); choose another out_dir or remove it")
+            raise UsageError(
+                f"{old_path} holds the results of another checkpoint ({what}, {key} "
+                f"{str(old.get(key))[:12]}… != {str(value)[:12]}…); choose another out_dir or remove it"
+            )
     was = old.get("options")
     if not isinstance(was, dict):
-        raise UsageError(f"{old_path} does not record the options it was made with; choose another out_dir or "
-                         "remove it")
+        raise UsageError(
+            f"{old_path} does not record the options it was made with; choose another out_dir or remove it"
+        )
     now = json.loads(json.dumps(options))
     keys = [k for k in dict.fromkeys([*was, *now]) if k not in ignored]
     diff = [f"{k}={_text(was.get(k))} (now {_text(now.get(k))})" for k in keys if was.get(k) != now.get(k)]
     if diff:
-        raise UsageError(f"{old_path} holds results with other settings: {', '.join(diff)}; choose another out_dir "
-                         "or remove it")
+        raise UsageError(
+            f"{old_path} holds results with other settings: {', '.join(diff)}; choose another out_dir or remove it"
+        )
 
 
 def staging(final: Path) -> Path:

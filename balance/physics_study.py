@@ -27,14 +27,17 @@ class PhysicsStudyConfig(Settings):
     worlds: int = setting(2, "worlds per scene", Int(1))
     steps: int = setting(120, "control steps per row", Int(1))
     substeps: List[int] = setting([2, 4, 8], "substep counts, one row each (per scene and armature)")
-    armature: List[float] = setting([0.0, 0.005, 0.01, 0.02], "armatures [kg m^2], one row each (per scene and "
-                                    "substep count)")
+    armature: List[float] = setting(
+        [0.0, 0.005, 0.01, 0.02], "armatures [kg m^2], one row each (per scene and substep count)"
+    )
 
     def rules(self) -> None:
         for name, lo, values in (("substeps", 1, self.substeps), ("armature", 0, self.armature)):
             if not values or min(values) < lo:
-                raise ConfigError(f"{name}={render(values)} is not allowed; it must be a non-empty list of "
-                                  f"{'integers >= 1' if lo else 'numbers >= 0'}")
+                raise ConfigError(
+                    f"{name}={render(values)} is not allowed; it must be a non-empty list of "
+                    f"{'integers >= 1' if lo else 'numbers >= 0'}"
+                )
 
 
 def main(argv=None) -> int:
@@ -53,13 +56,18 @@ def run(args: PhysicsStudyConfig) -> None:
     from .scene import Scene
 
     wp.config.log_level = wp.LOG_WARNING
-    print("| scene | substeps | armature [kg m^2] | torso z min / max [m] | torso z end [m] | deepest penetration [mm] |")
+    print(
+        "| scene | substeps | armature [kg m^2] | torso z min / max [m] | torso z end [m] | deepest penetration [mm] |"
+    )
     print("|---|---|---|---|---|---|")
     for contents in ("robot", "all"):
         for sub in args.substeps:
             for arm in args.armature:
-                sc = Scene(SceneConfig(contents=contents, substeps=sub, armature=arm), num_worlds=args.worlds,
-                           device=args.device)
+                sc = Scene(
+                    SceneConfig(contents=contents, substeps=sub, armature=arm),
+                    num_worlds=args.worlds,
+                    device=args.device,
+                )
                 sc.set_gains(np.full(23, spec.GAINS.kp_held), np.full(23, spec.GAINS.kd_held))
                 torso = sc.layout.body["torso_link"]
                 sc.capture()
@@ -69,8 +77,11 @@ def run(args: PhysicsStudyConfig) -> None:
                     zs.append(sc.body_q()[0, torso, 2])
                     depth = max(depth, sc.contact_depth())
                 zs = np.array(zs)
-                print(f"| {contents} | {sub} | {arm} | {np.nanmin(zs):.4f} / {np.nanmax(zs):.4f} | {zs[-1]:.4f} | "
-                      f"{depth * 1000:.2f} |", flush=True)
+                print(
+                    f"| {contents} | {sub} | {arm} | {np.nanmin(zs):.4f} / {np.nanmax(zs):.4f} | {zs[-1]:.4f} | "
+                    f"{depth * 1000:.2f} |",
+                    flush=True,
+                )
 
 
 if __name__ == "__main__":

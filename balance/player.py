@@ -31,16 +31,50 @@ PlayConfig = EvalConfig
 
 
 #: the keys eval.json always has
-EVAL_FIELDS = ("checkpoint", "checkpoint_sha256", "iteration", "run_dir", "mode", "board_attach", "reward",
-               "train_seed", "seed", "device", "num_envs", "randomize", "deterministic", "sampling", "scene_overrides",
-               "sensor_overrides", "options", "validation", "tolerance", "tolerances", "table_vi_row", "video", "usd", "export",
-               "created", "versions")
+EVAL_FIELDS = (
+    "checkpoint",
+    "checkpoint_sha256",
+    "iteration",
+    "run_dir",
+    "mode",
+    "board_attach",
+    "reward",
+    "train_seed",
+    "seed",
+    "device",
+    "num_envs",
+    "randomize",
+    "deterministic",
+    "sampling",
+    "scene_overrides",
+    "sensor_overrides",
+    "options",
+    "validation",
+    "tolerance",
+    "tolerances",
+    "table_vi_row",
+    "video",
+    "usd",
+    "export",
+    "created",
+    "versions",
+)
 
 #: options that do not change the numbers: left out of an evaluation folder's name and of the check that an
 #: ``out_dir`` holds the same settings (eval.json's ``options`` records them all the same); ``mode`` only has to
 #: match the checkpoint's
-NOT_IN_NAME = ("device", "mode", "video", "video_frames", "video_width", "video_height", "record_usd", "usd_frames",
-               "export", "out_dir")
+NOT_IN_NAME = (
+    "device",
+    "mode",
+    "video",
+    "video_frames",
+    "video_width",
+    "video_height",
+    "record_usd",
+    "usd_frames",
+    "export",
+    "out_dir",
+)
 
 
 def parse_args(argv: list[str]) -> tuple[Path, PlayConfig]:
@@ -62,8 +96,11 @@ def push_schedules(opts: PlayConfig, step_dt: float = 1 / 60) -> list:
 
     common = dict(interval=opts.push_interval, increment=opts.push_increment, step_dt=step_dt)
     ours = PushSchedule(duration=opts.push_duration, direction=opts.push_dir, **common)
-    head = ours if opts.push_protocol == "ours" else PushSchedule(protocol=opts.push_protocol,
-                                                                   duration_s=opts.push_duration_s, **common)
+    head = (
+        ours
+        if opts.push_protocol == "ours"
+        else PushSchedule(protocol=opts.push_protocol, duration_s=opts.push_duration_s, **common)
+    )
     out = [head]
     if opts.compare_protocols:
         others = [ours] + [PushSchedule(protocol="reference", duration_s=d, **common) for d in REFERENCE_DURATIONS]
@@ -86,7 +123,9 @@ def build_actor(train_cfg: dict, device: str):
     kw.pop("class_name")
     from .env import EnvConfig, policy_obs_size
 
-    env_cfg = EnvConfig.from_dict({"mode": mode.name, "num_envs": 1, **training.env_overrides(OmegaConf.create(train_cfg))})
+    env_cfg = EnvConfig.from_dict(
+        {"mode": mode.name, "num_envs": 1, **training.env_overrides(OmegaConf.create(train_cfg))}
+    )
     obs = TensorDict({"policy": torch.zeros(1, policy_obs_size(env_cfg))}, batch_size=[1])
     return MLPModel(obs, {"actor": ["policy"]}, "actor", mode.num_actions, **kw).to(device).eval()
 
@@ -97,9 +136,14 @@ def _make_env(train_cfg: dict, opts: PlayConfig, num_envs: int, device: str, see
     from . import make_env
 
     over = training.env_overrides(OmegaConf.create(train_cfg))
-    over.update(seed=seed, randomize=bool(opts.randomize), time_out=time_out,
-                max_episode_length=int(opts.max_episode_length), scene={**over["scene"], **opts.scene},
-                **training.sensor_overrides(train_cfg, opts.sensor_noise, opts.obs_latency))
+    over.update(
+        seed=seed,
+        randomize=bool(opts.randomize),
+        time_out=time_out,
+        max_episode_length=int(opts.max_episode_length),
+        scene={**over["scene"], **opts.scene},
+        **training.sensor_overrides(train_cfg, opts.sensor_noise, opts.obs_latency),
+    )
     try:
         return make_env(mode=train_cfg["mode"], num_envs=num_envs, device=device, **over)
     except ValueError as e:
@@ -130,8 +174,9 @@ def run(checkpoint, opts: PlayConfig, replace: bool = False) -> dict:
 
     evaluates = bool(opts.episodes or opts.tolerance_episodes or opts.video or opts.record_usd)
     if not evaluates and not opts.export:
-        raise UsageError("nothing to do: episodes=0 and tolerance_episodes=0 without video=true, record_usd=true or "
-                         "export=true")
+        raise UsageError(
+            "nothing to do: episodes=0 and tolerance_episodes=0 without video=true, record_usd=true or export=true"
+        )
     training.quiet()
     ckpt_path = training.find_checkpoint(checkpoint)
     ckpt = training.load_checkpoint(ckpt_path, map_location="cpu")
@@ -164,12 +209,17 @@ def run(checkpoint, opts: PlayConfig, replace: bool = False) -> dict:
             work = outputs.staging(out_dir) if staged else out_dir
             work.mkdir(parents=True, exist_ok=True)
         result = _evaluate(ckpt, ckpt_path, cfg, opts, device, seed, sensors, actor, work, out_dir)
-        result.update(checkpoint=outputs.relative(ckpt_path, out_dir), checkpoint_sha256=sha,
-                      run_dir=outputs.relative(ckpt_path.parent, out_dir), options=options)
+        result.update(
+            checkpoint=outputs.relative(ckpt_path, out_dir),
+            checkpoint_sha256=sha,
+            run_dir=outputs.relative(ckpt_path.parent, out_dir),
+            options=options,
+        )
         if opts.export:
             exp_work = outputs.staging(exp_dir)
-            result["export"] = _export(actor, exp_work, exp_dir, out_dir, result.pop("_sample_obs"), ckpt_path, sha,
-                                       int(ckpt["iter"]), cfg)
+            result["export"] = _export(
+                actor, exp_work, exp_dir, out_dir, result.pop("_sample_obs"), ckpt_path, sha, int(ckpt["iter"]), cfg
+            )
             outputs.replace_folder(exp_work, exp_dir)
         result.pop("_sample_obs", None)
         labels = list(result["tolerances"]) or [s.label for s in push_schedules(opts)]
@@ -189,8 +239,9 @@ def run(checkpoint, opts: PlayConfig, replace: bool = False) -> dict:
                 shutil.rmtree(tmp, ignore_errors=True)
         gc.collect()
     print(row, flush=True)
-    return dict(result, path=str(out_dir / "eval.json") if evaluates else None,
-                export_dir=str(exp_dir) if opts.export else None)
+    return dict(
+        result, path=str(out_dir / "eval.json") if evaluates else None, export_dir=str(exp_dir) if opts.export else None
+    )
 
 
 def out_folder(ckpt_path: Path, opts: PlayConfig) -> Path:
@@ -217,17 +268,39 @@ def _evaluate(ckpt, ckpt_path, cfg, opts, device, seed, sensors, actor, work, sh
     n_max = max(opts.episodes, opts.tolerance_episodes, 1)
     num_envs = opts.num_envs or min(n_max, 2048 if device.startswith("cuda") else 64)
     mode = cfg["mode"]
-    print(f"{ckpt_path}: mode {mode}, iteration {ckpt['iter']}, board_attach {cfg.get('board_attach')}, "
-          f"reward {cfg.get('reward')}; {num_envs} envs on {device}, randomize={opts.randomize}"
-          + "".join(f", scene.{k}={v}" for k, v in opts.scene.items())
-          + "".join(f", {k}={v}" for k, v in sensors.items()), flush=True)
+    print(
+        f"{ckpt_path}: mode {mode}, iteration {ckpt['iter']}, board_attach {cfg.get('board_attach')}, "
+        f"reward {cfg.get('reward')}; {num_envs} envs on {device}, randomize={opts.randomize}"
+        + "".join(f", scene.{k}={v}" for k, v in opts.scene.items())
+        + "".join(f", {k}={v}" for k, v in sensors.items()),
+        flush=True,
+    )
     result = {
-        "checkpoint": None, "checkpoint_sha256": None, "iteration": int(ckpt["iter"]), "run_dir": None, "mode": mode,
-        "board_attach": cfg.get("board_attach"), "reward": cfg.get("reward"), "train_seed": cfg.get("seed"),
-        "seed": seed, "device": device, "num_envs": num_envs, "randomize": bool(opts.randomize), "deterministic": True,
-        "sampling": opts.sampling, "scene_overrides": dict(opts.scene), "sensor_overrides": sensors, "options": None,
-        "validation": None, "tolerance": None, "tolerances": {}, "table_vi_row": None, "video": None, "usd": None,
-        "export": None, "_sample_obs": None,
+        "checkpoint": None,
+        "checkpoint_sha256": None,
+        "iteration": int(ckpt["iter"]),
+        "run_dir": None,
+        "mode": mode,
+        "board_attach": cfg.get("board_attach"),
+        "reward": cfg.get("reward"),
+        "train_seed": cfg.get("seed"),
+        "seed": seed,
+        "device": device,
+        "num_envs": num_envs,
+        "randomize": bool(opts.randomize),
+        "deterministic": True,
+        "sampling": opts.sampling,
+        "scene_overrides": dict(opts.scene),
+        "sensor_overrides": sensors,
+        "options": None,
+        "validation": None,
+        "tolerance": None,
+        "tolerances": {},
+        "table_vi_row": None,
+        "video": None,
+        "usd": None,
+        "export": None,
+        "_sample_obs": None,
     }
     if opts.episodes or opts.video or opts.record_usd:
         env = _make_env(cfg, opts, num_envs, device, seed, time_out=True)
@@ -235,9 +308,12 @@ def _evaluate(ckpt, ckpt_path, cfg, opts, device, seed, sensors, actor, work, sh
         if opts.episodes:
             v = validation_episodes(env, actor, opts.episodes, sampling=opts.sampling)
             result["validation"] = v
-            print(f"validation: {v['episodes']} episodes, reward {v['reward_mean']:.1f} ± {v['reward_std']:.1f}, "
-                  f"steps {v['steps_mean']:.1f} ± {v['steps_std']:.1f} ({v['failures']} failures, "
-                  f"{v['time_outs']} time-outs) in {v['wall_time_s']:.1f} s", flush=True)
+            print(
+                f"validation: {v['episodes']} episodes, reward {v['reward_mean']:.1f} ± {v['reward_std']:.1f}, "
+                f"steps {v['steps_mean']:.1f} ± {v['steps_std']:.1f} ({v['failures']} failures, "
+                f"{v['time_outs']} time-outs) in {v['wall_time_s']:.1f} s",
+                flush=True,
+            )
         if opts.video or opts.record_usd:
             if env.num_envs > 16:  # a small env for rendering: stepping all worlds only to draw one is waste
                 del env
@@ -256,23 +332,36 @@ def _evaluate(ckpt, ckpt_path, cfg, opts, device, seed, sensors, actor, work, sh
     if opts.tolerance_episodes:
         env = _make_env(cfg, opts, num_envs, device, seed, time_out=False)
         for sched in push_schedules(opts, env.step_dt):  # each protocol on the same episodes' seed
-            t = tolerance_episodes(env, actor, opts.tolerance_episodes, sched, seed=seed, sampling=opts.sampling,
-                                   max_steps=opts.tolerance_max_steps)
+            t = tolerance_episodes(
+                env,
+                actor,
+                opts.tolerance_episodes,
+                sched,
+                seed=seed,
+                sampling=opts.sampling,
+                max_steps=opts.tolerance_max_steps,
+            )
             result["tolerances"][sched.label] = t
             if result["tolerance"] is None:
                 result["tolerance"] = t
-            how = (f"{opts.push_dir}, {opts.push_duration} step pushes" if sched.protocol == "ours"
-                   else f"3d, {sched.duration_s:.4g} s pushes, next-force count")
-            print(f"tolerance ({sched.label}): {t['episodes']} episodes, {t['tolerance_mean']:.1f} ± "
-                  f"{t['tolerance_std']:.1f} N ({how}; censored {t['censored']}) in {t['wall_time_s']:.1f} s",
-                  flush=True)
+            how = (
+                f"{opts.push_dir}, {opts.push_duration} step pushes"
+                if sched.protocol == "ours"
+                else f"3d, {sched.duration_s:.4g} s pushes, next-force count"
+            )
+            print(
+                f"tolerance ({sched.label}): {t['episodes']} episodes, {t['tolerance_mean']:.1f} ± "
+                f"{t['tolerance_std']:.1f} N ({how}; censored {t['censored']}) in {t['wall_time_s']:.1f} s",
+                flush=True,
+            )
         del env
         gc.collect()
     return result
 
 
-def _export(actor, work: Path, final: Path, out_dir: Path, sample_obs, ckpt_path: Path, sha: str, iteration: int,
-            cfg: dict) -> dict:
+def _export(
+    actor, work: Path, final: Path, out_dir: Path, sample_obs, ckpt_path: Path, sha: str, iteration: int, cfg: dict
+) -> dict:
     """The policy's export into ``work`` (to become ``final``) with its manifest; eval.json's ``export`` entry
     (paths relative to ``out_dir``)."""
     from .export import export_policy, write_manifest
@@ -281,15 +370,34 @@ def _export(actor, work: Path, final: Path, out_dir: Path, sample_obs, ckpt_path
         info = export_policy(actor, work, sample_obs=sample_obs)
     except RuntimeError as e:
         raise UsageError(str(e)) from None
-    write_manifest(work, info, checkpoint=ckpt_path, checkpoint_sha256=sha, iteration=iteration, run_cfg=cfg,
-                   versions=dict(_versions(), **_export_versions()))
+    write_manifest(
+        work,
+        info,
+        checkpoint=ckpt_path,
+        checkpoint_sha256=sha,
+        iteration=iteration,
+        run_cfg=cfg,
+        versions=dict(_versions(), **_export_versions()),
+    )
     err = info["max_abs_error"]
     npz = f", numpy {err['numpy']:.1e}" if "numpy" in err else ""
-    print(f"export: {final} (policy.onnx, policy.pt{', policy.npz' if npz else ''}, manifest.json; max abs error "
-          f"onnx {err['onnx']:.1e}, torchscript {err['torchscript']:.1e}{npz})", flush=True)
-    rel = lambda name: outputs.relative(final / name, out_dir)
-    return dict(info, folder=outputs.relative(final, out_dir), manifest=rel("manifest.json"), onnx=rel("policy.onnx"),
-                torchscript=rel("policy.pt"), numpy=rel("policy.npz") if info["numpy"] else None)
+    print(
+        f"export: {final} (policy.onnx, policy.pt{', policy.npz' if npz else ''}, manifest.json; max abs error "
+        f"onnx {err['onnx']:.1e}, torchscript {err['torchscript']:.1e}{npz})",
+        flush=True,
+    )
+
+    def rel(name):
+        return outputs.relative(final / name, out_dir)
+
+    return dict(
+        info,
+        folder=outputs.relative(final, out_dir),
+        manifest=rel("manifest.json"),
+        onnx=rel("policy.onnx"),
+        torchscript=rel("policy.pt"),
+        numpy=rel("policy.npz") if info["numpy"] else None,
+    )
 
 
 def _export_versions() -> dict:
@@ -307,17 +415,23 @@ def _export_versions() -> dict:
 def _video(env, actor, opts: PlayConfig, work: Path, shown: Path, mode: str, ckpt_path: Path) -> dict:
     from .recording import rollout_frames, write_video
 
-    frames, info = rollout_frames(env, actor, opts.video_frames, width=opts.video_width, height=opts.video_height,
-                                  label=f"{mode}  {ckpt_path.name}")
+    frames, info = rollout_frames(
+        env,
+        actor,
+        opts.video_frames,
+        width=opts.video_width,
+        height=opts.video_height,
+        label=f"{mode}  {ckpt_path.name}",
+    )
     mp4, gif = f"{ckpt_path.stem}.mp4", f"{ckpt_path.stem}.gif"
     try:
         write_video(frames, work / mp4, fps=round(1.0 / env.step_dt), gif_path=work / gif)
     except RuntimeError as e:
         raise UsageError(str(e)) from None
-    print(f"video: {shown / mp4} ({len(frames)} frames, {info['episodes_started']} episode(s)), {shown / gif}",
-          flush=True)
-    return dict(info, mp4=mp4, gif=gif, width=opts.video_width, height=opts.video_height,
-                fps=round(1.0 / env.step_dt))
+    print(
+        f"video: {shown / mp4} ({len(frames)} frames, {info['episodes_started']} episode(s)), {shown / gif}", flush=True
+    )
+    return dict(info, mp4=mp4, gif=gif, width=opts.video_width, height=opts.video_height, fps=round(1.0 / env.step_dt))
 
 
 def main(argv: list[str] | None = None) -> int:

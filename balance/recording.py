@@ -65,8 +65,11 @@ def _capsule_mesh(radius, half, n=12, rings=3):
     rows += [(half + radius * math.sin(p), radius * math.cos(p)) for p in top]
     verts = [(r * math.cos(t), r * math.sin(t), z) for z, r in rows for t in a]
     nr = len(rows)
-    faces = [(k * n + i, k * n + (i + 1) % n, (k + 1) * n + (i + 1) % n, (k + 1) * n + i)
-             for k in range(nr - 1) for i in range(n)]
+    faces = [
+        (k * n + i, k * n + (i + 1) % n, (k + 1) * n + (i + 1) % n, (k + 1) * n + i)
+        for k in range(nr - 1)
+        for i in range(n)
+    ]
     faces.append(tuple(range(n - 1, -1, -1)))  # small flat disks close the poles
     faces.append(tuple(range((nr - 1) * n, nr * n)))
     return np.array(verts, dtype=np.float64), faces
@@ -106,11 +109,14 @@ def _subdivide(v, faces, max_len=0.08):
 def _quat_to_mat(q):
     """(..., 4) quaternions (x, y, z, w) to (..., 3, 3) rotation matrices."""
     x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
 
 
 class SoftwareRenderer:
@@ -120,8 +126,18 @@ class SoftwareRenderer:
     z up); by default it sits in front of the robot and to its side, so the board's rocking (about x) shows.
     """
 
-    def __init__(self, model, bodies_per_world: int, world: int = 0, width: int = 640, height: int = 480,
-                 eye=(1.55, 1.05, 0.95), target=(0.0, 0.0, 0.42), fov_deg: float = 38.0, body_names=None):
+    def __init__(
+        self,
+        model,
+        bodies_per_world: int,
+        world: int = 0,
+        width: int = 640,
+        height: int = 480,
+        eye=(1.55, 1.05, 0.95),
+        target=(0.0, 0.0, 0.42),
+        fov_deg: float = 38.0,
+        body_names=None,
+    ):
         import newton
 
         assert int(newton.GeoType.BOX) == _BOX and int(newton.GeoType.CAPSULE) == _CAPSULE
@@ -202,8 +218,15 @@ class SoftwareRenderer:
         tiles = []
         for i in range(-n, n):
             for j in range(-n, n):
-                quad = np.array([[i * s, j * s, 0], [(i + 1) * s, j * s, 0], [(i + 1) * s, (j + 1) * s, 0],
-                                 [i * s, (j + 1) * s, 0]], dtype=np.float64)
+                quad = np.array(
+                    [
+                        [i * s, j * s, 0],
+                        [(i + 1) * s, j * s, 0],
+                        [(i + 1) * s, (j + 1) * s, 0],
+                        [i * s, (j + 1) * s, 0],
+                    ],
+                    dtype=np.float64,
+                )
                 uv, z = self._project(quad)
                 if (z <= 0.05).any():
                     continue
@@ -253,8 +276,15 @@ class SoftwareRenderer:
         return np.asarray(img)
 
 
-def write_video(frames, mp4_path: Path, fps: int = 60, gif_path: Path | None = None, gif_width: int = 320,
-                gif_fps: int = 15, gif_seconds: float = 8.0) -> None:
+def write_video(
+    frames,
+    mp4_path: Path,
+    fps: int = 60,
+    gif_path: Path | None = None,
+    gif_width: int = 320,
+    gif_fps: int = 15,
+    gif_seconds: float = 8.0,
+) -> None:
     """Frames ((H, W, 3) uint8) to an H.264 MP4 and, optionally, a small looping GIF (the first ``gif_seconds``
     at ``gif_fps``, ``gif_width`` pixels wide)."""
     import imageio
@@ -262,8 +292,16 @@ def write_video(frames, mp4_path: Path, fps: int = 60, gif_path: Path | None = N
     mp4_path = Path(mp4_path)
     mp4_path.parent.mkdir(parents=True, exist_ok=True)
     try:
-        writer = imageio.get_writer(str(mp4_path), format="FFMPEG", mode="I", fps=fps, codec="libx264",
-                                    quality=7, pixelformat="yuv420p", macro_block_size=16)
+        writer = imageio.get_writer(
+            str(mp4_path),
+            format="FFMPEG",
+            mode="I",
+            fps=fps,
+            codec="libx264",
+            quality=7,
+            pixelformat="yuv420p",
+            macro_block_size=16,
+        )
     except Exception as e:  # imageio-ffmpeg missing
         raise RuntimeError(f"cannot write MP4 ({e}); install imageio-ffmpeg") from None
     with writer:
@@ -282,16 +320,16 @@ def write_video(frames, mp4_path: Path, fps: int = 60, gif_path: Path | None = N
             imgs[0].save(gif_path, save_all=True, append_images=imgs[1:], duration=round(1000 * step / fps), loop=0)
 
 
-def rollout_frames(env, policy, frames: int, width: int = 640, height: int = 480, label: str = "",
-                   world: int = 0) -> tuple[list[np.ndarray], dict]:
+def rollout_frames(
+    env, policy, frames: int, width: int = 640, height: int = 480, label: str = "", world: int = 0
+) -> tuple[list[np.ndarray], dict]:
     """Reset ``env``, run ``policy`` (deterministic) for ``frames - 1`` steps and render world ``world`` at every
     state (the first frame is the initial state). Episodes that end are reset by the env and the video goes on."""
     import torch
 
     sc = env.scene
     lay = sc.layout
-    r = SoftwareRenderer(sc.model, lay.bodies_per_world, world=world, width=width, height=height,
-                         body_names=lay.body)
+    r = SoftwareRenderer(sc.model, lay.bodies_per_world, world=world, width=width, height=height, body_names=lay.body)
     env.reset_all()
     env.push_force.zero_()
     obs = env.get_observations()

@@ -96,6 +96,8 @@ NX, NY, NZ = (-1.0, 0.0, 0.0), (0.0, -1.0, 0.0), (0.0, 0.0, -1.0)
 _ARM_LIM = 2.8274
 _PITCH = math.pi / 4
 
+# the robot's tables, one joint or link a row (not reformatted)
+# fmt: off
 JOINTS: tuple[Joint, ...] = (
     Joint("torso_pitch_joint", "torso_link", "upper_body_link", (0.019, 0.0245, 0.07075), axis=Y,
           lower=-0.52, upper=1.5708, effort=10.6, velocity=3.14),
@@ -214,6 +216,7 @@ LINKS: tuple[Link, ...] = tuple(
     ]
     + _arm_links(1.0, "l") + _arm_links(-1.0, "r") + _leg_links(1.0, "l") + _leg_links(-1.0, "r")
 )
+# fmt: on
 
 LINK_NAMES: tuple[str, ...] = tuple(link.name for link in LINKS)
 ROOT_LINK = "torso_link"
@@ -297,19 +300,33 @@ RIGHT_FOOT_IN_BOARD = (-0.045, -0.155, -SOLE_Z)
 # ------------------------------------------------------------------------------------------- kinematics
 def quat_from_rpy(r: float, p: float, y: float) -> np.ndarray:
     """Fixed-axis roll-pitch-yaw (R = Rz(y) Ry(p) Rx(r)) as a quaternion (x, y, z, w)."""
-    cr, sr, cp, sp, cy, sy = (math.cos(r / 2), math.sin(r / 2), math.cos(p / 2), math.sin(p / 2),
-                              math.cos(y / 2), math.sin(y / 2))
-    return np.array([sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
-                     cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy])
+    cr, sr, cp, sp, cy, sy = (
+        math.cos(r / 2),
+        math.sin(r / 2),
+        math.cos(p / 2),
+        math.sin(p / 2),
+        math.cos(y / 2),
+        math.sin(y / 2),
+    )
+    return np.array(
+        [
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+            cr * cp * cy + sr * sp * sy,
+        ]
+    )
 
 
 def rot_from_quat(q) -> np.ndarray:
     x, y, z, w = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def rot_axis_angle(axis, angle: float) -> np.ndarray:
@@ -350,11 +367,7 @@ def scene_layout(clearance: float) -> dict[str, tuple[float, float, float]]:
     _, p_rfoot = frames["r_foot_link"]
     # board origin = right foot origin + BOARD_IN_RIGHT_FOOT (the foot is level at the zero pose)
     torso = np.array([0.0, 0.0, board_top]) - (p_rfoot + np.asarray(BOARD_IN_RIGHT_FOOT))
-    return {
-        "roller": (0.0, 0.0, roller_z),
-        "board": (0.0, 0.0, board_top),
-        "robot": tuple(float(v) for v in torso),
-    }
+    return {"roller": (0.0, 0.0, roller_z), "board": (0.0, 0.0, board_top), "robot": tuple(float(v) for v in torso)}
 
 
 @dataclass(frozen=True)

@@ -32,24 +32,46 @@ class BalanceRunner(OnPolicyRunner):
     tree (its console output, the distillation's learning-rate schedule, and :attr:`config`, the dict checkpoints
     carry); without it (benchmarks, tests) the console is the schema's default and checkpoints carry no config."""
 
-    def __init__(self, env, train_cfg: dict, log_dir: str | None, device: str, *, config: TrainConfig | None = None,
-                 env_steps: int = 0, wall_time: float = 0.0):
+    def __init__(
+        self,
+        env,
+        train_cfg: dict,
+        log_dir: str | None,
+        device: str,
+        *,
+        config: TrainConfig | None = None,
+        env_steps: int = 0,
+        wall_time: float = 0.0,
+    ):
         alg = train_cfg["algorithm"]
-        train_cfg = {**train_cfg, "algorithm": {**alg, "class_name": ALGORITHMS.get(alg["class_name"],
-                                                                                   alg["class_name"])}}
+        train_cfg = {
+            **train_cfg,
+            "algorithm": {**alg, "class_name": ALGORITHMS.get(alg["class_name"], alg["class_name"])},
+        }
         with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl prints both networks
             super().__init__(env, train_cfg, log_dir=log_dir, device=device)
         self.run_config = config
         #: the run's config as saved (``config.yaml``, ``infos["config"]``); torchrun adds its number of processes
-        self.config = {} if config is None else \
-            record(config, **({"world_size": self.gpu_world_size} if self.is_distributed else {}))
+        self.config = (
+            {}
+            if config is None
+            else record(config, **({"world_size": self.gpu_world_size} if self.is_distributed else {}))
+        )
         if log_dir is not None:
             self.logger = RunLogger(
-                log_dir=log_dir, cfg=self.cfg, env_cfg=env.cfg, num_envs=env.num_envs,
-                is_distributed=self.is_distributed, gpu_world_size=self.gpu_world_size,
-                gpu_global_rank=self.gpu_global_rank, device=self.device, csv_path=Path(log_dir) / "metrics.csv",
+                log_dir=log_dir,
+                cfg=self.cfg,
+                env_cfg=env.cfg,
+                num_envs=env.num_envs,
+                is_distributed=self.is_distributed,
+                gpu_world_size=self.gpu_world_size,
+                gpu_global_rank=self.gpu_global_rank,
+                device=self.device,
+                csv_path=Path(log_dir) / "metrics.csv",
                 console=RunConfig.console if config is None else config.console,  # the schema's default, or the run's
-                env_steps=env_steps, wall_time=wall_time)
+                env_steps=env_steps,
+                wall_time=wall_time,
+            )
             self.logger.git_status_repos = [str(REPO_ROOT)]  # not rsl_rl's install (a pip package)
             self.logger.after_iteration = lambda it: self.set_learning_rate(it + 1)
 

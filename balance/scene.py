@@ -41,9 +41,17 @@ OVERFLOW_MASK = sum(_OVERFLOW_SETTINGS)
 #: build per model (``..._locals__...``) cannot be named in advance and still compile on first use.
 #: tests/test_env.py checks that this list is exactly the named modules a default env step loads.
 PHYSICS_MODULES = (
-    "balance.scene", "newton._src.geometry.bvh", "newton._src.sim.articulation", "newton._src.solvers.mujoco.kernels",
-    "mujoco_warp._src.constraint", "mujoco_warp._src.derivative", "mujoco_warp._src.forward",
-    "mujoco_warp._src.passive", "mujoco_warp._src.set_const", "mujoco_warp._src.smooth", "mujoco_warp._src.solver",
+    "balance.scene",
+    "newton._src.geometry.bvh",
+    "newton._src.sim.articulation",
+    "newton._src.solvers.mujoco.kernels",
+    "mujoco_warp._src.constraint",
+    "mujoco_warp._src.derivative",
+    "mujoco_warp._src.forward",
+    "mujoco_warp._src.passive",
+    "mujoco_warp._src.set_const",
+    "mujoco_warp._src.smooth",
+    "mujoco_warp._src.solver",
     "mujoco_warp._src.support",
 )
 
@@ -82,9 +90,15 @@ def _flag_contact_saturation(nacon: wp.array(dtype=wp.int32), naconmax: int, acc
 
 
 @wp.kernel
-def _apply_push(body_f: wp.array(dtype=wp.spatial_vector), push: wp.array(dtype=wp.vec3),
-                coverage: wp.array(dtype=float), substep: float, substeps: float, root_body: int,
-                bodies_per_world: int):
+def _apply_push(
+    body_f: wp.array(dtype=wp.spatial_vector),
+    push: wp.array(dtype=wp.vec3),
+    coverage: wp.array(dtype=float),
+    substep: float,
+    substeps: float,
+    root_body: int,
+    bodies_per_world: int,
+):
     """External force at the torso COM (world frame) of each world, re-written before every physics substep.
 
     ``coverage[w]`` is the part of the control step, from its start, that the push of world ``w`` lasts (1: the
@@ -128,18 +142,27 @@ def _world_builder(cfg: SceneConfig):
     robot = cfg.contents in ("all", "robot")
     if robot:
         pos = lay["robot"] if cfg.contents == "all" else (0.0, 0.0, spec.standing_height() + cfg.clearance)
-        w.add_usd(assets.asset_path("robinion2.usda"), xform=wp.transform(pos, ident), floating=True,
-                  enable_self_collisions=cfg.self_collisions)
+        w.add_usd(
+            assets.asset_path("robinion2.usda"),
+            xform=wp.transform(pos, ident),
+            floating=True,
+            enable_self_collisions=cfg.self_collisions,
+        )
     if cfg.contents in ("all", "board_roller"):
         if robot and cfg.board_attach == "right_foot":
             rfoot = w.body_label.index("/Robinion2/r_foot_link")
-            w.add_usd(assets.asset_path("board.usda"), xform=wp.transform(spec.BOARD_IN_RIGHT_FOOT, ident),
-                      parent_body=rfoot, floating=False)
+            w.add_usd(
+                assets.asset_path("board.usda"),
+                xform=wp.transform(spec.BOARD_IN_RIGHT_FOOT, ident),
+                parent_body=rfoot,
+                floating=False,
+            )
         else:
             w.add_usd(assets.asset_path("board.usda"), xform=wp.transform(lay["board"], ident), floating=True)
     if cfg.contents != "robot":
-        w.add_usd(assets.asset_path("roller.usda"), xform=wp.transform(lay["roller"], ident),
-                  floating=not cfg.roller_fixed)
+        w.add_usd(
+            assets.asset_path("roller.usda"), xform=wp.transform(lay["roller"], ident), floating=not cfg.roller_fixed
+        )
         if cfg.roller_shape == "capsule":
             _roller_as_capsule(w)
     for d in range(len(w.joint_armature)):
@@ -181,15 +204,20 @@ def _find_layout(builder, cfg: SceneConfig) -> Layout:
     free = [j for j, t in enumerate(builder.joint_type) if int(t) == int(newton.JointType.FREE)]
     child = builder.joint_child
     root = {child[j]: j for j in free}
+
     def root_coord(b):
         return builder.joint_q_start[root[b]] if b in root else -1
 
     has_robot = "torso_link" in body
     lay = Layout(
-        bodies_per_world=builder.body_count, coords_per_world=builder.joint_coord_count,
-        dofs_per_world=builder.joint_dof_count, shapes_per_world=builder.shape_count,
-        articulations_per_world=builder.articulation_count, body=body,
-        joint_coord=np.array(coord, dtype=np.int32), joint_dof=np.array(dof, dtype=np.int32),
+        bodies_per_world=builder.body_count,
+        coords_per_world=builder.joint_coord_count,
+        dofs_per_world=builder.joint_dof_count,
+        shapes_per_world=builder.shape_count,
+        articulations_per_world=builder.articulation_count,
+        body=body,
+        joint_coord=np.array(coord, dtype=np.int32),
+        joint_dof=np.array(dof, dtype=np.int32),
         robot_root_coord=root_coord(body["torso_link"]) if has_robot else -1,
         robot_root_dof=builder.joint_qd_start[root[body["torso_link"]]] if has_robot else -1,
         board_root_coord=root_coord(body["board"]) if "board" in body else -1,
@@ -208,8 +236,13 @@ class Scene:
     :class:`CapacityError` if any contact or constraint buffer overflowed since the last check.
     """
 
-    def __init__(self, cfg: SceneConfig | None = None, num_worlds: int = 1, device: str | None = None,
-                 preload_modules: tuple = ()):
+    def __init__(
+        self,
+        cfg: SceneConfig | None = None,
+        num_worlds: int = 1,
+        device: str | None = None,
+        preload_modules: tuple = (),
+    ):
         import newton
 
         self.cfg = cfg = cfg or SceneConfig()
@@ -237,8 +270,15 @@ class Scene:
             model.body_inertia.assign(inertia)
             model.body_inv_inertia.assign(inv)
         self.solver = newton.solvers.SolverMuJoCo(
-            model, solver=cfg.solver, integrator=cfg.integrator, cone=cfg.cone, iterations=cfg.iterations,
-            ls_iterations=cfg.ls_iterations, enable_multiccd=cfg.multiccd, njmax=cfg.njmax, nconmax=cfg.nconmax,
+            model,
+            solver=cfg.solver,
+            integrator=cfg.integrator,
+            cone=cfg.cone,
+            iterations=cfg.iterations,
+            ls_iterations=cfg.ls_iterations,
+            enable_multiccd=cfg.multiccd,
+            njmax=cfg.njmax,
+            nconmax=cfg.nconmax,
             use_mujoco_contacts=True,
         )
         self.state_0 = model.state()
@@ -251,7 +291,9 @@ class Scene:
             import mujoco_warp as mjw
 
             opt = self.solver.mjw_model.opt
-            opt.warn_overflow = int(opt.warn_overflow) & ~int(mjw.OverflowType.ITERATIONS | mjw.OverflowType.LS_ITERATIONS)
+            opt.warn_overflow = int(opt.warn_overflow) & ~int(
+                mjw.OverflowType.ITERATIONS | mjw.OverflowType.LS_ITERATIONS
+            )
         self._observables = self.solver.observables({self.solver.ObservableKind.OVERFLOW})
         self.overflow = wp.zeros(num_worlds, dtype=wp.int32, device=self.device)
         self.push_force = wp.zeros(num_worlds, dtype=wp.vec3, device=self.device)  # [N] at the torso COM
@@ -265,16 +307,33 @@ class Scene:
         lay = self.layout
         for j in range(self.cfg.substeps):
             if lay.robot_root_coord >= 0:
-                wp.launch(_apply_push, dim=self.num_worlds,
-                          inputs=[s0.body_f, self.push_force, self.push_coverage, float(j), float(self.cfg.substeps),
-                                  lay.body["torso_link"], lay.bodies_per_world],
-                          device=self.device)
+                wp.launch(
+                    _apply_push,
+                    dim=self.num_worlds,
+                    inputs=[
+                        s0.body_f,
+                        self.push_force,
+                        self.push_coverage,
+                        float(j),
+                        float(self.cfg.substeps),
+                        lay.body["torso_link"],
+                        lay.bodies_per_world,
+                    ],
+                    device=self.device,
+                )
             self.solver.step(s0, s1, self.control, None, self.physics_dt, observables=self._observables)
-            wp.launch(_accumulate_overflow, dim=self.num_worlds,
-                      inputs=[self._observables.overflow, OVERFLOW_MASK, self.overflow], device=self.device)
-            wp.launch(_flag_contact_saturation, dim=self.num_worlds,
-                      inputs=[self.solver.mjw_data.nacon, self.solver.mjw_data.naconmax, self.overflow],
-                      device=self.device)
+            wp.launch(
+                _accumulate_overflow,
+                dim=self.num_worlds,
+                inputs=[self._observables.overflow, OVERFLOW_MASK, self.overflow],
+                device=self.device,
+            )
+            wp.launch(
+                _flag_contact_saturation,
+                dim=self.num_worlds,
+                inputs=[self.solver.mjw_data.nacon, self.solver.mjw_data.naconmax, self.overflow],
+                device=self.device,
+            )
             s0, s1 = s1, s0
         if self.cfg.substeps % 2 == 1:
             self.state_0.assign(self.state_1)
@@ -333,7 +392,8 @@ class Scene:
             raise CapacityError(
                 f"physics buffer overflow in {len(bad)} of {self.num_worlds} worlds (flags 0x{bits:x}): raise "
                 + " and ".join(f"scene.{s}" for s in settings)
-                + f" (now nconmax={self.cfg.nconmax}, njmax={self.cfg.njmax})")
+                + f" (now nconmax={self.cfg.nconmax}, njmax={self.cfg.njmax})"
+            )
 
     # ------------------------------------------------------------------ views
     def body_q(self) -> np.ndarray:

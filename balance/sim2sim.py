@@ -50,15 +50,24 @@ import numpy as np
 
 from . import robot_spec as spec
 from .config import Sim2SimConfig, parse_options
-from .deploy import (ActionMap, BodyPose, Observation, ObservationLayout, OnnxPolicy, PrivilegedState, check_file,
-                     euler_xyz, read_manifest, simulated_readings)
+from .deploy import (
+    ActionMap,
+    BodyPose,
+    Observation,
+    ObservationLayout,
+    OnnxPolicy,
+    PrivilegedState,
+    check_file,
+    euler_xyz,
+    read_manifest,
+    simulated_readings,
+)
 from .evaluation import PushSchedule, run_episode, tolerance_summary, validation_summary
 from .modes import get_mode
 from .outputs import check_folder, folder_name, relative, settings, sha256, write_json
 from .outputs import resolve as resolve_path  # noqa: I001 (beside this module's own resolve)
 from .runs import UsageError
-from .task import (BOARD_GROUND, BOARD_YAW, BODY_GROUND, FAILURES, FOOT_FAR, NON_FINITE, REASONS, TIME_OUT,
-                   TORSO_LOW)
+from .task import BOARD_GROUND, BOARD_YAW, BODY_GROUND, FAILURES, FOOT_FAR, NON_FINITE, REASONS, TIME_OUT, TORSO_LOW
 
 if TYPE_CHECKING:
     from .mjcf import Ids
@@ -93,10 +102,15 @@ def _pose(data, body) -> BodyPose:
 
 def privileged_state(model, data, ids: Ids) -> PrivilegedState:
     """The rigid-body state :mod:`balance.deploy` reads (Table III, the simulated sensors) from MuJoCo's data."""
-    return PrivilegedState(torso=_pose(data, ids.torso), torso_ang_vel=body_velocity(model, data, ids.torso)[0],
-                           l_foot_pos=data.xpos[ids.l_foot].copy(), r_foot_pos=data.xpos[ids.r_foot].copy(),
-                           board=_pose(data, ids.board), board_ang_vel=body_velocity(model, data, ids.board)[0],
-                           roller_pos=data.xpos[ids.roller].copy())
+    return PrivilegedState(
+        torso=_pose(data, ids.torso),
+        torso_ang_vel=body_velocity(model, data, ids.torso)[0],
+        l_foot_pos=data.xpos[ids.l_foot].copy(),
+        r_foot_pos=data.xpos[ids.r_foot].copy(),
+        board=_pose(data, ids.board),
+        board_ang_vel=body_velocity(model, data, ids.board)[0],
+        roller_pos=data.xpos[ids.roller].copy(),
+    )
 
 
 def _ideal_left_foot(board: BodyPose) -> np.ndarray:
@@ -162,9 +176,28 @@ def reward(model, data, ids: Ids, reason: int, cfg: dict) -> tuple[float, np.nda
 
 # ---------------------------------------------------------------------------------------------------- the env
 #: EnvConfig fields this simulator reads (the rest configure Newton's buffers, randomization or training)
-ENV_KEYS = ("mode", "reward", "failure_reward", "board_weight", "foot_weight", "max_episode_length", "time_out",
-            "torso_min_z", "foot_max_dist", "board_max_yaw_deg", "ground_eps", "joint_pos_noise", "joint_vel_noise",
-            "obs", "board_imu", "sensor_noise", "obs_latency", "roller_sensor", "obs_history", "scene")
+ENV_KEYS = (
+    "mode",
+    "reward",
+    "failure_reward",
+    "board_weight",
+    "foot_weight",
+    "max_episode_length",
+    "time_out",
+    "torso_min_z",
+    "foot_max_dist",
+    "board_max_yaw_deg",
+    "ground_eps",
+    "joint_pos_noise",
+    "joint_vel_noise",
+    "obs",
+    "board_imu",
+    "sensor_noise",
+    "obs_latency",
+    "roller_sensor",
+    "obs_history",
+    "scene",
+)
 
 
 class MujocoBalanceEnv:
@@ -175,9 +208,9 @@ class MujocoBalanceEnv:
     ``reason & (FAILURES | TIME_OUT | NON_FINITE)``."""
 
     def __init__(self, cfg: dict, effort_limit: str = "joint", model=None):
-        from .mjcf import MjcfOptions, build_model, model_ids
-
         import mujoco
+
+        from .mjcf import MjcfOptions, build_model, model_ids
 
         self.cfg = {k: cfg[k] for k in ENV_KEYS}
         self.mode = get_mode(cfg["mode"])
@@ -192,8 +225,9 @@ class MujocoBalanceEnv:
         self.num_actions = self.mode.num_actions
         self.action_map = ActionMap(self.mode)
         self.rng = np.random.default_rng(0)
-        self.observation = Observation(self.layout, bool(self.cfg["sensor_noise"]), int(self.cfg["obs_latency"]),
-                                       self.rng)
+        self.observation = Observation(
+            self.layout, bool(self.cfg["sensor_noise"]), int(self.cfg["obs_latency"]), self.rng
+        )
         self.prev_target = np.zeros(self.mode.num_controlled)
         self.ep_len = 0
 
@@ -232,8 +266,7 @@ class MujocoBalanceEnv:
         """What the robot's sensors read now (:func:`balance.deploy.simulated_readings`; with the privileged state
         for ``obs=paper``)."""
         d, ids, ctrl = self.data, self.ids, self.mode.ctrl_joint
-        return simulated_readings(d.qpos[ids.qadr[ctrl]], d.qvel[ids.vadr[ctrl]],
-                                  privileged_state(self.model, d, ids))
+        return simulated_readings(d.qpos[ids.qadr[ctrl]], d.qvel[ids.vadr[ctrl]], privileged_state(self.model, d, ids))
 
     def _observe(self, reset: bool) -> np.ndarray:
         return self.observation(self.readings(), self.prev_target, reset=reset)
@@ -270,8 +303,14 @@ def validation(env: MujocoBalanceEnv, policy, n: int, seed: int) -> dict:
     eps = [run_episode(env, policy, rng) for _ in range(n)]
     length = [e["length"] for e in eps]
     counts = {name: sum(1 for e in eps if e["reason"] & bit) for bit, name in REASONS.items()}
-    out = validation_summary([e["reward"] for e in eps], length, sum(e["failed"] for e in eps),
-                             counts["time_out"], counts["non_finite"], env.cfg["max_episode_length"])
+    out = validation_summary(
+        [e["reward"] for e in eps],
+        length,
+        sum(e["failed"] for e in eps),
+        counts["time_out"],
+        counts["non_finite"],
+        env.cfg["max_episode_length"],
+    )
     out.update(terminations=counts, steps=length, wall_time_s=round(time.time() - t0, 3))
     return out
 
@@ -281,9 +320,15 @@ def tolerance(env: MujocoBalanceEnv, policy, n: int, push: PushSchedule, seed: i
     rng = np.random.default_rng([seed, 2])
     eps = [run_episode(env, policy, rng, push=push, max_steps=max_steps) for _ in range(n)]
     survived = np.array([push.survived(e["last_t"]) for e in eps])
-    out = tolerance_summary(push, env.opts.control_dt, survived, [e["last_t"] for e in eps],
-                            [e["censored"] for e in eps], sum(1 for e in eps if e["reason"] & NON_FINITE),
-                            [e["length"] for e in eps])
+    out = tolerance_summary(
+        push,
+        env.opts.control_dt,
+        survived,
+        [e["last_t"] for e in eps],
+        [e["censored"] for e in eps],
+        sum(1 for e in eps if e["reason"] & NON_FINITE),
+        [e["length"] for e in eps],
+    )
     out.update(tolerances=survived.tolist(), wall_time_s=round(time.time() - t0, 3))
     return out
 
@@ -295,8 +340,9 @@ def parse_args(argv: list[str]) -> tuple[Path, Sim2SimConfig]:
         raise UsageError(f"missing checkpoint or exported folder; {USAGE}")
     path, rest = argv[0], argv[1:]
     if "=" in path:
-        raise UsageError(f"the first argument must be a checkpoint, run folder or exported folder, got {path!r}; "
-                         f"{USAGE}")
+        raise UsageError(
+            f"the first argument must be a checkpoint, run folder or exported folder, got {path!r}; {USAGE}"
+        )
     return Path(path), parse_options(rest, Sim2SimConfig)
 
 
@@ -348,8 +394,10 @@ def resolve(path: Path, opts: Sim2SimConfig) -> dict:
         exported = path / "exported" / ckpt.stem
         onnx = exported / "policy.onnx"
     if not onnx.is_file():
-        raise UsageError(f"no exported policy of {ckpt.name if ckpt else path} at {onnx}; export it first: python "
-                         f"play.py {ckpt or path} export=true episodes=0 tolerance_episodes=0")
+        raise UsageError(
+            f"no exported policy of {ckpt.name if ckpt else path} at {onnx}; export it first: python "
+            f"play.py {ckpt or path} export=true episodes=0 tolerance_episodes=0"
+        )
     try:
         manifest = read_manifest(exported)
         check_file(manifest, onnx)
@@ -359,10 +407,12 @@ def resolve(path: Path, opts: Sim2SimConfig) -> dict:
         named = resolve_path(manifest.get("run_dir"), exported) / str(manifest.get("checkpoint"))
         ckpt = ckpt or (named if named.is_file() else None)
         if ckpt is not None and sha256(ckpt) != manifest.get("checkpoint_sha256"):
-            raise UsageError(f"the export {exported} is not of checkpoint {ckpt} (its manifest lists sha256 "
-                             f"{str(manifest.get('checkpoint_sha256'))[:12]}…, the checkpoint has "
-                             f"{sha256(ckpt)[:12]}…); export it again: python play.py {ckpt} export=true "
-                             "episodes=0 tolerance_episodes=0")
+            raise UsageError(
+                f"the export {exported} is not of checkpoint {ckpt} (its manifest lists sha256 "
+                f"{str(manifest.get('checkpoint_sha256'))[:12]}…, the checkpoint has "
+                f"{sha256(ckpt)[:12]}…); export it again: python play.py {ckpt} export=true "
+                "episodes=0 tolerance_episodes=0"
+            )
     cfg = config_path = None
     if opts.config is not None:
         config_path = Path(opts.config).expanduser()
@@ -386,8 +436,10 @@ def resolve(path: Path, opts: Sim2SimConfig) -> dict:
             if ck is not None and ck.is_file():
                 cfg, ckpt = _config_from(ck)
     if not isinstance(cfg, dict) or "mode" not in cfg:
-        raise UsageError(f"no run config found for {path} (config.yaml beside the policy or its checkpoint, or "
-                         "play.py's eval.json); pass config=<config.yaml or checkpoint>")
+        raise UsageError(
+            f"no run config found for {path} (config.yaml beside the policy or its checkpoint, or "
+            "play.py's eval.json); pass config=<config.yaml or checkpoint>"
+        )
     if opts.out_dir:
         out = Path(opts.out_dir)
     elif ckpt is not None:
@@ -395,8 +447,9 @@ def resolve(path: Path, opts: Sim2SimConfig) -> dict:
     else:
         out = exported.parent  # a loose exported folder: beside it
     newton = ckpt.parent / "eval" / ckpt.stem / "eval.json" if ckpt is not None else None  # the default settings
-    return dict(onnx=onnx, cfg=cfg, checkpoint=ckpt, out_dir=out, newton_eval=newton, config=config_path,
-                manifest=manifest)
+    return dict(
+        onnx=onnx, cfg=cfg, checkpoint=ckpt, out_dir=out, newton_eval=newton, config=config_path, manifest=manifest
+    )
 
 
 def newton_eval(ev: Path | None, ckpt_sha: str | None, out: Path) -> dict | None:
@@ -413,9 +466,15 @@ def newton_eval(ev: Path | None, ckpt_sha: str | None, out: Path) -> dict | None
         return None
     if not (v or t):
         return None
-    return {"file": relative(ev, out), "episodes": v.get("episodes"), "steps_mean": v.get("steps_mean"),
-            "steps_std": v.get("steps_std"), "tolerance_episodes": t.get("episodes"),
-            "tolerance_mean": t.get("tolerance_mean"), "tolerance_std": t.get("tolerance_std")}
+    return {
+        "file": relative(ev, out),
+        "episodes": v.get("episodes"),
+        "steps_mean": v.get("steps_mean"),
+        "steps_std": v.get("steps_std"),
+        "tolerance_episodes": t.get("episodes"),
+        "tolerance_mean": t.get("tolerance_mean"),
+        "tolerance_std": t.get("tolerance_std"),
+    }
 
 
 def env_config(run_cfg: dict, max_episode_length: int, time_out: bool, sensors: dict | None = None) -> dict:
@@ -429,10 +488,13 @@ def env_config(run_cfg: dict, max_episode_length: int, time_out: bool, sensors: 
     try:
         over = training.env_overrides(OmegaConf.create(run_cfg))
     except Exception as e:  # a hand-written or foreign config: missing keys
-        raise UsageError(f"the run config is not a training config.yaml ({type(e).__name__}: "
-                         f"{(str(e).splitlines() or [''])[0][:160]})") from None
-    over.update(randomize=False, time_out=time_out, max_episode_length=int(max_episode_length), num_envs=1,
-                **(sensors or {}))
+        raise UsageError(
+            f"the run config is not a training config.yaml ({type(e).__name__}: "
+            f"{(str(e).splitlines() or [''])[0][:160]})"
+        ) from None
+    over.update(
+        randomize=False, time_out=time_out, max_episode_length=int(max_episode_length), num_envs=1, **(sensors or {})
+    )
     try:
         return EnvConfig.from_dict({"mode": run_cfg["mode"], **over}).to_dict()
     except ValueError as e:
@@ -470,8 +532,10 @@ def run(path, opts: Sim2SimConfig) -> dict:
         raise UsageError(str(e)) from None
     env = MujocoBalanceEnv(val_cfg, effort_limit=opts.effort_limit)
     if policy.num_obs is not None and policy.num_obs != env.num_obs:
-        raise UsageError(f"{r['onnx']} takes {policy.num_obs} observations but the run's config (mode {mode}, "
-                         f"obs={val_cfg['obs']}) gives {env.num_obs}")
+        raise UsageError(
+            f"{r['onnx']} takes {policy.num_obs} observations but the run's config (mode {mode}, "
+            f"obs={val_cfg['obs']}) gives {env.num_obs}"
+        )
     if policy.num_actions is not None and policy.num_actions != env.num_actions:
         raise UsageError(f"{r['onnx']} gives {policy.num_actions} actions but mode {mode} takes {env.num_actions}")
     import mujoco
@@ -480,26 +544,45 @@ def run(path, opts: Sim2SimConfig) -> dict:
     ck = r["checkpoint"]
     ck_sha, policy_sha = (sha256(ck) if ck else None), sha256(r["onnx"])
     options = settings(opts, ("out_dir", "config"))
-    check_folder(out, "sim2sim.json", {"checkpoint_sha256": ck_sha, "policy_sha256": policy_sha}, options,
-                 NOT_IN_NAME)
+    check_folder(out, "sim2sim.json", {"checkpoint_sha256": ck_sha, "policy_sha256": policy_sha}, options, NOT_IN_NAME)
     result = {
-        "simulator": f"MuJoCo {mujoco.__version__} (C engine, CPU, float64)", "policy": relative(r["onnx"], out),
-        "policy_sha256": policy_sha, "checkpoint": relative(ck, out) if ck else None, "checkpoint_sha256": ck_sha,
-        "run_dir": relative(ck.parent, out) if ck else None, "iteration": (r["manifest"] or {}).get("iteration"),
-        "config": relative(r["config"], out) if r["config"] else None, "options": options, "mode": mode,
-        "board_attach": val_cfg["scene"]["board_attach"], "reward": val_cfg["reward"], "obs": val_cfg["obs"],
-        "train_seed": cfg.get("seed"), "seed": seed, "deterministic": True, "randomize": False,
-        "effort_limit": opts.effort_limit, "timestep": env.opts.timestep, "substeps": env.substeps,
+        "simulator": f"MuJoCo {mujoco.__version__} (C engine, CPU, float64)",
+        "policy": relative(r["onnx"], out),
+        "policy_sha256": policy_sha,
+        "checkpoint": relative(ck, out) if ck else None,
+        "checkpoint_sha256": ck_sha,
+        "run_dir": relative(ck.parent, out) if ck else None,
+        "iteration": (r["manifest"] or {}).get("iteration"),
+        "config": relative(r["config"], out) if r["config"] else None,
+        "options": options,
+        "mode": mode,
+        "board_attach": val_cfg["scene"]["board_attach"],
+        "reward": val_cfg["reward"],
+        "obs": val_cfg["obs"],
+        "train_seed": cfg.get("seed"),
+        "seed": seed,
+        "deterministic": True,
+        "randomize": False,
+        "effort_limit": opts.effort_limit,
+        "timestep": env.opts.timestep,
+        "substeps": env.substeps,
         "sensor_overrides": sensors,
-        "validation": None, "tolerance": None,
+        "validation": None,
+        "tolerance": None,
     }
     if opts.episodes:
         result["validation"] = validation(env, policy, opts.episodes, seed)
     if opts.tolerance_episodes:
         tenv = MujocoBalanceEnv(tol_cfg, effort_limit=opts.effort_limit, model=env.model)
-        push = PushSchedule(interval=opts.push_interval, increment=opts.push_increment, duration=opts.push_duration,
-                            direction=opts.push_dir, protocol=opts.push_protocol, duration_s=opts.push_duration_s,
-                            step_dt=env.opts.control_dt)
+        push = PushSchedule(
+            interval=opts.push_interval,
+            increment=opts.push_increment,
+            duration=opts.push_duration,
+            direction=opts.push_dir,
+            protocol=opts.push_protocol,
+            duration_s=opts.push_duration_s,
+            step_dt=env.opts.control_dt,
+        )
         result["tolerance"] = tolerance(tenv, policy, opts.tolerance_episodes, push, seed, opts.tolerance_max_steps)
     ne = newton_eval(r["newton_eval"], ck_sha, out)
     if ne is not None:
@@ -514,12 +597,20 @@ def run(path, opts: Sim2SimConfig) -> dict:
 
 def summary_line(res: dict) -> str:
     v, t = res["validation"], res["tolerance"]
-    steps = (f"steps alive {v['steps_mean']:.1f} ± {v['steps_std']:.1f} over {v['episodes']} episodes"
-             if v else "steps alive – (0 episodes)")
-    tol = (f"tolerance {t['tolerance_mean']:.1f} ± {t['tolerance_std']:.1f} N over {t['episodes']} episodes"
-           if t else "tolerance – (0 episodes)")
-    return f"sim2sim {res['mode']} ({res['simulator'].split(' (')[0]}, board_attach {res['board_attach']}): " \
-           f"{steps}; {tol} -> {res['path']}"
+    steps = (
+        f"steps alive {v['steps_mean']:.1f} ± {v['steps_std']:.1f} over {v['episodes']} episodes"
+        if v
+        else "steps alive – (0 episodes)"
+    )
+    tol = (
+        f"tolerance {t['tolerance_mean']:.1f} ± {t['tolerance_std']:.1f} N over {t['episodes']} episodes"
+        if t
+        else "tolerance – (0 episodes)"
+    )
+    return (
+        f"sim2sim {res['mode']} ({res['simulator'].split(' (')[0]}, board_attach {res['board_attach']}): "
+        f"{steps}; {tol} -> {res['path']}"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -45,7 +45,7 @@ BOARD_IMU_TERMS = (
 )
 ROLLER_SENSOR_TERMS = (
     ("roller_offset", 1),  # a range finder on the board: the roller's centre along the board's long (y) axis,
-                           # from the board's centre, board frame [m]
+    # from the board's centre, board frame [m]
 )
 OBS = ("paper", "deployable")
 #: the longest observation history of the deployable actor (obs_history)
@@ -92,16 +92,18 @@ def deployable_frame_size(n: int, board_imu: bool = True, roller_sensor: bool = 
     return sum(size for _, size in frame_terms(n, "deployable", board_imu, roller_sensor))
 
 
-def policy_obs_size(n: int, obs: str = "paper", board_imu: bool = True, roller_sensor: bool = False,
-                    history: int = 1) -> int:
+def policy_obs_size(
+    n: int, obs: str = "paper", board_imu: bool = True, roller_sensor: bool = False, history: int = 1
+) -> int:
     """Size of the actor observation: 3 n + 24 (Table III) or one deployable reading x ``history``."""
     if obs == "paper":
         return sum(size for _, size in frame_terms(n))
     return deployable_frame_size(n, board_imu, roller_sensor) * history
 
 
-def layout(n: int, obs: str = "paper", board_imu: bool = True, roller_sensor: bool = False,
-           history: int = 1) -> dict[str, slice]:
+def layout(
+    n: int, obs: str = "paper", board_imu: bool = True, roller_sensor: bool = False, history: int = 1
+) -> dict[str, slice]:
     """Named slices of the actor observation for ``n`` controlled joints: one frame under the terms' names and
     (deployable, ``history`` > 1) the ``history - 1`` readings before it, newest first, as ``<name>[t-k]``;
     ``history`` is ignored with ``obs=paper``."""
@@ -121,8 +123,9 @@ def obs_layout(n: int) -> dict[str, slice]:
     return layout(n)
 
 
-def deployable_layout(n: int, board_imu: bool = True, roller_sensor: bool = False,
-                      history: int = 1) -> dict[str, slice]:
+def deployable_layout(
+    n: int, board_imu: bool = True, roller_sensor: bool = False, history: int = 1
+) -> dict[str, slice]:
     """Named slices of the deployable actor observation (see :func:`layout`)."""
     return layout(n, "deployable", board_imu, roller_sensor, history)
 
@@ -133,8 +136,15 @@ TORSO_LOW, BOARD_GROUND, FOOT_FAR, BOARD_YAW, BODY_GROUND, TIME_OUT, NON_FINITE 
 #: the failure conditions (time-out and the non-finite guard end an episode without failing it)
 FAILURES = TORSO_LOW | BOARD_GROUND | FOOT_FAR | BOARD_YAW | BODY_GROUND
 #: reason bit -> log name
-REASONS = {TORSO_LOW: "torso_low", BOARD_GROUND: "board_ground", FOOT_FAR: "foot_far", BOARD_YAW: "board_yaw",
-           BODY_GROUND: "body_ground", TIME_OUT: "time_out", NON_FINITE: "non_finite"}
+REASONS = {
+    TORSO_LOW: "torso_low",
+    BOARD_GROUND: "board_ground",
+    FOOT_FAR: "foot_far",
+    BOARD_YAW: "board_yaw",
+    BODY_GROUND: "body_ground",
+    TIME_OUT: "time_out",
+    NON_FINITE: "non_finite",
+}
 #: names of the four reward terms, in the order the reward kernel writes them
 REWARD_TERMS = ("board_level", "upright", "board_velocity", "foot")
 

@@ -13,14 +13,28 @@ import sys
 
 import numpy as np
 
-from .config import (GROUPS, TRAIN_SCHEMAS, Algo, DistillConfig, PpoUpdate, TrainConfig, UsageError, check_overrides,
-                     load_run_config, parse_overrides, to_object)
-from .config import compose  # noqa: F401  (the composed config of configs/, for train.py and the tests)
+from .config import (
+    GROUPS,
+    TRAIN_SCHEMAS,
+    Algo,
+    DistillConfig,
+    PpoUpdate,
+    TrainConfig,
+    UsageError,
+    check_overrides,
+    compose,  # noqa: F401  (the composed config of configs/, for train.py and the tests)
+    load_run_config,
+    parse_overrides,
+    to_object,
+)
 
 NEEDS_TEACHER = "algo=distill needs teacher=<checkpoint or run dir of a privileged (obs=paper) policy>"
 #: ppo_update -> the rsl-rl algorithm class
-PPO_UPDATES = {PpoUpdate.RSL_RL: "PPO", PpoUpdate.SYNC_FREE: "balance.fast_ppo:SyncFreePPO",
-               PpoUpdate.GRAPH: "balance.fast_ppo:GraphPPO"}
+PPO_UPDATES = {
+    PpoUpdate.RSL_RL: "PPO",
+    PpoUpdate.SYNC_FREE: "balance.fast_ppo:SyncFreePPO",
+    PpoUpdate.GRAPH: "balance.fast_ppo:GraphPPO",
+}
 
 
 def typed(cfg) -> TrainConfig:
@@ -87,10 +101,13 @@ def num_mini_batches(cfg, num_envs: int) -> int:
 
 
 def _gaussian_mlp(hidden_dims, activation, obs_normalization, init_std) -> dict:
-    return dict(class_name="MLPModel", hidden_dims=list(hidden_dims), activation=activation,
-                obs_normalization=obs_normalization,
-                distribution_cfg={"class_name": "GaussianDistribution", "init_std": float(init_std),
-                                  "std_type": "scalar"})
+    return dict(
+        class_name="MLPModel",
+        hidden_dims=list(hidden_dims),
+        activation=activation,
+        obs_normalization=obs_normalization,
+        distribution_cfg={"class_name": "GaussianDistribution", "init_std": float(init_std), "std_type": "scalar"},
+    )
 
 
 def rslrl_config(cfg, num_envs: int) -> dict:
@@ -100,8 +117,12 @@ def rslrl_config(cfg, num_envs: int) -> dict:
     t = typed(cfg)
     if t.algo == Algo.DISTILL:
         return distill_config(t)
-    model = dict(class_name="MLPModel", hidden_dims=list(t.hidden_dims), activation=t.activation,
-                 obs_normalization=t.obs_normalization)
+    model = dict(
+        class_name="MLPModel",
+        hidden_dims=list(t.hidden_dims),
+        activation=t.activation,
+        obs_normalization=t.obs_normalization,
+    )
     return {
         **_runner_settings(t, {"actor": ["policy"], "critic": ["critic"]}, f"{t.mode} s{t.seed}"),
         "algorithm": {
@@ -157,8 +178,7 @@ def distill_config(cfg) -> dict:
             "loss_type": t.loss_type,
         },
         "student": _gaussian_mlp(t.hidden_dims, t.activation, t.obs_normalization, t.init_std),
-        "teacher": _gaussian_mlp(teacher.hidden_dims, teacher.activation, teacher.obs_normalization,
-                                 teacher.init_std),
+        "teacher": _gaussian_mlp(teacher.hidden_dims, teacher.activation, teacher.obs_normalization, teacher.init_std),
     }
 
 

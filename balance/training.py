@@ -19,11 +19,28 @@ from pathlib import Path
 from .config import Algo, EnvSettings, Obs, TeacherModel, check_value, load_run_config
 from .logger import StopTraining, quiet
 from .runner import BalanceRunner
-from .runs import (CHECKPOINT_RE, UsageError, checkpoint_config, default_run_dir, find_checkpoint, load_checkpoint,
-                   truncate_metrics, write_yaml)
+from .runs import (
+    CHECKPOINT_RE,
+    UsageError,
+    checkpoint_config,
+    default_run_dir,
+    find_checkpoint,
+    load_checkpoint,
+    truncate_metrics,
+    write_yaml,
+)
 from .scene import CapacityError
-from .train_config import (NEEDS_TEACHER, apply_overrides, compose, env_overrides, num_mini_batches, resolve_device,
-                           rslrl_config, seed_everything, typed)
+from .train_config import (
+    NEEDS_TEACHER,
+    apply_overrides,
+    compose,
+    env_overrides,
+    num_mini_batches,
+    resolve_device,
+    rslrl_config,
+    seed_everything,
+    typed,
+)
 
 
 # ---------------------------------------------------------------------------------------------------- config
@@ -36,8 +53,7 @@ def sensor_overrides(run_cfg, sensor_noise=None, obs_latency=None) -> dict:
         return over
     obs = typed(run_cfg).obs
     if obs != Obs.DEPLOYABLE:
-        raise UsageError(f"{' and '.join(over)} apply to obs=deployable policies; this one was trained with "
-                         f"obs={obs}")
+        raise UsageError(f"{' and '.join(over)} apply to obs=deployable policies; this one was trained with obs={obs}")
     return {k: check_value(EnvSettings, k, v) for k, v in over.items()}
 
 
@@ -51,16 +67,23 @@ def teacher_model(cfg) -> tuple[Path, TeacherModel]:
     ckpt = load_checkpoint(path)
     saved = checkpoint_config(ckpt, path)
     if "actor_state_dict" not in ckpt:
-        raise UsageError(f"teacher {path} is not a PPO checkpoint (it has no actor_state_dict; a distilled student "
-                         "cannot teach)")
+        raise UsageError(
+            f"teacher {path} is not a PPO checkpoint (it has no actor_state_dict; a distilled student cannot teach)"
+        )
     tc = load_run_config(saved)
     if tc.mode != t.mode:
         raise UsageError(f"teacher {path} was trained in mode {tc.mode}, this run is mode={t.mode}")
     if tc.obs != Obs.PAPER:
-        raise UsageError(f"teacher {path} was trained with obs={tc.obs}; a teacher must read the privileged "
-                         "Table III state (obs=paper)")
-    return path.resolve(), TeacherModel(hidden_dims=list(tc.hidden_dims), activation=tc.activation,
-                                        obs_normalization=tc.obs_normalization, init_std=tc.init_std)
+        raise UsageError(
+            f"teacher {path} was trained with obs={tc.obs}; a teacher must read the privileged "
+            "Table III state (obs=paper)"
+        )
+    return path.resolve(), TeacherModel(
+        hidden_dims=list(tc.hidden_dims),
+        activation=tc.activation,
+        obs_normalization=tc.obs_normalization,
+        init_std=tc.init_std,
+    )
 
 
 # ---------------------------------------------------------------------------------------------------- run
@@ -97,9 +120,9 @@ def run(cfg, overrides=()) -> Path:
     if tree.algo == Algo.DISTILL and resume_ckpt is None:  # a resumed run has its teacher's weights
         teacher, tree.teacher_model = teacher_model(tree)
         tree.teacher = str(teacher)
-    from . import distributed
-
     import torch
+
+    from . import distributed
 
     try:
         dist = distributed.dist_info()
@@ -126,8 +149,15 @@ def run(cfg, overrides=()) -> Path:
     log_dir = str(run_dir) if dist.is_main else None  # rank 0 alone writes logs, metrics and checkpoints
     if dist.is_main:
         run_dir.mkdir(parents=True, exist_ok=True)
-    runner = BalanceRunner(env, rslrl_config(tree, env.num_envs), log_dir=log_dir, device=device, config=tree,
-                           env_steps=env_steps, wall_time=wall_time)
+    runner = BalanceRunner(
+        env,
+        rslrl_config(tree, env.num_envs),
+        log_dir=log_dir,
+        device=device,
+        config=tree,
+        env_steps=env_steps,
+        wall_time=wall_time,
+    )
     if resume_ckpt is not None:
         try:
             runner.load(str(resume_ckpt), map_location=device)
@@ -140,54 +170,77 @@ def run(cfg, overrides=()) -> Path:
         try:
             runner.load(str(teacher), load_cfg={"teacher": True, "iteration": False}, map_location=device)
         except (RuntimeError, KeyError, ValueError) as e:
-            raise UsageError(f"teacher {teacher} does not fit this env's privileged observation: "
-                             f"{str(e).splitlines()[0]}") from None
+            raise UsageError(
+                f"teacher {teacher} does not fit this env's privileged observation: {str(e).splitlines()[0]}"
+            ) from None
     runner.set_learning_rate(start_it)  # after load: a checkpoint's optimizer state carries the rate it stopped at
     if dist.is_main:
         write_yaml(run_dir / "config.yaml", runner.config)
 
     remaining = tree.max_iterations - start_it
     say = print if dist.is_main else (lambda *a, **k: None)
-    say(f"run {run_dir}: mode {tree.mode}, {env.num_envs} envs on {device}, obs {env.num_obs}, "
-          f"actions {env.num_actions}, "
-          + (f"{runner.cfg['algorithm']['num_mini_batches']} mini-batches, " if tree.algo == Algo.PPO else
-             f"distilling {tree.teacher}, ")
-          + f"iterations {start_it}..{tree.max_iterations - 1}"
-          + (f" (resumed from {resume_ckpt.name})" if resume_ckpt else "")
-          + (f"; rank {dist.rank} of {dist.world_size}, seed {seed}" if dist.distributed else "")
-          + f"; set up in {time.time() - t_start:.0f} s", flush=True)
+    say(
+        f"run {run_dir}: mode {tree.mode}, {env.num_envs} envs on {device}, obs {env.num_obs}, "
+        f"actions {env.num_actions}, "
+        + (
+            f"{runner.cfg['algorithm']['num_mini_batches']} mini-batches, "
+            if tree.algo == Algo.PPO
+            else f"distilling {tree.teacher}, "
+        )
+        + f"iterations {start_it}..{tree.max_iterations - 1}"
+        + (f" (resumed from {resume_ckpt.name})" if resume_ckpt else "")
+        + (f"; rank {dist.rank} of {dist.world_size}, seed {seed}" if dist.distributed else "")
+        + f"; set up in {time.time() - t_start:.0f} s",
+        flush=True,
+    )
     if remaining <= 0:
         say(f"nothing to do: the run has {start_it} iterations and max_iterations={tree.max_iterations}")
         return run_dir
     if tree.stop_after_s is not None:
         if dist.distributed:
-            raise UsageError("stop_after_s is not supported with torchrun (the ranks would stop at different "
-                             "iterations); use max_iterations")
+            raise UsageError(
+                "stop_after_s is not supported with torchrun (the ranks would stop at different "
+                "iterations); use max_iterations"
+            )
         runner.logger.stop_at = t_start + float(tree.stop_after_s)
     try:
         runner.learn(remaining, init_at_random_ep_len=tree.init_at_random_ep_len and resume_ckpt is None)
     except StopTraining as e:
         it = int(e.args[0])
         runner.save(str(run_dir / f"model_{it}.pt"))
-        say(f"stopped after iteration {it} (stop_after_s={tree.stop_after_s}); checkpoint "
-            f"{run_dir / f'model_{it}.pt'}; continue with: python train.py resume={run_dir}", flush=True)
+        say(
+            f"stopped after iteration {it} (stop_after_s={tree.stop_after_s}); checkpoint "
+            f"{run_dir / f'model_{it}.pt'}; continue with: python train.py resume={run_dir}",
+            flush=True,
+        )
         return run_dir
     except KeyboardInterrupt:
-        print(f"\ninterrupted; latest checkpoint: {_latest(run_dir)}; continue with: python train.py "
-              f"resume={run_dir}", file=sys.stderr, flush=True)
+        print(
+            f"\ninterrupted; latest checkpoint: {_latest(run_dir)}; continue with: python train.py resume={run_dir}",
+            file=sys.stderr,
+            flush=True,
+        )
         raise
     except CapacityError as e:  # lost contacts would corrupt the physics: stop, say what to raise
-        raise UsageError(f"{e}; latest checkpoint: {_latest(run_dir)}; continue with: python train.py "
-                         f"resume={run_dir} scene.nconmax=<larger> scene.njmax=<larger>") from None
+        raise UsageError(
+            f"{e}; latest checkpoint: {_latest(run_dir)}; continue with: python train.py "
+            f"resume={run_dir} scene.nconmax=<larger> scene.njmax=<larger>"
+        ) from None
     distributed.finish(dist)
-    say(f"done: {runner.current_learning_iteration + 1} iterations, checkpoint "
-        f"{run_dir / f'model_{runner.current_learning_iteration}.pt'}", flush=True)
+    say(
+        f"done: {runner.current_learning_iteration + 1} iterations, checkpoint "
+        f"{run_dir / f'model_{runner.current_learning_iteration}.pt'}",
+        flush=True,
+    )
     return run_dir
 
 
 def _latest(run_dir: Path) -> str:
-    done = sorted(int(m.group(1)) for f in run_dir.iterdir() if (m := CHECKPOINT_RE.match(f.name))) \
-        if run_dir.is_dir() else []
+    done = (
+        sorted(int(m.group(1)) for f in run_dir.iterdir() if (m := CHECKPOINT_RE.match(f.name)))
+        if run_dir.is_dir()
+        else []
+    )
     return f"model_{done[-1]}.pt" if done else "none yet"
 
 

@@ -45,9 +45,22 @@ def part_main(part: int, nparts: int, only: str | None, work: str) -> None:
     from balance import sweep
 
     t = time.time()
-    rc = sweep.main(["modes=[PLS-R]", "seeds=[1,2]", "num_envs=16", "max_iterations=2", "num_steps_per_env=8",
-                     "mini_batch_size=64", "eval.episodes=16", "eval.tolerance_episodes=16", "eval.num_envs=16",
-                     f"out={work}/out{part}", f"runs={work}/runs{part}", "device=cpu"])
+    rc = sweep.main(
+        [
+            "modes=[PLS-R]",
+            "seeds=[1,2]",
+            "num_envs=16",
+            "max_iterations=2",
+            "num_steps_per_env=8",
+            "mini_batch_size=64",
+            "eval.episodes=16",
+            "eval.tolerance_episodes=16",
+            "eval.num_envs=16",
+            f"out={work}/out{part}",
+            f"runs={work}/runs{part}",
+            "device=cpu",
+        ]
+    )
     if rc not in (0, None):
         raise SystemExit(f"error: the CPU sweep that defines the kernels failed (exit {rc})")
     if part < 0:
@@ -55,9 +68,14 @@ def part_main(part: int, nparts: int, only: str | None, work: str) -> None:
         return
     from warp._src import context as ctx
 
-    mods = sorted((m for m in ctx.user_modules.values() if m.kernels and not m.name.startswith(SKIP)
-                   and (not only or m.name.startswith(only))),
-                  key=lambda m: m.name)[part::nparts]
+    mods = sorted(
+        (
+            m
+            for m in ctx.user_modules.values()
+            if m.kernels and not m.name.startswith(SKIP) and (not only or m.name.startswith(only))
+        ),
+        key=lambda m: m.name,
+    )[part::nparts]
     print(f"part {part}: CPU sweep {time.time() - t:.0f} s; compiling {len(mods)} modules for sm_90", flush=True)
     t = time.time()
     done = skipped = 0
@@ -68,8 +86,9 @@ def part_main(part: int, nparts: int, only: str | None, work: str) -> None:
         for ptx in (False, True):
             wp.compile_aot_module(m, arch=90, use_ptx=ptx)
         done += 1
-    print(f"part {part}: {done} modules compiled, {skipped} without launched kernels, {time.time() - t:.0f} s",
-          flush=True)
+    print(
+        f"part {part}: {done} modules compiled, {skipped} without launched kernels, {time.time() - t:.0f} s", flush=True
+    )
 
 
 def pack(cache: str, out: Path) -> list[Path]:
@@ -82,8 +101,9 @@ def pack(cache: str, out: Path) -> list[Path]:
             q.parent.mkdir(parents=True, exist_ok=True)
             os.link(p, q)
     env = dict(os.environ, WC_ROOT=str(stage), OUT=str(stage))
-    subprocess.run(["bash", str(ROOT / "results" / "gpu_cache.sh"), "save"], env=env, check=True,
-                   stdout=subprocess.DEVNULL)
+    subprocess.run(
+        ["bash", str(ROOT / "results" / "gpu_cache.sh"), "save"], env=env, check=True, stdout=subprocess.DEVNULL
+    )
     out.mkdir(parents=True, exist_ok=True)
     for old in out.glob("wc.tgz.*"):
         old.unlink()
@@ -119,8 +139,10 @@ def main() -> None:
     if any(rcs):
         raise SystemExit(f"error: a compile process failed (exit codes {rcs}); see its output above")
     pieces = pack(cache, Path(a.out))
-    print(f"{len(pieces)} pieces in {a.out}: {', '.join(p.name for p in pieces)} "
-          f"({sum(p.stat().st_size for p in pieces) / 2**20:.1f} MiB); kernel cache kept in {cache}")
+    print(
+        f"{len(pieces)} pieces in {a.out}: {', '.join(p.name for p in pieces)} "
+        f"({sum(p.stat().st_size for p in pieces) / 2**20:.1f} MiB); kernel cache kept in {cache}"
+    )
 
 
 if __name__ == "__main__":

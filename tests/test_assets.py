@@ -92,8 +92,9 @@ def test_board_and_roller():
     assert m.GetMassAttr().Get() == pytest.approx(1.5)
     inertia = np.array(m.GetDiagonalInertiaAttr().Get())
     # solid cylinder: 1/2 m r^2 about its own axis (x), m (3 r^2 + h^2) / 12 across it
-    np.testing.assert_allclose(inertia, (0.5 * 1.5 * 0.0565**2,) + (1.5 * (3 * 0.0565**2 + 0.43**2) / 12,) * 2,
-                               rtol=1e-6)
+    np.testing.assert_allclose(
+        inertia, (0.5 * 1.5 * 0.0565**2,) + (1.5 * (3 * 0.0565**2 + 0.43**2) / 12,) * 2, rtol=1e-6
+    )
     assert int(np.argmin(inertia)) == 0  # the small moment is about the geometric axis
 
 

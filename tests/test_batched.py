@@ -11,11 +11,10 @@ from pathlib import Path
 import pytest
 import torch
 import yaml
+from _tiny_run import TINY, tiny_run
 
 from balance import batched, logger, training
 from balance.env import EnvConfig
-
-from _tiny_run import TINY, tiny_run
 
 ROOT = Path(__file__).resolve().parents[1]
 SEEDS = [5, 3]  # seed 3 (block 1, worlds 4..7) is _tiny_run's seed, trained alone once per session
@@ -63,8 +62,9 @@ def test_a_seed_in_a_batch_equals_the_seed_alone(runs, seed):
         assert ia["env_cfg"] == ib["env_cfg"]  # the standalone env's config: seed s, n worlds, seeds None
         assert ib["env_cfg"]["seed"] == seed and ib["env_cfg"]["num_envs"] == 4 and ib["env_cfg"]["seeds"] is None
         assert ia["env_steps"] == ib["env_steps"] == (it + 1) * 4 * 8
-        assert {k: v for k, v in ia["config"].items() if k != "run_dir"} == \
-               {k: v for k, v in ib["config"].items() if k != "run_dir"}
+        assert {k: v for k, v in ia["config"].items() if k != "run_dir"} == {
+            k: v for k, v in ib["config"].items() if k != "run_dir"
+        }
     ra, rb = _rows(a / "metrics.csv"), _rows(b / "metrics.csv")
     assert len(ra) == len(rb) == 2
     for x, y in zip(ra, rb):  # every metric but wall-clock times, to the printed digit
@@ -96,8 +96,11 @@ def test_each_seed_has_its_own_run_dir(runs):
 
 
 def test_bad_seeds_are_one_clear_error(tmp_path):
-    for seeds, message in (("[1,1]", "must differ"), ("7", "non-empty list of integers"),
-                           ("[]", "non-empty list of integers")):
+    for seeds, message in (
+        ("[1,1]", "must differ"),
+        ("7", "non-empty list of integers"),
+        ("[]", "non-empty list of integers"),
+    ):
         with pytest.raises(training.UsageError, match=message):
             training.main([f"seeds={seeds}", f"run_dir={tmp_path}"])
     with pytest.raises(training.UsageError, match="cannot be resumed as a batch"):
@@ -111,9 +114,23 @@ def test_bad_seeds_are_one_clear_error(tmp_path):
 
 def test_train_script_takes_a_seed_list(tmp_path, cpu):
     env = dict(os.environ, WARP_CACHE_PATH=os.environ.get("WARP_CACHE_PATH", str(ROOT / ".warpcache")))
-    r = subprocess.run([sys.executable, str(ROOT / "train.py"), "mode=PLS-R", "num_envs=2", "num_steps_per_env=4",
-                        "max_iterations=1", "seeds=[1,2]", f"run_dir={tmp_path / 'b'}"], cwd=tmp_path, env=env,
-                       capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "train.py"),
+            "mode=PLS-R",
+            "num_envs=2",
+            "num_steps_per_env=4",
+            "max_iterations=1",
+            "seeds=[1,2]",
+            f"run_dir={tmp_path / 'b'}",
+        ],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     assert re.search(r"^batch of 2 seeds \[1, 2\]: .* 4 envs on \w+ \(2 per seed\)", r.stdout, re.M)
     assert re.search(r"^s1 it +0/0 ", r.stdout, re.M) and re.search(r"^s2 it +0/0 ", r.stdout, re.M)
@@ -125,8 +142,9 @@ def test_a_batch_stops_together_at_its_time_budget(tmp_path, cpu, capsys):
     """stop_after_s: every seed stops after the same iteration with a checkpoint; resuming the seeds together
     (with no budget: it belonged to that command) continues them."""
     base = [a for a in TINY if not a.startswith(("seed=", "save_interval="))]
-    dirs = batched.main(base + ["seeds=[1,2]", "max_iterations=5", "save_interval=50", "stop_after_s=0.001",
-                                f"run_dir={tmp_path}"])
+    dirs = batched.main(
+        base + ["seeds=[1,2]", "max_iterations=5", "save_interval=50", "stop_after_s=0.001", f"run_dir={tmp_path}"]
+    )
     out = capsys.readouterr().out
     for s, d in zip((1, 2), dirs):
         assert f"stopped s{s} after iteration 0 (time budget)" in out

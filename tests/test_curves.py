@@ -34,19 +34,32 @@ def test_curves_report_and_png(tmp_path, capsys):
 def test_curves_labels_and_title(tmp_path, capsys):
     _metrics(tmp_path / "a", [10, 960])
     out = tmp_path / "c.png"
-    assert curves.main([str(tmp_path / "a" / "metrics.csv"), "labels=['run 5, seed 42 (H100)']", "target=900",
-                        "title='PLS-R: a, b'", f"out={out}"]) == 0
+    assert (
+        curves.main(
+            [
+                str(tmp_path / "a" / "metrics.csv"),
+                "labels=['run 5, seed 42 (H100)']",
+                "target=900",
+                "title='PLS-R: a, b'",
+                f"out={out}",
+            ]
+        )
+        == 0
+    )
     assert capsys.readouterr().out.startswith("run 5, seed 42 (H100): 0.0 M steps; episode length first >= 900 at")
     assert out.is_file()
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["{tmp}/missing", "out={tmp}/x.png"], "no metrics.csv at"),
-    (["{tmp}/a", "labels=[x,y]", "out={tmp}/x.png"], "2 labels for 1 runs"),
-    (["{tmp}/a"], "out= is required: the PNG to write"),
-    (["out={tmp}/x.png"], "no run given; usage: python -m balance.curves"),
-    (["{tmp}/a", "out={tmp}/x.png", "target=high"], "target='high' is not allowed; it must be a number"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["{tmp}/missing", "out={tmp}/x.png"], "no metrics.csv at"),
+        (["{tmp}/a", "labels=[x,y]", "out={tmp}/x.png"], "2 labels for 1 runs"),
+        (["{tmp}/a"], "out= is required: the PNG to write"),
+        (["out={tmp}/x.png"], "no run given; usage: python -m balance.curves"),
+        (["{tmp}/a", "out={tmp}/x.png", "target=high"], "target='high' is not allowed; it must be a number"),
+    ],
+)
 def test_curves_bad_input(argv, message, tmp_path, capsys):
     _metrics(tmp_path / "a", [1])
     assert curves.main([a.format(tmp=tmp_path) for a in argv]) == 2

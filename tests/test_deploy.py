@@ -13,15 +13,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import warp as wp
-
-from balance import deploy
-from balance import kernels as K
-from balance import make_env
-from balance import robot_spec as spec
-from balance import task
-from balance.modes import MODES, get_mode
-
 from test_kernels import random_quats
+
+from balance import deploy, make_env, task
+from balance import kernels as K
+from balance import robot_spec as spec
+from balance.modes import MODES, get_mode
 
 ROOT = Path(__file__).resolve().parents[1]
 ANGLES = ("root_euler", "board_angle", "board_imu_angle")  # compared modulo 2 pi (float32 vs float64 wrapping)
@@ -56,10 +53,15 @@ def _readings(env, mode, state, w) -> deploy.Readings:
     def pose(name):
         return deploy.BodyPose(bq[w, b[name], :3], bq[w, b[name], 3:])
 
-    s = deploy.PrivilegedState(torso=pose("torso_link"), torso_ang_vel=bqd[w, b["torso_link"], 3:],
-                               l_foot_pos=bq[w, b["l_foot_link"], :3], r_foot_pos=bq[w, b["r_foot_link"], :3],
-                               board=pose("board"), board_ang_vel=bqd[w, b["board"], 3:],
-                               roller_pos=bq[w, b["roller"], :3])
+    s = deploy.PrivilegedState(
+        torso=pose("torso_link"),
+        torso_ang_vel=bqd[w, b["torso_link"], 3:],
+        l_foot_pos=bq[w, b["l_foot_link"], :3],
+        r_foot_pos=bq[w, b["r_foot_link"], :3],
+        board=pose("board"),
+        board_ang_vel=bqd[w, b["board"], 3:],
+        roller_pos=bq[w, b["roller"], :3],
+    )
     ctrl = mode.ctrl_joint
     return deploy.simulated_readings(jq[w, lay.joint_coord[ctrl]], jqd[w, lay.joint_dof[ctrl]], s)
 
@@ -68,19 +70,31 @@ def _arrays(cpu, state, mode, lay):
     bq, bqd, jq, jqd, prev = state
     f = lambda a: wp.array(np.ascontiguousarray(a), dtype=float, device=cpu)  # noqa: E731
     i = lambda a: wp.array(np.asarray(a, np.int32), dtype=int, device=cpu)  # noqa: E731
-    return [f(jq.reshape(-1)), f(jqd.reshape(-1)), wp.array(bq.reshape(-1, 7), dtype=wp.transform, device=cpu),
-            wp.array(bqd.reshape(-1, 6), dtype=wp.spatial_vector, device=cpu), f(prev),
-            i(lay.joint_coord[mode.ctrl_joint]), i(lay.joint_dof[mode.ctrl_joint]), lay.coords_per_world,
-            lay.dofs_per_world, lay.bodies_per_world]
+    return [
+        f(jq.reshape(-1)),
+        f(jqd.reshape(-1)),
+        wp.array(bq.reshape(-1, 7), dtype=wp.transform, device=cpu),
+        wp.array(bqd.reshape(-1, 6), dtype=wp.spatial_vector, device=cpu),
+        f(prev),
+        i(lay.joint_coord[mode.ctrl_joint]),
+        i(lay.joint_dof[mode.ctrl_joint]),
+        lay.coords_per_world,
+        lay.dofs_per_world,
+        lay.bodies_per_world,
+    ]
 
 
 def _paper_kernel(env, cpu, mode, state):
     lay, b = env.scene.layout, env.scene.layout.body
     obs = wp.zeros((len(state[0]), mode.num_obs), dtype=float, device=cpu)
-    wp.launch(K.compute_observations, dim=len(state[0]), device=cpu,
-              inputs=_arrays(cpu, state, mode, lay) + [b["torso_link"], b["l_foot_link"], b["r_foot_link"], b["board"],
-                                                       b["roller"], env._ideal],
-              outputs=[obs])
+    wp.launch(
+        K.compute_observations,
+        dim=len(state[0]),
+        device=cpu,
+        inputs=_arrays(cpu, state, mode, lay)
+        + [b["torso_link"], b["l_foot_link"], b["r_foot_link"], b["board"], b["roller"], env._ideal],
+        outputs=[obs],
+    )
     return obs.numpy()
 
 
@@ -89,13 +103,25 @@ def _deployable_kernel(env, cpu, mode, state, layout, held, obs, reset, noise=(0
     lay, b = env.scene.layout, env.scene.layout.body
     n = len(state[0])
     rng = wp.array(np.arange(1, n + 1, dtype=np.uint32), dtype=wp.uint32, device=cpu)
-    wp.launch(K.compute_deployable_observations, dim=n, device=cpu,
-              inputs=_arrays(cpu, state, mode, lay) + [b["torso_link"], b["board"], b["roller"], int(layout.board_imu),
-                                                       int(layout.roller_sensor),
-                                                       wp.array(np.asarray(noise, np.float32), dtype=float, device=cpu),
-                                                       rng, latency, wp.array(np.asarray(reset, np.int32), dtype=int,
-                                                                              device=cpu), held],
-              outputs=[obs])
+    wp.launch(
+        K.compute_deployable_observations,
+        dim=n,
+        device=cpu,
+        inputs=_arrays(cpu, state, mode, lay)
+        + [
+            b["torso_link"],
+            b["board"],
+            b["roller"],
+            int(layout.board_imu),
+            int(layout.roller_sensor),
+            wp.array(np.asarray(noise, np.float32), dtype=float, device=cpu),
+            rng,
+            latency,
+            wp.array(np.asarray(reset, np.int32), dtype=int, device=cpu),
+            held,
+        ],
+        outputs=[obs],
+    )
     return obs.numpy()
 
 
@@ -123,7 +149,8 @@ def test_one_layout_for_env_kernels_and_runtime():
     for mode in MODES:
         n = get_mode(mode).num_controlled
         for obs, imu, roller, h in [("paper", True, False, 1), ("paper", False, True, 4)] + [
-                ("deployable", i, r, h) for i in (True, False) for r in (True, False) for h in (1, 3)]:
+            ("deployable", i, r, h) for i in (True, False) for r in (True, False) for h in (1, 3)
+        ]:
             cfg = EnvConfig(mode=mode, obs=obs, board_imu=imu, roller_sensor=roller, obs_history=h, num_envs=1)
             lay = deploy.ObservationLayout.from_config(cfg.to_dict())
             assert lay.size == policy_obs_size(cfg) == max(s.stop for s in lay.slices.values())
@@ -152,8 +179,12 @@ def test_paper_observation_matches_the_kernel(env, cpu, mode_name):
         _assert_close(got, ref[w], layout, f"world {w}")
 
 
-VARIANTS = [(imu, roller, h, lat) for imu in (True, False) for roller in (True, False) for h, lat in
-            ((1, 0), (1, 1), (3, 0), (3, 1))]
+VARIANTS = [
+    (imu, roller, h, lat)
+    for imu in (True, False)
+    for roller in (True, False)
+    for h, lat in ((1, 0), (1, 1), (3, 0), (3, 1))
+]
 
 
 @pytest.mark.parametrize("mode_name", MODES)
@@ -174,7 +205,9 @@ def test_deployable_observation_matches_the_kernel(env, cpu, mode_name, board_im
         for w in range(worlds):
             got = runtime[w](_readings(env, mode, state, w), state[4][w], reset=bool(reset[w]))
             _assert_close(got, ref[w], layout, f"step {step} world {w}")
-    assert history == 1 or not np.allclose(ref[0, :layout.frame_size], ref[0, layout.frame_size:2 * layout.frame_size])
+    assert history == 1 or not np.allclose(
+        ref[0, : layout.frame_size], ref[0, layout.frame_size : 2 * layout.frame_size]
+    )
 
 
 def test_sensor_noise_stds(env, cpu):
@@ -195,8 +228,10 @@ def test_sensor_noise_stds(env, cpu):
     readings = _readings(env, mode, one, 0)
     clean = deploy.Observation(layout)(readings, one[4][0])
     noisy = deploy.Observation(layout, sensor_noise=True, rng=np.random.default_rng(0))
-    draws = {"kernel": kernel(task.SENSOR_NOISE) - kernel((0.0,) * 7),
-             "runtime": np.stack([noisy(readings, one[4][0], reset=True) for _ in range(n)]) - clean}
+    draws = {
+        "kernel": kernel(task.SENSOR_NOISE) - kernel((0.0,) * 7),
+        "runtime": np.stack([noisy(readings, one[4][0], reset=True) for _ in range(n)]) - clean,
+    }
     std = layout.noise_std
     pt = layout.slices["prev_target"]
     assert (std[pt] == 0).all() and (std > 0).sum() == layout.frame_size - mode.num_controlled
@@ -223,12 +258,28 @@ def test_action_map_matches_the_kernel(cpu, mode_name):
     prev = wp.zeros((n, mode.num_controlled), dtype=float, device=cpu)
     am = deploy.ActionMap(mode_name)
     arr = lambda a, t=float: wp.array(np.asarray(a), dtype=t, device=cpu)  # noqa: E731
-    wp.launch(K.map_actions, dim=n, device=cpu,
-              inputs=[arr(acts), 0.0, wp.zeros(n, dtype=wp.uint32, device=cpu), arr(mode.ctrl_joint, int),
-                      arr(mode.ctrl_action, int), arr(mode.ctrl_weight), arr(mode.ctrl_scale), arr(mode.ctrl_mid),
-                      arr(mode.held_joint, int), arr(mode.held_target), arr(joint_coord, int),
-                      arr(am.lower.astype(np.float32)), arr(am.upper.astype(np.float32)), coords],
-              outputs=[tq, prev])
+    wp.launch(
+        K.map_actions,
+        dim=n,
+        device=cpu,
+        inputs=[
+            arr(acts),
+            0.0,
+            wp.zeros(n, dtype=wp.uint32, device=cpu),
+            arr(mode.ctrl_joint, int),
+            arr(mode.ctrl_action, int),
+            arr(mode.ctrl_weight),
+            arr(mode.ctrl_scale),
+            arr(mode.ctrl_mid),
+            arr(mode.held_joint, int),
+            arr(mode.held_target),
+            arr(joint_coord, int),
+            arr(am.lower.astype(np.float32)),
+            arr(am.upper.astype(np.float32)),
+            coords,
+        ],
+        outputs=[tq, prev],
+    )
     tqn = tq.numpy().reshape(n, coords)
     for w in range(n):
         target, commanded = am.targets(acts[w])
@@ -250,8 +301,9 @@ def exported(tmp_path_factory):
     from balance import player, training
     from balance.export import export_policy
 
-    cfg = OmegaConf.to_container(training.compose(["mode=FL", "obs=deployable", "env.roller_sensor=true",
-                                                   "env.obs_history=2"]), resolve=True)
+    cfg = OmegaConf.to_container(
+        training.compose(["mode=FL", "obs=deployable", "env.roller_sensor=true", "env.obs_history=2"]), resolve=True
+    )
     actor = player.build_actor(cfg, "cpu")
     g = torch.Generator().manual_seed(0)
     with torch.no_grad():
@@ -293,9 +345,15 @@ def test_controller_runs_the_loop(exported):
     n = layout.num_controlled
 
     def readings():
-        return deploy.Readings(joint_pos=rng.normal(size=n) * 0.1, joint_vel=rng.normal(size=n),
-                               gyro=rng.normal(size=3), gravity=np.array([0.0, 0.0, -1.0]), board_angle=0.05,
-                               board_rate=-0.2, roller_offset=0.01)
+        return deploy.Readings(
+            joint_pos=rng.normal(size=n) * 0.1,
+            joint_vel=rng.normal(size=n),
+            gyro=rng.normal(size=3),
+            gravity=np.array([0.0, 0.0, -1.0]),
+            board_angle=0.05,
+            board_rate=-0.2,
+            roller_offset=0.01,
+        )
 
     for _episode in range(2):
         prev = None
@@ -312,28 +370,42 @@ def test_controller_runs_the_loop(exported):
     assert deploy.Controller.load(out).layout == layout
 
 
-@pytest.mark.parametrize("case", ["obs", "history", "latency", "missing", "size", "state", "actions", "backend",
-                                  "npz", "policy_size"])
+@pytest.mark.parametrize(
+    "case", ["obs", "history", "latency", "missing", "size", "state", "actions", "backend", "npz", "policy_size"]
+)
 def test_bad_input(case, exported, tmp_path):
     out, cfg, _ = exported
     lay = deploy.ObservationLayout("FL", "deployable", board_imu=True)
-    ok = deploy.Readings(joint_pos=np.zeros(10), joint_vel=np.zeros(10), gyro=np.zeros(3), gravity=np.zeros(3),
-                         board_angle=0.0, board_rate=0.0)
+    ok = deploy.Readings(
+        joint_pos=np.zeros(10),
+        joint_vel=np.zeros(10),
+        gyro=np.zeros(3),
+        gravity=np.zeros(3),
+        board_angle=0.0,
+        board_rate=0.0,
+    )
     calls, pattern = {
         "obs": (lambda: deploy.ObservationLayout("FL", "camera"), r"obs='camera' is not allowed"),
         "history": (lambda: deploy.ObservationLayout("FL", "deployable", history=17), r"obs_history=17 is not"),
         "latency": (lambda: deploy.Observation(lay, latency=2), r"obs_latency=2 is not allowed"),
-        "missing": (lambda: deploy.Observation(lay)(deploy.Readings(np.zeros(10), np.zeros(10), np.zeros(3),
-                                                                    np.zeros(3)), np.zeros(10)),
-                    r"has board_imu_angle but the readings give none"),
+        "missing": (
+            lambda: deploy.Observation(lay)(
+                deploy.Readings(np.zeros(10), np.zeros(10), np.zeros(3), np.zeros(3)), np.zeros(10)
+            ),
+            r"has board_imu_angle but the readings give none",
+        ),
         "size": (lambda: deploy.Observation(lay)(ok, np.zeros(9)), r"prev_target: expected 10 values, got 9"),
-        "state": (lambda: deploy.Observation(deploy.ObservationLayout("FL"))(ok, np.zeros(10)),
-                  r"needs readings.state"),
+        "state": (
+            lambda: deploy.Observation(deploy.ObservationLayout("FL"))(ok, np.zeros(10)),
+            r"needs readings.state",
+        ),
         "actions": (lambda: deploy.ActionMap("PL").targets(np.zeros(10)), r"expected 6 actions for mode PL, got 10"),
         "backend": (lambda: deploy.Policy.load(out, "tflite"), r"backend='tflite' is not allowed"),
         "npz": (lambda: deploy.Policy.load(tmp_path, "numpy"), r"no policy.npz at"),
-        "policy_size": (lambda: deploy.Controller(lay, deploy.Policy.load(out, "numpy")),
-                        r"takes 78 observations and gives 10 actions; the layout .* has 38"),
+        "policy_size": (
+            lambda: deploy.Controller(lay, deploy.Policy.load(out, "numpy")),
+            r"takes 78 observations and gives 10 actions; the layout .* has 38",
+        ),
     }[case]
     with pytest.raises(ValueError, match=pattern):
         calls()
@@ -345,10 +417,15 @@ def test_runtime_runs_without_warp_torch_mujoco_or_onnxruntime(tmp_path):
     builds both observation variants, runs a numpy policy.npz in the controller and maps actions to targets."""
     rng = np.random.default_rng(0)
     n_obs, n_act = 2 * (3 * 12 + 6 + 2), get_mode("PLS-R").num_actions
-    np.savez(tmp_path / "policy.npz", layers=np.array(["linear", "elu", "linear"]),
-             weight_0=rng.normal(size=(16, n_obs)).astype(np.float32), bias_0=np.zeros(16, np.float32),
-             param_1=np.float32(1.0), weight_2=rng.normal(size=(n_act, 16)).astype(np.float32),
-             bias_2=np.zeros(n_act, np.float32))
+    np.savez(
+        tmp_path / "policy.npz",
+        layers=np.array(["linear", "elu", "linear"]),
+        weight_0=rng.normal(size=(16, n_obs)).astype(np.float32),
+        bias_0=np.zeros(16, np.float32),
+        param_1=np.float32(1.0),
+        weight_2=rng.normal(size=(n_act, 16)).astype(np.float32),
+        bias_2=np.zeros(n_act, np.float32),
+    )
     code = textwrap.dedent(f"""
         import json, sys
         BLOCKED = {{"warp", "torch", "newton", "mujoco", "onnxruntime"}}
@@ -377,8 +454,14 @@ def test_runtime_runs_without_warp_torch_mujoco_or_onnxruntime(tmp_path):
                           "paper": len(paper), "up_proj": float(paper[3 * n + 16]),
                           "loaded": sorted(m for m in BLOCKED if m in sys.modules)}}))
     """)
-    r = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120,
-                       env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
+    r = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"},
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     out = json.loads(r.stdout)
     assert out["loaded"] == [] and out["backend"] == "numpy" and out["obs"] == n_obs

@@ -6,12 +6,11 @@ import numpy as np
 import pytest
 import torch
 import warp as wp
+from test_kernels import np_euler, np_rot, random_state
 
 from balance import kernels as K
 from balance import make_env
 from balance.env import SENSOR_NOISE
-
-from test_kernels import np_euler, np_rot, random_state
 
 
 @pytest.fixture(scope="module")
@@ -19,8 +18,19 @@ def env(cpu):
     return make_env("PLS-R", num_envs=3, device=cpu, capture=False, obs="deployable")
 
 
-def _launch(env, cpu, state, noise=(0.0,) * 7, latency=0, reset=(1, 1, 1), held=None, board_imu=1, roller_sensor=0,
-            history=1, obs=None):
+def _launch(
+    env,
+    cpu,
+    state,
+    noise=(0.0,) * 7,
+    latency=0,
+    reset=(1, 1, 1),
+    held=None,
+    board_imu=1,
+    roller_sensor=0,
+    history=1,
+    obs=None,
+):
     """One launch of the kernel on ``state``; ``held`` / ``obs``: the buffers it reads from the step before.
     Returns (obs, held) as numpy arrays."""
     bq, bqd, jq, jqd, prev = state
@@ -30,15 +40,34 @@ def _launch(env, cpu, state, noise=(0.0,) * 7, latency=0, reset=(1, 1, 1), held=
     held = wp.array(np.zeros((n, dim), np.float32) if held is None else held, dtype=float, device=cpu)
     out = wp.array(np.zeros((n, dim * history), np.float32) if obs is None else obs, dtype=float, device=cpu)
     rng = wp.array(np.arange(1, n + 1, dtype=np.uint32), dtype=wp.uint32, device=cpu)
-    wp.launch(K.compute_deployable_observations, dim=n, device=cpu,
-              inputs=[wp.array(jq.reshape(-1), dtype=float, device=cpu), wp.array(jqd.reshape(-1), dtype=float, device=cpu),
-                      wp.array(bq.reshape(-1, 7), dtype=wp.transform, device=cpu),
-                      wp.array(bqd.reshape(-1, 6), dtype=wp.spatial_vector, device=cpu),
-                      wp.array(prev, dtype=float, device=cpu), m["ctrl_coord"], m["ctrl_dof"], lay.coords_per_world,
-                      lay.dofs_per_world, lay.bodies_per_world, b["torso_link"], b["board"], b["roller"], board_imu,
-                      roller_sensor, wp.array(np.asarray(noise, np.float32), dtype=float, device=cpu), rng, latency,
-                      wp.array(np.asarray(reset, np.int32), dtype=int, device=cpu), held],
-              outputs=[out])
+    wp.launch(
+        K.compute_deployable_observations,
+        dim=n,
+        device=cpu,
+        inputs=[
+            wp.array(jq.reshape(-1), dtype=float, device=cpu),
+            wp.array(jqd.reshape(-1), dtype=float, device=cpu),
+            wp.array(bq.reshape(-1, 7), dtype=wp.transform, device=cpu),
+            wp.array(bqd.reshape(-1, 6), dtype=wp.spatial_vector, device=cpu),
+            wp.array(prev, dtype=float, device=cpu),
+            m["ctrl_coord"],
+            m["ctrl_dof"],
+            lay.coords_per_world,
+            lay.dofs_per_world,
+            lay.bodies_per_world,
+            b["torso_link"],
+            b["board"],
+            b["roller"],
+            board_imu,
+            roller_sensor,
+            wp.array(np.asarray(noise, np.float32), dtype=float, device=cpu),
+            rng,
+            latency,
+            wp.array(np.asarray(reset, np.int32), dtype=int, device=cpu),
+            held,
+        ],
+        outputs=[out],
+    )
     return out.numpy(), held.numpy()
 
 
@@ -59,10 +88,10 @@ def test_deployable_observation_matches_reference(env, cpu, board_imu, roller_se
     np.testing.assert_allclose(o[:, L["imu_gravity"]], np.einsum("nji,j->ni", r, [0, 0, -1.0]), atol=1e-5)
     rb = np_rot(bq[:, b["board"], 3:])
     if board_imu:
-        np.testing.assert_allclose(o[:, L["board_imu_angle"]][:, 0], np_euler(bq[:, b["board"], 3:])[:, 0],
-                                   atol=2e-4)
-        np.testing.assert_allclose(o[:, L["board_imu_rate"]][:, 0],
-                                   np.einsum("nji,nj->ni", rb, bqd[:, b["board"], 3:])[:, 0], atol=1e-5)
+        np.testing.assert_allclose(o[:, L["board_imu_angle"]][:, 0], np_euler(bq[:, b["board"], 3:])[:, 0], atol=2e-4)
+        np.testing.assert_allclose(
+            o[:, L["board_imu_rate"]][:, 0], np.einsum("nji,nj->ni", rb, bqd[:, b["board"], 3:])[:, 0], atol=1e-5
+        )
     else:
         assert "board_imu_angle" not in L
     if roller_sensor:  # the roller centre in the board frame, along the board's long (y) axis
@@ -96,7 +125,7 @@ def test_history_ages_readings_and_a_reset_fills_it(env, cpu):
     f = cur[0].shape[1]
     obs, held = _launch(env, cpu, states[0], history=h, **kw)
     for k in range(h):
-        np.testing.assert_allclose(obs[:, k * f:(k + 1) * f], cur[0])  # the first reading fills the history
+        np.testing.assert_allclose(obs[:, k * f : (k + 1) * f], cur[0])  # the first reading fills the history
     obs, held = _launch(env, cpu, states[1], history=h, reset=(0, 0, 0), held=held, obs=obs, **kw)
     obs, held = _launch(env, cpu, states[2], history=h, reset=(0, 1, 0), held=held, obs=obs, **kw)
     for w, want in ((0, [cur[2], cur[1], cur[0]]), (2, [cur[2], cur[1], cur[0]]), (1, [cur[2]] * 3)):
@@ -147,10 +176,15 @@ def test_env_groups_and_sizes(cpu):
     assert o["policy"].shape == (2, 180) and o["critic"].shape == (2, 60) and torch.isfinite(o["policy"]).all()
 
 
-@pytest.mark.parametrize("over,msg", [({"obs_history": 0}, "obs_history=0 is not allowed; it must be an integer from 1"),
-                                      ({"obs_history": 17}, "obs_history=17 is not allowed"),
-                                      ({"obs_history": 2.5}, "obs_history=2.5 is not allowed"),
-                                      ({"roller_sensor": "yes"}, "roller_sensor='yes' is not allowed; allowed: true")])
+@pytest.mark.parametrize(
+    "over,msg",
+    [
+        ({"obs_history": 0}, "obs_history=0 is not allowed; it must be an integer from 1"),
+        ({"obs_history": 17}, "obs_history=17 is not allowed"),
+        ({"obs_history": 2.5}, "obs_history=2.5 is not allowed"),
+        ({"roller_sensor": "yes"}, "roller_sensor='yes' is not allowed; allowed: true"),
+    ],
+)
 def test_bad_deployable_options(over, msg):
     from balance.env import EnvConfig
 
@@ -161,8 +195,16 @@ def test_bad_deployable_options(over, msg):
 def test_train_and_play_with_deployable_actor(tmp_path):
     from balance import training
 
-    run = training.main(["obs=deployable", "num_envs=4", "max_iterations=1", "num_steps_per_env=4", "device=cpu",
-                         f"run_dir={tmp_path / 'run'}"])
+    run = training.main(
+        [
+            "obs=deployable",
+            "num_envs=4",
+            "max_iterations=1",
+            "num_steps_per_env=4",
+            "device=cpu",
+            f"run_dir={tmp_path / 'run'}",
+        ]
+    )
     ckpt = torch.load(run / "model_0.pt", weights_only=False)
     first = lambda sd: next(v for k, v in sd.items() if k.endswith("weight") and v.dim() == 2)  # noqa: E731
     assert first(ckpt["actor_state_dict"]).shape[1] == 44  # PLS-R: 3 * 12 + 8
@@ -178,14 +220,28 @@ def test_history_and_range_finder_train_export_and_run_in_mujoco(tmp_path):
     exported policy in MuJoCo C (balance.sim2sim), all with the 2 x 45 actor observation."""
     from balance import player, sim2sim, training
 
-    run = training.main(["obs=deployable", "env.obs_history=2", "env.roller_sensor=true", "num_envs=4",
-                         "max_iterations=1", "num_steps_per_env=4", "device=cpu", f"run_dir={tmp_path / 'run'}"])
+    run = training.main(
+        [
+            "obs=deployable",
+            "env.obs_history=2",
+            "env.roller_sensor=true",
+            "num_envs=4",
+            "max_iterations=1",
+            "num_steps_per_env=4",
+            "device=cpu",
+            f"run_dir={tmp_path / 'run'}",
+        ]
+    )
     ckpt = torch.load(run / "model_0.pt", weights_only=False)
     first = next(v for k, v in ckpt["actor_state_dict"].items() if k.endswith("weight") and v.dim() == 2)
     assert first.shape[1] == 2 * 45  # PLS-R: (3 * 12 + 6 + 2 + 1) x 2
-    res = player.run(run / "model_0.pt", player.PlayConfig(episodes=2, tolerance_episodes=0, num_envs=2,
-                                                           export=True, out_dir=str(tmp_path / "play")))
+    res = player.run(
+        run / "model_0.pt",
+        player.PlayConfig(episodes=2, tolerance_episodes=0, num_envs=2, export=True, out_dir=str(tmp_path / "play")),
+    )
     assert res["export"]["num_obs"] == 90 and res["validation"]["episodes"] == 2
-    out = sim2sim.run(tmp_path / "play" / "exported",
-                      sim2sim.Sim2SimConfig(episodes=1, tolerance_episodes=0, config=str(run / "config.yaml")))
+    out = sim2sim.run(
+        tmp_path / "play" / "exported",
+        sim2sim.Sim2SimConfig(episodes=1, tolerance_episodes=0, config=str(run / "config.yaml")),
+    )
     assert out["obs"] == "deployable" and out["validation"]["episodes"] == 1

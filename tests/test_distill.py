@@ -16,8 +16,18 @@ from balance.config import ConfigError
 from balance.runner import BalanceRunner
 
 TEACHER = ["mode=PLS-R", "num_envs=8", "num_steps_per_env=8", "max_iterations=2", "device=cpu", "seed=4"]
-STUDENT = ["mode=PLS-R", "obs=deployable", "env.obs_history=2", "train=distill", "num_envs=16", "num_steps_per_env=8",
-           "max_iterations=5", "save_interval=2", "device=cpu", "seed=5"]
+STUDENT = [
+    "mode=PLS-R",
+    "obs=deployable",
+    "env.obs_history=2",
+    "train=distill",
+    "num_envs=16",
+    "num_steps_per_env=8",
+    "max_iterations=5",
+    "save_interval=2",
+    "device=cpu",
+    "seed=5",
+]
 
 
 def _rows(path):
@@ -47,8 +57,12 @@ def test_the_student_learns_the_teachers_actions(runs):
     assert all(torch.equal(ckpt["teacher_state_dict"][k], v) for k, v in t.items())  # the teacher stays as it was
     cfg = yaml.safe_load((student / "config.yaml").read_text())
     assert cfg["algo"] == "distill" and cfg["teacher"] == str((teacher / "model_1.pt").resolve())
-    assert cfg["teacher_model"] == {"hidden_dims": [256, 128, 64], "activation": "elu", "obs_normalization": True,
-                                    "init_std": 1.0}
+    assert cfg["teacher_model"] == {
+        "hidden_dims": [256, 128, 64],
+        "activation": "elu",
+        "obs_normalization": True,
+        "init_std": 1.0,
+    }
     rows = _rows(student / "metrics.csv")
     assert [int(r["iteration"]) for r in rows] == [0, 1, 2, 3, 4]
     loss = [float(r["loss_behavior"]) for r in rows]
@@ -101,12 +115,16 @@ def test_play_exports_the_student_and_mujoco_runs_it(runs, tmp_path):
     base, teacher, student = runs
     from balance import player, sim2sim
 
-    res = player.run(student / "model_4.pt", player.PlayConfig(episodes=2, tolerance_episodes=1, num_envs=2,
-                                                               export=True, out_dir=str(tmp_path / "play")))
+    res = player.run(
+        student / "model_4.pt",
+        player.PlayConfig(episodes=2, tolerance_episodes=1, num_envs=2, export=True, out_dir=str(tmp_path / "play")),
+    )
     assert res["validation"]["episodes"] == 2 and res["tolerance"]["episodes"] == 1
     assert res["export"]["num_obs"] == 88
-    out = sim2sim.run(tmp_path / "play" / "exported",
-                      sim2sim.Sim2SimConfig(episodes=1, tolerance_episodes=0, config=str(student / "config.yaml")))
+    out = sim2sim.run(
+        tmp_path / "play" / "exported",
+        sim2sim.Sim2SimConfig(episodes=1, tolerance_episodes=0, config=str(student / "config.yaml")),
+    )
     assert out["obs"] == "deployable" and out["validation"]["episodes"] == 1
 
 
@@ -120,17 +138,37 @@ def test_play_and_sim2sim_evaluate_with_other_sensors(runs, tmp_path):
     from balance import player, sim2sim
 
     cfg = _yaml.safe_load((student / "config.yaml").read_text())
-    opts = player.PlayConfig(episodes=2, tolerance_episodes=0, num_envs=2, sensor_noise=True, obs_latency=1,
-                             export=True, out_dir=str(tmp_path / "play"))
+    opts = player.PlayConfig(
+        episodes=2,
+        tolerance_episodes=0,
+        num_envs=2,
+        sensor_noise=True,
+        obs_latency=1,
+        export=True,
+        out_dir=str(tmp_path / "play"),
+    )
     env = player._make_env(cfg, opts, 2, "cpu", 0, time_out=True)
     assert env.cfg.sensor_noise is True and env.cfg.obs_latency == 1
     assert env.cfg.obs_history == 2 and env.cfg.obs == "deployable"  # the rest as trained
     res = player.run(student / "model_4.pt", opts)
     assert res["sensor_overrides"] == {"sensor_noise": True, "obs_latency": 1}
-    assert player.run(student / "model_4.pt", player.PlayConfig(episodes=1, tolerance_episodes=0, num_envs=1,
-                      out_dir=str(tmp_path / "plain")))["sensor_overrides"] == {}
-    path, o = sim2sim.parse_args([str(tmp_path / "play" / "exported"), "episodes=1", "tolerance_episodes=0",
-                                  "sensor_noise=true", "obs_latency=1", f"config={student / 'config.yaml'}"])
+    assert (
+        player.run(
+            student / "model_4.pt",
+            player.PlayConfig(episodes=1, tolerance_episodes=0, num_envs=1, out_dir=str(tmp_path / "plain")),
+        )["sensor_overrides"]
+        == {}
+    )
+    path, o = sim2sim.parse_args(
+        [
+            str(tmp_path / "play" / "exported"),
+            "episodes=1",
+            "tolerance_episodes=0",
+            "sensor_noise=true",
+            "obs_latency=1",
+            f"config={student / 'config.yaml'}",
+        ]
+    )
     out = sim2sim.run(path, o)
     assert out["sensor_overrides"] == {"sensor_noise": True, "obs_latency": 1} and out["validation"]["episodes"] == 1
     # the MuJoCo env reads them: the same reset with and without noise differs in the noisy sensors only
@@ -138,35 +176,56 @@ def test_play_and_sim2sim_evaluate_with_other_sensors(runs, tmp_path):
     noisy = sim2sim.MujocoBalanceEnv(sim2sim.env_config(cfg, 1000, True, {"sensor_noise": True}), model=quiet.model)
     a, b = quiet.reset(np.random.default_rng(3)), noisy.reset(np.random.default_rng(3))
     assert a.shape == b.shape and not np.allclose(a, b)
-    with pytest.raises(UsageError, match="sensor_noise apply to obs=deployable policies; this one was trained "
-                                         "with obs=paper"):
-        player.run(teacher / "model_1.pt", player.PlayConfig(episodes=1, tolerance_episodes=0, num_envs=1,
-                                                             sensor_noise=True, out_dir=str(tmp_path / "t")))
+    with pytest.raises(
+        UsageError, match="sensor_noise apply to obs=deployable policies; this one was trained with obs=paper"
+    ):
+        player.run(
+            teacher / "model_1.pt",
+            player.PlayConfig(
+                episodes=1, tolerance_episodes=0, num_envs=1, sensor_noise=True, out_dir=str(tmp_path / "t")
+            ),
+        )
     with pytest.raises(ConfigError, match="obs_latency=2 is not allowed; allowed: 0, 1"):  # refused by the options
         player.PlayConfig(episodes=1, tolerance_episodes=0, num_envs=1, obs_latency=2, out_dir=str(tmp_path / "t"))
     with pytest.raises(ConfigError, match="sensor_noise='maybe' is not allowed; allowed: true, false"):
         sim2sim.parse_args([str(tmp_path / "play" / "exported"), "sensor_noise=maybe"])
 
 
-@pytest.mark.parametrize("extra, message", [
-    ([], "algo=distill needs teacher="),
-    (["teacher=<teacher>", "mode=PLS-RP"], "was trained in mode PLS-R, this run is mode=PLS-RP"),
-    (["teacher=<deployable>"], "was trained with obs=deployable; a teacher must read the privileged"),
-    (["teacher=<student>"], "is not a PPO checkpoint"),
-    (["teacher=<teacher>", "gradient_length=3"], "gradient_length=3 must divide num_learning_epochs x "
-                                                 "num_steps_per_env = 16"),
-    (["teacher=<teacher>", "loss_type=l1"], "loss_type='l1' is not allowed; allowed: mse, huber"),
-    (["teacher=<teacher>", "seeds=[1,2]"], "seed-batched training) trains PPO only"),
-    (["teacher=<teacher>", "algo=foo"], "algo='foo' is not allowed; allowed: ppo, distill"),
-    (["teacher=<teacher>", "learning_rate_final=0"], "learning_rate_final=0 is not allowed; it must be a number > 0"),
-    (["teacher=<teacher>", "learning_rate_final=fast"], "learning_rate_final='fast' is not allowed"),
-])
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        ([], "algo=distill needs teacher="),
+        (["teacher=<teacher>", "mode=PLS-RP"], "was trained in mode PLS-R, this run is mode=PLS-RP"),
+        (["teacher=<deployable>"], "was trained with obs=deployable; a teacher must read the privileged"),
+        (["teacher=<student>"], "is not a PPO checkpoint"),
+        (
+            ["teacher=<teacher>", "gradient_length=3"],
+            "gradient_length=3 must divide num_learning_epochs x num_steps_per_env = 16",
+        ),
+        (["teacher=<teacher>", "loss_type=l1"], "loss_type='l1' is not allowed; allowed: mse, huber"),
+        (["teacher=<teacher>", "seeds=[1,2]"], "seed-batched training) trains PPO only"),
+        (["teacher=<teacher>", "algo=foo"], "algo='foo' is not allowed; allowed: ppo, distill"),
+        (
+            ["teacher=<teacher>", "learning_rate_final=0"],
+            "learning_rate_final=0 is not allowed; it must be a number > 0",
+        ),
+        (["teacher=<teacher>", "learning_rate_final=fast"], "learning_rate_final='fast' is not allowed"),
+    ],
+)
 def test_bad_distillation_input_is_one_error(runs, tmp_path, extra, message):
     base, teacher, student = runs
     deployable = base / "deployable_teacher"
     if "teacher=<deployable>" in extra and not deployable.exists():
-        training.main(["obs=deployable", "num_envs=2", "num_steps_per_env=4", "max_iterations=1", "device=cpu",
-                       f"run_dir={deployable}"])
+        training.main(
+            [
+                "obs=deployable",
+                "num_envs=2",
+                "num_steps_per_env=4",
+                "max_iterations=1",
+                "device=cpu",
+                f"run_dir={deployable}",
+            ]
+        )
     subst = {"<teacher>": str(teacher), "<deployable>": str(deployable), "<student>": str(student)}
     args = [a for a in STUDENT if not any(a.startswith(e.split("=")[0] + "=") for e in extra)]
     extra = [re.sub(r"<\w+>", lambda m: subst[m.group(0)], e) for e in extra]
@@ -200,15 +259,22 @@ def test_the_learning_rate_decays_linearly_and_resume_keeps_the_schedule(runs, t
 
 def test_learning_rate_final_is_for_distillation_only(tmp_path, cpu):
     with pytest.raises(UsageError, match="learning_rate_final is for train=distill only"):
-        training.main(["num_envs=2", "num_steps_per_env=4", "max_iterations=1", "device=cpu",
-                       "+learning_rate_final=1e-4", f"run_dir={tmp_path / 'ppo'}"])
+        training.main(
+            [
+                "num_envs=2",
+                "num_steps_per_env=4",
+                "max_iterations=1",
+                "device=cpu",
+                "+learning_rate_final=1e-4",
+                f"run_dir={tmp_path / 'ppo'}",
+            ]
+        )
 
 
 def test_a_resumed_run_keeps_the_columns_of_its_metrics_file(tmp_path, cpu):
     """metrics.csv written before a column existed (loss_behavior) gets rows in its own columns on resume."""
     d = tmp_path / "old"
-    training.main(["mode=PLS-R", "num_envs=2", "num_steps_per_env=4", "max_iterations=1", "device=cpu",
-                   f"run_dir={d}"])
+    training.main(["mode=PLS-R", "num_envs=2", "num_steps_per_env=4", "max_iterations=1", "device=cpu", f"run_dir={d}"])
     rows = _rows(d / "metrics.csv")
     old = [c for c in rows[0] if c != "loss_behavior"]
     with open(d / "metrics.csv", "w", newline="") as f:

@@ -46,10 +46,21 @@ def test_train_cli_rejects_a_cpu_device_under_torchrun(tmp_path):
     import subprocess
     import sys
 
-    env = {**__import__("os").environ, "RANK": "0", "LOCAL_RANK": "0", "WORLD_SIZE": "2",
-           "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": "29599"}
-    r = subprocess.run([sys.executable, "train.py", "num_envs=2", "max_iterations=1", "device=cpu",
-                        f"run_dir={tmp_path / 'r'}"], capture_output=True, text=True, env=env,
-                       cwd=__import__("pathlib").Path(__file__).resolve().parent.parent, timeout=300)
+    env = {
+        **__import__("os").environ,
+        "RANK": "0",
+        "LOCAL_RANK": "0",
+        "WORLD_SIZE": "2",
+        "MASTER_ADDR": "127.0.0.1",
+        "MASTER_PORT": "29599",
+    }
+    r = subprocess.run(
+        [sys.executable, "train.py", "num_envs=2", "max_iterations=1", "device=cpu", f"run_dir={tmp_path / 'r'}"],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=__import__("pathlib").Path(__file__).resolve().parent.parent,
+        timeout=300,
+    )
     assert r.returncode == 2
     assert "error:" in r.stderr and "cannot be used with torchrun" in r.stderr and "Traceback" not in r.stderr

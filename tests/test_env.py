@@ -202,8 +202,9 @@ def test_preload_compiles_exactly_the_named_modules_a_step_loads(cpu):
     from balance.env import TASK_MODULES
     from balance.scene import PHYSICS_MODULES
 
-    out = subprocess.run([sys.executable, "-c", _PRELOAD_PROBE], capture_output=True, text=True, env=os.environ,
-                         timeout=900)
+    out = subprocess.run(
+        [sys.executable, "-c", _PRELOAD_PROBE], capture_output=True, text=True, env=os.environ, timeout=900
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     r = json.loads(out.stdout.strip().splitlines()[-1])
     assert r["named"] == sorted(PHYSICS_MODULES + TASK_MODULES)

@@ -7,11 +7,10 @@ import csv
 
 import pytest
 import torch
+from _tiny_run import TINY
 
 from balance import fast_ppo, training
 from balance.runner import BalanceRunner
-
-from _tiny_run import TINY
 
 
 def _rollout_alg(env_dir, desired_kl, schedule):
@@ -19,9 +18,18 @@ def _rollout_alg(env_dir, desired_kl, schedule):
     its storage (returns computed)."""
     from balance import make_env
 
-    cfg = training.compose(["mode=PLS-R", "num_envs=4", "num_steps_per_env=8", "num_mini_batches=4",
-                            f"desired_kl={desired_kl}", f"schedule={schedule}", "learning_rate=3e-5",
-                            "ppo_update=rsl_rl"])
+    cfg = training.compose(
+        [
+            "mode=PLS-R",
+            "num_envs=4",
+            "num_steps_per_env=8",
+            "num_mini_batches=4",
+            f"desired_kl={desired_kl}",
+            f"schedule={schedule}",
+            "learning_rate=3e-5",
+            "ppo_update=rsl_rl",
+        ]
+    )
     env = make_env(mode="PLS-R", num_envs=4, device="cpu", seed=1)
     torch.manual_seed(0)
     runner = BalanceRunner(env, training.rslrl_config(cfg, 4), log_dir=str(env_dir), device="cpu")
@@ -45,8 +53,9 @@ def _as_sync_free(alg):
     return fast
 
 
-@pytest.mark.parametrize("desired_kl,schedule", [(0.008, "adaptive"), (10.0, "adaptive"), (1e-9, "adaptive"),
-                                                (0.008, "fixed")])
+@pytest.mark.parametrize(
+    "desired_kl,schedule", [(0.008, "adaptive"), (10.0, "adaptive"), (1e-9, "adaptive"), (0.008, "fixed")]
+)
 def test_sync_free_update_matches_rsl_rl(tmp_path, cpu, desired_kl, schedule):
     ref = _rollout_alg(tmp_path, desired_kl, schedule)
     from rsl_rl.algorithms import PPO
@@ -83,8 +92,12 @@ def test_sync_free_update_matches_rsl_rl(tmp_path, cpu, desired_kl, schedule):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6, msg=n)
     for (n, a), b in zip(ref.critic.state_dict().items(), fast.critic.state_dict().values()):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6, msg=n)
-    moved = max((a - b).abs().max().item() for a, b in zip(ref.actor.parameters(), _rollout_alg(
-        tmp_path / "fresh", desired_kl, schedule).actor.parameters()))
+    moved = max(
+        (a - b).abs().max().item()
+        for a, b in zip(
+            ref.actor.parameters(), _rollout_alg(tmp_path / "fresh", desired_kl, schedule).actor.parameters()
+        )
+    )
     assert moved > 1e-6  # the update did change the weights (the comparison above is not vacuous)
 
 
@@ -111,14 +124,15 @@ def test_train_with_the_sync_free_update_and_resume_with_rsl_rl(tmp_path, cpu):
 
     cfg = training.compose(base + ["ppo_update=sync_free"])
     env = make_env(mode=cfg.mode, num_envs=cfg.num_envs, device="cpu", seed=1)
-    runner = BalanceRunner(env, training.rslrl_config(cfg, cfg.num_envs), log_dir=str(tmp_path / "l"),
-                                    device="cpu")
+    runner = BalanceRunner(env, training.rslrl_config(cfg, cfg.num_envs), log_dir=str(tmp_path / "l"), device="cpu")
     runner.load(str(d2 / "model_0.pt"), map_location="cpu")
     groups = runner.alg.optimizer.param_groups
     assert all(g["fused"] is True and not g["foreach"] for g in groups)
     steps = [s["step"] for s in runner.alg.optimizer.state.values()]
     assert steps and all(s.dtype == torch.float32 and float(s) == 4.0 for s in steps)  # 4 epochs x 1 mini-batch
-    with pytest.raises(training.UsageError, match=r"ppo_update='fast' is not allowed; allowed: rsl_rl, sync_free, graph"):
+    with pytest.raises(
+        training.UsageError, match=r"ppo_update='fast' is not allowed; allowed: rsl_rl, sync_free, graph"
+    ):
         training.main(base + ["ppo_update=fast", f"run_dir={tmp_path / 'bad'}"])
 
 
@@ -132,18 +146,36 @@ def _synthetic(cls, device, n=64, steps=8):
     gen = torch.Generator().manual_seed(5)
 
     def obs():
-        return TensorDict({"policy": torch.randn(n, 12, generator=gen), "critic": torch.randn(n, 16, generator=gen)},
-                          batch_size=[n]).to(device)
+        return TensorDict(
+            {"policy": torch.randn(n, 12, generator=gen), "critic": torch.randn(n, 16, generator=gen)}, batch_size=[n]
+        ).to(device)
 
     torch.manual_seed(0)
     o = obs()
     groups = {"actor": ["policy"], "critic": ["critic"]}
-    actor = MLPModel(o, groups, "actor", 4, hidden_dims=[32, 16], obs_normalization=True,
-                     distribution_cfg={"class_name": "GaussianDistribution", "init_std": 1.0, "std_type": "scalar"})
+    actor = MLPModel(
+        o,
+        groups,
+        "actor",
+        4,
+        hidden_dims=[32, 16],
+        obs_normalization=True,
+        distribution_cfg={"class_name": "GaussianDistribution", "init_std": 1.0, "std_type": "scalar"},
+    )
     critic = MLPModel(o, groups, "critic", 1, hidden_dims=[32, 16], obs_normalization=True)
     storage = RolloutStorage("rl", n, steps, o, [4], device)
-    alg = cls(actor.to(device), critic.to(device), storage, num_learning_epochs=2, num_mini_batches=4,
-              learning_rate=3e-4, schedule="adaptive", desired_kl=0.01, entropy_coef=0.0, device=device)
+    alg = cls(
+        actor.to(device),
+        critic.to(device),
+        storage,
+        num_learning_epochs=2,
+        num_mini_batches=4,
+        learning_rate=3e-4,
+        schedule="adaptive",
+        desired_kl=0.01,
+        entropy_coef=0.0,
+        device=device,
+    )
     alg.train_mode()
 
     def rollout(seed):
@@ -154,8 +186,12 @@ def _synthetic(cls, device, n=64, steps=8):
                 alg.act(x)
                 x = obs()
                 rew = torch.randn(n, generator=gen).to(device)
-                alg.process_env_step(x, rew, (torch.rand(n, generator=gen) < 0.05).to(device),
-                                     {"time_outs": torch.zeros(n, device=device)})
+                alg.process_env_step(
+                    x,
+                    rew,
+                    (torch.rand(n, generator=gen) < 0.05).to(device),
+                    {"time_outs": torch.zeros(n, device=device)},
+                )
             alg.compute_returns(x)
 
     return alg, rollout
@@ -168,8 +204,14 @@ def _cycles(cls, device, k=3):
         rollout(100 + c)
         torch.manual_seed(200 + c)
         loss = alg.update()
-        out.append((loss, alg.learning_rate, [p.detach().clone() for p in alg.actor.parameters()],
-                    alg.actor.obs_normalizer._std.clone()))
+        out.append(
+            (
+                loss,
+                alg.learning_rate,
+                [p.detach().clone() for p in alg.actor.parameters()],
+                alg.actor.obs_normalizer._std.clone(),
+            )
+        )
     return alg, out
 
 

@@ -18,17 +18,27 @@ LIMITS = {j.name: (j.lower, j.upper) for j in spec.REVOLUTE_JOINTS}
 def np_rot(q):
     """(.., 4) quaternions (x, y, z, w) -> (.., 3, 3)."""
     x, y, z, w = np.moveaxis(np.asarray(q, dtype=np.float64), -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1)], -2)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
 
 
 def np_euler(q):
     """roll, pitch, yaw of R = Rz(yaw) Ry(pitch) Rx(roll), read off the rotation matrix."""
     r = np_rot(q)
-    return np.stack([np.arctan2(r[..., 2, 1], r[..., 2, 2]), -np.arcsin(np.clip(r[..., 2, 0], -1, 1)),
-                     np.arctan2(r[..., 1, 0], r[..., 0, 0])], -1)
+    return np.stack(
+        [
+            np.arctan2(r[..., 2, 1], r[..., 2, 2]),
+            -np.arcsin(np.clip(r[..., 2, 0], -1, 1)),
+            np.arctan2(r[..., 1, 0], r[..., 0, 0]),
+        ],
+        -1,
+    )
 
 
 def np_apply(tf, p):
@@ -75,12 +85,28 @@ def test_map_actions_matches_reference(cpu, mode_name):
     lower = np.array([j.lower for j in spec.REVOLUTE_JOINTS], dtype=np.float32)
     upper = np.array([j.upper for j in spec.REVOLUTE_JOINTS], dtype=np.float32)
     arr = lambda a, t=float: wp.array(np.asarray(a), dtype=t, device=cpu)  # noqa: E731
-    wp.launch(K.map_actions, dim=n, device=cpu,
-              inputs=[arr(acts), 0.0, wp.zeros(n, dtype=wp.uint32, device=cpu), arr(mode.ctrl_joint, int),
-                      arr(mode.ctrl_action, int), arr(mode.ctrl_weight), arr(mode.ctrl_scale), arr(mode.ctrl_mid),
-                      arr(mode.held_joint, int), arr(mode.held_target), arr(joint_coord, int), arr(lower),
-                      arr(upper), coords],
-              outputs=[tq, prev])
+    wp.launch(
+        K.map_actions,
+        dim=n,
+        device=cpu,
+        inputs=[
+            arr(acts),
+            0.0,
+            wp.zeros(n, dtype=wp.uint32, device=cpu),
+            arr(mode.ctrl_joint, int),
+            arr(mode.ctrl_action, int),
+            arr(mode.ctrl_weight),
+            arr(mode.ctrl_scale),
+            arr(mode.ctrl_mid),
+            arr(mode.held_joint, int),
+            arr(mode.held_target),
+            arr(joint_coord, int),
+            arr(lower),
+            arr(upper),
+            coords,
+        ],
+        outputs=[tq, prev],
+    )
     expect, act_names = ref_targets(mode_name, acts)
     assert tuple(act_names) == mode.actions
     np.testing.assert_allclose(prev.numpy(), expect, atol=1e-5)
@@ -100,12 +126,28 @@ def test_action_noise_statistics(cpu):
     prev = wp.zeros((n, 23), dtype=float, device=cpu)
     rng = arr(np.arange(1, n + 1, dtype=np.uint32), wp.uint32)
     big = np.full(23, 1e3, dtype=np.float32)
-    wp.launch(K.map_actions, dim=n, device=cpu,
-              inputs=[arr(np.zeros((n, 23), np.float32)), 0.003, rng, arr(mode.ctrl_joint, int),
-                      arr(mode.ctrl_action, int), arr(np.ones(23, np.float32)), arr(np.ones(23, np.float32)),
-                      arr(np.zeros(23, np.float32)), arr(np.zeros(0, np.int32), int), arr(np.zeros(0, np.float32)),
-                      arr(np.arange(23, dtype=np.int32), int), arr(-big), arr(big), 23],
-              outputs=[tq, prev])
+    wp.launch(
+        K.map_actions,
+        dim=n,
+        device=cpu,
+        inputs=[
+            arr(np.zeros((n, 23), np.float32)),
+            0.003,
+            rng,
+            arr(mode.ctrl_joint, int),
+            arr(mode.ctrl_action, int),
+            arr(np.ones(23, np.float32)),
+            arr(np.ones(23, np.float32)),
+            arr(np.zeros(23, np.float32)),
+            arr(np.zeros(0, np.int32), int),
+            arr(np.zeros(0, np.float32)),
+            arr(np.arange(23, dtype=np.int32), int),
+            arr(-big),
+            arr(big),
+            23,
+        ],
+        outputs=[tq, prev],
+    )
     noise = prev.numpy()
     assert abs(noise.mean()) < 2e-4
     assert noise.std() == pytest.approx(0.003, rel=0.05)
@@ -130,21 +172,39 @@ def test_observations_match_reference(env, cpu):
     lay, m, n = env.scene.layout, env._m, env.num_envs
     b = lay.body
     obs = wp.zeros((n, env.num_obs), dtype=float, device=cpu)
-    wp.launch(K.compute_observations, dim=n, device=cpu,
-              inputs=[wp.array(jq.reshape(-1), dtype=float, device=cpu), wp.array(jqd.reshape(-1), dtype=float, device=cpu),
-                      wp.array(bq.reshape(-1, 7), dtype=wp.transform, device=cpu),
-                      wp.array(bqd.reshape(-1, 6), dtype=wp.spatial_vector, device=cpu),
-                      wp.array(prev, dtype=float, device=cpu), m["ctrl_coord"], m["ctrl_dof"], lay.coords_per_world,
-                      lay.dofs_per_world, lay.bodies_per_world, b["torso_link"], b["l_foot_link"], b["r_foot_link"],
-                      b["board"], b["roller"], env._ideal],
-              outputs=[obs])
+    wp.launch(
+        K.compute_observations,
+        dim=n,
+        device=cpu,
+        inputs=[
+            wp.array(jq.reshape(-1), dtype=float, device=cpu),
+            wp.array(jqd.reshape(-1), dtype=float, device=cpu),
+            wp.array(bq.reshape(-1, 7), dtype=wp.transform, device=cpu),
+            wp.array(bqd.reshape(-1, 6), dtype=wp.spatial_vector, device=cpu),
+            wp.array(prev, dtype=float, device=cpu),
+            m["ctrl_coord"],
+            m["ctrl_dof"],
+            lay.coords_per_world,
+            lay.dofs_per_world,
+            lay.bodies_per_world,
+            b["torso_link"],
+            b["l_foot_link"],
+            b["r_foot_link"],
+            b["board"],
+            b["roller"],
+            env._ideal,
+        ],
+        outputs=[obs],
+    )
     o = obs.numpy()
     L = env.obs_layout
     ctrl = env.mode.ctrl_joint
     np.testing.assert_allclose(o[:, L["joint_pos"]], jq[:, lay.joint_coord[ctrl]], atol=1e-6)
     np.testing.assert_allclose(o[:, L["joint_vel"]], jqd[:, lay.joint_dof[ctrl]], atol=1e-6)
     np.testing.assert_allclose(o[:, L["prev_target"]], prev, atol=1e-6)
-    torso, lf, rf, board, roller = (bq[:, b[k]] for k in ("torso_link", "l_foot_link", "r_foot_link", "board", "roller"))
+    torso, lf, rf, board, roller = (
+        bq[:, b[k]] for k in ("torso_link", "l_foot_link", "r_foot_link", "board", "roller")
+    )
     np.testing.assert_allclose(o[:, L["root_ang_vel"]], bqd[:, b["torso_link"], 3:], atol=1e-6)
     e = np_euler(torso[:, 3:])
     d = np.angle(np.exp(1j * (o[:, L["root_euler"]] - e)))  # equal modulo 2 pi
@@ -171,21 +231,41 @@ def test_rewards_match_reference(env, cpu, variant):
     failed = np.array([0, 1, 0], np.int32)
     reason = np.array([0, 1, 64], np.int32)
     rew, terms = wp.zeros(n, dtype=float, device=cpu), wp.zeros((n, 4), dtype=float, device=cpu)
-    wp.launch(K.compute_rewards, dim=n, device=cpu,
-              inputs=[wp.array(bq.reshape(-1, 7), dtype=wp.transform, device=cpu),
-                      wp.array(bqd.reshape(-1, 6), dtype=wp.spatial_vector, device=cpu),
-                      wp.array(failed, dtype=int, device=cpu), wp.array(reason, dtype=int, device=cpu),
-                      lay.bodies_per_world, b["torso_link"], b["l_foot_link"], b["board"], env._ideal,
-                      K.REFERENCE if variant == "reference" else K.PAPER, 20.0, 20.0, -1.0],
-              outputs=[rew, terms])
+    wp.launch(
+        K.compute_rewards,
+        dim=n,
+        device=cpu,
+        inputs=[
+            wp.array(bq.reshape(-1, 7), dtype=wp.transform, device=cpu),
+            wp.array(bqd.reshape(-1, 6), dtype=wp.spatial_vector, device=cpu),
+            wp.array(failed, dtype=int, device=cpu),
+            wp.array(reason, dtype=int, device=cpu),
+            lay.bodies_per_world,
+            b["torso_link"],
+            b["l_foot_link"],
+            b["board"],
+            env._ideal,
+            K.REFERENCE if variant == "reference" else K.PAPER,
+            20.0,
+            20.0,
+            -1.0,
+        ],
+        outputs=[rew, terms],
+    )
     board, torso, lf = bq[:, b["board"]], bq[:, b["torso_link"]], bq[:, b["l_foot_link"]]
     theta = np_euler(board[:, 3:])[:, 0]
     proj = np.clip(np_rot(torso[:, 3:])[:, 2, 2], 0, 1)
     dist = np.linalg.norm(lf[:, :3] - np_apply(board, np.array(spec.IDEAL_LEFT_FOOT_IN_BOARD)), axis=1)
     lin, ang = bqd[:, b["board"], :3], bqd[:, b["board"], 3:]
-    t = np.stack([1 - 20 * theta**2, -(1 - proj),
-                  -np.linalg.norm(lin if variant == "reference" else ang, axis=1),
-                  dist if variant == "reference" else 1 - 20 * dist**2], 1)
+    t = np.stack(
+        [
+            1 - 20 * theta**2,
+            -(1 - proj),
+            -np.linalg.norm(lin if variant == "reference" else ang, axis=1),
+            dist if variant == "reference" else 1 - 20 * dist**2,
+        ],
+        1,
+    )
     got = terms.numpy()
     np.testing.assert_allclose(got[0], t[0], atol=1e-4)
     np.testing.assert_allclose(got[1], t[1], atol=1e-4)
@@ -203,16 +283,37 @@ def _terminate(env, cpu, bq, jq=None, ep_len=None, time_out=True):
     jq = s.joint_q.numpy() if jq is None else jq
     out = [wp.zeros(n, dtype=int, device=cpu) for _ in range(4)]
     c, b = env.cfg, lay.body
-    wp.launch(K.compute_terminations, dim=n, device=cpu,
-              inputs=[wp.array(jq.reshape(-1), dtype=float, device=cpu), s.joint_qd,
-                      wp.array(bq.reshape(-1, 7), dtype=wp.transform, device=cpu),
-                      wp.array(np.full(n, 5) if ep_len is None else ep_len, dtype=int, device=cpu),
-                      c.max_episode_length, lay.coords_per_world, lay.dofs_per_world, lay.bodies_per_world,
-                      b["torso_link"], b["l_foot_link"], b["board"], env._ideal, env._board_center, env._board_half,
-                      env._shapes["body"], env._shapes["kind"], env._shapes["pos"], env._shapes["size"],
-                      c.torso_min_z, c.foot_max_dist, math.radians(c.board_max_yaw_deg), c.ground_eps,
-                      int(time_out)],
-              outputs=out)
+    wp.launch(
+        K.compute_terminations,
+        dim=n,
+        device=cpu,
+        inputs=[
+            wp.array(jq.reshape(-1), dtype=float, device=cpu),
+            s.joint_qd,
+            wp.array(bq.reshape(-1, 7), dtype=wp.transform, device=cpu),
+            wp.array(np.full(n, 5) if ep_len is None else ep_len, dtype=int, device=cpu),
+            c.max_episode_length,
+            lay.coords_per_world,
+            lay.dofs_per_world,
+            lay.bodies_per_world,
+            b["torso_link"],
+            b["l_foot_link"],
+            b["board"],
+            env._ideal,
+            env._board_center,
+            env._board_half,
+            env._shapes["body"],
+            env._shapes["kind"],
+            env._shapes["pos"],
+            env._shapes["size"],
+            c.torso_min_z,
+            c.foot_max_dist,
+            math.radians(c.board_max_yaw_deg),
+            c.ground_eps,
+            int(time_out),
+        ],
+        outputs=out,
+    )
     return [o.numpy() for o in out]
 
 
@@ -221,8 +322,12 @@ def _rotz(tf, angle, axis=(0, 0, 1)):
     q = np.array([*np.asarray(axis) * math.sin(half), math.cos(half)])
     x1, y1, z1, w1 = q
     x2, y2, z2, w2 = tf[3:]
-    tf[3:] = [w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2, w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-              w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2, w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2]
+    tf[3:] = [
+        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+    ]
 
 
 def test_terminations_each_condition(env, cpu):
@@ -244,6 +349,7 @@ def test_terminations_each_condition(env, cpu):
     def put(body, axis, value=None, add=0.0):
         def f(bq):
             bq[1, b[body], axis] = (bq[1, b[body], axis] if value is None else value) + add
+
         return f
 
     case(put("torso_link", 2, 0.34), 1)

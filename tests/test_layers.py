@@ -29,8 +29,19 @@ LAYERS = {
     "train_config": ["balance.train_config"],  # a run's typed config, its saved dict, the rsl-rl dicts, resume
     "learning": ["balance.logger", "balance.runner", "balance.fast_ppo", "balance.batched", "balance.distributed"],
     "training": ["balance.training"],  # train.py's run assembly
-    "top": ["balance.player", "balance.evaluation", "balance.deploy", "balance.export", "balance.recording",
-            "balance.sim2sim", "balance.sweep", "balance.sweep.*", "balance.bench", "balance.curves", "balance.physics_study"],
+    "top": [
+        "balance.player",
+        "balance.evaluation",
+        "balance.deploy",
+        "balance.export",
+        "balance.recording",
+        "balance.sim2sim",
+        "balance.sweep",
+        "balance.sweep.*",
+        "balance.bench",
+        "balance.curves",
+        "balance.physics_study",
+    ],
 }
 
 
@@ -68,7 +79,7 @@ def import_graph(files: dict[str, Path], package: str = PACKAGE) -> dict[str, di
                 if node.level:
                     base = name.split(".")
                     drop = node.level - 1 if is_package else node.level
-                    base = base[:len(base) - drop] if drop else base
+                    base = base[: len(base) - drop] if drop else base
                     base = ".".join(base)
                     module = f"{base}.{node.module}" if node.module else base
                 elif node.module == package or (node.module or "").startswith(package + "."):
@@ -91,7 +102,7 @@ def find_cycle(graph: dict[str, dict[str, int]]) -> list[str] | None:
         stack.append(m)
         for t in sorted(graph.get(m, ())):
             if state.get(t) == "open":
-                return stack[stack.index(t):] + [t]
+                return stack[stack.index(t) :] + [t]
             if t not in state and (found := visit(t)):
                 return found
         stack.pop()
@@ -131,9 +142,12 @@ def test_no_import_of_a_higher_layer(graph):
     names = list(LAYERS)
     unplaced = sorted(m for m in graph if layer_of(m) is None)
     assert not unplaced, f"modules in no layer of LAYERS (place them): {', '.join(unplaced)}"
-    upward = [f"{m} ({names[layer_of(m)]}) imports {t} ({names[layer_of(t)]}) at line {line}"
-              for m, edges in sorted(graph.items()) for t, line in sorted(edges.items())
-              if layer_of(t) > layer_of(m)]
+    upward = [
+        f"{m} ({names[layer_of(m)]}) imports {t} ({names[layer_of(t)]}) at line {line}"
+        for m, edges in sorted(graph.items())
+        for t, line in sorted(edges.items())
+        if layer_of(t) > layer_of(m)
+    ]
     assert not upward, "imports of a higher layer:\n" + "\n".join(upward)
 
 
@@ -149,8 +163,13 @@ def test_graph_sees_every_kind_of_import(tmp_path):
     (pkg / "sub" / "c.py").write_text("def g():\n    from .. import a\n    from ..b import f\n")
     (pkg / "d.py").write_text("from . import make\nimport pkg.sub.c\n")
     g = import_graph(module_files(pkg, "pkg"), "pkg")
-    assert g == {"pkg": {"pkg.a": 2}, "pkg.a": {"pkg.b": 1}, "pkg.b": {"pkg.sub.c": 2},
-                 "pkg.sub": {"pkg.sub.c": 1}, "pkg.sub.c": {"pkg.a": 2, "pkg.b": 3},
-                 "pkg.d": {"pkg": 1, "pkg.sub.c": 2}}
+    assert g == {
+        "pkg": {"pkg.a": 2},
+        "pkg.a": {"pkg.b": 1},
+        "pkg.b": {"pkg.sub.c": 2},
+        "pkg.sub": {"pkg.sub.c": 1},
+        "pkg.sub.c": {"pkg.a": 2, "pkg.b": 3},
+        "pkg.d": {"pkg": 1, "pkg.sub.c": 2},
+    }
     assert find_cycle(g) == ["pkg.a", "pkg.b", "pkg.sub.c", "pkg.a"]
     assert find_cycle({**g, "pkg.sub.c": {}}) is None

@@ -14,12 +14,11 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import torch
+from _tiny_run import tiny_run
 from tensordict import TensorDict
 
 from balance import evaluation, outputs, player
 from balance.evaluation import PushSchedule
-
-from _tiny_run import tiny_run
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -146,17 +145,23 @@ def test_reference_push_schedule():
     np.testing.assert_allclose(full.coverage(t).numpy(), [1, 0, 1, 0, 0], atol=1e-6)
     long = PushSchedule(protocol="reference", duration_s=0.03)  # 1.8 control steps
     np.testing.assert_allclose([long.coverage(k) for k in (240, 241, 242)], [1, 0.8, 0], atol=1e-6)
-    assert long.label == "reference 0.03 s" and PushSchedule(protocol="reference", duration_s=0.025).label == \
-        "reference 1/40 s"
+    assert (
+        long.label == "reference 0.03 s"
+        and PushSchedule(protocol="reference", duration_s=0.025).label == "reference 1/40 s"
+    )
     dirs = torch.tensor([[0.0, 0.0, 1.0]] * 5)
     np.testing.assert_allclose(half.force(t, dirs)[:, 2].numpy(), [0, 0, 10, 0, 0])
     # failing during step t: pushed last with (t // 120) * 10 N; the reference records 10 N more
-    np.testing.assert_allclose(half.survived(torch.tensor([5, 119, 120, 239, 240, 479])).numpy(),
-                               [10, 10, 20, 20, 30, 40])
+    np.testing.assert_allclose(
+        half.survived(torch.tensor([5, 119, 120, 239, 240, 479])).numpy(), [10, 10, 20, 20, 30, 40]
+    )
     assert half.survived(480) == 50.0 and PushSchedule().survived(480) == 30.0
     assert PushSchedule().coverage(0) == 1.0 and PushSchedule().coverage(1) == 0.0 and PushSchedule().label == "ours"
-    for bad in (dict(protocol="isaac"), dict(protocol="reference", duration_s=0.0),
-                dict(protocol="reference", duration_s=3.0)):
+    for bad in (
+        dict(protocol="isaac"),
+        dict(protocol="reference", duration_s=0.0),
+        dict(protocol="reference", duration_s=3.0),
+    ):
         with pytest.raises(ValueError, match="is not allowed"):
             PushSchedule(**bad)
 
@@ -190,8 +195,18 @@ def ckpt(tmp_path_factory, cpu):
 @pytest.fixture(scope="module")
 def played(ckpt, tmp_path_factory):
     out = tmp_path_factory.mktemp("eval")
-    opts = player.PlayConfig(episodes=6, tolerance_episodes=4, num_envs=4, push_interval=10, video=True,
-                             video_frames=24, record_usd=True, usd_frames=8, export=True, out_dir=str(out))
+    opts = player.PlayConfig(
+        episodes=6,
+        tolerance_episodes=4,
+        num_envs=4,
+        push_interval=10,
+        video=True,
+        video_frames=24,
+        record_usd=True,
+        usd_frames=8,
+        export=True,
+        out_dir=str(out),
+    )
     return player.run(ckpt, opts), out
 
 
@@ -220,15 +235,27 @@ def test_eval_json_has_every_field(played, ckpt):
         assert r["episodes"] == 4 and r["push_protocol"] == "reference" and r["push_duration_s"] == pytest.approx(dur)
         assert r["tolerance_min"] % 10 == 0 and r["tolerance_min"] >= 10  # the next force: never 0 N
     table = (out / "table_vi.md").read_text().splitlines()
-    assert table[0] == ("| Control mode | Reward | Steps | Tolerance [N], ours | Tolerance [N], reference 1/120 s | "
-                        "Tolerance [N], reference 1/60 s |")
+    assert table[0] == (
+        "| Control mode | Reward | Steps | Tolerance [N], ours | Tolerance [N], reference 1/120 s | "
+        "Tolerance [N], reference 1/60 s |"
+    )
     row = table[-1]
-    assert row == data["table_vi_row"] and re.fullmatch(r"\| PLS-RP \| -?\d+ ± \d+ \| \d+ ± \d+( \| \d+ ± \d+){3} \|", row)
+    assert row == data["table_vi_row"] and re.fullmatch(
+        r"\| PLS-RP \| -?\d+ ± \d+ \| \d+ ± \d+( \| \d+ ± \d+){3} \|", row
+    )
 
 
 def test_push_protocol_reference_is_the_headline(ckpt, tmp_path):
-    opts = player.PlayConfig(episodes=0, tolerance_episodes=2, num_envs=2, push_interval=10, push_protocol="reference",
-                             push_duration_s=1 / 60, compare_protocols=False, out_dir=str(tmp_path))
+    opts = player.PlayConfig(
+        episodes=0,
+        tolerance_episodes=2,
+        num_envs=2,
+        push_interval=10,
+        push_protocol="reference",
+        push_duration_s=1 / 60,
+        compare_protocols=False,
+        out_dir=str(tmp_path),
+    )
     res = player.run(ckpt, opts)
     assert list(res["tolerances"]) == ["reference 1/60 s"] and res["tolerance"]["push_protocol"] == "reference"
     assert (tmp_path / "table_vi.md").read_text().splitlines()[0].endswith("| Tolerance [N], reference 1/60 s |")
@@ -256,8 +283,12 @@ def test_usd_recording_has_time_samples(played):
     res, out = played
     stage = Usd.Stage.Open(str(out / res["usd"]["path"]))
     assert stage.GetStartTimeCode() == 0 and stage.GetEndTimeCode() == 7 and stage.GetTimeCodesPerSecond() == 60
-    moving = [a for p in stage.Traverse() for a in p.GetAttributes()
-              if a.GetName() == "xformOp:translate" and a.GetNumTimeSamples() == 8]
+    moving = [
+        a
+        for p in stage.Traverse()
+        for a in p.GetAttributes()
+        if a.GetName() == "xformOp:translate" and a.GetNumTimeSamples() == 8
+    ]
     assert moving
     assert any(a.Get(0) != a.Get(7) for a in moving)
 
@@ -273,12 +304,19 @@ def test_export_matches_the_policy(played, ckpt):
     assert man["checkpoint"] == "model_1.pt" and man["checkpoint_sha256"] == outputs.sha256(ckpt)
     assert (out / "exported" / man["run_dir"]).resolve() == ckpt.parent.resolve() and man["iteration"] == 1
     assert man["mode"] == "PLS-RP" and man["normalizer_folded"] is True and man["num_obs"] == 66
-    assert man["observation"]["size"] == 66 and man["observation"]["terms"][0] == {"name": "joint_pos", "start": 0,
-                                                                                   "stop": 14}
+    assert man["observation"]["size"] == 66 and man["observation"]["terms"][0] == {
+        "name": "joint_pos",
+        "start": 0,
+        "stop": 14,
+    }
     acts = man["actions"]
     assert acts["num_actions"] == e["num_actions"] == len(acts["actions"]) and len(acts["joint_names"]) == 23
-    assert {f["joint"] for f in acts["parallel_followers"]} == {"l_knee_pitch_joint", "l_ankle_pitch_joint",
-                                                               "r_knee_pitch_joint", "r_ankle_pitch_joint"}
+    assert {f["joint"] for f in acts["parallel_followers"]} == {
+        "l_knee_pitch_joint",
+        "l_ankle_pitch_joint",
+        "r_knee_pitch_joint",
+        "r_ankle_pitch_joint",
+    }
     for name in ("policy.onnx", "policy.pt", "policy.npz"):
         assert man["files"][name]["sha256"] == outputs.sha256(out / "exported" / name)
     assert man["versions"]["torch"] and not _absolute_paths(man)
@@ -336,9 +374,11 @@ def test_evaluations_are_kept_apart_by_checkpoint_and_settings(run_copy):
     name = "episodes=2,tolerance_episodes=0,num_envs=2"
     folders = {p.name for p in (run_copy / "eval").iterdir()}
     assert folders == {f"model_1-{name}", f"model_1-{name},scene.friction=0.7", f"model_0-{name}"}
-    for folder, ckpt, scene in ((f"model_1-{name}", "model_1.pt", {}),
-                                (f"model_1-{name},scene.friction=0.7", "model_1.pt", {"friction": 0.7}),
-                                (f"model_0-{name}", "model_0.pt", {})):
+    for folder, ckpt, scene in (
+        (f"model_1-{name}", "model_1.pt", {}),
+        (f"model_1-{name},scene.friction=0.7", "model_1.pt", {"friction": 0.7}),
+        (f"model_0-{name}", "model_0.pt", {}),
+    ):
         data = json.loads((run_copy / "eval" / folder / "eval.json").read_text())
         assert data["checkpoint"] == f"../../{ckpt}" and data["run_dir"] == "../.."
         assert data["checkpoint_sha256"] == outputs.sha256(run_copy / ckpt) and data["iteration"] == int(ckpt[6])
@@ -353,10 +393,18 @@ def test_evaluations_are_kept_apart_by_checkpoint_and_settings(run_copy):
     for key in ("steps_mean", "reward_mean"):
         assert again["validation"][key] == first["validation"][key]
     assert outputs.folder_name("model_1", player.PlayConfig()) == "model_1"
-    assert outputs.folder_name("model_1", player.PlayConfig(video=True, export=True, device="cpu", out_dir="x"),
-                               player.NOT_IN_NAME) == "model_1"
-    assert outputs.folder_name("model_1", player.PlayConfig(push_protocol="reference", push_duration_s=1 / 60),
-                               player.NOT_IN_NAME) == "model_1-push_protocol=reference,push_duration_s=0.0166666666667"
+    assert (
+        outputs.folder_name(
+            "model_1", player.PlayConfig(video=True, export=True, device="cpu", out_dir="x"), player.NOT_IN_NAME
+        )
+        == "model_1"
+    )
+    assert (
+        outputs.folder_name(
+            "model_1", player.PlayConfig(push_protocol="reference", push_duration_s=1 / 60), player.NOT_IN_NAME
+        )
+        == "model_1-push_protocol=reference,push_duration_s=0.0166666666667"
+    )
 
 
 def test_out_dir_refuses_another_checkpoints_or_settings_evaluation(run_copy, tmp_path, capsys):
@@ -386,8 +434,14 @@ def test_nothing_to_do_is_an_error(run_copy, capsys):
 # ---------------------------------------------------------------------------------------------------- subprocesses
 def _play(*args, cwd):
     env = dict(os.environ, WARP_CACHE_PATH=os.environ.get("WARP_CACHE_PATH", str(ROOT / ".warpcache")))
-    return subprocess.run([sys.executable, str(ROOT / "play.py"), *map(str, args)], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, str(ROOT / "play.py"), *map(str, args)],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
 
 
 def test_play_in_other_physics(ckpt, tmp_path):
@@ -398,8 +452,17 @@ def test_play_in_other_physics(ckpt, tmp_path):
     cfg = runs.checkpoint_config(runs.load_checkpoint(ckpt), ckpt)
     base = player.PlayConfig(episodes=2, tolerance_episodes=0, num_envs=2, out_dir=str(tmp_path))
     assert player._make_env(cfg, base, 2, "cpu", 0, True).scene.cfg.roller_shape == "capsule"
-    _, opts = player.parse_args([str(ckpt), "episodes=2", "tolerance_episodes=0", "num_envs=2",
-                                 "scene.roller_shape=cylinder", "scene.friction=0.8", f"out_dir={tmp_path}"])
+    _, opts = player.parse_args(
+        [
+            str(ckpt),
+            "episodes=2",
+            "tolerance_episodes=0",
+            "num_envs=2",
+            "scene.roller_shape=cylinder",
+            "scene.friction=0.8",
+            f"out_dir={tmp_path}",
+        ]
+    )
     env = player._make_env(cfg, opts, 2, "cpu", 0, True)
     assert (env.scene.cfg.roller_shape, env.scene.cfg.friction) == ("cylinder", 0.8)
     del env
@@ -417,8 +480,22 @@ def test_play_script_needs_only_the_checkpoint(ckpt, tmp_path):
     assert data["iteration"] == 1 and data["validation"]["episodes"] == 2
 
 
-@pytest.mark.parametrize("case", ["missing", "corrupt", "truncated", "mode", "unknown", "value", "none", "scene_key",
-                                  "scene_value", "protocol", "push_length"])
+@pytest.mark.parametrize(
+    "case",
+    [
+        "missing",
+        "corrupt",
+        "truncated",
+        "mode",
+        "unknown",
+        "value",
+        "none",
+        "scene_key",
+        "scene_value",
+        "protocol",
+        "push_length",
+    ],
+)
 def test_play_script_bad_input(case, ckpt, tmp_path):
     args, pattern = {
         "missing": ([tmp_path / "nope.pt"], r"does not exist"),
@@ -429,8 +506,10 @@ def test_play_script_bad_input(case, ckpt, tmp_path):
         "value": ([ckpt, "push_dir=up"], r"push_dir='up' is not allowed"),
         "none": ([], r"missing checkpoint"),
         "scene_key": ([ckpt, "scene.warp=1"], r"unknown key 'scene.warp'; allowed: scene.roller_fixed, "),
-        "scene_value": ([ckpt, "episodes=1", "tolerance_episodes=0", "scene.roller_shape=box"],
-                        r"roller_shape='box' is not allowed; allowed: cylinder, capsule"),
+        "scene_value": (
+            [ckpt, "episodes=1", "tolerance_episodes=0", "scene.roller_shape=box"],
+            r"roller_shape='box' is not allowed; allowed: cylinder, capsule",
+        ),
         "protocol": ([ckpt, "push_protocol=isaac"], r"push_protocol='isaac' is not allowed; allowed: ours, reference"),
         "push_length": ([ckpt, "push_protocol=reference", "push_duration_s=0"], r"push_duration_s=0.0 is not allowed"),
     }[case]

@@ -80,16 +80,24 @@ def test_parallel_posture_keeps_soles_parallel_to_torso(cpu, theta, request):
     axis = rng.normal(size=3)
     axis /= np.linalg.norm(axis)
     ang = 0.3
-    q[:, lay.robot_root_coord + 3:lay.robot_root_coord + 7] = (*(axis * math.sin(ang / 2)), math.cos(ang / 2))
+    q[:, lay.robot_root_coord + 3 : lay.robot_root_coord + 7] = (*(axis * math.sin(ang / 2)), math.cos(ang / 2))
     sc.write_state(q)
     bq = sc.body_q()[0]
     torso_q = bq[lay.body["torso_link"], 3:]
     for foot in lay.foot_bodies:
-        np.testing.assert_allclose(spec.rot_from_quat(bq[foot, 3:].astype(np.float64)),
-                                   spec.rot_from_quat(torso_q.astype(np.float64)), atol=2e-5)
+        np.testing.assert_allclose(
+            spec.rot_from_quat(bq[foot, 3:].astype(np.float64)),
+            spec.rot_from_quat(torso_q.astype(np.float64)),
+            atol=2e-5,
+        )
     # and the numpy forward kinematics of the spec agrees
-    f = spec.forward_kinematics({f"{s}_{n}_joint": v for s in "lr" for n, v in
-                                 (("hip_pitch", theta), ("knee_pitch", -2 * theta), ("ankle_pitch", theta))})
+    f = spec.forward_kinematics(
+        {
+            f"{s}_{n}_joint": v
+            for s in "lr"
+            for n, v in (("hip_pitch", theta), ("knee_pitch", -2 * theta), ("ankle_pitch", theta))
+        }
+    )
     for foot in spec.FOOT_LINKS:
         np.testing.assert_allclose(f[foot][0], np.eye(3), atol=1e-9)
     sc.write_state(sc.model.joint_q.numpy())
@@ -107,8 +115,11 @@ def test_roller_rests_at_its_radius_and_does_not_drift(cpu):
 
 
 def _tilted_board(cpu, roller_fixed, roller_shape="cylinder", **scene):
-    sc = Scene(SceneConfig(contents="board_roller", roller_fixed=roller_fixed, roller_shape=roller_shape, **scene),
-               num_worlds=2, device=cpu)
+    sc = Scene(
+        SceneConfig(contents="board_roller", roller_fixed=roller_fixed, roller_shape=roller_shape, **scene),
+        num_worlds=2,
+        device=cpu,
+    )
     lay = sc.layout
     q = sc.joint_q().copy()
     # tilted by 5 deg about the roller axis as if rolled there from level: the contact point has moved by the
@@ -118,8 +129,8 @@ def _tilted_board(cpu, roller_fixed, roller_shape="cylinder", **scene):
     rot = spec.rot_axis_angle((1, 0, 0), tilt)
     contact = np.array([0.0, -r * math.sin(tilt), r + r * math.cos(tilt)])
     origin = contact - rot @ np.array([0.0, -r * tilt, -t])
-    q[:, lay.board_root_coord:lay.board_root_coord + 3] = origin
-    q[:, lay.board_root_coord + 3:lay.board_root_coord + 7] = (math.sin(tilt / 2), 0, 0, math.cos(tilt / 2))
+    q[:, lay.board_root_coord : lay.board_root_coord + 3] = origin
+    q[:, lay.board_root_coord + 3 : lay.board_root_coord + 7] = (math.sin(tilt / 2), 0, 0, math.cos(tilt / 2))
     sc.write_state(q)
     sc.capture()
     angles, lowest = [], []
@@ -176,8 +187,11 @@ def test_capsule_roller_collides_as_a_capsule_and_rocks_the_board_like_the_cylin
     _, ang_cyl4, _ = _tilted_board(cpu, roller_fixed=True, substeps=4)
     _, ang_cap4, _ = _tilted_board(cpu, roller_fixed=True, roller_shape="capsule", substeps=4)
     r = spec.ROLLER
-    k = [i for i in range(cap.layout.shapes_per_world) if int(cap.model.shape_body.numpy()[i]) ==
-         cap.layout.body["roller"]]
+    k = [
+        i
+        for i in range(cap.layout.shapes_per_world)
+        if int(cap.model.shape_body.numpy()[i]) == cap.layout.body["roller"]
+    ]
     assert len(k) == 1
     assert int(cap.model.shape_type.numpy()[k[0]]) == int(newton.GeoType.CAPSULE)
     np.testing.assert_allclose(cap.model.shape_scale.numpy()[k[0]][:2], (r.radius, r.length / 2 - r.radius), rtol=1e-6)
@@ -191,10 +205,12 @@ def test_capsule_roller_collides_as_a_capsule_and_rocks_the_board_like_the_cylin
     # 4 substeps; at the default 3 they part slowly (0.16 deg after 1 s, 0.41 deg after 3 s: the cylinder's path
     # loses more of the swing, -3.96 deg at its first extreme against the capsule's -4.13)
     d3, d4 = np.degrees(np.abs(ang_cap - ang_cyl)), np.degrees(np.abs(ang_cap4 - ang_cyl4))
-    print(f"capsule vs cylinder rocker: max {d4.max():.3f} deg at 4 substeps; at 3: {d3[:60].max():.3f} after 1 s, "
-          f"{d3.max():.3f} after 3 s; first extremes (cylinder / capsule) {np.degrees(ang_cyl.min()):.2f} / "
-          f"{np.degrees(ang_cap.min()):.2f} deg, at 4 substeps {np.degrees(ang_cyl4.min()):.2f} / "
-          f"{np.degrees(ang_cap4.min()):.2f} deg")
+    print(
+        f"capsule vs cylinder rocker: max {d4.max():.3f} deg at 4 substeps; at 3: {d3[:60].max():.3f} after 1 s, "
+        f"{d3.max():.3f} after 3 s; first extremes (cylinder / capsule) {np.degrees(ang_cyl.min()):.2f} / "
+        f"{np.degrees(ang_cap.min()):.2f} deg, at 4 substeps {np.degrees(ang_cyl4.min()):.2f} / "
+        f"{np.degrees(ang_cap4.min()):.2f} deg"
+    )
     assert np.abs(ang_cap4 - ang_cyl4).max() < math.radians(0.1), np.degrees(np.abs(ang_cap4 - ang_cyl4).max())
     assert np.abs(ang_cap - ang_cyl)[:60].max() < math.radians(0.2)
     assert np.abs(ang_cap - ang_cyl).max() < math.radians(0.5), np.degrees(np.abs(ang_cap - ang_cyl).max())

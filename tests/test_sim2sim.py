@@ -15,17 +15,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from _tiny_run import tiny_run
 
-from balance import deploy
-from balance import mjcf
+from balance import deploy, mjcf, task
 from balance import robot_spec as spec
 from balance import sim2sim as S
-from balance import task
 from balance.evaluation import PushSchedule
 from balance.modes import MODES, get_mode
 from balance.outputs import sha256
-
-from _tiny_run import tiny_run
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -33,8 +30,16 @@ ROOT = Path(__file__).resolve().parents[1]
 def _env(mode="PLS-R", board_attach="right_foot", roller_shape="cylinder", **kw):
     import balance
 
-    return balance.make_env(mode, 1, device="cpu", randomize=False, capture=False, seed=1,
-                            scene={"board_attach": board_attach, "roller_shape": roller_shape}, **kw)
+    return balance.make_env(
+        mode,
+        1,
+        device="cpu",
+        randomize=False,
+        capture=False,
+        seed=1,
+        scene={"board_attach": board_attach, "roller_shape": roller_shape},
+        **kw,
+    )
 
 
 def _mirror(env):
@@ -51,8 +56,9 @@ def _newton_name(name: str) -> str:
 
 
 # ---------------------------------------------------------------------------------------------------- the model
-@pytest.mark.parametrize("board_attach,roller_shape", [("right_foot", "cylinder"), ("none", "cylinder"),
-                                                       ("right_foot", "capsule")])
+@pytest.mark.parametrize(
+    "board_attach,roller_shape", [("right_foot", "cylinder"), ("none", "cylinder"), ("right_foot", "capsule")]
+)
 def test_mjcf_matches_the_model_newton_compiles(board_attach, roller_shape, cpu):
     """Body tree, inertia, joints, limits, PD, effort limits, geoms, contact filters and options of the MJCF equal
     those of the MuJoCo model SolverMuJoCo builds from the USD assets (both from robot_spec)."""
@@ -71,8 +77,10 @@ def test_mjcf_matches_the_model_newton_compiles(board_attach, roller_shape, cpu)
         r = r.reshape(3, 3)
         return r @ np.diag(mod.body_inertia[b]) @ r.T
 
-    contact = {f: np.asarray(getattr(nw, f).numpy()).reshape(nm.ngeom, -1)
-               for f in ("geom_friction", "geom_solref", "geom_solimp", "geom_margin", "geom_gap")}
+    contact = {
+        f: np.asarray(getattr(nw, f).numpy()).reshape(nm.ngeom, -1)
+        for f in ("geom_friction", "geom_solref", "geom_solimp", "geom_margin", "geom_gap")
+    }
     contact["geom_condim"] = nm.geom_condim.reshape(nm.ngeom, -1)
     for b in range(m.nbody):
         n = name(m, mujoco.mjtObj.mjOBJ_BODY, b)
@@ -111,8 +119,10 @@ def test_mjcf_matches_the_model_newton_compiles(board_attach, roller_shape, cpu)
                 out.add(frozenset((rename(name(mod, 1, ba)), rename(name(mod, 1, bb)))))
         return out
 
-    excluded = {frozenset((_newton_name(name(nm, 1, s >> 16)), _newton_name(name(nm, 1, s & 0xFFFF))))
-                for s in nm.exclude_signature}
+    excluded = {
+        frozenset((_newton_name(name(nm, 1, s >> 16)), _newton_name(name(nm, 1, s & 0xFFFF))))
+        for s in nm.exclude_signature
+    }
     assert pairs(m, lambda s: s) == pairs(nm, _newton_name) - excluded
     # joints, limits, armature, effort limits; actuators with the mode's gains
     kp, kd = env.mode.gains()
@@ -159,16 +169,22 @@ def test_observation_matches_the_env_for_every_mode(mode, cpu):
         np.testing.assert_allclose(obs[sl], ref[sl], atol=2e-6, err_msg=term)
 
 
-@pytest.mark.parametrize("mode,board_imu,roller_sensor,history", [("PLS-R", True, False, 1), ("FL", False, False, 1),
-                                                                  ("PLS-R", True, True, 3), ("FL", False, True, 2)])
+@pytest.mark.parametrize(
+    "mode,board_imu,roller_sensor,history",
+    [("PLS-R", True, False, 1), ("FL", False, False, 1), ("PLS-R", True, True, 3), ("FL", False, True, 2)],
+)
 def test_deployable_observation_matches_the_env(mode, board_imu, roller_sensor, history, cpu):
     from balance import kernels as K
 
     env = _env(mode, obs="deployable", board_imu=board_imu, roller_sensor=roller_sensor, obs_history=history)
     n = get_mode(mode).num_controlled
     mj, obs = _mirror(env)
-    assert mj.layout.slices == task.layout(n, "deployable", board_imu, roller_sensor, history) == env.obs_layout \
+    assert (
+        mj.layout.slices
+        == task.layout(n, "deployable", board_imu, roller_sensor, history)
+        == env.obs_layout
         == K.deployable_layout(n, board_imu, roller_sensor, history)
+    )
     assert obs.shape == (env.num_obs,) == (mj.num_obs,)
     np.testing.assert_allclose(obs, env.get_observations()["policy"][0].numpy(), atol=2e-6)
     if history > 1:  # MuJoCo's history ages like the kernel's: the reading of the step before moves to slot 1
@@ -222,9 +238,9 @@ def test_terminations_and_reward_match_the_kernels(cpu):
         q[lay.robot_root_coord + 0] += c.get("robot_dx", 0.0)
         q[lay.robot_root_coord + 2] += c.get("robot_dz", 0.0)
         if "robot_quat" in c:
-            q[lay.robot_root_coord + 3:lay.robot_root_coord + 7] = c["robot_quat"]
+            q[lay.robot_root_coord + 3 : lay.robot_root_coord + 7] = c["robot_quat"]
         if "board_quat" in c:
-            q[lay.board_root_coord + 3:lay.board_root_coord + 7] = c["board_quat"]
+            q[lay.board_root_coord + 3 : lay.board_root_coord + 7] = c["board_quat"]
         q[lay.joint_coord] += rng.uniform(-0.02, 0.02, 23)
         qd = rng.uniform(-0.5, 0.5, lay.dofs_per_world)  # every body moves (COM velocity conversion)
         sc.write_state(q[None], qd[None])
@@ -240,8 +256,12 @@ def test_terminations_and_reward_match_the_kernels(cpu):
         assert r == pytest.approx(float(env.reward.numpy()[0]), rel=1e-4, abs=1e-5), case
         seen |= reason
         if case != "start":
-            assert reason & {"torso_low": 1, "board_ground": 2, "foot_far": 4, "board_yaw": 8, "body_ground": 16,
-                             "time_out": 32}[case], case
+            assert (
+                reason
+                & {"torso_low": 1, "board_ground": 2, "foot_far": 4, "board_yaw": 8, "body_ground": 16, "time_out": 32}[
+                    case
+                ]
+            ), case
     assert seen == 63
 
 
@@ -252,8 +272,9 @@ def test_action_mapping_matches_the_kernel(cpu):
         a = rng.uniform(-1.5, 1.5, env.num_actions)  # beyond [-1, 1]: clipped
         env.step(torch.tensor(a, dtype=torch.float32).reshape(1, -1))
         target, prev = deploy.ActionMap(env.mode).targets(a)
-        np.testing.assert_allclose(target, env.scene.control.joint_target_q.numpy()[env.scene.layout.joint_coord],
-                                   atol=1e-6)
+        np.testing.assert_allclose(
+            target, env.scene.control.joint_target_q.numpy()[env.scene.layout.joint_coord], atol=1e-6
+        )
         if not int(env.done.numpy()[0]):
             np.testing.assert_allclose(prev, env.prev_target.numpy()[0], atol=1e-6)
 
@@ -281,8 +302,9 @@ def test_push_acts_for_its_share_of_each_substep(duration_s, monkeypatch, cpu):
     mj, obs = _mirror(_env())
     seen = []
     real = mujoco.mj_step
-    monkeypatch.setattr(mujoco, "mj_step", lambda m, d: (seen.append(d.xfrc_applied[mj.ids.torso, :3].copy()),
-                                                          real(m, d)))
+    monkeypatch.setattr(
+        mujoco, "mj_step", lambda m, d: (seen.append(d.xfrc_applied[mj.ids.torso, :3].copy()), real(m, d))
+    )
     push = PushSchedule(protocol="reference", duration_s=duration_s)
     f = np.array([30.0, -60.0, 15.0])
     mj.step(np.zeros(mj.num_actions), f, push.coverage(0))
@@ -341,8 +363,9 @@ def test_robot_alone_on_the_ground_agrees_for_20_steps(cpu):
     lay = sc.layout
     rng = np.random.default_rng(0)
     q = sc.joint_q()[0].copy()
-    q[lay.joint_coord] = np.clip(rng.uniform(-0.03, 0.03, 23), [j.lower for j in spec.REVOLUTE_JOINTS],
-                                 [j.upper for j in spec.REVOLUTE_JOINTS])
+    q[lay.joint_coord] = np.clip(
+        rng.uniform(-0.03, 0.03, 23), [j.lower for j in spec.REVOLUTE_JOINTS], [j.upper for j in spec.REVOLUTE_JOINTS]
+    )
     qd = np.zeros(lay.dofs_per_world)
     qd[lay.joint_dof] = rng.uniform(-0.1, 0.1, 23)
     sc.write_state(q[None], qd[None])
@@ -380,14 +403,24 @@ def exported(tmp_path_factory, cpu):
 
 def test_cli_end_to_end_on_an_exported_policy(exported, tmp_path):
     ckpt, exp = exported
-    env = dict(os.environ, PYTHONPATH=str(ROOT),
-               WARP_CACHE_PATH=os.environ.get("WARP_CACHE_PATH", str(ROOT / ".warpcache")))
-    r = subprocess.run([sys.executable, "-m", "balance.sim2sim", str(exp), "episodes=2", "tolerance_episodes=1"],
-                       cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    env = dict(
+        os.environ, PYTHONPATH=str(ROOT), WARP_CACHE_PATH=os.environ.get("WARP_CACHE_PATH", str(ROOT / ".warpcache"))
+    )
+    r = subprocess.run(
+        [sys.executable, "-m", "balance.sim2sim", str(exp), "episodes=2", "tolerance_episodes=1"],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     lines = r.stdout.strip().splitlines()
-    assert len(lines) == 1 and re.search(r"steps alive \d+\.\d ± \d+\.\d over 2 episodes; "
-                                         r"tolerance \d+\.\d ± \d+\.\d N over 1 episodes", lines[0]), r.stdout
+    assert len(lines) == 1 and re.search(
+        r"steps alive \d+\.\d ± \d+\.\d over 2 episodes; "
+        r"tolerance \d+\.\d ± \d+\.\d N over 1 episodes",
+        lines[0],
+    ), r.stdout
     where = ckpt.parent / "sim2sim" / "model_1-episodes=2,tolerance_episodes=1"  # the checkpoint's, by settings
     assert lines[0].endswith(f"-> {where / 'sim2sim.json'}")
     data = json.loads((where / "sim2sim.json").read_text())
@@ -418,8 +451,25 @@ def test_run_dir_input_and_deterministic_seed(exported, tmp_path):
     assert first["tolerance"] is None
 
 
-@pytest.mark.parametrize("case", ["none", "missing", "no_policy", "unknown", "value", "protocol", "mode", "obs",
-                                  "corrupt", "no_config", "bad_config", "tampered", "not_exported", "onnx_changed"])
+@pytest.mark.parametrize(
+    "case",
+    [
+        "none",
+        "missing",
+        "no_policy",
+        "unknown",
+        "value",
+        "protocol",
+        "mode",
+        "obs",
+        "corrupt",
+        "no_config",
+        "bad_config",
+        "tampered",
+        "not_exported",
+        "onnx_changed",
+    ],
+)
 def test_cli_bad_input(case, exported, tmp_path, capsys):
     ckpt, exp = exported
     lone = tmp_path / "lone"
@@ -428,8 +478,10 @@ def test_cli_bad_input(case, exported, tmp_path, capsys):
     bad = tmp_path / "bad"
     bad.mkdir()
     (bad / "policy.onnx").write_bytes(b"not onnx")
-    (tmp_path / "other.yaml").write_text("mode: PLS-R\nseed: 1\nboard_attach: right_foot\nreward: paper\n"
-                                         "randomize: true\nmax_episode_length: 1000\ntime_out: true\n")
+    (tmp_path / "other.yaml").write_text(
+        "mode: PLS-R\nseed: 1\nboard_attach: right_foot\nreward: paper\n"
+        "randomize: true\nmax_episode_length: 1000\ntime_out: true\n"
+    )
     (tmp_path / "partial.yaml").write_text("mode: PLS-RP\n")
     run = tmp_path / "run"  # a run whose export's manifest lists another checkpoint's sha256
     (run / "exported").mkdir(parents=True)
@@ -453,10 +505,16 @@ def test_cli_bad_input(case, exported, tmp_path, capsys):
         "corrupt": ([bad, f"config={tmp_path / 'other.yaml'}"], r"not a loadable ONNX model"),
         "no_config": ([lone], r"no run config found"),
         "bad_config": ([lone, f"config={tmp_path / 'partial.yaml'}"], r"not a training config.yaml"),
-        "tampered": ([run / "model_1.pt"], r"the export .*model_1 is not of checkpoint .*model_1.pt \(its manifest "
-                     r"lists sha256 000000000000…, the checkpoint has [0-9a-f]{12}…\); export it again"),
-        "not_exported": ([run / "model_2.pt"], r"no exported policy of model_2.pt at .*exported/model_2/policy.onnx; "
-                         r"export it first: python play.py .*model_2.pt export=true"),
+        "tampered": (
+            [run / "model_1.pt"],
+            r"the export .*model_1 is not of checkpoint .*model_1.pt \(its manifest "
+            r"lists sha256 000000000000…, the checkpoint has [0-9a-f]{12}…\); export it again",
+        ),
+        "not_exported": (
+            [run / "model_2.pt"],
+            r"no exported policy of model_2.pt at .*exported/model_2/policy.onnx; "
+            r"export it first: python play.py .*model_2.pt export=true",
+        ),
         "onnx_changed": ([changed], r"policy.onnx does not match its manifest"),
     }[case]
     capsys.readouterr()
@@ -502,12 +560,14 @@ def test_each_checkpoint_has_its_own_export_and_manifest(two_exports):
         assert man["checkpoint"] == f"model_{it}.pt" and man["run_dir"] == "../.." and man["iteration"] == it
         assert man["checkpoint_sha256"] == sha256(run / f"model_{it}.pt")
         assert {k: v["sha256"] for k, v in man["files"].items()} == {
-            n: sha256(folder / n) for n in ("policy.onnx", "policy.pt", "policy.npz")}
+            n: sha256(folder / n) for n in ("policy.onnx", "policy.pt", "policy.npz")
+        }
         assert man["observation"]["size"] == man["num_obs"] == 66 and not _absolute_paths(man)
         # the runtime reads it: the layout without a config.yaml, and the same layout as the run's config gives
         ctl = deploy.Controller.load(folder, backend="numpy")
         assert ctl.layout == deploy.ObservationLayout.from_config(
-            torch.load(run / f"model_{it}.pt", weights_only=False)["infos"]["config"])
+            torch.load(run / f"model_{it}.pt", weights_only=False)["infos"]["config"]
+        )
     assert sha256(run / "model_0.pt") != sha256(run / "model_1.pt")
 
 
@@ -543,8 +603,11 @@ def test_sim2sim_runs_the_export_of_the_checkpoint_it_is_given(two_exports):
     assert data["checkpoint_sha256"] == sha256(run / "model_0.pt") and not _absolute_paths(data)
     assert "newton_eval" not in data
     # the Newton numbers: the default-settings eval.json of the same checkpoint, never another checkpoint's
-    ev = {"checkpoint_sha256": sha256(run / "model_0.pt"), "validation": {"episodes": 2048, "steps_mean": 990.0},
-          "tolerance": {"episodes": 2048, "tolerance_mean": 80.0}}
+    ev = {
+        "checkpoint_sha256": sha256(run / "model_0.pt"),
+        "validation": {"episodes": 2048, "steps_mean": 990.0},
+        "tolerance": {"episodes": 2048, "tolerance_mean": 80.0},
+    }
     (run / "eval" / "model_0").mkdir(parents=True)
     (run / "eval" / "model_0" / "eval.json").write_text(json.dumps(ev))
     got = S.newton_eval(r["newton_eval"], sha256(run / "model_0.pt"), out)

@@ -23,8 +23,17 @@ from balance import logger, sweep, training
 from balance.sweep import PAPER_TABLE_VI
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ["modes=[PLS-R,PLS-RP]", "seeds=[1,2]", "num_envs=4", "num_steps_per_env=8", "max_iterations=2",
-        "save_interval=1", "eval.episodes=4", "eval.tolerance_episodes=2", "eval.num_envs=2"]
+TINY = [
+    "modes=[PLS-R,PLS-RP]",
+    "seeds=[1,2]",
+    "num_envs=4",
+    "num_steps_per_env=8",
+    "max_iterations=2",
+    "save_interval=1",
+    "eval.episodes=4",
+    "eval.tolerance_episodes=2",
+    "eval.num_envs=2",
+]
 
 
 def _rows(path):
@@ -33,15 +42,25 @@ def _rows(path):
 
 
 def _mtimes(runs: Path) -> dict:
-    return {str(p.relative_to(runs)): p.stat().st_mtime_ns for p in sorted(runs.rglob("*"))
-            if p.name.startswith("model_") or p.name == "eval.json"}
+    return {
+        str(p.relative_to(runs)): p.stat().st_mtime_ns
+        for p in sorted(runs.rglob("*"))
+        if p.name.startswith("model_") or p.name == "eval.json"
+    }
 
 
 def _script(*args, cwd):
-    env = dict(os.environ, WARP_CACHE_PATH=os.environ.get("WARP_CACHE_PATH", str(ROOT / ".warpcache")),
-               PYTHONPATH=str(ROOT))
-    return subprocess.run([sys.executable, "-m", "balance.sweep", *map(str, args)], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=300)
+    env = dict(
+        os.environ, WARP_CACHE_PATH=os.environ.get("WARP_CACHE_PATH", str(ROOT / ".warpcache")), PYTHONPATH=str(ROOT)
+    )
+    return subprocess.run(
+        [sys.executable, "-m", "balance.sweep", *map(str, args)],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
 
 
 # ---------------------------------------------------------------------------------------------------- a tiny sweep
@@ -53,8 +72,15 @@ def first(tmp_path_factory, cpu):
     assert sweep.main(args) == 0
     files = {n: (out / n).read_text() for n in ("README.md", "thresholds.md", "table_vi.md", "per_seed.csv")}
     shutil.copytree(runs / "PLS-R" / "s1", base / "alone_s1")  # for the resume-alone comparison
-    return SimpleNamespace(out=out, runs=runs, args=args, files=files, mtimes=_mtimes(runs), base=base,
-                           manifest=json.loads((out / "sweep.json").read_text()))
+    return SimpleNamespace(
+        out=out,
+        runs=runs,
+        args=args,
+        files=files,
+        mtimes=_mtimes(runs),
+        base=base,
+        manifest=json.loads((out / "sweep.json").read_text()),
+    )
 
 
 def test_a_tiny_sweep_writes_the_figure_the_tables_and_the_readme(first):
@@ -66,10 +92,13 @@ def test_a_tiny_sweep_writes_the_figure_the_tables_and_the_readme(first):
     man = first.manifest
     assert sorted(map(tuple, man["members"])) == [("PLS-R", 1), ("PLS-R", 2), ("PLS-RP", 1), ("PLS-RP", 2)]
     assert man["train_overrides"]["reward"] == "reward=reference"  # the sweep's default
-    assert [(c["mode"], c["seeds"], c["kind"], c["finished"]) for c in man["chunks"]] == \
-           [("PLS-R", [1, 2], "fresh", True), ("PLS-RP", [1, 2], "fresh", True)]  # one seed batch per mode
-    assert len(man["evaluations"]) == 4 and man["targets"] == {f"{m}/s{s}": 2 for m in ("PLS-R", "PLS-RP")
-                                                                for s in (1, 2)}
+    assert [(c["mode"], c["seeds"], c["kind"], c["finished"]) for c in man["chunks"]] == [
+        ("PLS-R", [1, 2], "fresh", True),
+        ("PLS-RP", [1, 2], "fresh", True),
+    ]  # one seed batch per mode
+    assert len(man["evaluations"]) == 4 and man["targets"] == {
+        f"{m}/s{s}": 2 for m in ("PLS-R", "PLS-RP") for s in (1, 2)
+    }
     evals = {}
     for m in ("PLS-R", "PLS-RP"):
         for s in (1, 2):
@@ -88,21 +117,34 @@ def test_a_tiny_sweep_writes_the_figure_the_tables_and_the_readme(first):
         row = f"| {m} | 2 | {np.mean(r):.0f} ± {np.std(r):.0f} | {paper} | {np.mean(st):.0f} ± {np.std(st):.0f} |"
         assert row in table, (row, table)
         # the tolerance by our protocol and by the reference code's at both push lengths, beside the paper's
-        tols = [[evals[(m, s)]["tolerances"][k]["tolerance_mean"] for s in (1, 2)]
-                for k in ("ours", "reference 1/120 s", "reference 1/60 s")]
+        tols = [
+            [evals[(m, s)]["tolerances"][k]["tolerance_mean"] for s in (1, 2)]
+            for k in ("ours", "reference 1/120 s", "reference 1/60 s")
+        ]
         cells = " | ".join(f"{np.mean(t):.0f} ± {np.std(t):.0f}" for t in tols)
         assert f"| {cells} | {PAPER_TABLE_VI[m][2][0]} ± {PAPER_TABLE_VI[m][2][1]} |" in table, (cells, table)
-    assert "| Tolerance [N], ours | Tolerance [N], reference 1/120 s | Tolerance [N], reference 1/60 s | " \
+    assert (
+        "| Tolerance [N], ours | Tolerance [N], reference 1/120 s | Tolerance [N], reference 1/60 s | "
         "Tolerance [N] (paper) |" in table
+    )
     assert "| FA | – | not run | 765 ± 62 | not run | 852 ± 66 | not run | not run | not run | 90 ± 11 |" in table
     thr = first.files["thresholds.md"]
     assert re.search(r"^\| PLS-R \| 2 \| 64 \| not reached \(max -?\d+ at \d+\) \| ≈ 140 M \|", thr, re.M), thr
     assert re.search(r"^\| PLS-RP \| 2 \| 64 \| .* \| ≈ 210 M \|", thr, re.M)
     assert [r["mode"] for r in _rows(out / "per_seed.csv")] == ["PLS-R", "PLS-R", "PLS-RP", "PLS-RP"]
     readme = first.files["README.md"]
-    for text in ("![Fig. 5 reproduction](fig5.png)", "`reward=reference`", "Modes not run: FA, FL, PA, PL",
-                 "2 seed(s), the paper averages 5", "the paper 300.0 M", "4 validation and 2 tolerance episodes",
-                 "python -m balance.sweep modes=[PLS-R,PLS-RP] seeds=[1,2] max_iterations=2", "CPU (", table, thr):
+    for text in (
+        "![Fig. 5 reproduction](fig5.png)",
+        "`reward=reference`",
+        "Modes not run: FA, FL, PA, PL",
+        "2 seed(s), the paper averages 5",
+        "the paper 300.0 M",
+        "4 validation and 2 tolerance episodes",
+        "python -m balance.sweep modes=[PLS-R,PLS-RP] seeds=[1,2] max_iterations=2",
+        "CPU (",
+        table,
+        thr,
+    ):
         assert text in readme, text
 
 
@@ -149,8 +191,10 @@ def test_records_stand_in_for_a_lost_runs_folder(first, tmp_path, capsys):
     assert "Known from their records only (`records/`: config, curve, evaluation): PLS-R s1, PLS-R s2" in readme
     assert sweep.main(["status", f"out={out}"]) == 0
     assert "PLS-RP  s2   trained (2 it), evaluated (its record only: no checkpoint)" in capsys.readouterr().out
-    for args, text in ((["modes=[PLS-R]", "max_iterations=3"], "so it cannot train on to 3"),
-                       (["eval.episodes=6"], "evaluated with other eval settings")):
+    for args, text in (
+        (["modes=[PLS-R]", "max_iterations=3"], "so it cannot train on to 3"),
+        (["eval.episodes=6"], "evaluated with other eval settings"),
+    ):
         assert sweep.main([f"out={out}", *args]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "holds no checkpoint, only this sweep's record of its 2 iterations" in err[0], err
@@ -183,8 +227,13 @@ def test_extending_max_iterations_resumes(first):
             assert after[k] == v, k
     man = json.loads((first.out / "sweep.json").read_text())
     c = man["chunks"][-1]
-    assert (c["mode"], c["seeds"], c["kind"], c["from_iteration"], c["to_iteration"]) == ("PLS-R", [1, 2], "resume",
-                                                                                         2, 2)
+    assert (c["mode"], c["seeds"], c["kind"], c["from_iteration"], c["to_iteration"]) == (
+        "PLS-R",
+        [1, 2],
+        "resume",
+        2,
+        2,
+    )
     assert man["targets"]["PLS-R/s1"] == 3 and man["targets"]["PLS-RP/s1"] == 2
     per = {(r["mode"], r["seed"]): r for r in _rows(first.out / "per_seed.csv")}
     assert per[("PLS-R", "1")]["iterations"] == "3" and per[("PLS-RP", "1")]["iterations"] == "2"
@@ -196,8 +245,10 @@ def test_extending_max_iterations_resumes(first):
     for key in ("actor_state_dict", "critic_state_dict"):
         for k in a[key]:
             assert torch.equal(a[key][k], b[key][k]), (key, k)
-    assert _rows(alone / "metrics.csv")[-1]["loss_value"] == _rows(first.runs / "PLS-R" / "s1" / "metrics.csv")[-1][
-        "loss_value"]
+    assert (
+        _rows(alone / "metrics.csv")[-1]["loss_value"]
+        == _rows(first.runs / "PLS-R" / "s1" / "metrics.csv")[-1]["loss_value"]
+    )
 
 
 def test_a_rerun_may_not_change_the_protocol(first, capsys):
@@ -216,30 +267,33 @@ def test_aggregate_script(first, tmp_path):
     assert not (tmp_path / "o").exists()
 
 
-@pytest.mark.parametrize("args, message", [
-    (["modes=[FOO]"], r"mode 'FOO' is not allowed; allowed: FA, FL, PA, PL, PLS-R, PLS-RP"),
-    (["modes=[FA,FA]"], r"the modes must differ"),
-    (["seeds=[1,1]"], r"the seeds must differ"),
-    (["seeds=[a]"], r"non-empty list of integers"),
-    (["nosuchkey=3"], r"unknown key 'nosuchkey'; allowed: modes, seeds, out, runs, evaluate, threshold, "),
-    (["num_env=3"], r"^error: unknown key 'num_env'; did you mean num_envs\?$"),
-    (["episodes=3"], r"^error: unknown key 'episodes'; did you mean eval.episodes\?$"),
-    (["eval.episods=3"], r"^error: unknown key 'eval.episods'; did you mean eval.episodes\?$"),
-    (["eval.scene.frition=1"], r"^error: unknown key 'eval.scene.frition'; did you mean eval.scene.friction\?$"),
-    (["eval.push_dir=up"], r"eval.push_dir='up' is not allowed"),
-    (["eval.mode=FA"], r"eval.mode= is set by the sweep"),
-    (["seeds=[1]", "seeds=[2]"], r"seeds= is given twice"),
-    (["mode=FA"], r"mode= is set by the sweep; use modes="),
-    (["run_dir=x"], r"run_dir= is set by the sweep; use runs="),
-    (["num_envs=0"], r"num_envs=0 is not allowed"),
-    (["reward=bad"], r"reward='bad' is not allowed"),
-    (["evaluate=maybe"], r"evaluate=maybe is not allowed"),
-    (["stop_after_s=0"], r"stop_after_s=0 is not allowed; it must be a number of seconds > 0"),
-    (["status", "stop_after_s=5"], r"status takes only out=, runs= and threshold="),
-    (["frobnicate"], r"unknown command 'frobnicate'"),
-    (["aggregate", "num_envs=4"], r"aggregate takes only out=, runs= and threshold="),
-    (["status"], r"no sweep in"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["modes=[FOO]"], r"mode 'FOO' is not allowed; allowed: FA, FL, PA, PL, PLS-R, PLS-RP"),
+        (["modes=[FA,FA]"], r"the modes must differ"),
+        (["seeds=[1,1]"], r"the seeds must differ"),
+        (["seeds=[a]"], r"non-empty list of integers"),
+        (["nosuchkey=3"], r"unknown key 'nosuchkey'; allowed: modes, seeds, out, runs, evaluate, threshold, "),
+        (["num_env=3"], r"^error: unknown key 'num_env'; did you mean num_envs\?$"),
+        (["episodes=3"], r"^error: unknown key 'episodes'; did you mean eval.episodes\?$"),
+        (["eval.episods=3"], r"^error: unknown key 'eval.episods'; did you mean eval.episodes\?$"),
+        (["eval.scene.frition=1"], r"^error: unknown key 'eval.scene.frition'; did you mean eval.scene.friction\?$"),
+        (["eval.push_dir=up"], r"eval.push_dir='up' is not allowed"),
+        (["eval.mode=FA"], r"eval.mode= is set by the sweep"),
+        (["seeds=[1]", "seeds=[2]"], r"seeds= is given twice"),
+        (["mode=FA"], r"mode= is set by the sweep; use modes="),
+        (["run_dir=x"], r"run_dir= is set by the sweep; use runs="),
+        (["num_envs=0"], r"num_envs=0 is not allowed"),
+        (["reward=bad"], r"reward='bad' is not allowed"),
+        (["evaluate=maybe"], r"evaluate=maybe is not allowed"),
+        (["stop_after_s=0"], r"stop_after_s=0 is not allowed; it must be a number of seconds > 0"),
+        (["status", "stop_after_s=5"], r"status takes only out=, runs= and threshold="),
+        (["frobnicate"], r"unknown command 'frobnicate'"),
+        (["aggregate", "num_envs=4"], r"aggregate takes only out=, runs= and threshold="),
+        (["status"], r"no sweep in"),
+    ],
+)
 def test_bad_input_is_one_error_line(args, message, tmp_path, capsys):
     assert sweep.main(args + [f"out={tmp_path / 'out'}"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -282,17 +336,40 @@ def _fake_run(runs: Path, mode: str, seed: int, steps, rewards, evaluation=None,
     d = runs / mode / f"s{seed}"
     _write_metrics(d / "metrics.csv", steps, rewards)
     (d / f"model_{last_it}.pt").write_bytes(b"")  # only its name matters here
-    (d / "config.yaml").write_text(yaml.safe_dump({"mode": mode, "seed": seed, "reward": "reference",
-                                                   "num_envs": 4096, "num_steps_per_env": 32}))
+    (d / "config.yaml").write_text(
+        yaml.safe_dump({"mode": mode, "seed": seed, "reward": "reference", "num_envs": 4096, "num_steps_per_env": 32})
+    )
     if evaluation:
         r, st, t = evaluation
         (d / "sweep_eval").mkdir()
-        (d / "sweep_eval" / "eval.json").write_text(json.dumps({
-            "iteration": last_it, "mode": mode, "device": "cuda:0", "randomize": False, "sampling": "quota",
-            "validation": {"episodes": 2048, "max_episode_length": 1000, "reward_mean": r, "reward_std": 1.0,
-                           "steps_mean": st, "steps_std": 1.0},
-            "tolerance": {"episodes": 2048, "tolerance_mean": t, "tolerance_std": 1.0, "push_dir": "horizontal",
-                          "push_interval_steps": 120, "push_increment_n": 10.0, "push_duration_steps": 1}}))
+        (d / "sweep_eval" / "eval.json").write_text(
+            json.dumps(
+                {
+                    "iteration": last_it,
+                    "mode": mode,
+                    "device": "cuda:0",
+                    "randomize": False,
+                    "sampling": "quota",
+                    "validation": {
+                        "episodes": 2048,
+                        "max_episode_length": 1000,
+                        "reward_mean": r,
+                        "reward_std": 1.0,
+                        "steps_mean": st,
+                        "steps_std": 1.0,
+                    },
+                    "tolerance": {
+                        "episodes": 2048,
+                        "tolerance_mean": t,
+                        "tolerance_std": 1.0,
+                        "push_dir": "horizontal",
+                        "push_interval_steps": 120,
+                        "push_increment_n": 10.0,
+                        "push_duration_steps": 1,
+                    },
+                }
+            )
+        )
 
 
 def test_aggregate_on_synthetic_runs(tmp_path):
@@ -317,8 +394,12 @@ def test_aggregate_on_synthetic_runs(tmp_path):
     pr = [r for r in curves if r["mode"] == "PLS-R"]
     assert len(pr) == 300 and float(pr[0]["reward_std"]) == pytest.approx(50.0)
     own = _rows(out / "curves_per_seed.csv")  # every seed's own curve: 4 runs x 300 iterations
-    assert len(own) == 1200 and {(r["mode"], r["seed"]) for r in own} == {("PLS-R", "1"), ("PLS-R", "2"),
-                                                                           ("PL", "3"), ("FA", "1")}
+    assert len(own) == 1200 and {(r["mode"], r["seed"]) for r in own} == {
+        ("PLS-R", "1"),
+        ("PLS-R", "2"),
+        ("PL", "3"),
+        ("FA", "1"),
+    }
     s2 = [r for r in own if r["mode"] == "PLS-R" and r["seed"] == "2"]
     assert int(s2[9]["env_steps"]) == int(x[9])
     assert float(s2[9]["mean_reward"]) == pytest.approx(5 * x[9] / 1e6 + 50, rel=1e-5)
@@ -333,8 +414,11 @@ def test_aggregate_on_synthetic_runs(tmp_path):
 def test_a_time_budget_stops_the_sweep_and_a_rerun_finishes_it(tmp_path, cpu, capsys):
     """stop_after_s=: the batch in progress stops with checkpoints, nothing else starts (no evaluation, no later
     mode), the chunk is recorded as unfinished; the same command without the budget finishes and evaluates."""
-    args = [a for a in TINY if not a.startswith("modes=")] + ["modes=[PLS-R,PLS-RP]", f"out={tmp_path / 'out'}",
-                                                              f"runs={tmp_path / 'runs'}"]
+    args = [a for a in TINY if not a.startswith("modes=")] + [
+        "modes=[PLS-R,PLS-RP]",
+        f"out={tmp_path / 'out'}",
+        f"runs={tmp_path / 'runs'}",
+    ]
     assert sweep.main(args + ["stop_after_s=0.001"]) == 0
     log = capsys.readouterr().out
     assert "time budget reached (stop_after_s=0.001)" in log and "validation:" not in log
@@ -351,7 +435,10 @@ def test_a_time_budget_stops_the_sweep_and_a_rerun_finishes_it(tmp_path, cpu, ca
     assert sweep.main(args) == 0
     man = json.loads((tmp_path / "out" / "sweep.json").read_text())
     assert [(c["mode"], c["kind"], c["finished"]) for c in man["chunks"]] == [
-        ("PLS-R", "fresh", False), ("PLS-R", "resume", True), ("PLS-RP", "fresh", True)]
+        ("PLS-R", "fresh", False),
+        ("PLS-R", "resume", True),
+        ("PLS-RP", "fresh", True),
+    ]
     assert len(man["evaluations"]) == 4
 
 

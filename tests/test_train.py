@@ -12,12 +12,11 @@ from pathlib import Path
 import pytest
 import torch
 import yaml
+from _tiny_run import tiny_run
 from omegaconf import OmegaConf
 
 from balance import logger, runs, training
 from balance.env import EnvConfig
-
-from _tiny_run import tiny_run
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -29,8 +28,9 @@ def _rows(path):
 
 def _script(script, *args, cwd):
     env = dict(os.environ, WARP_CACHE_PATH=os.environ.get("WARP_CACHE_PATH", str(ROOT / ".warpcache")))
-    return subprocess.run([sys.executable, str(ROOT / script), *args], cwd=cwd, env=env, capture_output=True,
-                          text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, str(ROOT / script), *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=300
+    )
 
 
 @pytest.fixture(scope="module")
@@ -201,8 +201,17 @@ def test_train_script_runs_without_writing_into_the_cwd(tmp_path, cpu):
     cwd = tmp_path / "cwd"
     cwd.mkdir()
     run = tmp_path / "sub_run"
-    r = _script("train.py", "task=balance", "mode=PLS-R", "num_envs=2", "num_steps_per_env=4", "max_iterations=1",
-                "board_attach=none", f"run_dir={run}", cwd=cwd)
+    r = _script(
+        "train.py",
+        "task=balance",
+        "mode=PLS-R",
+        "num_envs=2",
+        "num_steps_per_env=4",
+        "max_iterations=1",
+        "board_attach=none",
+        f"run_dir={run}",
+        cwd=cwd,
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     assert "steps/s" in r.stdout and "ETA" in r.stdout
     assert re.search(r"^it +0/0 ", r.stdout, re.M)
@@ -245,15 +254,18 @@ def test_train_script_help_lists_the_groups_and_every_setting(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("args, message", [
-    (["mode=XX"], r"mode/XX.*FA, FL, PA, PL, PLS-R, PLS-RP"),
-    (["foo=1"], r"foo"),
-    (["resume=/nonexistent/model_9.pt"], r"does not exist"),
-    (["reward=bad", "num_envs=1"], r"reward='bad' is not allowed"),
-    (["num_env=8"], r"^error: unknown key 'num_env'; did you mean num_envs\?$"),
-    (["+num_env=8"], r"^error: unknown key 'num_env'; did you mean num_envs\?$"),
-    (["env.sensor_nois=true"], r"^error: unknown key 'env.sensor_nois'; did you mean env.sensor_noise\?$"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["mode=XX"], r"mode/XX.*FA, FL, PA, PL, PLS-R, PLS-RP"),
+        (["foo=1"], r"foo"),
+        (["resume=/nonexistent/model_9.pt"], r"does not exist"),
+        (["reward=bad", "num_envs=1"], r"reward='bad' is not allowed"),
+        (["num_env=8"], r"^error: unknown key 'num_env'; did you mean num_envs\?$"),
+        (["+num_env=8"], r"^error: unknown key 'num_env'; did you mean num_envs\?$"),
+        (["env.sensor_nois=true"], r"^error: unknown key 'env.sensor_nois'; did you mean env.sensor_noise\?$"),
+    ],
+)
 def test_train_script_bad_input(args, message, tmp_path):
     r = _script("train.py", *args, cwd=tmp_path)
     assert r.returncode == 2
@@ -266,9 +278,23 @@ def test_buffer_overflow_stops_training_with_one_clear_line(tmp_path):
     import subprocess
     import sys
 
-    r = subprocess.run([sys.executable, "train.py", "num_envs=2", "max_iterations=2", "num_steps_per_env=8",
-                        "device=cpu", "scene.njmax=4", "env.capacity_check_every=4", f"run_dir={tmp_path / 'r'}"],
-                       capture_output=True, text=True, cwd=ROOT, timeout=600)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "train.py",
+            "num_envs=2",
+            "max_iterations=2",
+            "num_steps_per_env=8",
+            "device=cpu",
+            "scene.njmax=4",
+            "env.capacity_check_every=4",
+            f"run_dir={tmp_path / 'r'}",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=600,
+    )
     assert r.returncode == 2, r.stderr[-2000:]
     err = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
     assert len(err) == 1 and "raise scene.njmax" in err[0] and "resume=" in err[0]
@@ -286,8 +312,18 @@ def test_sync_free_logger_keeps_the_last_episodes(tmp_path):
 
     n, steps = 16, 400
     cfg = {"algorithm": {}, "num_steps_per_env": 8}
-    lg = RunLogger(log_dir=str(tmp_path), cfg=cfg, env_cfg={}, num_envs=n, is_distributed=False, gpu_world_size=1,
-                   gpu_global_rank=0, device="cpu", csv_path=tmp_path / "m.csv", console="line")
+    lg = RunLogger(
+        log_dir=str(tmp_path),
+        cfg=cfg,
+        env_cfg={},
+        num_envs=n,
+        is_distributed=False,
+        gpu_world_size=1,
+        gpu_global_rank=0,
+        device="cpu",
+        csv_path=tmp_path / "m.csv",
+        console="line",
+    )
     lg.writer = object()  # as after init_logging_writer
     gen = torch.Generator().manual_seed(3)
     ref_r, ref_l = deque(maxlen=RunLogger.RING), deque(maxlen=RunLogger.RING)
@@ -327,21 +363,38 @@ def test_sync_free_logger_sums_the_env_log_on_the_device(tmp_path):
     n = 8
     cfg = {"algorithm": {}, "num_steps_per_env": 8, "logger": "tensorboard"}
     gen = torch.Generator().manual_seed(4)
-    logs = [PackedLog(_LOG_NAMES, torch.cat([torch.randn(6, generator=gen) * 10,
-                                             torch.randint(0, 5, (7,), generator=gen).float()])) for _ in range(16)]
+    logs = [
+        PackedLog(
+            _LOG_NAMES,
+            torch.cat([torch.randn(6, generator=gen) * 10, torch.randint(0, 5, (7,), generator=gen).float()]),
+        )
+        for _ in range(16)
+    ]
     rows, scalars = {}, {}
     for free in (True, False):
         d = tmp_path / str(free)
-        lg = RunLogger(log_dir=str(d), cfg=cfg, env_cfg={}, num_envs=n, is_distributed=False, gpu_world_size=1,
-                       gpu_global_rank=0, device="cpu", csv_path=d / "m.csv", console="line")
+        lg = RunLogger(
+            log_dir=str(d),
+            cfg=cfg,
+            env_cfg={},
+            num_envs=n,
+            is_distributed=False,
+            gpu_world_size=1,
+            gpu_global_rank=0,
+            device="cpu",
+            csv_path=d / "m.csv",
+            console="line",
+        )
         lg.init_logging_writer()
         lg.sync_free = free
         for it in range(2):
             for k in range(8):
                 log = logs[8 * it + k]
-                lg.process_env_step(torch.zeros(n), torch.zeros(n, dtype=torch.long),
-                                    {"time_outs": torch.zeros(n, dtype=torch.bool),
-                                     "log": PackedLog(log.names, log.vector.clone())})
+                lg.process_env_step(
+                    torch.zeros(n),
+                    torch.zeros(n, dtype=torch.long),
+                    {"time_outs": torch.zeros(n, dtype=torch.bool), "log": PackedLog(log.names, log.vector.clone())},
+                )
             lg.log(it, 0, 2, 1.0, 1.0, {"value": 1.0, "surrogate": 0.0, "entropy": 0.0}, 1e-3, torch.ones(2), None)
         lg.writer.flush()
         with open(d / "m.csv") as f:
@@ -352,7 +405,7 @@ def test_sync_free_logger_sums_the_env_log_on_the_device(tmp_path):
     vec = torch.stack([log.vector for log in logs]).double()
     for it in range(2):
         a, b = rows[True][it], rows[False][it]
-        part = vec[8 * it:8 * it + 8]
+        part = vec[8 * it : 8 * it + 8]
         for k, name in enumerate(_LOG_NAMES):
             if name.startswith("Episode_Termination/"):
                 col = "ends_" + name.split("/")[1]

@@ -263,8 +263,9 @@ class Int(Check):
     """An integer ``>= lo`` (and ``<= hi``), or null with ``null=True``; ``text`` is what the message says it must
     be, ``show_repr=False`` shows the value as ``str``."""
 
-    def __init__(self, lo: int, hi: int | None = None, text: str | None = None, null: bool = False,
-                 show_repr: bool = True):
+    def __init__(
+        self, lo: int, hi: int | None = None, text: str | None = None, null: bool = False, show_repr: bool = True
+    ):
         self.lo, self.hi, self.null, self.show_repr = lo, hi, null, show_repr
         self.text = text or (f"an integer from {lo} to {hi}" if hi is not None else f"an integer >= {lo}")
 
@@ -280,16 +281,27 @@ class Int(Check):
 class Number(Check):
     """A number ``> gt`` or ``>= ge`` (finite with ``finite=True``), or null with ``null=True``."""
 
-    def __init__(self, gt: float | None = None, ge: float | None = None, text: str | None = None,
-                 null: bool = False, finite: bool = False, show_raw: bool = False):
+    def __init__(
+        self,
+        gt: float | None = None,
+        ge: float | None = None,
+        text: str | None = None,
+        null: bool = False,
+        finite: bool = False,
+        show_raw: bool = False,
+    ):
         self.gt, self.ge, self.null, self.finite, self.show_raw = gt, ge, null, finite, show_raw
         self.text = text or (f"> {gt:g}" if gt is not None else f">= {ge:g}" if ge is not None else "a number")
 
     def __call__(self, name, value, raw=None):
         if value is None and self.null:
             return value
-        if _is_number(value) and (self.gt is None or value > self.gt) and (self.ge is None or value >= self.ge) \
-                and (not self.finite or math.isfinite(value)):
+        if (
+            _is_number(value)
+            and (self.gt is None or value > self.gt)
+            and (self.ge is None or value >= self.ge)
+            and (not self.finite or math.isfinite(value))
+        ):
             return value
         shown = (raw if raw is not None else render(value)) if self.show_raw else repr(value)
         raise ConfigError(f"{name}={shown} is not allowed; it must be {self.text}")
@@ -316,8 +328,9 @@ class Seeds(Check):
         if self.single and _is_int(value):
             value = [value]
         if not _is_list(value) or not value or any(not _is_int(s) for s in value):
-            raise ConfigError(f"{name}={value!r} is not allowed; it must be a non-empty list of integers, e.g. "
-                              f"{name}=[1,2,3]")
+            raise ConfigError(
+                f"{name}={value!r} is not allowed; it must be a non-empty list of integers, e.g. {name}=[1,2,3]"
+            )
         seeds = [int(s) for s in value]
         if len(set(seeds)) != len(seeds):
             raise ConfigError(f"{name}={seeds} is not allowed; the seeds must differ")
@@ -345,8 +358,7 @@ class Modes(Check):
         shown = raw if raw is not None else render(value)
         value = [value] if isinstance(value, str) else value
         if not _is_list(value) or not value or not all(isinstance(m, str) for m in value):
-            raise ConfigError(f"{name}={shown} is not allowed; it must be a mode or a list, e.g. "
-                              f"{name}=[PLS-R,PLS-RP]")
+            raise ConfigError(f"{name}={shown} is not allowed; it must be a mode or a list, e.g. {name}=[PLS-R,PLS-RP]")
         for m in value:
             if m not in MODES:
                 raise ConfigError(f"mode {m!r} is not allowed; allowed: {', '.join(MODES)}")
@@ -422,7 +434,7 @@ def field_like(cls: type, name: str, help: str | None = None, default=MISSING):
     return field(default=f.default, metadata=meta)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _hints(cls: type) -> dict:
     return typing.get_type_hints(cls)
 
@@ -473,8 +485,11 @@ def _type_text(hint) -> str:
         inner = {int: "integers", float: "numbers", str: "strings"}.get(args[0] if args else None, "values")
         text = f"a list of {inner}"
     if text is None:
-        text = "a mapping" if origin is dict or is_dataclass(hint) else "a value of type " + getattr(hint, "__name__",
-                                                                                                     str(hint))
+        text = (
+            "a mapping"
+            if origin is dict or is_dataclass(hint)
+            else "a value of type " + getattr(hint, "__name__", str(hint))
+        )
     return text + (" or null" if optional else "")
 
 

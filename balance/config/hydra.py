@@ -45,8 +45,8 @@ def unknown_key(key: str, cls: type) -> ConfigError:
     near = same or difflib.get_close_matches(key, paths, n=1, cutoff=0.75)
     if not near:  # a typo in the last part: close names of the same group
         group = key.rsplit(".", 1)[0] + "." if "." in key else ""
-        level = [p for p in paths if p.startswith(group) and "." not in p[len(group):]]
-        near = [group + m for m in difflib.get_close_matches(last, [p[len(group):] for p in level], n=1)]
+        level = [p for p in paths if p.startswith(group) and "." not in p[len(group) :]]
+        near = [group + m for m in difflib.get_close_matches(last, [p[len(group) :] for p in level], n=1)]
         if not near:
             return ConfigError(f"unknown key {key!r}; allowed: {', '.join(level) if level else ', '.join(paths)}")
     return ConfigError(f"unknown key {key!r}; did you mean {near[0]}?")
@@ -60,7 +60,7 @@ def resolve_key(cls: type, key: str) -> tuple[type, str, str | None]:
         names = owner.__dataclass_fields__
         if part not in names:
             raise unknown_key(key, cls)
-        rest = parts[i + 1:]
+        rest = parts[i + 1 :]
         if not rest:
             return owner, part, None
         f = names[part]
@@ -149,8 +149,9 @@ def check_overrides(overrides, schema: type | None = None) -> type:
     Group choices are Hydra's to check."""
     parsed = parse_overrides(overrides)
     if schema is None:
-        train = next((ov.value() for ov in parsed if ov.key_or_group == "train" and not ov.is_sweep_override()),
-                     Algo.PPO)
+        train = next(
+            (ov.value() for ov in parsed if ov.key_or_group == "train" and not ov.is_sweep_override()), Algo.PPO
+        )
         schema = TRAIN_SCHEMAS.get(str(train), TrainConfig)
     for ov in parsed:
         key = ov.key_or_group
@@ -163,9 +164,10 @@ def check_overrides(overrides, schema: type | None = None) -> type:
         except ConfigError:
             if schema is DistillTrainConfig or not _resolves(DistillTrainConfig, key):
                 raise
-            raise ConfigError(f"{key} is for train=distill only"
-                              + (" (PPO sets its rate with schedule=adaptive | fixed)"
-                                 if key == "learning_rate_final" else "")) from None
+            raise ConfigError(
+                f"{key} is for train=distill only"
+                + (" (PPO sets its rate with schedule=adaptive | fixed)" if key == "learning_rate_final" else "")
+            ) from None
         value = ov.value()
         if not ov.is_sweep_override() and not (isinstance(value, str) and "${" in value):
             check_key(schema, key, value)
@@ -316,8 +318,9 @@ def help_rows(cls: type, prefix: str = "") -> list[tuple[str, str]]:
             elif f.metadata.get("keys") is not None or isinstance(default, dict):
                 rows.append((f"{pre}{f.name}.<key>=<value>", f.metadata.get("help", "")))
             else:
-                rows.append((f"{pre}{f.name}={'???' if default is MISSING else render(default)}",
-                             f.metadata.get("help", "")))
+                rows.append(
+                    (f"{pre}{f.name}={'???' if default is MISSING else render(default)}", f.metadata.get("help", ""))
+                )
 
     walk(cls, prefix)
     return rows
@@ -326,8 +329,7 @@ def help_rows(cls: type, prefix: str = "") -> list[tuple[str, str]]:
 def format_rows(rows) -> str:
     """Rows of :func:`help_rows` as indented lines, the descriptions aligned (a long key on a line of its own)."""
     width = min(max(len(k) for k, _ in rows), 40)
-    return "\n".join(f"  {k:<{width}}  {h}" if len(k) <= width else f"  {k}\n  {'':<{width}}  {h}"
-                     for k, h in rows)
+    return "\n".join(f"  {k:<{width}}  {h}" if len(k) <= width else f"  {k}\n  {'':<{width}}  {h}" for k, h in rows)
 
 
 def help_text(cls: type, prefix: str = "") -> str:
@@ -352,21 +354,25 @@ def train_help() -> str:
     with its default and one-line description, and the settings ``train=distill`` sets otherwise or adds."""
     ppo, distill = help_rows(TrainConfig), help_rows(DistillTrainConfig)
     sets = TrainConfig.__dataclass_fields__
-    groups = [(f"{g}={'|'.join(options)}", f"default {picked}: {sets[GROUPS[g]].metadata['help']}")
-              for g, (options, picked) in group_options().items()]
-    return "\n".join([
-        "usage: python train.py [group=option ...] [key=value ...]",
-        "       python train.py --cfg job [key=value ...]   print the composed config (Hydra)",
-        "       python train.py -m key=a,b ...               one run per value (Hydra's multirun)",
-        "",
-        "Train a balance policy (rsl-rl PPO, or distillation with train=distill); bad input is one error line.",
-        "",
-        "config groups (configs/<group>/<option>.yaml):",
-        format_rows(groups),
-        "",
-        "settings (key=default):",
-        format_rows(ppo),
-        "",
-        "train=distill: these settings instead, and its own:",
-        format_rows([r for r in distill if r not in ppo]),
-    ])
+    groups = [
+        (f"{g}={'|'.join(options)}", f"default {picked}: {sets[GROUPS[g]].metadata['help']}")
+        for g, (options, picked) in group_options().items()
+    ]
+    return "\n".join(
+        [
+            "usage: python train.py [group=option ...] [key=value ...]",
+            "       python train.py --cfg job [key=value ...]   print the composed config (Hydra)",
+            "       python train.py -m key=a,b ...               one run per value (Hydra's multirun)",
+            "",
+            "Train a balance policy (rsl-rl PPO, or distillation with train=distill); bad input is one error line.",
+            "",
+            "config groups (configs/<group>/<option>.yaml):",
+            format_rows(groups),
+            "",
+            "settings (key=default):",
+            format_rows(ppo),
+            "",
+            "train=distill: these settings instead, and its own:",
+            format_rows([r for r in distill if r not in ppo]),
+        ]
+    )

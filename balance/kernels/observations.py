@@ -3,8 +3,16 @@ at the offsets of the layout in :mod:`balance.task`."""
 
 import warp as wp
 
-from ..task import (BOARD_IMU_TERMS, DEPLOYABLE_TERMS, ROLLER_SENSOR_TERMS, TAIL_TERMS,  # noqa: F401
-                    deployable_frame_size, deployable_layout, obs_layout, tail_offsets)
+from ..task import (  # noqa: F401
+    BOARD_IMU_TERMS,
+    DEPLOYABLE_TERMS,
+    ROLLER_SENSOR_TERMS,
+    TAIL_TERMS,
+    deployable_frame_size,
+    deployable_layout,
+    obs_layout,
+    tail_offsets,
+)
 from .common import euler_xyz
 
 #: offsets of the Table III terms after the 3 N joint terms, and of the deployable reading's sensors
@@ -107,10 +115,10 @@ def compute_deployable_observations(
     board_imu: int,  # 1: the board IMU terms
     roller_sensor: int,  # 1: the roller range finder term
     noise: wp.array(dtype=float),  # (7,) std (balance.task.SENSOR_NOISE's order): joint pos, joint vel, gyro,
-                                   # gravity, board angle, board rate, roller offset (0: off)
+    # gravity, board angle, board rate, roller offset (0: off)
     rng: wp.array(dtype=wp.uint32),
     latency: int,  # 0: current readings; 1: the sensors' readings of the previous control step (the robot's own
-                   # previous targets are never late: the controller holds them)
+    # previous targets are never late: the controller holds them)
     reset: wp.array(dtype=int),  # worlds just reset: no reading from the previous episode leaks in
     held: wp.array2d(dtype=float),  # (worlds, frame) in/out: the previous step's readings
     obs: wp.array2d(dtype=float),  # (worlds, frame * history) in/out: the actor observation, newest reading first
@@ -138,8 +146,8 @@ def compute_deployable_observations(
     roller_offset = wp.quat_rotate_inv(bq, rel)[1]
     imu = 3 * n + TORSO_IMU_SIZE  # first index after the torso IMU
     for i in range(frame):
-        v = float(0.0)
-        s = float(0.0)
+        v = 0.0
+        s = 0.0
         if i < n:
             v = joint_q[w * coords_per_world + ctrl_coord[i]]
             s = noise[0]

@@ -47,8 +47,9 @@ def reset_worlds(
         joint_qd[w * dofs_per_world + i] = 0.0
     for j in range(joint_coord.shape[0]):
         c = w * coords_per_world + joint_coord[j]
-        joint_q[c] = wp.clamp(default_q[joint_coord[j]] + wp.randf(state, -pos_noise, pos_noise),
-                              joint_lower[j], joint_upper[j])
+        joint_q[c] = wp.clamp(
+            default_q[joint_coord[j]] + wp.randf(state, -pos_noise, pos_noise), joint_lower[j], joint_upper[j]
+        )
         joint_qd[w * dofs_per_world + joint_dof[j]] = wp.randf(state, -vel_noise, vel_noise)
     for i in range(ctrl_coord.shape[0]):
         prev_target[w, i] = joint_q[w * coords_per_world + ctrl_coord[i]]

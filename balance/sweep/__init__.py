@@ -57,9 +57,27 @@ from __future__ import annotations
 import sys
 
 from .aggregation import aggregate, collect, first_crossing, mean_std, plot_fig5, read_metrics, seed_average, summarize
-from .common import (DEFAULT_OUT, DEFAULT_REWARD, DEFAULT_RUNS, DEFAULT_SEEDS, EVAL_DIR, EVAL_EXCLUDED,
-                     EVAL_NON_PROTOCOL, FREE_KEYS, MANIFEST, NON_PROTOCOL, PAPER_CROSSINGS, PAPER_EPISODES, PAPER_SEEDS,
-                     PAPER_STEPS, PAPER_TABLE_VI, RECORD_COLUMNS, RECORD_FILE, RECORDS, THRESHOLD)
+from .common import (
+    DEFAULT_OUT,
+    DEFAULT_REWARD,
+    DEFAULT_RUNS,
+    DEFAULT_SEEDS,
+    EVAL_DIR,
+    EVAL_EXCLUDED,
+    EVAL_NON_PROTOCOL,
+    FREE_KEYS,
+    MANIFEST,
+    NON_PROTOCOL,
+    PAPER_CROSSINGS,
+    PAPER_EPISODES,
+    PAPER_SEEDS,
+    PAPER_STEPS,
+    PAPER_TABLE_VI,
+    RECORD_COLUMNS,
+    RECORD_FILE,
+    RECORDS,
+    THRESHOLD,
+)
 from .manifest import Manifest, latest_iteration, read_record, record_dir_of, run_dir_of, run_state, write_record
 from .options import COMMANDS, RESERVED_KEYS, SWEEP_KEYS, USAGE, Args, parse_args
 from .orchestrate import Budget, card_name, evaluate_mode, git_version, run_sweep, status, train_mode
@@ -67,14 +85,62 @@ from .plan import Settings, eval_options, protocol, protocol_diff, resolve_setti
 from .report import render_readme, table_vi, threshold_table
 
 __all__ = [
-    "COMMANDS", "DEFAULT_OUT", "DEFAULT_REWARD", "DEFAULT_RUNS", "DEFAULT_SEEDS", "EVAL_DIR", "EVAL_EXCLUDED",
-    "EVAL_NON_PROTOCOL", "FREE_KEYS", "MANIFEST", "NON_PROTOCOL", "PAPER_CROSSINGS", "PAPER_EPISODES", "PAPER_SEEDS",
-    "PAPER_STEPS", "PAPER_TABLE_VI", "RECORDS", "RECORD_COLUMNS", "RECORD_FILE", "RESERVED_KEYS", "SWEEP_KEYS",
-    "THRESHOLD", "USAGE", "Args", "Budget", "Manifest", "Settings", "aggregate", "card_name", "collect", "eval_options",
-    "evaluate_mode", "first_crossing", "git_version", "latest_iteration", "main", "mean_std", "parse_args", "plot_fig5",
-    "protocol", "protocol_diff", "read_metrics", "read_record", "record_dir_of", "render_readme", "resolve_settings",
-    "run_dir_of", "run_state", "run_sweep", "seed_average", "status", "summarize", "table_vi", "threshold_table",
-    "train_mode", "write_record",
+    "COMMANDS",
+    "DEFAULT_OUT",
+    "DEFAULT_REWARD",
+    "DEFAULT_RUNS",
+    "DEFAULT_SEEDS",
+    "EVAL_DIR",
+    "EVAL_EXCLUDED",
+    "EVAL_NON_PROTOCOL",
+    "FREE_KEYS",
+    "MANIFEST",
+    "NON_PROTOCOL",
+    "PAPER_CROSSINGS",
+    "PAPER_EPISODES",
+    "PAPER_SEEDS",
+    "PAPER_STEPS",
+    "PAPER_TABLE_VI",
+    "RECORDS",
+    "RECORD_COLUMNS",
+    "RECORD_FILE",
+    "RESERVED_KEYS",
+    "SWEEP_KEYS",
+    "THRESHOLD",
+    "USAGE",
+    "Args",
+    "Budget",
+    "Manifest",
+    "Settings",
+    "aggregate",
+    "card_name",
+    "collect",
+    "eval_options",
+    "evaluate_mode",
+    "first_crossing",
+    "git_version",
+    "latest_iteration",
+    "main",
+    "mean_std",
+    "parse_args",
+    "plot_fig5",
+    "protocol",
+    "protocol_diff",
+    "read_metrics",
+    "read_record",
+    "record_dir_of",
+    "render_readme",
+    "resolve_settings",
+    "run_dir_of",
+    "run_state",
+    "run_sweep",
+    "seed_average",
+    "status",
+    "summarize",
+    "table_vi",
+    "threshold_table",
+    "train_mode",
+    "write_record",
 ]
 
 
@@ -96,6 +162,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return cli.main(argv, USAGE, SweepConfig, body)
     except KeyboardInterrupt:
-        print("\ninterrupted; rerun the same command to continue (finished runs are kept, unfinished ones resume "
-              "from their latest checkpoint)", file=sys.stderr)
+        print(
+            "\ninterrupted; rerun the same command to continue (finished runs are kept, unfinished ones resume "
+            "from their latest checkpoint)",
+            file=sys.stderr,
+        )
         return 130

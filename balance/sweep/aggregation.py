@@ -12,8 +12,21 @@ import numpy as np
 
 from ..modes import MODES
 from ..runs import UsageError, atomic_write
-from .common import (EVAL_DIR, MANIFEST, PAPER_CROSSINGS, PAPER_EPISODES, PAPER_SEEDS, PAPER_STEPS, PAPER_TABLE_VI,
-                     REFERENCE_TOLERANCES, THRESHOLD, _now, _rel, _write_json, _write_text)
+from .common import (
+    EVAL_DIR,
+    MANIFEST,
+    PAPER_CROSSINGS,
+    PAPER_EPISODES,
+    PAPER_SEEDS,
+    PAPER_STEPS,
+    PAPER_TABLE_VI,
+    REFERENCE_TOLERANCES,
+    THRESHOLD,
+    _now,
+    _rel,
+    _write_json,
+    _write_text,
+)
 from .manifest import Manifest, _run_config, run_state, write_record
 from .plan import eval_options
 from .report import render_readme, table_vi, threshold_table
@@ -77,9 +90,16 @@ def collect(out: Path, runs: Path | None = None) -> dict:
         members, runs = man.members(), (man.runs if runs is None else Path(runs).resolve())
     elif runs is not None and Path(runs).is_dir():  # no manifest: every <runs>/<mode>/s<seed> with metrics
         runs = Path(runs).resolve()
-        members = sorted(((m, int(p.name[1:])) for m in MODES if (runs / m).is_dir() for p in (runs / m).iterdir()
-                          if p.name[:1] == "s" and p.name[1:].isdigit() and (p / "metrics.csv").is_file()),
-                         key=lambda x: (MODES.index(x[0]), x[1]))
+        members = sorted(
+            (
+                (m, int(p.name[1:]))
+                for m in MODES
+                if (runs / m).is_dir()
+                for p in (runs / m).iterdir()
+                if p.name[:1] == "s" and p.name[1:].isdigit() and (p / "metrics.csv").is_file()
+            ),
+            key=lambda x: (MODES.index(x[0]), x[1]),
+        )
     else:
         raise UsageError(f"no sweep in {out} (no {MANIFEST}) and no runs= folder to scan")
     d = man.data
@@ -101,13 +121,28 @@ def collect(out: Path, runs: Path | None = None) -> dict:
             if steps is None and cfg:
                 steps = st["iterations"] * int(cfg["num_envs"]) * int(cfg["num_steps_per_env"])
         ev = None
-        if st["evaluated"] or (opts is None and st["eval_iteration"] is not None
-                               and st["eval_iteration"] == st["iteration"]):
+        if st["evaluated"] or (
+            opts is None and st["eval_iteration"] is not None and st["eval_iteration"] == st["iteration"]
+        ):
             ev = json.loads((rd / EVAL_DIR / "eval.json").read_text())
-        seeds.append({"mode": m, "seed": s, "run_dir": rd, "x": x, "y": y, "config": cfg, "iterations":
-                      st["iterations"], "env_steps": steps, "finished": st["finished"], "eval": ev,
-                      "eval_iteration": st["eval_iteration"], "target": man.target(m, s),
-                      "record_only": st["record_only"], "iteration": st["iteration"]})
+        seeds.append(
+            {
+                "mode": m,
+                "seed": s,
+                "run_dir": rd,
+                "x": x,
+                "y": y,
+                "config": cfg,
+                "iterations": st["iterations"],
+                "env_steps": steps,
+                "finished": st["finished"],
+                "eval": ev,
+                "eval_iteration": st["eval_iteration"],
+                "target": man.target(m, s),
+                "record_only": st["record_only"],
+                "iteration": st["iteration"],
+            }
+        )
     return {"manifest": man, "runs": runs, "seeds": seeds}
 
 
@@ -120,8 +155,7 @@ def summarize(seeds: list[dict], threshold: float = THRESHOLD) -> dict:
             continue
         grid, mean, std = seed_average([(r["x"], r["y"]) for r in rows])
         cross = first_crossing(grid, mean, threshold) if len(grid) else None
-        per_seed_cross = {r["seed"]: (first_crossing(r["x"], r["y"], threshold) if len(r["x"]) else None)
-                          for r in rows}
+        per_seed_cross = {r["seed"]: (first_crossing(r["x"], r["y"], threshold) if len(r["x"]) else None) for r in rows}
         evals = [r["eval"] for r in rows if r["eval"]]
 
         def over(key, sub, evals=evals):
@@ -132,11 +166,17 @@ def summarize(seeds: list[dict], threshold: float = THRESHOLD) -> dict:
             return mean_std(vals) if vals and None not in vals else None
 
         modes[m] = {
-            "seeds": [r["seed"] for r in rows], "curve_seeds": [r["seed"] for r in rows if len(r["x"])],
-            "grid": grid, "mean": mean, "std": std, "crossing": cross, "seed_crossings": per_seed_cross,
+            "seeds": [r["seed"] for r in rows],
+            "curve_seeds": [r["seed"] for r in rows if len(r["x"])],
+            "grid": grid,
+            "mean": mean,
+            "std": std,
+            "crossing": cross,
+            "seed_crossings": per_seed_cross,
             "max_mean": (float(mean.max()), float(grid[int(mean.argmax())])) if len(mean) else None,
             "evaluated_seeds": [r["seed"] for r in rows if r["eval"]],
-            "reward": over("reward", "validation"), "steps": over("steps", "validation"),
+            "reward": over("reward", "validation"),
+            "steps": over("steps", "validation"),
             "tolerance": over("tolerance", "tolerance"),
             **{key: over_protocol(label) for key, label in REFERENCE_TOLERANCES},
             "iterations": sorted({r["iterations"] for r in rows}),
@@ -218,10 +258,24 @@ def aggregate(out: Path, runs: Path | None = None, threshold: float = THRESHOLD)
     atomic_write(out / "curves_per_seed.csv", seed_curves)
 
     # per_seed.csv
-    cols = ["mode", "seed", "iterations", "env_steps", "finished", "crossing_env_steps", "eval_iteration",
-            "reward_mean", "reward_std", "steps_mean", "steps_std", "tolerance_mean", "tolerance_std",
-            "validation_episodes", "tolerance_episodes", "run_dir"] + [
-            f"{key}_{x}" for key, _ in REFERENCE_TOLERANCES for x in ("mean", "std")]
+    cols = [
+        "mode",
+        "seed",
+        "iterations",
+        "env_steps",
+        "finished",
+        "crossing_env_steps",
+        "eval_iteration",
+        "reward_mean",
+        "reward_std",
+        "steps_mean",
+        "steps_std",
+        "tolerance_mean",
+        "tolerance_std",
+        "validation_episodes",
+        "tolerance_episodes",
+        "run_dir",
+    ] + [f"{key}_{x}" for key, _ in REFERENCE_TOLERANCES for x in ("mean", "std")]
 
     def per_seed(tmp):
         with open(tmp, "w", newline="") as f:
@@ -231,13 +285,31 @@ def aggregate(out: Path, runs: Path | None = None, threshold: float = THRESHOLD)
                 e = r["eval"] or {}
                 v, t = e.get("validation") or {}, e.get("tolerance") or {}
                 c = modes[r["mode"]]["seed_crossings"].get(r["seed"])
-                w.writerow([r["mode"], r["seed"], r["iterations"], r["env_steps"], r["finished"],
-                            "" if c is None else int(round(c)), e.get("iteration", ""),
-                            v.get("reward_mean", ""), v.get("reward_std", ""), v.get("steps_mean", ""),
-                            v.get("steps_std", ""), t.get("tolerance_mean", ""), t.get("tolerance_std", ""),
-                            v.get("episodes", ""), t.get("episodes", ""), _rel(r["run_dir"], out)]
-                           + [((e.get("tolerances") or {}).get(label) or {}).get(f"tolerance_{x}", "")
-                              for _, label in REFERENCE_TOLERANCES for x in ("mean", "std")])
+                w.writerow(
+                    [
+                        r["mode"],
+                        r["seed"],
+                        r["iterations"],
+                        r["env_steps"],
+                        r["finished"],
+                        "" if c is None else int(round(c)),
+                        e.get("iteration", ""),
+                        v.get("reward_mean", ""),
+                        v.get("reward_std", ""),
+                        v.get("steps_mean", ""),
+                        v.get("steps_std", ""),
+                        t.get("tolerance_mean", ""),
+                        t.get("tolerance_std", ""),
+                        v.get("episodes", ""),
+                        t.get("episodes", ""),
+                        _rel(r["run_dir"], out),
+                    ]
+                    + [
+                        ((e.get("tolerances") or {}).get(label) or {}).get(f"tolerance_{x}", "")
+                        for _, label in REFERENCE_TOLERANCES
+                        for x in ("mean", "std")
+                    ]
+                )
 
     atomic_write(out / "per_seed.csv", per_seed)
 
@@ -251,37 +323,81 @@ def aggregate(out: Path, runs: Path | None = None, threshold: float = THRESHOLD)
             w = csv.writer(f)
             w.writerow(["mode", "seeds", "env_steps_trained_min", "crossing_env_steps", "paper_crossing_env_steps"])
             for m, v in modes.items():
-                w.writerow([m, len(v["curve_seeds"]), min(v["env_steps"]) if v["env_steps"] else "",
-                            "" if v["crossing"] is None else int(round(v["crossing"])),
-                            int(PAPER_CROSSINGS[m]) if m in PAPER_CROSSINGS else ""])
+                w.writerow(
+                    [
+                        m,
+                        len(v["curve_seeds"]),
+                        min(v["env_steps"]) if v["env_steps"] else "",
+                        "" if v["crossing"] is None else int(round(v["crossing"])),
+                        int(PAPER_CROSSINGS[m]) if m in PAPER_CROSSINGS else "",
+                    ]
+                )
 
     atomic_write(out / "thresholds.csv", thr_csv)
 
     def tab_csv(tmp):
         with open(tmp, "w", newline="") as f:
             w = csv.writer(f)
-            w.writerow(["mode", "seeds_evaluated", "reward_mean", "reward_std", "steps_mean", "steps_std",
-                        "tolerance_mean", "tolerance_std", "paper_reward_mean", "paper_reward_std",
-                        "paper_steps_mean", "paper_steps_std", "paper_tolerance_mean", "paper_tolerance_std"]
-                       + [f"{key}_{x}" for key, _ in REFERENCE_TOLERANCES for x in ("mean", "std")])
+            w.writerow(
+                [
+                    "mode",
+                    "seeds_evaluated",
+                    "reward_mean",
+                    "reward_std",
+                    "steps_mean",
+                    "steps_std",
+                    "tolerance_mean",
+                    "tolerance_std",
+                    "paper_reward_mean",
+                    "paper_reward_std",
+                    "paper_steps_mean",
+                    "paper_steps_std",
+                    "paper_tolerance_mean",
+                    "paper_tolerance_std",
+                ]
+                + [f"{key}_{x}" for key, _ in REFERENCE_TOLERANCES for x in ("mean", "std")]
+            )
             for m in MODES:
                 v = modes.get(m, {})
                 ours = [x for k in ("reward", "steps", "tolerance") for x in (v.get(k) or ("", ""))]
                 ref = [x for key, _ in REFERENCE_TOLERANCES for x in (v.get(key) or ("", ""))]
-                w.writerow([m, len(v.get("evaluated_seeds", []))] + ours + [x for p in PAPER_TABLE_VI[m] for x in p]
-                           + ref)
+                w.writerow(
+                    [m, len(v.get("evaluated_seeds", []))] + ours + [x for p in PAPER_TABLE_VI[m] for x in p] + ref
+                )
 
     atomic_write(out / "table_vi.csv", tab_csv)
 
     summary = {
-        "created": _now(), "threshold": threshold, "runs": str(data["runs"]),
-        "modes": {m: {k: v[k] for k in ("seeds", "curve_seeds", "crossing", "max_mean", "evaluated_seeds", "reward",
-                                         "steps", "tolerance", *(k for k, _ in REFERENCE_TOLERANCES), "iterations",
-                                         "env_steps")}
-                  | {"seed_crossings": {str(s): c for s, c in v["seed_crossings"].items()}}
-                  for m, v in modes.items()},
-        "paper": {"table_vi": PAPER_TABLE_VI, "crossings": PAPER_CROSSINGS, "seeds": PAPER_SEEDS,
-                  "env_steps": PAPER_STEPS, "episodes": PAPER_EPISODES},
+        "created": _now(),
+        "threshold": threshold,
+        "runs": str(data["runs"]),
+        "modes": {
+            m: {
+                k: v[k]
+                for k in (
+                    "seeds",
+                    "curve_seeds",
+                    "crossing",
+                    "max_mean",
+                    "evaluated_seeds",
+                    "reward",
+                    "steps",
+                    "tolerance",
+                    *(k for k, _ in REFERENCE_TOLERANCES),
+                    "iterations",
+                    "env_steps",
+                )
+            }
+            | {"seed_crossings": {str(s): c for s, c in v["seed_crossings"].items()}}
+            for m, v in modes.items()
+        },
+        "paper": {
+            "table_vi": PAPER_TABLE_VI,
+            "crossings": PAPER_CROSSINGS,
+            "seeds": PAPER_SEEDS,
+            "env_steps": PAPER_STEPS,
+            "episodes": PAPER_EPISODES,
+        },
     }
     _write_json(out / "summary.json", summary)
     readme = render_readme(out, data, modes, thr_md, tab_md, threshold)
@@ -290,4 +406,3 @@ def aggregate(out: Path, runs: Path | None = None, threshold: float = THRESHOLD)
     print(thr_md, flush=True)
     print(tab_md, flush=True)
     return out / "README.md"
-

@@ -27,8 +27,19 @@ DEFAULT_REWARD = "reference"
 #: train.py keys a rerun may change without changing the sweep's training protocol
 FREE_KEYS = ("max_iterations", "device", "console", "save_interval")
 #: config keys that are not part of the protocol (per-seed, per-machine, derived or bookkeeping)
-NON_PROTOCOL = {"seed", "seeds", "run_dir", "resume", "device", "console", "max_iterations", "num_mini_batches",
-                "world_size", "save_interval", "stop_after_s"}
+NON_PROTOCOL = {
+    "seed",
+    "seeds",
+    "run_dir",
+    "resume",
+    "device",
+    "console",
+    "max_iterations",
+    "num_mini_batches",
+    "world_size",
+    "save_interval",
+    "stop_after_s",
+}
 EVAL_EXCLUDED = ("mode", "out_dir")  # set by the sweep
 EVAL_NON_PROTOCOL = ("device",)  # evaluating on another device does not make an evaluation stale
 #: Table VI's tolerance columns beside "ours" (eval.json "tolerances" labels, balance.evaluation): the reference
@@ -76,4 +87,3 @@ def _shown(path: Path) -> str:
     """A path relative to the working directory when it lies below it, else absolute."""
     p, cwd = Path(path).resolve(), Path.cwd().resolve()
     return str(p.relative_to(cwd)) if p.is_relative_to(cwd) else str(p)
-

@@ -10,8 +10,19 @@ from pathlib import Path
 
 from ..modes import MODES
 from ..runs import CHECKPOINT_RE, UsageError, atomic_write
-from .common import (EVAL_DIR, EVAL_EXCLUDED, EVAL_LEGACY, EVAL_NON_PROTOCOL, MANIFEST, RECORD_COLUMNS, RECORD_FILE, RECORDS, _now,
-                     _rel, _write_json)
+from .common import (
+    EVAL_DIR,
+    EVAL_EXCLUDED,
+    EVAL_LEGACY,
+    EVAL_NON_PROTOCOL,
+    MANIFEST,
+    RECORD_COLUMNS,
+    RECORD_FILE,
+    RECORDS,
+    _now,
+    _rel,
+    _write_json,
+)
 
 
 # ---------------------------------------------------------------------------------------------------- manifest
@@ -28,8 +39,17 @@ class Manifest:
             except (OSError, ValueError) as e:
                 raise UsageError(f"{self.path} is not readable JSON ({e}); fix or remove it") from None
         else:
-            self.data = {"version": 1, "created": _now(), "runs": None, "train_overrides": {}, "eval_overrides": {},
-                         "members": [], "targets": {}, "chunks": [], "evaluations": []}
+            self.data = {
+                "version": 1,
+                "created": _now(),
+                "runs": None,
+                "train_overrides": {},
+                "eval_overrides": {},
+                "members": [],
+                "targets": {},
+                "chunks": [],
+                "evaluations": [],
+            }
 
     @property
     def runs(self) -> Path | None:
@@ -100,16 +120,25 @@ def write_record(out: Path, mode: str, seed: int, run_dir: Path, iteration: int)
     run_dir = Path(run_dir)
     names = ("config.yaml", f"{EVAL_DIR}/eval.json", f"{EVAL_DIR}/options.json")
     old = read_record(rec)
-    if old is not None and int(old["iteration"]) == int(iteration) and all(
+    if (
+        old is not None
+        and int(old["iteration"]) == int(iteration)
+        and all(
             (rec / n).is_file() and (rec / n).read_bytes() == (run_dir / n).read_bytes()
-            for n in names if (run_dir / n).is_file()):
+            for n in names
+            if (run_dir / n).is_file()
+        )
+    ):
         return rec  # up to date (a re-aggregation does not rewrite it)
     (rec / EVAL_DIR).mkdir(parents=True, exist_ok=True)
     with open(run_dir / "metrics.csv", newline="") as f:
         reader = csv.DictReader(f)
         cols = [c for c in RECORD_COLUMNS if c in (reader.fieldnames or [])]
-        rows = [[r[c] for c in cols] for r in reader if r.get("iteration", "").isdigit()
-                and int(r["iteration"]) <= iteration]
+        rows = [
+            [r[c] for c in cols]
+            for r in reader
+            if r.get("iteration", "").isdigit() and int(r["iteration"]) <= iteration
+        ]
 
     def metrics(tmp):
         with open(tmp, "w", newline="") as f:
@@ -122,10 +151,26 @@ def write_record(out: Path, mode: str, seed: int, run_dir: Path, iteration: int)
         if (run_dir / name).is_file():
             data = (run_dir / name).read_bytes()
             atomic_write(rec / name, lambda tmp, data=data: tmp.write_bytes(data))
-    steps = next((int(float(r[cols.index("env_steps")])) for r in rows
-                  if "env_steps" in cols and int(r[cols.index("iteration")]) == iteration), None)
-    _write_json(rec / RECORD_FILE, {"mode": mode, "seed": seed, "iteration": int(iteration), "env_steps": steps,
-                                    "source": "run dir", "run_dir": _rel(run_dir, out), "created": _now()})
+    steps = next(
+        (
+            int(float(r[cols.index("env_steps")]))
+            for r in rows
+            if "env_steps" in cols and int(r[cols.index("iteration")]) == iteration
+        ),
+        None,
+    )
+    _write_json(
+        rec / RECORD_FILE,
+        {
+            "mode": mode,
+            "seed": seed,
+            "iteration": int(iteration),
+            "env_steps": steps,
+            "source": "run dir",
+            "run_dir": _rel(run_dir, out),
+            "created": _now(),
+        },
+    )
     return rec
 
 
@@ -140,9 +185,19 @@ def run_state(runs: Path, mode: str, seed: int, target: int, opts=None, out: Pat
         rec = read_record(record_dir_of(out, mode, seed))
         if rec is not None:
             src, it = record_dir_of(out, mode, seed), int(rec["iteration"])
-    st = {"mode": mode, "seed": seed, "run_dir": rd, "source": src, "record_only": rec is not None, "target": target,
-          "iteration": it, "iterations": 0 if it is None else it + 1,
-          "finished": it is not None and it + 1 >= target, "evaluated": False, "eval_iteration": None}
+    st = {
+        "mode": mode,
+        "seed": seed,
+        "run_dir": rd,
+        "source": src,
+        "record_only": rec is not None,
+        "target": target,
+        "iteration": it,
+        "iterations": 0 if it is None else it + 1,
+        "finished": it is not None and it + 1 >= target,
+        "evaluated": False,
+        "eval_iteration": None,
+    }
     ej = src / EVAL_DIR / "eval.json"
     if ej.is_file():
         try:
@@ -161,4 +216,3 @@ def run_state(runs: Path, mode: str, seed: int, target: int, opts=None, out: Pat
         except (OSError, ValueError):
             pass
     return st
-

@@ -13,8 +13,17 @@ import typing
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-from ..config import GROUPS, ConfigError, DistillTrainConfig, EvalConfig, SweepConfig, field_like, parse_options, \
-    resolve_key, setting
+from ..config import (
+    GROUPS,
+    ConfigError,
+    DistillTrainConfig,
+    EvalConfig,
+    SweepConfig,
+    field_like,
+    parse_options,
+    resolve_key,
+    setting,
+)
 from ..runs import UsageError
 from .common import DEFAULT_OUT, EVAL_EXCLUDED, THRESHOLD
 
@@ -28,8 +37,12 @@ other key=value a train.py override (num_envs=, max_iterations=, device=, ...; r
 seed, run_dir and resume are set by the sweep."""
 COMMANDS = ("run", "aggregate", "status")
 SWEEP_KEYS = tuple(f.name for f in fields(SweepConfig))
-RESERVED_KEYS = {"mode": "modes=[...]", "seed": "seeds=[...]", "run_dir": "runs=<folder>",
-                 "resume": "rerunning the sweep command"}
+RESERVED_KEYS = {
+    "mode": "modes=[...]",
+    "seed": "seeds=[...]",
+    "run_dir": "runs=<folder>",
+    "resume": "rerunning the sweep command",
+}
 
 
 @dataclass
@@ -49,17 +62,22 @@ class Args:
     eval: dict = field(default_factory=dict)  # PlayConfig key -> "key=value"
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def command_keys() -> type:
     """A dataclass of every key a sweep command line takes (the sweep's own, train.py's but those the sweep sets, and
     ``eval.<key>``): what an unknown key is matched against."""
+
     def like(cls, skip=()):
         hints = typing.get_type_hints(cls)
         return [(f.name, hints[f.name], field_like(cls, f.name)) for f in fields(cls) if f.name not in skip]
 
     train = like(DistillTrainConfig, skip=(*RESERVED_KEYS, *SWEEP_KEYS))
-    return dataclasses.make_dataclass("SweepCommandKeys", like(SweepConfig) + train + [
-        ("eval", EvalConfig, setting(EvalConfig, "play.py's options for each evaluation"))])
+    return dataclasses.make_dataclass(
+        "SweepCommandKeys",
+        like(SweepConfig)
+        + train
+        + [("eval", EvalConfig, setting(EvalConfig, "play.py's options for each evaluation"))],
+    )
 
 
 def parse_args(argv: list[str]) -> Args:
@@ -68,8 +86,9 @@ def parse_args(argv: list[str]) -> Args:
     argv = list(argv)
     if argv and "=" not in argv[0]:
         if argv[0] not in COMMANDS:
-            raise UsageError(f"unknown command {argv[0]!r}; commands: {', '.join(COMMANDS)} (default run); "
-                             f"{USAGE.splitlines()[0]}")
+            raise UsageError(
+                f"unknown command {argv[0]!r}; commands: {', '.join(COMMANDS)} (default run); {USAGE.splitlines()[0]}"
+            )
         args.command = argv.pop(0)
     seen, own = set(), []
     for a in argv:
@@ -94,7 +113,7 @@ def parse_args(argv: list[str]) -> Args:
             except ConfigError as e:
                 raise UsageError(str(e)) from None
         if key.startswith("eval."):
-            sub = key[len("eval."):]
+            sub = key[len("eval.") :]
             if sub.split(".")[0] in EVAL_EXCLUDED:
                 raise UsageError(f"{key}= is set by the sweep")
             args.eval[sub] = f"{sub}={raw}"  # checked with the sweep's recorded ones (plan.eval_options)

@@ -26,10 +26,12 @@ from .report import _steps
 def git_version(exclude: Path | None = None, root: Path = REPO_ROOT) -> dict:
     """The code's commit and whether tracked files differ from it. ``exclude`` (the sweep's ``out`` folder, which
     the sweep itself rewrites before each chunk) does not count as a change to the code."""
+
     def git(*a):
         try:
-            return subprocess.run(["git", "-C", str(root), *a], capture_output=True, text=True,
-                                  timeout=20).stdout.strip()
+            return subprocess.run(
+                ["git", "-C", str(root), *a], capture_output=True, text=True, timeout=20
+            ).stdout.strip()
         except (OSError, subprocess.SubprocessError):
             return ""
 
@@ -128,17 +130,31 @@ def train_mode(st: Settings, man: Manifest, mode: str, device: str, card: str, b
         if not budget.may_start():
             return False
         budget.started = True
-        chunk = {"mode": mode, "seeds": seeds, "from_iteration": start, "to_iteration": target - 1,
-                 "kind": "fresh" if start == 0 else "resume", "device": device, "card": card,
-                 "num_envs_per_seed": int(st.configs[mode]["num_envs"]), "started": _now(), "finished": False,
-                 "git": git_version(exclude=st.out)}
+        chunk = {
+            "mode": mode,
+            "seeds": seeds,
+            "from_iteration": start,
+            "to_iteration": target - 1,
+            "kind": "fresh" if start == 0 else "resume",
+            "device": device,
+            "card": card,
+            "num_envs_per_seed": int(st.configs[mode]["num_envs"]),
+            "started": _now(),
+            "finished": False,
+            "git": git_version(exclude=st.out),
+        }
         man.data["chunks"].append(chunk)
         man.save()
         t0 = time.time()
         try:
             if start == 0:
-                over = (list(st.train_overrides.values()) + [f"max_iterations={target}", f"device={device}",
-                        f"mode={mode}", f"seeds=[{','.join(map(str, seeds))}]", f"run_dir={st.runs / mode}"])
+                over = list(st.train_overrides.values()) + [
+                    f"max_iterations={target}",
+                    f"device={device}",
+                    f"mode={mode}",
+                    f"seeds=[{','.join(map(str, seeds))}]",
+                    f"run_dir={st.runs / mode}",
+                ]
                 batched.run_batched(train_config.compose(over), over, stop_at=budget.stop_at)
             else:
                 over = free + [f"max_iterations={target}", f"device={device}"]
@@ -170,9 +186,17 @@ def evaluate_mode(st: Settings, man: Manifest, mode: str, device: str, card: str
         res = player.run(rd / f"model_{state['iteration']}.pt", o, replace=True)  # the run's latest evaluation
         _write_json(out / "options.json", {k: v for k, v in asdict(opts).items() if k not in EVAL_EXCLUDED})
         write_record(st.out, mode, s, rd, state["iteration"])
-        man.data["evaluations"].append({"mode": mode, "seed": s, "iteration": state["iteration"],
-                                        "device": res["device"], "card": card_name(res["device"]),
-                                        "wall_time_s": round(time.time() - t0, 1), "created": _now()})
+        man.data["evaluations"].append(
+            {
+                "mode": mode,
+                "seed": s,
+                "iteration": state["iteration"],
+                "device": res["device"],
+                "card": card_name(res["device"]),
+                "wall_time_s": round(time.time() - t0, 1),
+                "created": _now(),
+            }
+        )
         man.save()
         _release(res["device"])
 
@@ -197,11 +221,14 @@ def run_sweep(args: Args) -> Path:
     per_it = int(c0["num_envs"]) * int(c0["num_steps_per_env"])
     its = sorted(set(st.targets.values()))
     seed_lists = sorted({tuple(v) for v in st.plan.values()})
-    print(f"sweep {st.out}: modes {', '.join(st.modes)}; seeds "
-          f"{' / '.join(', '.join(map(str, x)) for x in seed_lists)}; "
-          f"{' / '.join(map(str, its))} iterations per seed ({' / '.join(_steps(i * per_it) for i in its)} env steps "
-          f"at {c0['num_envs']} envs x {c0['num_steps_per_env']} steps); reward={c0['reward']}; runs {st.runs}; "
-          f"{device} ({card})", flush=True)
+    print(
+        f"sweep {st.out}: modes {', '.join(st.modes)}; seeds "
+        f"{' / '.join(', '.join(map(str, x)) for x in seed_lists)}; "
+        f"{' / '.join(map(str, its))} iterations per seed ({' / '.join(_steps(i * per_it) for i in its)} env steps "
+        f"at {c0['num_envs']} envs x {c0['num_steps_per_env']} steps); reward={c0['reward']}; runs {st.runs}; "
+        f"{device} ({card})",
+        flush=True,
+    )
     opts = eval_options(st.eval_overrides, st.device)
     for m in st.modes:
         states = [run_state(st.runs, m, s, st.targets[(m, s)], opts, out=st.out) for s in st.plan[m]]
@@ -212,8 +239,11 @@ def run_sweep(args: Args) -> Path:
         if budget.expired():
             if done and st.evaluate:
                 print(f"  {m}: trained; its evaluation waits for the next command", flush=True)
-            print(f"time budget reached (stop_after_s={args.stop_after_s:g}): every run has its checkpoint; rerun "
-                  "the same command to continue", flush=True)
+            print(
+                f"time budget reached (stop_after_s={args.stop_after_s:g}): every run has its checkpoint; rerun "
+                "the same command to continue",
+                flush=True,
+            )
             break
         if st.evaluate:
             evaluate_mode(st, man, m, device, card)
@@ -226,10 +256,10 @@ def status(args: Args) -> int:
         raise UsageError(f"no sweep in {args.out} (no {MANIFEST})")
     d = man.data
     opts = eval_options(d.get("eval_overrides") or {})
-    print(f"sweep {args.out.resolve()}: runs {man.runs}, "
-          f"settings {' '.join((d.get('train_overrides') or {}).values())}")
+    print(
+        f"sweep {args.out.resolve()}: runs {man.runs}, settings {' '.join((d.get('train_overrides') or {}).values())}"
+    )
     for m, s in man.members():
         x = run_state(man.runs, m, s, man.target(m, s) or 0, opts, out=man.out.resolve())
         print(f"  {m:<7} s{s:<3} {_describe(x, True)}")
     return 0
-

@@ -68,8 +68,13 @@ def _check_env_config(config: dict) -> None:
     from ..env import EnvConfig
 
     try:
-        EnvConfig.from_dict({"mode": config["mode"], "num_envs": int(config["num_envs"]),
-                             **train_config.env_overrides(OmegaConf.create(config))})
+        EnvConfig.from_dict(
+            {
+                "mode": config["mode"],
+                "num_envs": int(config["num_envs"]),
+                **train_config.env_overrides(OmegaConf.create(config)),
+            }
+        )
     except (ValueError, TypeError) as e:
         raise UsageError(str(e).splitlines()[0]) from None
 
@@ -90,8 +95,10 @@ def resolve_settings(args: Args, man: Manifest) -> Settings:
     d = man.data
     runs = args.runs.resolve() if args.runs else (man.runs or Path(DEFAULT_RUNS).resolve())
     if args.runs and man.runs and args.runs.resolve() != man.runs:
-        raise UsageError(f"runs={args.runs} differs from this sweep's runs folder {man.runs} ({man.path}); "
-                         "leave runs= out or use another out=")
+        raise UsageError(
+            f"runs={args.runs} differs from this sweep's runs folder {man.runs} ({man.path}); "
+            "leave runs= out or use another out="
+        )
     recorded = dict(d.get("train_overrides") or {})
     given = {k: v for k, v in args.train.items() if k != "device"}
     merged = dict(recorded)
@@ -103,8 +110,9 @@ def resolve_settings(args: Args, man: Manifest) -> Settings:
     modes = args.modes or [m for m in MODES if m in {x for x, _ in members}] or list(MODES)
     all_seeds = sorted({s for _, s in members}) or list(DEFAULT_SEEDS)
     # seeds= given: those for every mode; else each mode's recorded seeds (a new mode: all the sweep's seeds)
-    plan = {m: list(args.seeds) if args.seeds else (sorted(s for x, s in members if x == m) or all_seeds)
-            for m in modes}
+    plan = {
+        m: list(args.seeds) if args.seeds else (sorted(s for x, s in members if x == m) or all_seeds) for m in modes
+    }
     device = args.train["device"].split("=", 1)[1] if "device" in args.train else None
     over = list(merged.values()) + ([max_it] if max_it else [])
     configs = {m: _compose(over + ([f"device={device}"] if device else []), m) for m in modes}
@@ -112,8 +120,11 @@ def resolve_settings(args: Args, man: Manifest) -> Settings:
         _check_env_config(c)
     max_iterations = int(next(iter(configs.values()))["max_iterations"]) if max_it else None
     default_it = int(next(iter(configs.values()))["max_iterations"])  # configs/' value when max_it is not given
-    targets = {(m, s): max_iterations if max_iterations is not None else (man.target(m, s) or default_it)
-               for m in modes for s in plan[m]}
+    targets = {
+        (m, s): max_iterations if max_iterations is not None else (man.target(m, s) or default_it)
+        for m in modes
+        for s in plan[m]
+    }
     # a rerun must not change the protocol of runs that exist
     out = args.out.resolve()
     trained = [(m, s) for m, s in man.members() if run_state(runs, m, s, 0, out=out)["iteration"] is not None]
@@ -123,8 +134,10 @@ def resolve_settings(args: Args, man: Manifest) -> Settings:
             diff = protocol_diff(old, configs[m])
             if diff:
                 k, a, b = diff[0]
-                raise UsageError(f"{k}={b} differs from this sweep's {k}={a} ({man.path}); keep the sweep's settings "
-                                 "(leave the option out) or start another sweep with a new out= and runs=")
+                raise UsageError(
+                    f"{k}={b} differs from this sweep's {k}={a} ({man.path}); keep the sweep's settings "
+                    "(leave the option out) or start another sweep with a new out= and runs="
+                )
     ev = dict(d.get("eval_overrides") or {})
     ev.update(args.eval)
     opts = eval_options(ev, device)  # check now, before any training
@@ -137,21 +150,38 @@ def resolve_settings(args: Args, man: Manifest) -> Settings:
                 diff = protocol_diff(_run_config(rd), configs[m])
                 if diff:
                     k, a, b = diff[0]
-                    raise UsageError(f"{rd} was trained with {k}={a}, this sweep asks for {k}={b}; use the run's "
-                                     "settings or another runs= folder")
+                    raise UsageError(
+                        f"{rd} was trained with {k}={a}, this sweep asks for {k}={b}; use the run's "
+                        "settings or another runs= folder"
+                    )
             if not x["record_only"]:
                 continue
             # a run known only from its record cannot train on or be evaluated again
-            what = (f"{m} s{s}: {x['run_dir']} holds no checkpoint, only this sweep's record of its {x['iterations']} "
-                    f"iterations ({_shown(rd)})")
+            what = (
+                f"{m} s{s}: {x['run_dir']} holds no checkpoint, only this sweep's record of its {x['iterations']} "
+                f"iterations ({_shown(rd)})"
+            )
             if not x["finished"]:
-                raise UsageError(f"{what}, so it cannot train on to {x['target']}; bring the run dir back, or delete "
-                                 "the record to train it again from 0")
+                raise UsageError(
+                    f"{what}, so it cannot train on to {x['target']}; bring the run dir back, or delete "
+                    "the record to train it again from 0"
+                )
             if args.evaluate and not x["evaluated"]:
-                raise UsageError(f"{what}, evaluated with other eval settings than this command's; keep the sweep's "
-                                 "eval settings, bring the run dir back, or delete the record to train it again")
-    return Settings(out=out, runs=runs, modes=modes, plan=plan, max_iterations=max_iterations,
-                    targets=targets,
-                    train_overrides=merged, device=device, eval_overrides=ev, evaluate=args.evaluate,
-                    threshold=args.threshold, configs=configs)
-
+                raise UsageError(
+                    f"{what}, evaluated with other eval settings than this command's; keep the sweep's "
+                    "eval settings, bring the run dir back, or delete the record to train it again"
+                )
+    return Settings(
+        out=out,
+        runs=runs,
+        modes=modes,
+        plan=plan,
+        max_iterations=max_iterations,
+        targets=targets,
+        train_overrides=merged,
+        device=device,
+        eval_overrides=ev,
+        evaluate=args.evaluate,
+        threshold=args.threshold,
+        configs=configs,
+    )

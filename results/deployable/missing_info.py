@@ -53,8 +53,10 @@ for t in range(args.steps):
     obs, _, done, _ = env.step(torch.from_numpy(s))
     ends += int(done.sum())
 X, C, A = torch.stack(X, 1), torch.stack(C, 1), torch.stack(A, 1)
-print(f"student-driven: {W} worlds x {args.steps} steps, {ends} episode ends "
-      f"(mean episode length ~{W * args.steps / max(ends, 1):.0f})")
+print(
+    f"student-driven: {W} worlds x {args.steps} steps, {ends} episode ends "
+    f"(mean episode length ~{W * args.steps / max(ends, 1):.0f})"
+)
 lay = env.critic_obs_layout
 tr, te = slice(0, 48), slice(48, 64)
 
@@ -64,13 +66,20 @@ def fit(inp):
     xt, yt = inp[te].reshape(-1, inp.shape[-1]), A[te].reshape(-1, A.shape[-1])
     mu, sd = xi.mean(0), xi.std(0) + 1e-6
     nn = torch.nn
-    net = nn.Sequential(nn.Linear(xi.shape[1], 256), nn.ELU(), nn.Linear(256, 128), nn.ELU(), nn.Linear(128, 64),
-                        nn.ELU(), nn.Linear(64, yi.shape[1]))
+    net = nn.Sequential(
+        nn.Linear(xi.shape[1], 256),
+        nn.ELU(),
+        nn.Linear(256, 128),
+        nn.ELU(),
+        nn.Linear(128, 64),
+        nn.ELU(),
+        nn.Linear(64, yi.shape[1]),
+    )
     opt = torch.optim.Adam(net.parameters(), 1e-3)
     for _ in range(args.epochs):
         perm = torch.randperm(len(xi))
         for i in range(0, len(xi), 1024):
-            b = perm[i:i + 1024]
+            b = perm[i : i + 1024]
             loss = ((net((xi[b] - mu) / sd) - yi[b]) ** 2).mean()
             opt.zero_grad()
             loss.backward()
@@ -86,8 +95,9 @@ def term(k):
 
 
 groups = {  # label -> the privileged numbers added to the student's input
-    "world positions (root_pos, board_pos, roller_pos)":
-        lambda: torch.cat([term(k) for k in ("root_pos", "board_pos", "roller_pos")], -1),
+    "world positions (root_pos, board_pos, roller_pos)": lambda: torch.cat(
+        [term(k) for k in ("root_pos", "board_pos", "roller_pos")], -1
+    ),
     "board angle": lambda: term("board_angle"),
     "left foot (l_foot_rel, l_foot_dist)": lambda: torch.cat([term("l_foot_rel"), term("l_foot_dist")], -1),
     "right foot (r_foot_rel)": lambda: term("r_foot_rel"),

@@ -27,8 +27,9 @@ args = ap.parse_args()
 import onnxruntime as ort  # noqa: E402
 
 H = max(args.histories)
-env = balance.make_env("PLS-R", args.worlds, device="cpu", obs="deployable", roller_sensor=True, obs_history=H,
-                       randomize=True, seed=5)
+env = balance.make_env(
+    "PLS-R", args.worlds, device="cpu", obs="deployable", roller_sensor=True, obs_history=H, randomize=True, seed=5
+)
 sess = ort.InferenceSession(args.policy)
 name = sess.get_inputs()[0].name
 L, C = env.obs_layout, env.critic_obs_layout
@@ -43,14 +44,30 @@ for t in range(args.steps):
     p, c = obs["policy"].numpy(), obs["critic"].numpy()
     vel = lambda term, k: (c[:, C[term]][:, k] - prev[:, C[term]][:, k]) / dt  # noqa: E731
     X.append(p.copy())
-    Y.append(np.stack([p[:, L["roller_offset"]][:, 0], c[:, C["l_foot_dist"]][:, 0], vel("board_pos", 1),
-                       vel("roller_pos", 1), vel("root_pos", 1), vel("root_pos", 0)], 1))
+    Y.append(
+        np.stack(
+            [
+                p[:, L["roller_offset"]][:, 0],
+                c[:, C["l_foot_dist"]][:, 0],
+                vel("board_pos", 1),
+                vel("roller_pos", 1),
+                vel("root_pos", 1),
+                vel("root_pos", 0),
+            ],
+            1,
+        )
+    )
     keep.append(env.episode_length_buf.numpy() >= max(H, 2))  # a full history (and velocity) of this episode
     prev = c.copy()
 X, Y, keep = np.stack(X, 1), np.stack(Y, 1), np.stack(keep, 1)  # (worlds, steps, ...)
-targets = ["roller offset along the board [m]", "left foot distance to its spot [m]",
-           "board velocity, world y (along the board) [m/s]", "roller velocity, world y [m/s]",
-           "torso velocity, world y [m/s]", "torso velocity, world x [m/s]"]
+targets = [
+    "roller offset along the board [m]",
+    "left foot distance to its spot [m]",
+    "board velocity, world y (along the board) [m/s]",
+    "roller velocity, world y [m/s]",
+    "torso velocity, world y [m/s]",
+    "torso velocity, world x [m/s]",
+]
 no_range = np.ones(frame, bool)
 no_range[L["roller_offset"]] = False
 
@@ -71,8 +88,13 @@ def fit(h, j):
     w = np.linalg.solve(A.T @ A + 1e-3 * np.eye(A.shape[1]), A.T @ ys[0])
     lin = r2(ys[1], np.c_[xs[1], np.ones(len(xs[1]))] @ w)
     torch.manual_seed(0)
-    net = torch.nn.Sequential(torch.nn.Linear(len(cols), 128), torch.nn.ELU(), torch.nn.Linear(128, 128),
-                              torch.nn.ELU(), torch.nn.Linear(128, 1))
+    net = torch.nn.Sequential(
+        torch.nn.Linear(len(cols), 128),
+        torch.nn.ELU(),
+        torch.nn.Linear(128, 128),
+        torch.nn.ELU(),
+        torch.nn.Linear(128, 1),
+    )
     opt = torch.optim.Adam(net.parameters(), 1e-3)
     xt, yt = torch.tensor(xs[0], dtype=torch.float32), torch.tensor(ys[0], dtype=torch.float32)
     ym, ys_ = yt.mean(), yt.std()
@@ -87,8 +109,10 @@ def fit(h, j):
     return lin, r2(ys[1], f.numpy()), len(ys[1])
 
 
-print(f"{args.worlds} worlds x {args.steps} steps, policy {args.policy}; R^2 on the held-out worlds "
-      f"(readings without the range finder)\n")
+print(
+    f"{args.worlds} worlds x {args.steps} steps, policy {args.policy}; R^2 on the held-out worlds "
+    f"(readings without the range finder)\n"
+)
 print("| target | " + " | ".join(f"H = {h}: linear / MLP" for h in args.histories) + " |")
 print("|---|" + "---|" * len(args.histories))
 for j, t in enumerate(targets):
@@ -97,5 +121,8 @@ for j, t in enumerate(targets):
         lin, mlp, n = fit(h, j)
         cells.append(f"{lin:.2f} / {mlp:.2f}")
     print(f"| {t} | " + " | ".join(cells) + " |")
-print(f"\n(test samples per cell: {n}; std of the targets: "
-      + ", ".join(f"{Y[..., j][keep].std():.4f}" for j in range(len(targets))) + ")")
+print(
+    f"\n(test samples per cell: {n}; std of the targets: "
+    + ", ".join(f"{Y[..., j][keep].std():.4f}" for j in range(len(targets)))
+    + ")"
+)

@@ -45,12 +45,18 @@ SEEDS = (1, 2)
 PER_IT = 4096 * 32  # env steps per iteration and seed (sweep.json: 4096 envs per seed x 32 steps)
 SOURCE = "reconstructed by results/repro/reconstruct_records.py (the run dir was lost with its checkout)"
 
-HEAD = re.compile(r"runs/sweep/(\w+)/s(\d+)/model_(\d+)\.pt: mode (\w+), iteration (\d+), board_attach (\w+), reward "
-                  r"(\w+); (\d+) envs on (\S+), randomize=(\w+)")
-VAL = re.compile(r"validation: (\d+) episodes, reward (-?[\d.]+) ± ([\d.]+), steps ([\d.]+) ± ([\d.]+) \((\d+) failures, "
-                 r"(\d+) time-outs\) in ([\d.]+) s")
-TOL = re.compile(r"tolerance: (\d+) episodes, ([\d.]+) ± ([\d.]+) N \((\w+), (\d+) step pushes; censored (\d+)\) in "
-                 r"([\d.]+) s")
+HEAD = re.compile(
+    r"runs/sweep/(\w+)/s(\d+)/model_(\d+)\.pt: mode (\w+), iteration (\d+), board_attach (\w+), reward "
+    r"(\w+); (\d+) envs on (\S+), randomize=(\w+)"
+)
+VAL = re.compile(
+    r"validation: (\d+) episodes, reward (-?[\d.]+) ± ([\d.]+), steps ([\d.]+) ± ([\d.]+) \((\d+) failures, "
+    r"(\d+) time-outs\) in ([\d.]+) s"
+)
+TOL = re.compile(
+    r"tolerance: (\d+) episodes, ([\d.]+) ± ([\d.]+) N \((\w+), (\d+) step pushes; censored (\d+)\) in "
+    r"([\d.]+) s"
+)
 
 
 def console_evals() -> dict:
@@ -60,8 +66,14 @@ def console_evals() -> dict:
     for ln in lines:
         if m := HEAD.search(ln):
             key = (m.group(1), int(m.group(2)))
-            out[key] = {"iteration": int(m.group(3)), "board_attach": m.group(6), "reward": m.group(7),
-                        "num_envs": int(m.group(8)), "device": m.group(9), "randomize": m.group(10) == "True"}
+            out[key] = {
+                "iteration": int(m.group(3)),
+                "board_attach": m.group(6),
+                "reward": m.group(7),
+                "num_envs": int(m.group(8)),
+                "device": m.group(9),
+                "randomize": m.group(10) == "True",
+            }
         elif key and (m := VAL.search(ln)):
             out[key]["validation"] = [float(x) for x in m.groups()]
         elif key and (m := TOL.search(ln)):
@@ -91,9 +103,14 @@ def main() -> int:
             assert it == c["iteration"] == e["iteration"] == target - 1 == int(p["iterations"]) - 1, (m, s)
             v, t = c["validation"], c["tolerance"]
             # the console's rounded numbers are per_seed.csv's
-            for got, want in ((v[1], p["reward_mean"]), (v[2], p["reward_std"]), (v[3], p["steps_mean"]),
-                              (v[4], p["steps_std"]), (float(t[1]), p["tolerance_mean"]),
-                              (float(t[2]), p["tolerance_std"])):
+            for got, want in (
+                (v[1], p["reward_mean"]),
+                (v[2], p["reward_std"]),
+                (v[3], p["steps_mean"]),
+                (v[4], p["steps_std"]),
+                (float(t[1]), p["tolerance_mean"]),
+                (float(t[2]), p["tolerance_std"]),
+            ):
                 assert abs(got - float(want)) <= 0.051, (m, s, got, want)
             assert int(v[0]) == int(p["validation_episodes"]) and int(t[0]) == int(p["tolerance_episodes"])
             rec = sweep.record_dir_of(HERE, m, s)
@@ -109,34 +126,73 @@ def main() -> int:
             write_yaml(rec / "config.yaml", cfg)
             eval_json = {
                 "reconstructed": SOURCE + "; from per_seed.csv and the evaluation's console lines in "
-                                          "logs/share2_h100.log.gz",
-                "checkpoint": f"runs/sweep/{m}/s{s}/model_{it}.pt", "iteration": it, "run_dir": f"runs/sweep/{m}/s{s}",
-                "mode": m, "board_attach": c["board_attach"], "reward": c["reward"], "train_seed": s, "seed": s,
-                "device": c["device"], "num_envs": c["num_envs"], "randomize": c["randomize"], "deterministic": True,
-                "sampling": opts.sampling, "scene_overrides": {}, "sensor_overrides": {},
-                "validation": {"episodes": int(v[0]), "max_episode_length": opts.max_episode_length,
-                               "reward_mean": float(p["reward_mean"]), "reward_std": float(p["reward_std"]),
-                               "steps_mean": float(p["steps_mean"]), "steps_std": float(p["steps_std"]),
-                               "failures": int(v[5]), "time_outs": int(v[6]), "wall_time_s": v[7]},
-                "tolerance": {"episodes": int(t[0]), "push_dir": t[3], "push_duration_steps": int(t[4]),
-                              "push_interval_steps": opts.push_interval, "push_increment_n": opts.push_increment,
-                              "tolerance_mean": float(p["tolerance_mean"]), "tolerance_std": float(p["tolerance_std"]),
-                              "censored": int(t[5]), "wall_time_s": float(t[6])},
-                "table_vi_row": c.get("table_vi_row"), "created": e["created"],
+                "logs/share2_h100.log.gz",
+                "checkpoint": f"runs/sweep/{m}/s{s}/model_{it}.pt",
+                "iteration": it,
+                "run_dir": f"runs/sweep/{m}/s{s}",
+                "mode": m,
+                "board_attach": c["board_attach"],
+                "reward": c["reward"],
+                "train_seed": s,
+                "seed": s,
+                "device": c["device"],
+                "num_envs": c["num_envs"],
+                "randomize": c["randomize"],
+                "deterministic": True,
+                "sampling": opts.sampling,
+                "scene_overrides": {},
+                "sensor_overrides": {},
+                "validation": {
+                    "episodes": int(v[0]),
+                    "max_episode_length": opts.max_episode_length,
+                    "reward_mean": float(p["reward_mean"]),
+                    "reward_std": float(p["reward_std"]),
+                    "steps_mean": float(p["steps_mean"]),
+                    "steps_std": float(p["steps_std"]),
+                    "failures": int(v[5]),
+                    "time_outs": int(v[6]),
+                    "wall_time_s": v[7],
+                },
+                "tolerance": {
+                    "episodes": int(t[0]),
+                    "push_dir": t[3],
+                    "push_duration_steps": int(t[4]),
+                    "push_interval_steps": opts.push_interval,
+                    "push_increment_n": opts.push_increment,
+                    "tolerance_mean": float(p["tolerance_mean"]),
+                    "tolerance_std": float(p["tolerance_std"]),
+                    "censored": int(t[5]),
+                    "wall_time_s": float(t[6]),
+                },
+                "table_vi_row": c.get("table_vi_row"),
+                "created": e["created"],
             }
             _write_json(rec / sweep.EVAL_DIR / "eval.json", eval_json)
             _write_json(rec / sweep.EVAL_DIR / "options.json", options)
-            _write_json(rec / sweep.RECORD_FILE, {
-                "mode": m, "seed": s, "iteration": it, "env_steps": PER_IT * (it + 1), "source": SOURCE,
-                "run_dir": f"../../runs/sweep/{m}/s{s}", "created": _now(),
-                "files": {"metrics.csv": "curves_per_seed.csv (iteration = env_steps / 131072 - 1; the other "
-                                         "columns were not committed)",
-                          "config.yaml": "composed from sweep.json's train_overrides by the current code",
-                          "sweep_eval/eval.json": "per_seed.csv + logs/share2_h100.log.gz",
-                          "sweep_eval/options.json": "play.py's defaults (sweep.json: no eval overrides)"}})
-            print(f"{m} s{s}: {rec.relative_to(HERE)} (iteration {it}, {len(rows)} curve points, "
-                  f"reward {float(p['reward_mean']):.1f}, steps {float(p['steps_mean']):.1f}, "
-                  f"tolerance {float(p['tolerance_mean']):.1f} N)")
+            _write_json(
+                rec / sweep.RECORD_FILE,
+                {
+                    "mode": m,
+                    "seed": s,
+                    "iteration": it,
+                    "env_steps": PER_IT * (it + 1),
+                    "source": SOURCE,
+                    "run_dir": f"../../runs/sweep/{m}/s{s}",
+                    "created": _now(),
+                    "files": {
+                        "metrics.csv": "curves_per_seed.csv (iteration = env_steps / 131072 - 1; the other "
+                        "columns were not committed)",
+                        "config.yaml": "composed from sweep.json's train_overrides by the current code",
+                        "sweep_eval/eval.json": "per_seed.csv + logs/share2_h100.log.gz",
+                        "sweep_eval/options.json": "play.py's defaults (sweep.json: no eval overrides)",
+                    },
+                },
+            )
+            print(
+                f"{m} s{s}: {rec.relative_to(HERE)} (iteration {it}, {len(rows)} curve points, "
+                f"reward {float(p['reward_mean']):.1f}, steps {float(p['steps_mean']):.1f}, "
+                f"tolerance {float(p['tolerance_mean']):.1f} N)"
+            )
     return 0
 
 
