@@ -146,8 +146,8 @@ def compute_deployable_observations(
     roller_offset = wp.quat_rotate_inv(bq, rel)[1]
     imu = 3 * n + TORSO_IMU_SIZE  # first index after the torso IMU
     for i in range(frame):
-        v = 0.0
-        s = 0.0
+        v = float(0.0)
+        s = float(0.0)
         if i < n:
             v = joint_q[w * coords_per_world + ctrl_coord[i]]
             s = noise[0]

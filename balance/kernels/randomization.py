@@ -20,7 +20,7 @@ def scale_masses(
     w = wp.tid()
     state = rng[w]
     for i in range(bodies_per_world):
-        s = 1.0
+        s = float(1.0)
         if randomized[i] != 0:
             s = wp.randf(state, lo, hi)
         b = w * bodies_per_world + i

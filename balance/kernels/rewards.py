@@ -45,8 +45,8 @@ def compute_rewards(
     d = wp.length(lf - wp.transform_point(board_tf, ideal_in_board))
     t0 = 1.0 - board_weight * theta * theta
     t1 = -(1.0 - proj)
-    t2 = 0.0
-    t3 = 0.0
+    t2 = float(0.0)
+    t3 = float(0.0)
     if variant == REFERENCE:
         t2 = -wp.length(wp.spatial_top(qd))
         t3 = d

@@ -47,8 +47,8 @@ def compute_terminations(
     time_out: wp.array(dtype=int),  # out: 1 where the episode is truncated (time-out or NaN, not a failure)
 ):
     w = wp.tid()
-    r = 0
-    finite = 1
+    r = int(0)
+    finite = int(1)
     for i in range(coords_per_world):
         if not wp.isfinite(joint_q[w * coords_per_world + i]):
             finite = 0
@@ -74,7 +74,7 @@ def compute_terminations(
         for s in range(shape_body.shape[0]):
             stf = body_q[b + shape_body[s]]
             size = shape_size[s]
-            z = 0.0
+            z = float(0.0)
             if shape_kind[s] == 0:
                 z = box_lowest_z(stf, shape_pos[s], size)
             else:
@@ -83,10 +83,10 @@ def compute_terminations(
                 r = r | BODY_GROUND
         if enable_time_out != 0 and episode_length[w] >= max_episode_length:
             r = r | TIME_OUT
-    fail = 0
+    fail = int(0)
     if (r & (TORSO_LOW | BOARD_GROUND | FOOT_FAR | BOARD_YAW | BODY_GROUND)) != 0:
         fail = 1
-    trunc = 0
+    trunc = int(0)
     if fail == 0 and (r & (TIME_OUT | NON_FINITE)) != 0:
         trunc = 1
     reason[w] = r
