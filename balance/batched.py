@@ -43,8 +43,8 @@ import numpy as np
 import torch
 from rsl_rl.env import VecEnv
 
+from .cli import quiet
 from .config import Algo, EnvConfig, Seeds
-from .logger import quiet
 from .runner import BalanceRunner
 from .runs import (
     CHECKPOINT_RE,

@@ -8,9 +8,20 @@ themselves are parsed by :func:`balance.config.parse_options`. Nothing here impo
 from __future__ import annotations
 
 import sys
+import warnings
 from typing import Callable
 
 from .config import UsageError  # the one error type for bad input (config's checks raise its ConfigError)
+
+
+def quiet() -> None:
+    """Silence Warp's per-module load lines and Newton's joint-order notice (front ends only)."""
+    import warp as wp
+
+    if hasattr(wp, "LOG_WARNING"):
+        wp.config.log_level = wp.LOG_WARNING  # warp >= 1.19 (config.quiet is gone)
+    wp.config.quiet = True
+    warnings.filterwarnings("ignore", message="Joint order is not in depth-first")
 
 
 def main(argv: list[str] | None, usage: str, options: type, body: Callable[[list[str]], object]) -> int:

@@ -12,7 +12,6 @@ import datetime
 import io
 import math
 import time
-import warnings
 from pathlib import Path
 
 from rsl_rl.utils.logger import Logger
@@ -23,16 +22,6 @@ from .config import Console
 
 class StopTraining(Exception):
     """Raised by :class:`RunLogger` after the iteration that passes ``stop_after_s``."""
-
-
-def quiet() -> None:
-    """Silence Warp's per-module load lines and Newton's joint-order notice (front ends only)."""
-    import warp as wp
-
-    if hasattr(wp, "LOG_WARNING"):
-        wp.config.log_level = wp.LOG_WARNING  # warp >= 1.19 (config.quiet is gone)
-    wp.config.quiet = True
-    warnings.filterwarnings("ignore", message="Joint order is not in depth-first")
 
 
 TERM_NAMES = task.REWARD_TERMS  # the env's reward terms, in the order of its log vector

@@ -19,7 +19,7 @@ from __future__ import annotations
 import datetime
 from pathlib import Path
 
-from . import outputs, runs, training
+from . import cli, outputs, runs, train_config
 from .config import EvalConfig, parse_options
 from .runs import UsageError
 
@@ -118,13 +118,13 @@ def build_actor(train_cfg: dict, device: str):
     from .modes import get_mode
 
     mode = get_mode(train_cfg["mode"])
-    rc = training.rslrl_config(OmegaConf.create(train_cfg), 1)
+    rc = train_config.rslrl_config(OmegaConf.create(train_cfg), 1)
     kw = dict(rc["actor"] if "actor" in rc else rc["student"])  # PPO's actor, or a distilled student
     kw.pop("class_name")
     from .env import EnvConfig, policy_obs_size
 
     env_cfg = EnvConfig.from_dict(
-        {"mode": mode.name, "num_envs": 1, **training.env_overrides(OmegaConf.create(train_cfg))}
+        {"mode": mode.name, "num_envs": 1, **train_config.env_overrides(OmegaConf.create(train_cfg))}
     )
     obs = TensorDict({"policy": torch.zeros(1, policy_obs_size(env_cfg))}, batch_size=[1])
     return MLPModel(obs, {"actor": ["policy"]}, "actor", mode.num_actions, **kw).to(device).eval()
@@ -135,14 +135,14 @@ def _make_env(train_cfg: dict, opts: PlayConfig, num_envs: int, device: str, see
 
     from . import make_env
 
-    over = training.env_overrides(OmegaConf.create(train_cfg))
+    over = train_config.env_overrides(OmegaConf.create(train_cfg))
     over.update(
         seed=seed,
         randomize=bool(opts.randomize),
         time_out=time_out,
         max_episode_length=int(opts.max_episode_length),
         scene={**over["scene"], **opts.scene},
-        **training.sensor_overrides(train_cfg, opts.sensor_noise, opts.obs_latency),
+        **train_config.sensor_overrides(train_cfg, opts.sensor_noise, opts.obs_latency),
     )
     try:
         return make_env(mode=train_cfg["mode"], num_envs=num_envs, device=device, **over)
@@ -177,15 +177,15 @@ def run(checkpoint, opts: PlayConfig, replace: bool = False) -> dict:
         raise UsageError(
             "nothing to do: episodes=0 and tolerance_episodes=0 without video=true, record_usd=true or export=true"
         )
-    training.quiet()
-    ckpt_path = training.find_checkpoint(checkpoint)
-    ckpt = training.load_checkpoint(ckpt_path, map_location="cpu")
-    cfg = training.checkpoint_config(ckpt, ckpt_path)
+    cli.quiet()
+    ckpt_path = runs.find_checkpoint(checkpoint)
+    ckpt = runs.load_checkpoint(ckpt_path, map_location="cpu")
+    cfg = runs.checkpoint_config(ckpt, ckpt_path)
     if not isinstance(cfg, dict) or "mode" not in cfg:
         raise UsageError(f"the config of checkpoint {ckpt_path} has no mode")
     if opts.mode is not None and opts.mode != cfg["mode"]:
         raise UsageError(f"mode={opts.mode} does not match checkpoint {ckpt_path.name}, trained in mode {cfg['mode']}")
-    sensors = training.sensor_overrides(cfg, opts.sensor_noise, opts.obs_latency)  # checked before any work
+    sensors = train_config.sensor_overrides(cfg, opts.sensor_noise, opts.obs_latency)  # checked before any work
     sha = outputs.sha256(ckpt_path)
     options = outputs.settings(opts, ("out_dir",))
     out_dir, exp_dir = out_folder(ckpt_path, opts), export_folder(ckpt_path, opts)
@@ -193,9 +193,9 @@ def run(checkpoint, opts: PlayConfig, replace: bool = False) -> dict:
         outputs.check_folder(out_dir, "eval.json", {"checkpoint_sha256": sha}, options, NOT_IN_NAME)
     if opts.export:
         outputs.check_folder(exp_dir, "manifest.json", {"checkpoint_sha256": sha}, {}, ())
-    device = training.resolve_device(opts.device)
+    device = train_config.resolve_device(opts.device)
     seed = int(cfg.get("seed", 0) if opts.seed is None else opts.seed)
-    training.seed_everything(seed)
+    train_config.seed_everything(seed)
     try:
         actor = build_actor(cfg, device)
         actor.load_state_dict(runs.policy_state_dict(ckpt))

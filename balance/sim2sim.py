@@ -356,12 +356,12 @@ def _config_from(path: Path) -> tuple[dict, Path | None]:
         except Exception as e:
             raise UsageError(f"config {path} is not readable YAML ({type(e).__name__})") from None
         return cfg, None
-    from . import training
+    from . import runs
 
     try:
-        ckpt = training.load_checkpoint(path)
-        return training.checkpoint_config(ckpt, path), path
-    except training.UsageError as e:
+        ckpt = runs.load_checkpoint(path)
+        return runs.checkpoint_config(ckpt, path), path
+    except runs.UsageError as e:
         raise UsageError(str(e)) from None
 
 
@@ -479,14 +479,14 @@ def newton_eval(ev: Path | None, ckpt_sha: str | None, out: Path) -> dict | None
 
 def env_config(run_cfg: dict, max_episode_length: int, time_out: bool, sensors: dict | None = None) -> dict:
     """The env settings of a run (as play.py builds its env), as a dict; ``sensors``:
-    :func:`balance.training.sensor_overrides`."""
+    :func:`balance.train_config.sensor_overrides`."""
     from omegaconf import OmegaConf
 
-    from . import training
+    from . import train_config
     from .env import EnvConfig
 
     try:
-        over = training.env_overrides(OmegaConf.create(run_cfg))
+        over = train_config.env_overrides(OmegaConf.create(run_cfg))
     except Exception as e:  # a hand-written or foreign config: missing keys
         raise UsageError(
             f"the run config is not a training config.yaml ({type(e).__name__}: "
@@ -521,9 +521,9 @@ def run(path, opts: Sim2SimConfig) -> dict:
     if opts.mode is not None and opts.mode != mode:
         raise UsageError(f"mode={opts.mode} does not match the run's mode {mode}")
     seed = int(cfg.get("seed", 0) if opts.seed is None else opts.seed)
-    from . import training
+    from . import train_config
 
-    sensors = training.sensor_overrides(cfg, opts.sensor_noise, opts.obs_latency)
+    sensors = train_config.sensor_overrides(cfg, opts.sensor_noise, opts.obs_latency)
     val_cfg = env_config(cfg, opts.max_episode_length, time_out=True, sensors=sensors)
     tol_cfg = dict(val_cfg, time_out=False)
     try:

@@ -18,10 +18,13 @@ from .config import (
     TRAIN_SCHEMAS,
     Algo,
     DistillConfig,
+    EnvSettings,
+    Obs,
     PpoUpdate,
     TrainConfig,
     UsageError,
     check_overrides,
+    check_value,
     compose,  # noqa: F401  (the composed config of configs/, for train.py and the tests)
     load_run_config,
     parse_overrides,
@@ -218,3 +221,16 @@ def apply_overrides(saved, overrides) -> TrainConfig:
             continue
         OmegaConf.update(cfg, key, value, merge=True)
     return to_object(cfg)
+
+
+def sensor_overrides(run_cfg, sensor_noise=None, obs_latency=None) -> dict:
+    """Evaluation-time sensor settings of a deployable policy (play.py, sim2sim): ``sensor_noise`` / ``obs_latency``
+    other than the run's (``None``: as trained), each checked as the env checks it. Only an ``obs=deployable`` actor
+    (of the run's config, :func:`balance.train_config.typed`) has these sensors."""
+    over = {k: v for k, v in (("sensor_noise", sensor_noise), ("obs_latency", obs_latency)) if v is not None}
+    if not over:
+        return over
+    obs = typed(run_cfg).obs
+    if obs != Obs.DEPLOYABLE:
+        raise UsageError(f"{' and '.join(over)} apply to obs=deployable policies; this one was trained with obs={obs}")
+    return {k: check_value(EnvSettings, k, v) for k, v in over.items()}

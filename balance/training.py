@@ -16,8 +16,9 @@ import sys
 import time
 from pathlib import Path
 
-from .config import Algo, EnvSettings, Obs, TeacherModel, check_value, load_run_config
-from .logger import StopTraining, quiet
+from .cli import quiet
+from .config import Algo, Obs, TeacherModel, load_run_config
+from .logger import StopTraining
 from .runner import BalanceRunner
 from .runs import (
     CHECKPOINT_RE,
@@ -44,19 +45,6 @@ from .train_config import (
 
 
 # ---------------------------------------------------------------------------------------------------- config
-def sensor_overrides(run_cfg, sensor_noise=None, obs_latency=None) -> dict:
-    """Evaluation-time sensor settings of a deployable policy (play.py, sim2sim): ``sensor_noise`` / ``obs_latency``
-    other than the run's (``None``: as trained), each checked as the env checks it. Only an ``obs=deployable`` actor
-    (of the run's config, :func:`balance.train_config.typed`) has these sensors."""
-    over = {k: v for k, v in (("sensor_noise", sensor_noise), ("obs_latency", obs_latency)) if v is not None}
-    if not over:
-        return over
-    obs = typed(run_cfg).obs
-    if obs != Obs.DEPLOYABLE:
-        raise UsageError(f"{' and '.join(over)} apply to obs=deployable policies; this one was trained with obs={obs}")
-    return {k: check_value(EnvSettings, k, v) for k, v in over.items()}
-
-
 def teacher_model(cfg) -> tuple[Path, TeacherModel]:
     """The teacher of ``algo=distill``: its checkpoint and the network settings of its actor, checked against the
     student's config (same mode; the teacher read the privileged Table III observation)."""

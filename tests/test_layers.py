@@ -173,3 +173,40 @@ def test_graph_sees_every_kind_of_import(tmp_path):
     }
     assert find_cycle(g) == ["pkg.a", "pkg.b", "pkg.sub.c", "pkg.a"]
     assert find_cycle({**g, "pkg.sub.c": {}}) is None
+
+
+#: what evaluating, exporting and deploying a policy is built from: never the trainer (runner, logger, PPO updates,
+#: seed batching, torchrun, the training run), so that a checkpoint is evaluated the same way whoever trained it
+EVALUATION = (
+    "balance.player",
+    "balance.evaluation",
+    "balance.export",
+    "balance.recording",
+    "balance.deploy",
+    "balance.sim2sim",
+    "balance.outputs",
+)
+TRAINER = (
+    "balance.training",
+    "balance.runner",
+    "balance.logger",
+    "balance.fast_ppo",
+    "balance.batched",
+    "balance.distributed",
+)
+
+
+def test_evaluation_does_not_depend_on_the_trainer(graph):
+    reach = {}
+
+    def closure(m, seen):
+        for dep in graph.get(m, {}):
+            if dep not in seen:
+                seen.add(dep)
+                closure(dep, seen)
+        return seen
+
+    for m in EVALUATION:
+        reach[m] = sorted(set(TRAINER) & closure(m, set()))
+    bad = {m: r for m, r in reach.items() if r}
+    assert not bad, f"evaluation modules reaching the trainer: {bad}"

@@ -202,12 +202,12 @@ def evaluate_mode(st: Settings, man: Manifest, mode: str, device: str, card: str
 
 
 def run_sweep(args: Args) -> Path:
-    from .. import logger, train_config
+    from .. import cli, train_config
 
     t_start = time.time()
     man = Manifest(args.out)
     st = resolve_settings(args, man)
-    logger.quiet()
+    cli.quiet()
     device = train_config.resolve_device(st.device)
     card = card_name(device)
     st.out.mkdir(parents=True, exist_ok=True)
