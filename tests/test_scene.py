@@ -328,24 +328,31 @@ def test_mujoco_and_newton_kinematics_agree(cpu):
     assert err < 1e-5, err
 
 
-def test_push_gives_the_robot_force_times_one_control_step(cpu):
-    """The disturbance test's push (``push_force``, world frame, at the torso COM, re-applied every substep): on
-    the robot in the air its linear momentum changes by F * control_dt on top of gravity's, and by gravity's
-    alone once the push is cleared."""
+def _robot_in_the_air(cpu):
+    """Two worlds of the robot alone, 2 m up (no contacts for a few steps); returns the scene, its total linear
+    momentum per world (``momentum()``; body_qd's linear part is the COM velocity) and gravity's impulse over one
+    control step."""
     sc = Scene(SceneConfig(contents="robot"), num_worlds=2, device=cpu)
     sc.set_gains(*HELD)
     lay = sc.layout
     q = sc.joint_q().copy()
-    q[:, lay.robot_root_coord + 2] += 2.0  # 2 m up: no contacts for these steps
+    q[:, lay.robot_root_coord + 2] += 2.0
     sc.write_state(q)
     mass = sc.model.body_mass.numpy().reshape(2, lay.bodies_per_world)
 
-    def momentum():  # body_qd's linear part is the COM velocity
+    def momentum():
         qd = sc.state_0.body_qd.numpy().reshape(2, lay.bodies_per_world, 6)
         return (mass[..., None] * qd[..., :3]).sum(1)
 
-    dt, weight = sc.cfg.control_dt, 9.81 * mass.sum(1)
-    gravity = np.c_[0 * weight, 0 * weight, -weight * dt]
+    weight = 9.81 * mass.sum(1)
+    return sc, momentum, np.c_[0 * weight, 0 * weight, -weight * sc.cfg.control_dt]
+
+
+def test_push_gives_the_robot_force_times_one_control_step(cpu):
+    """The disturbance test's push (``push_force``, world frame, at the torso COM, re-applied every substep): on
+    the robot in the air its linear momentum changes by F * control_dt on top of gravity's, and by gravity's
+    alone once the push is cleared."""
+    sc, momentum, gravity = _robot_in_the_air(cpu)
     force = np.array([[100.0, 0.0, 0.0], [0.0, -60.0, 30.0]], np.float32)
     sc.step()
     p0 = momentum()
@@ -355,7 +362,7 @@ def test_push_gives_the_robot_force_times_one_control_step(cpu):
     sc.push_force.zero_()
     sc.step()
     p2 = momentum()
-    np.testing.assert_allclose(p1 - p0, force * dt + gravity, atol=2e-4)
+    np.testing.assert_allclose(p1 - p0, force * sc.cfg.control_dt + gravity, atol=2e-4)
     np.testing.assert_allclose(p2 - p1, gravity, atol=2e-4)
 
 
@@ -365,20 +372,8 @@ def test_push_coverage_gives_the_exact_impulse_of_a_push_of_any_length(cpu, dura
     control_dt``), also when that is not a whole number of 1/180 s substeps (1/120 s is 1.5 substeps, 4 ms
     0.72): the robot's linear momentum changes by exactly F * duration_s on top of gravity's; the other world,
     pushed for the whole step, by F * control_dt."""
-    sc = Scene(SceneConfig(contents="robot"), num_worlds=2, device=cpu)
-    sc.set_gains(*HELD)
-    lay = sc.layout
-    q = sc.joint_q().copy()
-    q[:, lay.robot_root_coord + 2] += 2.0  # 2 m up: no contacts for these steps
-    sc.write_state(q)
-    mass = sc.model.body_mass.numpy().reshape(2, lay.bodies_per_world)
-
-    def momentum():
-        qd = sc.state_0.body_qd.numpy().reshape(2, lay.bodies_per_world, 6)
-        return (mass[..., None] * qd[..., :3]).sum(1)
-
-    dt, weight = sc.cfg.control_dt, 9.81 * mass.sum(1)
-    gravity = np.c_[0 * weight, 0 * weight, -weight * dt]
+    sc, momentum, gravity = _robot_in_the_air(cpu)
+    dt = sc.cfg.control_dt
     force = np.array([[120.0, -40.0, 20.0], [0.0, 90.0, 0.0]], np.float32)
     sc.step()
     p0 = momentum()
