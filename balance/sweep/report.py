@@ -267,9 +267,9 @@ def render_readme(out: Path, data: dict, modes: dict, thr_md: str, tab_md: str, 
             f"{'on' if ev.get('randomize') else 'off'}, sampling `{ev.get('sampling')}`; pushes at the torso COM every "
             f"{t.get('push_interval_steps', '?')} steps (+{t.get('push_increment_n', '?')} N each), "
             f"`push_dir={t.get('push_dir', '?')}`, lasting {t.get('push_duration_steps', '?')} control step(s); "
-            f'tolerance = the last force survived ("ours"); the "reference" columns run the reference code\'s test '
-            f"on the same policy: 3-D pushes of 1/120 s or 1/60 s, counted as the next force after the last one applied "
-            f"(`push_protocol=reference`). On {', '.join(ecards)}."
+            f'tolerance = the last force survived ("ours"); the "reference" columns are the reference code\'s test on '
+            f"the same policy (– where an evaluation did not run it): 3-D pushes of 1/120 s or 1/60 s, counted as the "
+            f"next force after the last one applied (`push_protocol=reference`). On {', '.join(ecards)}."
         )
     a(
         "* **Statistics**: Table VI cells are the mean ± std over seeds of each seed's eval.json means; the curves "
@@ -359,8 +359,8 @@ def render_readme(out: Path, data: dict, modes: dict, thr_md: str, tab_md: str, 
             )
         if t.get("push_dir") == "horizontal":
             notes.append(
-                "Tolerance pushes are horizontal (`eval.push_dir=3d` for the reference code's 3-D "
-                'directions; the paper says only "a random direction").'
+                "Tolerance pushes of our protocol are horizontal (the reference protocol's are 3-D; the paper says "
+                'only "a random direction").'
             )
     rec = [f"{r['mode']} s{r['seed']}" for r in seeds if r.get("record_only")]
     if rec:
