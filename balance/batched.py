@@ -49,6 +49,7 @@ from .runner import BalanceRunner
 from .runs import (
     CHECKPOINT_RE,
     UsageError,
+    capacity_message,
     checkpoint_config,
     default_run_dir,
     find_checkpoint,
@@ -56,6 +57,7 @@ from .runs import (
     truncate_metrics,
     write_yaml,
 )
+from .scene import CapacityError
 from .train_config import (
     apply_overrides,
     compose,
@@ -186,6 +188,7 @@ class BatchedTrainer:
                         r.logger.process_env_step(rew, done, ex, None)
                         obs.append(o)
                 collect_time = time.time() - start
+                env.check_capacity()  # before any update or checkpoint of this iteration
                 for r, g, o in zip(runners, rngs, obs):
                     with g.active():
                         r.alg.compute_returns(o)
@@ -373,6 +376,8 @@ def _train_batch(cfgs, device: str, resumes=None, stop_at: float | None = None) 
     trainer = BatchedTrainer(env, runners, rngs, stop_at=stop_at)
     try:
         trainer.learn(iters - start_it, init_at_random_ep_len=cfgs[0].init_at_random_ep_len and not resumes)
+    except CapacityError as e:  # lost contacts would corrupt the physics: stop, say what to raise
+        raise UsageError(capacity_message(str(e), run_dirs)) from None
     except KeyboardInterrupt:
         print("\ninterrupted; continue a seed on its own with python train.py resume=<its run dir>:", file=sys.stderr)
         for s, d in zip(seeds, run_dirs):

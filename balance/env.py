@@ -525,6 +525,12 @@ class BalanceEnv(VecEnv):
         extras = {"time_outs": self._timeout_t.clone().to(torch.bool), "log": self.episode_log()}
         return obs, self._rew_t.clone(), dones, extras
 
+    def check_capacity(self) -> None:
+        """The scene's buffer-overflow check (:class:`~balance.scene.CapacityError`; one host sync), called at the end
+        of every rollout and evaluation besides every ``capacity_check_every`` steps; nothing when that is 0."""
+        if self.cfg.capacity_check_every:
+            self.scene.check_capacity()
+
     def episode_log(self, rows: slice = slice(None)) -> PackedLog:
         """``extras["log"]`` of the last step over the worlds ``rows`` (0-d tensors, no host sync): each reward
         term summed over each world's last finished episode (mean over worlds), that episode's length, and the

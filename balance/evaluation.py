@@ -369,12 +369,21 @@ def tolerance_summary(
     }
 
 
+def _check_capacity(env) -> None:
+    """An evaluation on overflowing physics has no result: :class:`~balance.scene.CapacityError` (envs without the
+    check, e.g. test doubles, pass)."""
+    check = getattr(env, "check_capacity", None)
+    if check is not None:
+        check()
+
+
 def validation_episodes(env, policy, n: int, sampling: str = "quota") -> dict:
     """Table VI "Reward" and "Steps": mean ± std over ``n`` episodes (``env`` with its time limit)."""
     import time
 
     t0 = time.time()
     r = collect_episodes(env, policy, n, sampling=sampling)
+    _check_capacity(env)
     out = validation_summary(
         r["reward"],
         r["length"],
@@ -416,6 +425,7 @@ def tolerance_episodes(
         r = collect_episodes(env, policy, n, before_step=before_step, sampling=sampling, max_steps=max_steps)
     finally:
         env.push_coverage.fill_(1.0)
+    _check_capacity(env)
     survived = schedule.survived(torch.as_tensor(r["last_t"]).long()).numpy()
     out = tolerance_summary(
         schedule, env.step_dt, survived, r["last_t"], r["censored"], r["truncated"].sum(), r["length"]

@@ -22,6 +22,7 @@ from pathlib import Path
 from . import outputs, runs, training
 from .config import EvalConfig, parse_options
 from .runs import UsageError
+from .scene import CapacityError
 
 USAGE = "usage: python play.py <checkpoint.pt | run_dir> [key=value ...]"
 
@@ -204,11 +205,19 @@ def run(checkpoint, opts: PlayConfig, replace: bool = False) -> dict:
     actor.eval()
     staged = evaluates and not opts.out_dir  # a folder named by the settings: written beside it, then swapped in
     work = exp_work = None
+    made_out_dir = False
     try:
         if evaluates:
             work = outputs.staging(out_dir) if staged else out_dir
+            made_out_dir = not work.exists()
             work.mkdir(parents=True, exist_ok=True)
-        result = _evaluate(ckpt, ckpt_path, cfg, opts, device, seed, sensors, actor, work, out_dir)
+        try:
+            result = _evaluate(ckpt, ckpt_path, cfg, opts, device, seed, sensors, actor, work, out_dir)
+        except CapacityError as e:  # an evaluation on overflowing physics has no result
+            if not staged and not made_out_dir:
+                raise UsageError(f"{e}; the evaluation was not written (rerun with larger sizes)") from None
+            shutil.rmtree(work, ignore_errors=True)
+            raise UsageError(f"{e}; nothing was written (rerun with larger sizes)") from None
         result.update(
             checkpoint=outputs.relative(ckpt_path, out_dir),
             checkpoint_sha256=sha,

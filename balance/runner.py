@@ -27,7 +27,9 @@ ALGORITHMS = {**{PPO_UPDATES[k]: c for k, c in PPO_CLASSES.items()}, "Distillati
 
 
 class BalanceRunner(OnPolicyRunner):
-    """``OnPolicyRunner`` with atomic checkpoints that carry the run's config, and :class:`RunLogger`. The algorithm
+    """``OnPolicyRunner`` with atomic checkpoints that carry the run's config, and :class:`RunLogger`. An env with
+    ``check_capacity`` (:class:`~balance.env.BalanceEnv`) is checked for buffer overflows at the end of every rollout,
+    before the update, so no checkpoint holds a policy trained on overflowing physics. The algorithm
     that ``train_cfg`` names is handed to rsl-rl as its class (:data:`ALGORITHMS`). ``config`` is the run's typed
     tree (its console output, the distillation's learning-rate schedule, and :attr:`config`, the dict checkpoints
     carry); without it (benchmarks, tests) the console is the schema's default and checkpoints carry no config."""
@@ -51,6 +53,14 @@ class BalanceRunner(OnPolicyRunner):
         with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl prints both networks
             super().__init__(env, train_cfg, log_dir=log_dir, device=device)
         self.run_config = config
+        if hasattr(env, "check_capacity"):  # the rollout's physics checked before the update (and any checkpoint)
+            compute_returns = self.alg.compute_returns
+
+            def checked_compute_returns(obs):
+                env.check_capacity()
+                compute_returns(obs)
+
+            self.alg.compute_returns = checked_compute_returns
         #: the run's config as saved (``config.yaml``, ``infos["config"]``); torchrun adds its number of processes
         self.config = (
             {}

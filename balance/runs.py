@@ -103,6 +103,41 @@ def checkpoint_config(ckpt: dict, path: Path) -> dict:
     raise UsageError(f"checkpoint {path} carries no config and there is no config.yaml beside it")
 
 
+def latest_checkpoint(run_dir: Path) -> Path | None:
+    """The ``model_<it>.pt`` of highest ``it`` in ``run_dir``, or None."""
+    run_dir = Path(run_dir)
+    found = (
+        sorted((int(m.group(1)), f) for f in run_dir.iterdir() if (m := CHECKPOINT_RE.match(f.name)))
+        if run_dir.is_dir()
+        else []
+    )
+    return found[-1][1] if found else None
+
+
+def capacity_message(error: str, run_dirs) -> str:
+    """The one line of a run (or the seeds' ``run_dirs`` of a batch) stopped by a buffer overflow (``error``, the
+    :class:`~balance.scene.CapacityError`'s text): the iteration in progress is not saved; the latest checkpoint was
+    saved before the overflow (every rollout is checked before its update); the resume command raises the sizes
+    ``error`` names."""
+    dirs = [Path(run_dirs)] if isinstance(run_dirs, (str, os.PathLike)) else [Path(d) for d in run_dirs]
+    sizes = " ".join(f"scene.{k}=<larger>" for k in ("nconmax", "njmax") if f"scene.{k}" in error) or (
+        "scene.nconmax=<larger> scene.njmax=<larger>"
+    )
+    latest = [latest_checkpoint(d) for d in dirs]
+    if all(p is None for p in latest):
+        return f"{error}; no checkpoint was written; start again with {sizes}"
+    where = (
+        latest[0].name
+        if len(dirs) == 1
+        else ", ".join(f"{d} ({p.name if p else 'none yet'})" for d, p in zip(dirs, latest))
+    )
+    target = str(dirs[0]) if len(dirs) == 1 else "<run dir>"
+    return (
+        f"{error}; the iteration in progress was not saved; latest checkpoint: {where}; continue with: "
+        f"python train.py resume={target} {sizes}"
+    )
+
+
 def atomic_write(path: Path, write) -> None:
     """``write(tmp_path)`` into a temp file in ``path``'s folder, then ``os.replace`` it onto ``path``."""
     path = Path(path)

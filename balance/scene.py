@@ -14,6 +14,7 @@ Two variants (``SceneConfig.board_attach``):
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -21,7 +22,7 @@ import warp as wp
 
 from . import assets
 from . import robot_spec as spec
-from .config import SceneConfig  # the settings, their defaults and checks
+from .config import ConfigError, SceneConfig  # the settings, their defaults and checks
 
 # mujoco_warp.OverflowType bits that mean lost contacts or constraints (ITERATIONS / LS_ITERATIONS only say the
 # solver hit its iteration cap, which is not an error), plus Newton's SOLVER_NCONMAX bit.
@@ -72,6 +73,18 @@ def preload(device, names, max_workers: int | None = None) -> dict:
 
 class CapacityError(RuntimeError):
     """A contact or constraint buffer overflowed: contacts would be dropped silently."""
+
+
+def check_minimum_sizes(cfg: SceneConfig, mj_data) -> None:
+    """Refuse ``nconmax`` / ``njmax`` below what MuJoCo Warp requires: Newton's ``SolverMuJoCo`` raises a size
+    below the contacts (``ncon``) or constraint rows (``nefc``) of the scene's first ``mj_forward`` (``mj_data``,
+    one world in its initial state) to that count, so ``config.yaml`` would not hold what ran."""
+    for key, need in (("nconmax", int(mj_data.ncon)), ("njmax", int(mj_data.nefc))):
+        if getattr(cfg, key) < need:
+            raise ConfigError(
+                f"scene.{key}={getattr(cfg, key)} is below MuJoCo Warp's minimum for this scene: the initial state "
+                f"has {need} {'contacts' if key == 'nconmax' else 'constraint rows'} per world; use scene.{key}>={need}"
+            )
 
 
 @wp.kernel
@@ -269,18 +282,21 @@ class Scene:
             inv[k] /= cfg.roller_inertia_scale
             model.body_inertia.assign(inertia)
             model.body_inv_inertia.assign(inv)
-        self.solver = newton.solvers.SolverMuJoCo(
-            model,
-            solver=cfg.solver,
-            integrator=cfg.integrator,
-            cone=cfg.cone,
-            iterations=cfg.iterations,
-            ls_iterations=cfg.ls_iterations,
-            enable_multiccd=cfg.multiccd,
-            njmax=cfg.njmax,
-            nconmax=cfg.nconmax,
-            use_mujoco_contacts=True,
-        )
+        with warnings.catch_warnings():  # a size Newton would raise is refused below, naming its minimum
+            warnings.filterwarnings("ignore", message=r".*Value for (nconmax|njmax) is changed from")
+            self.solver = newton.solvers.SolverMuJoCo(
+                model,
+                solver=cfg.solver,
+                integrator=cfg.integrator,
+                cone=cfg.cone,
+                iterations=cfg.iterations,
+                ls_iterations=cfg.ls_iterations,
+                enable_multiccd=cfg.multiccd,
+                njmax=cfg.njmax,
+                nconmax=cfg.nconmax,
+                use_mujoco_contacts=True,
+            )
+        check_minimum_sizes(cfg, self.solver.mj_data)
         self.state_0 = model.state()
         self.state_1 = model.state()
         self.control = model.control()

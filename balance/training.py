@@ -20,11 +20,12 @@ from .config import Algo, EnvSettings, Obs, TeacherModel, check_value, load_run_
 from .logger import StopTraining, quiet
 from .runner import BalanceRunner
 from .runs import (
-    CHECKPOINT_RE,
     UsageError,
+    capacity_message,
     checkpoint_config,
     default_run_dir,
     find_checkpoint,
+    latest_checkpoint,
     load_checkpoint,
     truncate_metrics,
     write_yaml,
@@ -222,10 +223,7 @@ def run(cfg, overrides=()) -> Path:
         )
         raise
     except CapacityError as e:  # lost contacts would corrupt the physics: stop, say what to raise
-        raise UsageError(
-            f"{e}; latest checkpoint: {_latest(run_dir)}; continue with: python train.py "
-            f"resume={run_dir} scene.nconmax=<larger> scene.njmax=<larger>"
-        ) from None
+        raise UsageError(capacity_message(str(e), run_dir)) from None
     distributed.finish(dist)
     say(
         f"done: {runner.current_learning_iteration + 1} iterations, checkpoint "
@@ -236,12 +234,8 @@ def run(cfg, overrides=()) -> Path:
 
 
 def _latest(run_dir: Path) -> str:
-    done = (
-        sorted(int(m.group(1)) for f in run_dir.iterdir() if (m := CHECKPOINT_RE.match(f.name)))
-        if run_dir.is_dir()
-        else []
-    )
-    return f"model_{done[-1]}.pt" if done else "none yet"
+    p = latest_checkpoint(run_dir)
+    return p.name if p else "none yet"
 
 
 def main(overrides=()) -> Path:

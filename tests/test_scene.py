@@ -1,6 +1,7 @@
 """The Newton scene on Warp's CPU device: structure, standing, kinematics, roller and board, capacities."""
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -250,14 +251,28 @@ def test_eager_and_captured_steps_identical(cpu):
     np.testing.assert_array_equal(a.joint_q(), b.joint_q())
 
 
-@pytest.mark.parametrize("setting", ["nconmax", "njmax"])
-def test_buffer_overflow_raises_naming_the_setting(cpu, setting):
-    sc = Scene(SceneConfig(**{setting: 1}), num_worlds=2, device=cpu)
+# the smallest sizes MuJoCo Warp accepts for the default scene (its initial contacts; no constraint rows): both
+# overflow within a few steps
+@pytest.mark.parametrize("setting,size", [("nconmax", 8), ("njmax", 1)])
+def test_buffer_overflow_raises_naming_the_setting(cpu, setting, size):
+    sc = Scene(SceneConfig(**{setting: size}), num_worlds=2, device=cpu)
     for _ in range(3):
         sc.step()
     with pytest.raises(CapacityError, match=f"raise scene.{setting}"):
         sc.check_capacity()
     sc.check_capacity()  # the flags were cleared by the report
+
+
+def test_capacity_below_the_solvers_minimum_is_refused_naming_it(cpu):
+    """Newton would raise nconmax=1 to the initial state's 8 contacts: refused, so config.yaml holds what ran."""
+    from balance.config import ConfigError
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("error", message=".*Value for nconmax")  # Newton does not change it either
+        with pytest.raises(
+            ConfigError, match=r"scene.nconmax=1 is below .* 8 contacts per world; use scene.nconmax>=8"
+        ):
+            Scene(SceneConfig(nconmax=1), num_worlds=2, device=cpu)
 
 
 def test_bad_config_is_one_clear_error():

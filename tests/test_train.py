@@ -297,8 +297,9 @@ def test_buffer_overflow_stops_training_with_one_clear_line(tmp_path):
     )
     assert r.returncode == 2, r.stderr[-2000:]
     err = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
-    assert len(err) == 1 and "raise scene.njmax" in err[0] and "resume=" in err[0]
+    assert len(err) == 1 and "raise scene.njmax" in err[0] and "no checkpoint was written" in err[0]
     assert "Traceback" not in r.stderr
+    assert not list((tmp_path / "r").glob("model_*.pt"))  # the first rollout overflowed: nothing was trained on it
 
 
 def test_sync_free_logger_keeps_the_last_episodes(tmp_path):

@@ -156,7 +156,11 @@ class EnvSettings(Settings):
         Int(1, MAX_OBS_HISTORY),
     )
     capture: bool = setting(True, "run each step as one captured graph (CUDA graph / Warp CPU graph)")
-    capacity_check_every: int = setting(250, "control steps between buffer-overflow checks (one host sync; 0: never)")
+    capacity_check_every: int = setting(
+        250,
+        "control steps between buffer-overflow checks, besides the checks at the end of every rollout and evaluation "
+        "(one host sync; 0: never)",
+    )
     # None: the per-world RNG streams come from ``seed``. A list of K seeds splits the worlds into K equal blocks;
     # world w of block k gets the stream that world w of a standalone env with ``seed=seeds[k]`` and
     # ``num_envs // K`` worlds gets (seed-batched training, balance/batched.py). ``seed`` is then unused.

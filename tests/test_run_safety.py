@@ -1,0 +1,74 @@
+"""No lost or mislabelled training result, on the CPU with tiny runs: buffer overflows stop a training or an
+evaluation before anything is written, resumes, signals, checkpoint retention and load errors."""
+
+import shutil
+from pathlib import Path
+
+import pytest
+from _tiny_run import TINY, tiny_run
+
+from balance import player, training
+from balance.runs import CHECKPOINT_RE
+
+
+def _checkpoints(d: Path) -> list[str]:
+    return sorted((f.name for f in d.iterdir() if CHECKPOINT_RE.match(f.name)), key=lambda n: int(n[6:-3]))
+
+
+def _one_error(capsys) -> str:
+    err = capsys.readouterr().err
+    errors = [ln for ln in err.splitlines() if ln.startswith("error:")]
+    assert len(errors) == 1 and "Traceback" not in err, err
+    return errors[0]
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory, cpu):
+    return tiny_run(tmp_path_factory.getbasetemp())
+
+
+@pytest.fixture
+def run_copy(run_dir, tmp_path):
+    d = tmp_path / "run"
+    shutil.copytree(run_dir, d)
+    return d
+
+
+# ---------------------------------------------------------------------------------------------------- overflow
+def test_an_overflowing_training_writes_no_checkpoint(tmp_path, cpu):
+    """njmax=4 overflows in the first rollout, long before the 250-step check: no checkpoint, one line."""
+    d = tmp_path / "r"
+    args = [a for a in TINY if not a.startswith("max_iterations")]
+    with pytest.raises(training.UsageError) as e:
+        training.main([*args, "max_iterations=3", "scene.njmax=4", f"run_dir={d}"])
+    msg = str(e.value)
+    assert "raise scene.njmax" in msg and "no checkpoint was written" in msg and "\n" not in msg
+    assert _checkpoints(d) == []
+
+
+def test_an_overflow_after_a_checkpoint_names_it_for_the_resume(run_copy):
+    """Resumed with njmax=4 after model_1: the iteration in progress is not saved; the hint names model_1."""
+    with pytest.raises(training.UsageError) as e:
+        training.main([f"resume={run_copy}", "max_iterations=4", "scene.njmax=4"])
+    msg = str(e.value)
+    assert "latest checkpoint: model_1.pt" in msg and f"resume={run_copy} scene.njmax=<larger>" in msg
+    assert _checkpoints(run_copy) == ["model_0.pt", "model_1.pt"]
+
+
+@pytest.mark.parametrize("episodes", [["episodes=8", "tolerance_episodes=0"], ["episodes=0", "tolerance_episodes=2"]])
+def test_an_overflowing_evaluation_writes_nothing(run_copy, capsys, episodes):
+    rc = player.main([str(run_copy / "model_1.pt"), *episodes, "num_envs=2", "scene.njmax=4"])
+    assert rc == 2
+    err = _one_error(capsys)
+    assert "raise scene.njmax" in err and "nothing was written" in err
+    assert not (run_copy / "eval").exists() or not any((run_copy / "eval").iterdir())
+    # with an explicit out_dir that did not exist: not left behind either
+    out = run_copy / "mine"
+    rc = player.main([str(run_copy / "model_1.pt"), *episodes, "num_envs=2", "scene.njmax=4", f"out_dir={out}"])
+    assert rc == 2 and "raise scene.njmax" in _one_error(capsys) and not out.exists()
+
+
+def test_a_capacity_below_the_solvers_minimum_is_refused(tmp_path, cpu):
+    with pytest.raises(training.UsageError, match=r"scene.nconmax=1 is below .*use scene.nconmax>=8"):
+        training.main([*TINY, "scene.nconmax=1", f"run_dir={tmp_path / 'r'}"])
+    assert not (tmp_path / "r" / "config.yaml").exists()
