@@ -9,7 +9,10 @@ A run directory ``runs/<mode>/<YYYYmmdd-HHMMSS>_s<seed>/`` holds
 * ``config.yaml``: the fully resolved config (also stored in every checkpoint's ``infos["config"]``);
 * ``model_<it>.pt``: rsl-rl checkpoints, written atomically (temp file in the same folder, then ``os.replace``);
   ``iter`` is the index of the last finished iteration, so a resume starts at ``iter + 1``;
-* ``metrics.csv``: one row per iteration (see :data:`balance.logger.METRIC_COLUMNS`), appended on resume;
+* ``metrics.csv``: one row per iteration (see :data:`balance.logger.METRIC_COLUMNS`), appended on resume: one
+  unbroken line of training. A resume from a checkpoint other than the latest starts a new directory
+  (:func:`branch_dir`) whose ``metrics.csv`` begins with the parent's rows up to that checkpoint
+  (:func:`copy_metrics`) and whose config names it (``parent``, ``parent_sha256``); the parent is not touched;
 * TensorBoard event files and rsl-rl's ``git/`` diffs.
 
 ``seeds=[...]`` (seed-batched training, :mod:`balance.batched`) writes one such directory per seed.
@@ -36,7 +39,8 @@ def default_run_dir(cfg, stamp: str | None = None) -> Path:
 
 
 def truncate_metrics(path: Path, start_it: int) -> None:
-    """Drop rows of iterations >= ``start_it`` (a resume from an earlier checkpoint redoes them)."""
+    """Drop rows of iterations >= ``start_it``: a resume from a run's latest checkpoint redoes the iterations logged
+    after it (an interrupted run's unsaved ones)."""
     if not path.exists():
         return
     with open(path, newline="") as f:
@@ -52,6 +56,43 @@ def truncate_metrics(path: Path, start_it: int) -> None:
             csv.writer(f).writerows(keep)
 
     atomic_write(path, write)
+
+
+def branch_dir(parent_dir: Path, it: int) -> Path:
+    """The run directory of a resume from checkpoint ``it`` of ``parent_dir`` that is not its latest:
+    ``<parent_dir>-from<it>``, or ``-from<it>-<k>`` (k = 2, 3, ...) beside an earlier branch from it."""
+    parent_dir = Path(parent_dir)
+    base = parent_dir.with_name(f"{parent_dir.name}-from{it}")
+    d, k = base, 2
+    while d.exists():
+        d, k = base.with_name(f"{base.name}-{k}"), k + 1
+    return d
+
+
+def copy_metrics(src: Path, dst: Path, start_it: int) -> None:
+    """Write the header and the rows of iterations < ``start_it`` of ``src`` (``metrics.csv``) to ``dst``, atomically:
+    a branched run's metrics begin with its parent's line of training up to the checkpoint it started from."""
+    if not Path(src).exists():
+        return
+    with open(src, newline="") as f:
+        rows = list(csv.reader(f))
+    keep = rows[:1] + [r for r in rows[1:] if r and int(r[0]) < start_it]
+
+    def write(tmp):
+        with open(tmp, "w", newline="") as f:
+            csv.writer(f).writerows(keep)
+
+    atomic_write(dst, write)
+
+
+def file_sha256(path: Path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 # ---------------------------------------------------------------------------------------------------- checkpoints

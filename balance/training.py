@@ -20,10 +20,14 @@ from .config import Algo, EnvSettings, Obs, TeacherModel, check_value, load_run_
 from .logger import StopTraining, quiet
 from .runner import BalanceRunner
 from .runs import (
+    CHECKPOINT_RE,
     UsageError,
+    branch_dir,
     capacity_message,
     checkpoint_config,
+    copy_metrics,
     default_run_dir,
+    file_sha256,
     find_checkpoint,
     latest_checkpoint,
     load_checkpoint,
@@ -100,7 +104,7 @@ def run(cfg, overrides=()) -> Path:
         return run_batched(tree, overrides)
     quiet()
     t_start = time.time()
-    resume_ckpt = None
+    resume_ckpt = parent_run = None
     start_it, env_steps, wall_time = 0, 0, 0.0
     if tree.resume:
         if tree.run_dir:
@@ -111,6 +115,12 @@ def run(cfg, overrides=()) -> Path:
         tree.resume = str(resume_ckpt)
         run_dir = resume_ckpt.parent
         start_it = int(ckpt["iter"]) + 1
+        latest = latest_checkpoint(run_dir)
+        if latest is not None and int(CHECKPOINT_RE.match(latest.name).group(1)) >= start_it:
+            parent_run = run_dir  # an earlier checkpoint: a new run, the parent's later work stays as it is
+            run_dir = branch_dir(parent_run, start_it - 1)
+            tree.parent = os.path.relpath(resume_ckpt.resolve(), run_dir.resolve())
+            tree.parent_sha256 = file_sha256(resume_ckpt)
         infos = ckpt.get("infos") or {}
         env_steps = int(infos.get("env_steps", start_it * tree.num_envs * tree.num_steps_per_env))
         wall_time = float(infos.get("wall_time_s", 0.0))
@@ -165,7 +175,9 @@ def run(cfg, overrides=()) -> Path:
         except (RuntimeError, KeyError, ValueError) as e:
             raise UsageError(f"checkpoint {resume_ckpt} does not fit this config: {str(e).splitlines()[0]}") from None
         runner.current_learning_iteration = start_it
-        if dist.is_main:
+        if dist.is_main and parent_run is not None:
+            copy_metrics(parent_run / "metrics.csv", run_dir / "metrics.csv", start_it)
+        elif dist.is_main:
             truncate_metrics(run_dir / "metrics.csv", start_it)
     elif teacher is not None:
         try:
@@ -189,7 +201,12 @@ def run(cfg, overrides=()) -> Path:
             else f"distilling {tree.teacher}, "
         )
         + f"iterations {start_it}..{tree.max_iterations - 1}"
-        + (f" (resumed from {resume_ckpt.name})" if resume_ckpt else "")
+        + (f" (resumed from {resume_ckpt.name})" if resume_ckpt and parent_run is None else "")
+        + (
+            f" (a new run from {resume_ckpt.name} of {parent_run}, not its latest checkpoint; the parent is kept)"
+            if parent_run is not None
+            else ""
+        )
         + (f"; rank {dist.rank} of {dist.world_size}, seed {seed}" if dist.distributed else "")
         + f"; set up in {time.time() - t_start:.0f} s",
         flush=True,

@@ -186,14 +186,32 @@ def test_resume_continues_the_run(run_dir, tmp_path):
     assert len(_rows(d / "metrics.csv")) == 4
 
 
-def test_resume_from_an_earlier_checkpoint_rewrites_the_later_rows(run_dir, tmp_path):
-    """resume=<model_0.pt> of a 2-iteration run: iteration 1 is trained again and logged once, not twice."""
+def test_resume_from_an_earlier_checkpoint_starts_a_new_run(run_dir, tmp_path, capsys):
+    """resume=<model_0.pt> of a 2-iteration run: a new run <run>-from0 whose metrics.csv is the parent's row 0 and
+    its own iteration 1, its config naming the parent checkpoint; every byte of the parent is kept."""
+    import hashlib
     import shutil
 
     d = tmp_path / "earlier"
     shutil.copytree(run_dir, d)
-    training.main([f"resume={d / 'model_0.pt'}"])
-    assert [int(r["iteration"]) for r in _rows(d / "metrics.csv")] == [0, 1]
+    before = {f.name: f.read_bytes() for f in d.iterdir() if f.is_file()}
+    out = training.main([f"resume={d / 'model_0.pt'}", "max_iterations=3"])
+    assert out == tmp_path / "earlier-from0"
+    assert "a new run from model_0.pt of" in capsys.readouterr().out
+    assert {f.name: f.read_bytes() for f in d.iterdir() if f.is_file()} == before
+    rows = _rows(out / "metrics.csv")
+    assert [int(r["iteration"]) for r in rows] == [0, 1, 2]  # one unbroken line: 0 from the parent, then its own
+    assert rows[0] == _rows(d / "metrics.csv")[0] and [int(r["env_steps"]) for r in rows] == [32, 64, 96]
+    assert sorted(f.name for f in out.glob("model_*.pt")) == ["model_1.pt", "model_2.pt"]
+    cfg = yaml.safe_load((out / "config.yaml").read_text())
+    assert cfg["parent"] == "../earlier/model_0.pt" and cfg["run_dir"] == str(out.resolve())
+    assert cfg["parent_sha256"] == hashlib.sha256((d / "model_0.pt").read_bytes()).hexdigest()
+    # again from the same checkpoint: a second branch beside the first
+    assert training.main([f"resume={d / 'model_0.pt'}", "max_iterations=2"]) == tmp_path / "earlier-from0-2"
+    # the branch's latest checkpoint continues the branch
+    assert training.main([f"resume={out}", "max_iterations=4"]) == out
+    assert [int(r["iteration"]) for r in _rows(out / "metrics.csv")] == [0, 1, 2, 3]
+    assert {f.name: f.read_bytes() for f in d.iterdir() if f.is_file()} == before
 
 
 # ---------------------------------------------------------------------------------------------------- subprocesses

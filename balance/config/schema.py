@@ -356,8 +356,16 @@ class RunConfig(Settings):
     num_envs: int = field_like(EnvConfig, "num_envs")
     run_dir: Optional[str] = setting(None, "null: runs/<mode>/<YYYYmmdd-HHMMSS>_s<seed>")
     resume: Optional[str] = setting(
-        None, "a checkpoint (model_<it>.pt) or a run directory (its latest checkpoint); reuses that run's config"
+        None,
+        "a checkpoint (model_<it>.pt) or a run directory (its latest checkpoint); reuses that run's config. The "
+        "latest checkpoint continues the run; an earlier one starts a new run <run dir>-from<it> (see parent)",
     )
+    parent: Optional[str] = setting(
+        None,
+        "set by resume= from an earlier checkpoint than a run's latest: the checkpoint this run branched from (its "
+        "path relative to this run directory; metrics.csv starts with the parent's rows up to it)",
+    )
+    parent_sha256: Optional[str] = setting(None, "set with parent: that checkpoint's sha256")
     console: str = setting("line", "line: one console line per iteration; full: rsl-rl's block as well", OneOf(Console))
     stop_after_s: Optional[float] = setting(
         None,
