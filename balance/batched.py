@@ -344,10 +344,7 @@ def _train_batch(cfgs, device: str, resumes=None, stop_at: float | None = None) 
                 wall_time=wall_time,
             )
         if ckpt_path is not None:
-            try:
-                runner.load(str(ckpt_path), map_location=device)
-            except (RuntimeError, KeyError, ValueError) as e:
-                raise UsageError(f"checkpoint {ckpt_path} does not fit this config: {str(e).splitlines()[0]}") from None
+            runner.resume_from(ckpt_path, device)
             runner.current_learning_iteration = start_it
             truncate_metrics(run_dir / "metrics.csv", start_it)
         runner.logger.label = f"s{s} "

@@ -199,9 +199,14 @@ def run(checkpoint, opts: PlayConfig, replace: bool = False) -> dict:
     training.seed_everything(seed)
     try:
         actor = build_actor(cfg, device)
-        actor.load_state_dict(runs.policy_state_dict(ckpt))
+        weights = runs.policy_state_dict(ckpt)
+        mismatch = runs.state_mismatch({"actor_state_dict": weights}, {"actor_state_dict": actor.state_dict()})
+        if mismatch is None:
+            actor.load_state_dict(weights)
     except Exception as e:
-        raise UsageError(f"checkpoint {ckpt_path} does not match its config: {str(e).splitlines()[0]}") from None
+        mismatch = str(e).splitlines()[0]
+    if mismatch is not None:
+        raise UsageError(f"checkpoint {ckpt_path} does not match its config: {mismatch}")
     actor.eval()
     staged = evaluates and not opts.out_dir  # a folder named by the settings: written beside it, then swapped in
     work = exp_work = None

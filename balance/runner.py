@@ -16,7 +16,7 @@ from rsl_rl.runners import OnPolicyRunner
 from .config import PpoUpdate, RunConfig, TrainConfig
 from .fast_ppo import GraphPPO, SyncFreePPO
 from .logger import RunLogger
-from .runs import REPO_ROOT, atomic_write
+from .runs import REPO_ROOT, UsageError, atomic_write, load_checkpoint, state_mismatch
 from .train_config import PPO_UPDATES, learning_rate_at, record
 
 #: ppo_update -> the algorithm class rsl-rl trains with
@@ -104,6 +104,20 @@ class BalanceRunner(OnPolicyRunner):
             "num_obs": self.env.num_obs,
             "num_actions": self.env.num_actions,
         }
+
+    def resume_from(self, path: Path, device: str) -> None:
+        """Load checkpoint ``path`` to continue training; one that does not fit this config is a
+        :class:`UsageError` naming the first tensor and both shapes."""
+        saved = load_checkpoint(path, map_location=device)
+        mismatch = state_mismatch(saved, self.alg.save())
+        del saved
+        if mismatch is None:
+            try:
+                self.load(str(path), map_location=device)
+                return
+            except (RuntimeError, KeyError, ValueError) as e:
+                mismatch = str(e).splitlines()[0]
+        raise UsageError(f"checkpoint {path} does not fit this config: {mismatch}")
 
     def save(self, path: str, infos: dict | None = None) -> None:
         """rsl-rl's checkpoint dict, written to a temp file in the same folder and renamed (atomic)."""

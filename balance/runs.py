@@ -125,6 +125,41 @@ def load_checkpoint(path: Path, map_location="cpu") -> dict:
     return ckpt
 
 
+def previous_good_checkpoint(bad: Path) -> str:
+    """What to say after the newest checkpoint ``bad`` of a run did not load: the next older one that loads and the
+    command that resumes from it (a new run beside this one), or that there is none."""
+    found = sorted(
+        ((int(m.group(1)), f) for f in bad.parent.iterdir() if (m := CHECKPOINT_RE.match(f.name)) and f != bad),
+        reverse=True,
+    )
+    for _, f in found:
+        try:
+            load_checkpoint(f)
+        except UsageError:
+            continue
+        return f"the previous good checkpoint is {f.name}; resume from it with: python train.py resume={f}"
+    return f"no earlier checkpoint of {bad.parent} loads"
+
+
+def state_mismatch(saved: dict, current: dict) -> str | None:
+    """The first tensor of the networks' state dicts (``<name>_state_dict`` entries, optimizers left out) whose
+    shape or presence differs between the checkpoint dict ``saved`` and ``current`` (the same dict of the networks
+    that this config builds): ``actor.mlp.0.weight: saved [256, 60], this config [32, 60]``; None when all fit."""
+    for part, cur in current.items():
+        if not part.endswith("_state_dict") or "optimizer" in part or not isinstance(saved.get(part), dict):
+            continue
+        name, sav = part[: -len("_state_dict")], saved[part]
+        for k, v in cur.items():
+            if k not in sav:
+                return f"{name}.{k}: not in the checkpoint, this config {list(v.shape)}"
+            if tuple(sav[k].shape) != tuple(v.shape):
+                return f"{name}.{k}: saved {list(sav[k].shape)}, this config {list(v.shape)}"
+        for k in sav:
+            if k not in cur:
+                return f"{name}.{k}: saved {list(sav[k].shape)}, not in this config"
+    return None
+
+
 def policy_state_dict(ckpt: dict) -> dict:
     """The acting policy's weights: PPO's actor, or a distilled student."""
     return ckpt["actor_state_dict"] if "actor_state_dict" in ckpt else ckpt["student_state_dict"]

@@ -31,6 +31,7 @@ from .runs import (
     find_checkpoint,
     latest_checkpoint,
     load_checkpoint,
+    previous_good_checkpoint,
     truncate_metrics,
     write_yaml,
 )
@@ -110,7 +111,12 @@ def run(cfg, overrides=()) -> Path:
         if tree.run_dir:
             raise UsageError("run_dir cannot be combined with resume: a resumed run continues in its own directory")
         resume_ckpt = find_checkpoint(tree.resume)
-        ckpt = load_checkpoint(resume_ckpt)
+        try:
+            ckpt = load_checkpoint(resume_ckpt)
+        except UsageError as e:
+            if not Path(tree.resume).expanduser().is_dir():
+                raise
+            raise UsageError(f"{e}; {previous_good_checkpoint(resume_ckpt)}") from None
         tree = apply_overrides(checkpoint_config(ckpt, resume_ckpt), overrides)
         tree.resume = str(resume_ckpt)
         run_dir = resume_ckpt.parent
@@ -170,10 +176,7 @@ def run(cfg, overrides=()) -> Path:
         wall_time=wall_time,
     )
     if resume_ckpt is not None:
-        try:
-            runner.load(str(resume_ckpt), map_location=device)
-        except (RuntimeError, KeyError, ValueError) as e:
-            raise UsageError(f"checkpoint {resume_ckpt} does not fit this config: {str(e).splitlines()[0]}") from None
+        runner.resume_from(resume_ckpt, device)
         runner.current_learning_iteration = start_it
         if dist.is_main and parent_run is not None:
             copy_metrics(parent_run / "metrics.csv", run_dir / "metrics.csv", start_it)

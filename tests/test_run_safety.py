@@ -1,6 +1,7 @@
 """No lost or mislabelled training result, on the CPU with tiny runs: buffer overflows stop a training or an
 evaluation before anything is written, resumes, signals, checkpoint retention and load errors."""
 
+import re
 import shutil
 from pathlib import Path
 
@@ -72,3 +73,42 @@ def test_a_capacity_below_the_solvers_minimum_is_refused(tmp_path, cpu):
     with pytest.raises(training.UsageError, match=r"scene.nconmax=1 is below .*use scene.nconmax>=8"):
         training.main([*TINY, "scene.nconmax=1", f"run_dir={tmp_path / 'r'}"])
     assert not (tmp_path / "r" / "config.yaml").exists()
+
+
+# ---------------------------------------------------------------------------------------------------- load errors
+def test_a_checkpoint_that_does_not_fit_names_the_tensor_and_both_shapes(run_copy, capsys):
+    import torch
+    import yaml
+
+    hidden = yaml.safe_load((run_copy / "config.yaml").read_text())["hidden_dims"]
+    with pytest.raises(training.UsageError) as e:  # train.py resume= with other network sizes
+        training.main([f"resume={run_copy}", "max_iterations=3", "hidden_dims=[32,32]"])
+    assert re.fullmatch(
+        rf"checkpoint {re.escape(str(run_copy / 'model_1.pt'))} does not fit this config: "
+        rf"actor\.mlp\.0\.weight: saved \[{hidden[0]}, \d+\], this config \[32, \d+\]",
+        str(e.value),
+    ), str(e.value)
+    assert _checkpoints(run_copy) == ["model_0.pt", "model_1.pt"]
+    # play.py (and the export sim2sim runs) of a checkpoint whose config does not fit its weights
+    ckpt = torch.load(run_copy / "model_1.pt", weights_only=False)
+    ckpt["infos"]["config"]["hidden_dims"] = [32, 32]
+    torch.save(ckpt, run_copy / "model_5.pt")
+    assert player.main([str(run_copy / "model_5.pt"), "episodes=0", "tolerance_episodes=0", "export=true"]) == 2
+    err = _one_error(capsys)
+    assert re.search(r"does not match its config: actor\.mlp\.0\.weight: saved \[\d+, \d+\], this config \[32, ", err)
+    assert not (run_copy / "exported").exists()
+
+
+def test_a_corrupt_newest_checkpoint_names_the_previous_good_one(run_copy):
+    (run_copy / "model_2.pt").write_bytes(b"PK\x03\x04 truncated")
+    with pytest.raises(training.UsageError) as e:
+        training.main([f"resume={run_copy}", "max_iterations=4"])
+    msg = str(e.value)
+    assert "model_2.pt is corrupt" in msg and "\n" not in msg
+    assert msg.endswith(
+        f"the previous good checkpoint is model_1.pt; resume from it with: python train.py "
+        f"resume={run_copy / 'model_1.pt'}"
+    )
+    (run_copy / "model_1.pt").write_bytes(b"")
+    with pytest.raises(training.UsageError, match="the previous good checkpoint is model_0.pt"):
+        training.main([f"resume={run_copy}", "max_iterations=4"])
