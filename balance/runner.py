@@ -16,7 +16,7 @@ from rsl_rl.runners import OnPolicyRunner
 from .config import PpoUpdate, RunConfig, TrainConfig
 from .fast_ppo import GraphPPO, SyncFreePPO
 from .logger import RunLogger
-from .runs import REPO_ROOT, atomic_write
+from .runs import REPO_ROOT, UsageError, atomic_write, load_checkpoint, state_mismatch
 from .train_config import PPO_UPDATES, learning_rate_at, record
 
 #: ppo_update -> the algorithm class rsl-rl trains with
@@ -27,7 +27,9 @@ ALGORITHMS = {**{PPO_UPDATES[k]: c for k, c in PPO_CLASSES.items()}, "Distillati
 
 
 class BalanceRunner(OnPolicyRunner):
-    """``OnPolicyRunner`` with atomic checkpoints that carry the run's config, and :class:`RunLogger`. The algorithm
+    """``OnPolicyRunner`` with atomic checkpoints that carry the run's config, and :class:`RunLogger`. An env with
+    ``check_capacity`` (:class:`~balance.env.BalanceEnv`) is checked for buffer overflows at the end of every rollout,
+    before the update, so no checkpoint holds a policy trained on overflowing physics. The algorithm
     that ``train_cfg`` names is handed to rsl-rl as its class (:data:`ALGORITHMS`). ``config`` is the run's typed
     tree (its console output, the distillation's learning-rate schedule, and :attr:`config`, the dict checkpoints
     carry); without it (benchmarks, tests) the console is the schema's default and checkpoints carry no config."""
@@ -51,6 +53,14 @@ class BalanceRunner(OnPolicyRunner):
         with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl prints both networks
             super().__init__(env, train_cfg, log_dir=log_dir, device=device)
         self.run_config = config
+        if hasattr(env, "check_capacity"):  # the rollout's physics checked before the update (and any checkpoint)
+            compute_returns = self.alg.compute_returns
+
+            def checked_compute_returns(obs):
+                env.check_capacity()
+                compute_returns(obs)
+
+            self.alg.compute_returns = checked_compute_returns
         #: the run's config as saved (``config.yaml``, ``infos["config"]``); torchrun adds its number of processes
         self.config = (
             {}
@@ -94,6 +104,20 @@ class BalanceRunner(OnPolicyRunner):
             "num_obs": self.env.num_obs,
             "num_actions": self.env.num_actions,
         }
+
+    def resume_from(self, path: Path, device: str) -> None:
+        """Load checkpoint ``path`` to continue training; one that does not fit this config is a
+        :class:`UsageError` naming the first tensor and both shapes."""
+        saved = load_checkpoint(path, map_location=device)
+        mismatch = state_mismatch(saved, self.alg.save())
+        del saved
+        if mismatch is None:
+            try:
+                self.load(str(path), map_location=device)
+                return
+            except (RuntimeError, KeyError, ValueError) as e:
+                mismatch = str(e).splitlines()[0]
+        raise UsageError(f"checkpoint {path} does not fit this config: {mismatch}")
 
     def save(self, path: str, infos: dict | None = None) -> None:
         """rsl-rl's checkpoint dict, written to a temp file in the same folder and renamed (atomic)."""

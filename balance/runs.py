@@ -9,7 +9,10 @@ A run directory ``runs/<mode>/<YYYYmmdd-HHMMSS>_s<seed>/`` holds
 * ``config.yaml``: the fully resolved config (also stored in every checkpoint's ``infos["config"]``);
 * ``model_<it>.pt``: rsl-rl checkpoints, written atomically (temp file in the same folder, then ``os.replace``);
   ``iter`` is the index of the last finished iteration, so a resume starts at ``iter + 1``;
-* ``metrics.csv``: one row per iteration (see :data:`balance.logger.METRIC_COLUMNS`), appended on resume;
+* ``metrics.csv``: one row per iteration (see :data:`balance.logger.METRIC_COLUMNS`), appended on resume: one
+  unbroken line of training. A resume from a checkpoint other than the latest starts a new directory
+  (:func:`branch_dir`) whose ``metrics.csv`` begins with the parent's rows up to that checkpoint
+  (:func:`copy_metrics`) and whose config names it (``parent``, ``parent_sha256``); the parent is not touched;
 * TensorBoard event files and rsl-rl's ``git/`` diffs.
 
 ``seeds=[...]`` (seed-batched training, :mod:`balance.batched`) writes one such directory per seed.
@@ -36,7 +39,8 @@ def default_run_dir(cfg, stamp: str | None = None) -> Path:
 
 
 def truncate_metrics(path: Path, start_it: int) -> None:
-    """Drop rows of iterations >= ``start_it`` (a resume from an earlier checkpoint redoes them)."""
+    """Drop rows of iterations >= ``start_it``: a resume from a run's latest checkpoint redoes the iterations logged
+    after it (an interrupted run's unsaved ones)."""
     if not path.exists():
         return
     with open(path, newline="") as f:
@@ -52,6 +56,43 @@ def truncate_metrics(path: Path, start_it: int) -> None:
             csv.writer(f).writerows(keep)
 
     atomic_write(path, write)
+
+
+def branch_dir(parent_dir: Path, it: int) -> Path:
+    """The run directory of a resume from checkpoint ``it`` of ``parent_dir`` that is not its latest:
+    ``<parent_dir>-from<it>``, or ``-from<it>-<k>`` (k = 2, 3, ...) beside an earlier branch from it."""
+    parent_dir = Path(parent_dir)
+    base = parent_dir.with_name(f"{parent_dir.name}-from{it}")
+    d, k = base, 2
+    while d.exists():
+        d, k = base.with_name(f"{base.name}-{k}"), k + 1
+    return d
+
+
+def copy_metrics(src: Path, dst: Path, start_it: int) -> None:
+    """Write the header and the rows of iterations < ``start_it`` of ``src`` (``metrics.csv``) to ``dst``, atomically:
+    a branched run's metrics begin with its parent's line of training up to the checkpoint it started from."""
+    if not Path(src).exists():
+        return
+    with open(src, newline="") as f:
+        rows = list(csv.reader(f))
+    keep = rows[:1] + [r for r in rows[1:] if r and int(r[0]) < start_it]
+
+    def write(tmp):
+        with open(tmp, "w", newline="") as f:
+            csv.writer(f).writerows(keep)
+
+    atomic_write(dst, write)
+
+
+def file_sha256(path: Path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 # ---------------------------------------------------------------------------------------------------- checkpoints
@@ -84,6 +125,41 @@ def load_checkpoint(path: Path, map_location="cpu") -> dict:
     return ckpt
 
 
+def previous_good_checkpoint(bad: Path) -> str:
+    """What to say after the newest checkpoint ``bad`` of a run did not load: the next older one that loads and the
+    command that resumes from it (a new run beside this one), or that there is none."""
+    found = sorted(
+        ((int(m.group(1)), f) for f in bad.parent.iterdir() if (m := CHECKPOINT_RE.match(f.name)) and f != bad),
+        reverse=True,
+    )
+    for _, f in found:
+        try:
+            load_checkpoint(f)
+        except UsageError:
+            continue
+        return f"the previous good checkpoint is {f.name}; resume from it with: python train.py resume={f}"
+    return f"no earlier checkpoint of {bad.parent} loads"
+
+
+def state_mismatch(saved: dict, current: dict) -> str | None:
+    """The first tensor of the networks' state dicts (``<name>_state_dict`` entries, optimizers left out) whose
+    shape or presence differs between the checkpoint dict ``saved`` and ``current`` (the same dict of the networks
+    that this config builds): ``actor.mlp.0.weight: saved [256, 60], this config [32, 60]``; None when all fit."""
+    for part, cur in current.items():
+        if not part.endswith("_state_dict") or "optimizer" in part or not isinstance(saved.get(part), dict):
+            continue
+        name, sav = part[: -len("_state_dict")], saved[part]
+        for k, v in cur.items():
+            if k not in sav:
+                return f"{name}.{k}: not in the checkpoint, this config {list(v.shape)}"
+            if tuple(sav[k].shape) != tuple(v.shape):
+                return f"{name}.{k}: saved {list(sav[k].shape)}, this config {list(v.shape)}"
+        for k in sav:
+            if k not in cur:
+                return f"{name}.{k}: saved {list(sav[k].shape)}, not in this config"
+    return None
+
+
 def policy_state_dict(ckpt: dict) -> dict:
     """The acting policy's weights: PPO's actor, or a distilled student."""
     return ckpt["actor_state_dict"] if "actor_state_dict" in ckpt else ckpt["student_state_dict"]
@@ -101,6 +177,41 @@ def checkpoint_config(ckpt: dict, path: Path) -> dict:
         with open(beside) as f:
             return yaml.safe_load(f)
     raise UsageError(f"checkpoint {path} carries no config and there is no config.yaml beside it")
+
+
+def latest_checkpoint(run_dir: Path) -> Path | None:
+    """The ``model_<it>.pt`` of highest ``it`` in ``run_dir``, or None."""
+    run_dir = Path(run_dir)
+    found = (
+        sorted((int(m.group(1)), f) for f in run_dir.iterdir() if (m := CHECKPOINT_RE.match(f.name)))
+        if run_dir.is_dir()
+        else []
+    )
+    return found[-1][1] if found else None
+
+
+def capacity_message(error: str, run_dirs) -> str:
+    """The one line of a run (or the seeds' ``run_dirs`` of a batch) stopped by a buffer overflow (``error``, the
+    :class:`~balance.scene.CapacityError`'s text): the iteration in progress is not saved; the latest checkpoint was
+    saved before the overflow (every rollout is checked before its update); the resume command raises the sizes
+    ``error`` names."""
+    dirs = [Path(run_dirs)] if isinstance(run_dirs, (str, os.PathLike)) else [Path(d) for d in run_dirs]
+    sizes = " ".join(f"scene.{k}=<larger>" for k in ("nconmax", "njmax") if f"scene.{k}" in error) or (
+        "scene.nconmax=<larger> scene.njmax=<larger>"
+    )
+    latest = [latest_checkpoint(d) for d in dirs]
+    if all(p is None for p in latest):
+        return f"{error}; no checkpoint was written; start again with {sizes}"
+    where = (
+        latest[0].name
+        if len(dirs) == 1
+        else ", ".join(f"{d} ({p.name if p else 'none yet'})" for d, p in zip(dirs, latest))
+    )
+    target = str(dirs[0]) if len(dirs) == 1 else "<run dir>"
+    return (
+        f"{error}; the iteration in progress was not saved; latest checkpoint: {where}; continue with: "
+        f"python train.py resume={target} {sizes}"
+    )
 
 
 def atomic_write(path: Path, write) -> None:

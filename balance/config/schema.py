@@ -156,7 +156,11 @@ class EnvSettings(Settings):
         Int(1, MAX_OBS_HISTORY),
     )
     capture: bool = setting(True, "run each step as one captured graph (CUDA graph / Warp CPU graph)")
-    capacity_check_every: int = setting(250, "control steps between buffer-overflow checks (one host sync; 0: never)")
+    capacity_check_every: int = setting(
+        250,
+        "control steps between buffer-overflow checks, besides the checks at the end of every rollout and evaluation "
+        "(one host sync; 0: never)",
+    )
     # None: the per-world RNG streams come from ``seed``. A list of K seeds splits the worlds into K equal blocks;
     # world w of block k gets the stream that world w of a standalone env with ``seed=seeds[k]`` and
     # ``num_envs // K`` worlds gets (seed-batched training, balance/batched.py). ``seed`` is then unused.
@@ -352,8 +356,16 @@ class RunConfig(Settings):
     num_envs: int = field_like(EnvConfig, "num_envs")
     run_dir: Optional[str] = setting(None, "null: runs/<mode>/<YYYYmmdd-HHMMSS>_s<seed>")
     resume: Optional[str] = setting(
-        None, "a checkpoint (model_<it>.pt) or a run directory (its latest checkpoint); reuses that run's config"
+        None,
+        "a checkpoint (model_<it>.pt) or a run directory (its latest checkpoint); reuses that run's config. The "
+        "latest checkpoint continues the run; an earlier one starts a new run <run dir>-from<it> (see parent)",
     )
+    parent: Optional[str] = setting(
+        None,
+        "set by resume= from an earlier checkpoint than a run's latest: the checkpoint this run branched from (its "
+        "path relative to this run directory; metrics.csv starts with the parent's rows up to it)",
+    )
+    parent_sha256: Optional[str] = setting(None, "set with parent: that checkpoint's sha256")
     console: str = setting("line", "line: one console line per iteration; full: rsl-rl's block as well", OneOf(Console))
     stop_after_s: Optional[float] = setting(
         None,
