@@ -45,6 +45,7 @@ from rsl_rl.env import VecEnv
 
 from .cli import quiet
 from .config import Algo, EnvConfig, Seeds
+from .logger import StopSignals
 from .runner import BalanceRunner
 from .runs import (
     CHECKPOINT_RE,
@@ -54,6 +55,7 @@ from .runs import (
     default_run_dir,
     find_checkpoint,
     load_checkpoint,
+    remove_stale_temporaries,
     truncate_metrics,
     write_yaml,
 )
@@ -150,7 +152,8 @@ class BatchedTrainer:
     def __init__(self, env, runners: list[BalanceRunner], rngs: list[RngState], stop_at: float | None = None):
         self.env, self.runners, self.rngs = env, runners, rngs
         self.stop_at = stop_at  # time.time() after which training stops at the end of an iteration (all seeds)
-        self.stopped_after = None  # the iteration it stopped after, when stop_at cut it short
+        self.stopped_after = None  # the iteration it stopped after, when stop_at or a signal cut it short
+        self.signals = StopSignals()  # SIGINT / SIGTERM: every seed stops at the end of the iteration
 
     def learn(self, num_learning_iterations: int, *, init_at_random_ep_len: bool) -> None:
         env, runners, rngs = self.env, self.runners, self.rngs
@@ -211,7 +214,8 @@ class BatchedTrainer:
                 )
                 if r.logger.writer is not None and it % r.cfg["save_interval"] == 0:
                     r.save(os.path.join(r.logger.log_dir, f"model_{it}.pt"))
-            if self.stop_at is not None and time.time() >= self.stop_at and it + 1 < total_it:
+            stop = (self.stop_at is not None and time.time() >= self.stop_at) or self.signals.received is not None
+            if stop and it + 1 < total_it:
                 self.stopped_after = it  # every seed has finished this iteration; the loop below saves it
                 break
         for r in runners:
@@ -275,6 +279,7 @@ def resume_batched(run_dirs, overrides=(), stop_at: float | None = None) -> list
         raise UsageError("resume_batched needs at least one run directory")
     cfgs, resumes = [], []
     for d in run_dirs:
+        remove_stale_temporaries(d)  # what a kill during a checkpoint write left behind
         ckpt_path = find_checkpoint(d)
         ckpt = load_checkpoint(ckpt_path)
         c = apply_overrides(checkpoint_config(ckpt, ckpt_path), overrides)
@@ -372,7 +377,8 @@ def _train_batch(cfgs, device: str, resumes=None, stop_at: float | None = None) 
         return run_dirs
     trainer = BatchedTrainer(env, runners, rngs, stop_at=stop_at)
     try:
-        trainer.learn(iters - start_it, init_at_random_ep_len=cfgs[0].init_at_random_ep_len and not resumes)
+        with trainer.signals:
+            trainer.learn(iters - start_it, init_at_random_ep_len=cfgs[0].init_at_random_ep_len and not resumes)
     except CapacityError as e:  # lost contacts would corrupt the physics: stop, say what to raise
         raise UsageError(capacity_message(str(e), run_dirs)) from None
     except KeyboardInterrupt:
@@ -389,12 +395,14 @@ def _train_batch(cfgs, device: str, resumes=None, stop_at: float | None = None) 
         it = r.current_learning_iteration
         if trainer.stopped_after is not None:
             print(
-                f"stopped s{s} after iteration {it} (time budget); checkpoint {d / f'model_{it}.pt'}; continue "
-                f"with: python train.py resume={d}",
+                f"stopped s{s} after iteration {it} ({trainer.signals.received or 'time budget'}); checkpoint "
+                f"{d / f'model_{it}.pt'}; continue with: python train.py resume={d}",
                 flush=True,
             )
         else:
             print(f"done s{s}: {it + 1} iterations, checkpoint {d / f'model_{it}.pt'}", flush=True)
+    if trainer.signals.received:  # the shell's code of a process the signal ended: not finished
+        raise SystemExit(trainer.signals.exit_code)
     return run_dirs
 
 

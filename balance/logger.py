@@ -11,6 +11,9 @@ import csv
 import datetime
 import io
 import math
+import signal
+import sys
+import threading
 import time
 from pathlib import Path
 
@@ -22,6 +25,44 @@ from .config import Console
 
 class StopTraining(Exception):
     """Raised by :class:`RunLogger` after the iteration that passes ``stop_after_s``."""
+
+
+class StopSignals:
+    """SIGINT (Ctrl-C) and SIGTERM (what a job scheduler sends before it kills a job) while training: the first asks
+    the run to stop at the end of the iteration in progress, with a checkpoint (:attr:`received` names the signal;
+    :class:`RunLogger` raises :class:`StopTraining` there); a second SIGINT stops at once (``KeyboardInterrupt``).
+    A context manager; outside the main thread (where Python cannot install handlers) it does nothing."""
+
+    def __init__(self):
+        self.received: str | None = None
+        self._old: dict = {}
+
+    def __enter__(self) -> StopSignals:
+        if threading.current_thread() is threading.main_thread():
+            for s in (signal.SIGINT, signal.SIGTERM):
+                self._old[s] = signal.signal(s, self._handle)
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        if self.received is not None and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.received = self.received or signal.Signals(signum).name
+        print(
+            f"\n{signal.Signals(signum).name}: stopping at the end of this iteration with a checkpoint"
+            + (" (Ctrl-C again to stop at once)" if signum == signal.SIGINT else ""),
+            file=sys.stderr,
+            flush=True,
+        )
+
+    @property
+    def exit_code(self) -> int:
+        """The shell's code for a process ended by the signal received (130 for SIGINT, 143 for SIGTERM)."""
+        return 128 + int(signal.Signals[self.received]) if self.received else 0
+
+    def __exit__(self, *exc) -> None:
+        for s, old in self._old.items():
+            signal.signal(s, old)
+        self._old = {}
 
 
 TERM_NAMES = task.REWARD_TERMS  # the env's reward terms, in the order of its log vector
@@ -70,6 +111,7 @@ class RunLogger(Logger):
         self._time_outs = None
         self.label = ""  # console-line prefix (seed-batched training: "s<seed> ")
         self.stop_at = None  # time.time() after which the run stops at the end of an iteration (stop_after_s)
+        self.stop_signals = None  # a StopSignals: SIGINT / SIGTERM stop the run at the end of the iteration
         self._columns = None  # metrics.csv's header, read once
         import torch
 
@@ -239,7 +281,9 @@ class RunLogger(Logger):
                 + f"  {_hms(self.wall_time)} elapsed  ETA {_hms(eta)}",
                 flush=True,
             )
-        if self.stop_at is not None and time.time() >= self.stop_at:
+        if (self.stop_at is not None and time.time() >= self.stop_at) or (
+            self.stop_signals is not None and self.stop_signals.received
+        ):
             raise StopTraining(it)
 
     def _append_row(self, row: dict) -> None:

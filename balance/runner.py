@@ -16,7 +16,7 @@ from rsl_rl.runners import OnPolicyRunner
 from .config import PpoUpdate, RunConfig, TrainConfig
 from .fast_ppo import GraphPPO, SyncFreePPO
 from .logger import RunLogger
-from .runs import REPO_ROOT, UsageError, atomic_write, load_checkpoint, state_mismatch
+from .runs import REPO_ROOT, UsageError, atomic_write, checkpoints, load_checkpoint, state_mismatch
 from .train_config import PPO_UPDATES, learning_rate_at, record
 
 #: ppo_update -> the algorithm class rsl-rl trains with
@@ -128,3 +128,7 @@ class BalanceRunner(OnPolicyRunner):
         saved["infos"] = self.infos() if infos is None else infos
         atomic_write(Path(path), lambda tmp: torch.save(saved, tmp))
         self.logger.save_model(path, self.current_learning_iteration)
+        keep = getattr(self.run_config, "keep_checkpoints", None)
+        if keep:  # keep_checkpoints=N: only the newest N of the run's checkpoints stay
+            for old in checkpoints(Path(path).parent)[:-keep]:
+                old.unlink(missing_ok=True)

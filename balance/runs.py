@@ -96,6 +96,24 @@ def file_sha256(path: Path) -> str:
 
 
 # ---------------------------------------------------------------------------------------------------- checkpoints
+def checkpoints(run_dir: str | os.PathLike) -> list[Path]:
+    """The ``model_<it>.pt`` files of a run directory, oldest (lowest ``it``) first."""
+    d = Path(run_dir)
+    found = (
+        sorted((int(m.group(1)), f) for f in d.iterdir() if (m := CHECKPOINT_RE.match(f.name))) if d.is_dir() else []
+    )
+    return [f for _, f in found]
+
+
+def remove_stale_temporaries(run_dir: str | os.PathLike) -> list[Path]:
+    """Delete the temporary files an interrupted checkpoint write left in ``run_dir`` (``.model_<it>.pt.tmp<pid>``,
+    see :func:`atomic_write`); returns them."""
+    stale = sorted(Path(run_dir).glob(".model_*.pt.tmp*"))
+    for f in stale:
+        f.unlink(missing_ok=True)
+    return stale
+
+
 def find_checkpoint(path: str | os.PathLike) -> Path:
     """A checkpoint file as given, or the latest ``model_<it>.pt`` (highest ``it``) of a run directory."""
     p = Path(path).expanduser()

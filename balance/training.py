@@ -18,7 +18,7 @@ from pathlib import Path
 
 from .cli import quiet
 from .config import Algo, Obs, TeacherModel, load_run_config
-from .logger import StopTraining
+from .logger import StopSignals, StopTraining
 from .runner import BalanceRunner
 from .runs import (
     CHECKPOINT_RE,
@@ -33,6 +33,7 @@ from .runs import (
     latest_checkpoint,
     load_checkpoint,
     previous_good_checkpoint,
+    remove_stale_temporaries,
     truncate_metrics,
     write_yaml,
 )
@@ -108,6 +109,7 @@ def run(cfg, overrides=()) -> Path:
         tree = apply_overrides(checkpoint_config(ckpt, resume_ckpt), overrides)
         tree.resume = str(resume_ckpt)
         run_dir = resume_ckpt.parent
+        remove_stale_temporaries(run_dir)  # what a kill during a checkpoint write left behind
         start_it = int(ckpt["iter"]) + 1
         latest = latest_checkpoint(run_dir)
         if latest is not None and int(CHECKPOINT_RE.match(latest.name).group(1)) >= start_it:
@@ -212,16 +214,22 @@ def run(cfg, overrides=()) -> Path:
                 "iterations); use max_iterations"
             )
         runner.logger.stop_at = t_start + float(tree.stop_after_s)
+    signals = StopSignals()
+    runner.logger.stop_signals = signals
     try:
-        runner.learn(remaining, init_at_random_ep_len=tree.init_at_random_ep_len and resume_ckpt is None)
+        with signals:
+            runner.learn(remaining, init_at_random_ep_len=tree.init_at_random_ep_len and resume_ckpt is None)
     except StopTraining as e:
         it = int(e.args[0])
         runner.save(str(run_dir / f"model_{it}.pt"))
+        why = signals.received or f"stop_after_s={tree.stop_after_s}"
         say(
-            f"stopped after iteration {it} (stop_after_s={tree.stop_after_s}); checkpoint "
-            f"{run_dir / f'model_{it}.pt'}; continue with: python train.py resume={run_dir}",
+            f"stopped after iteration {it} ({why}); checkpoint {run_dir / f'model_{it}.pt'}; continue with: "
+            f"python train.py resume={run_dir}",
             flush=True,
         )
+        if signals.received:  # the shell's code of a process the signal ended: not finished
+            raise SystemExit(signals.exit_code) from None
         return run_dir
     except KeyboardInterrupt:
         print(

@@ -112,3 +112,94 @@ def test_a_corrupt_newest_checkpoint_names_the_previous_good_one(run_copy):
     (run_copy / "model_1.pt").write_bytes(b"")
     with pytest.raises(training.UsageError, match="the previous good checkpoint is model_0.pt"):
         training.main([f"resume={run_copy}", "max_iterations=4"])
+
+
+# ---------------------------------------------------------------------------------------------------- signals
+def _train_until_signal(args, sig, cwd, after_lines=1):
+    """``python train.py <args>``; ``sig`` once ``after_lines`` iteration lines are printed. Returns (rc, out, err)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import threading
+
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=f"{root}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
+    p = subprocess.Popen(
+        [sys.executable, str(root / "train.py"), *args],
+        cwd=cwd,
+        env=env,
+        text=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    err = []
+    reader = threading.Thread(target=lambda: err.append(p.stderr.read()))
+    reader.start()
+    out, seen = [], 0
+    for line in p.stdout:
+        out.append(line)
+        if re.match(r"^(s\d+ )?it\s+\d+/", line):
+            seen += 1
+            if seen == after_lines:
+                p.send_signal(getattr(signal, sig))
+    rc = p.wait(timeout=600)
+    reader.join()
+    return rc, "".join(out), "".join(err)
+
+
+@pytest.mark.parametrize("sig, code", [("SIGTERM", 143), ("SIGINT", 130)])
+def test_a_signal_saves_the_iteration_in_progress_and_resume_goes_on(tmp_path, cpu, sig, code):
+    """SIGTERM (a job scheduler's) or Ctrl-C: the run stops at the end of the iteration in progress with its
+    checkpoint (save_interval is far away), says so in one line with the resume command, exits with the shell's
+    code for the signal; resume continues from that checkpoint to the end."""
+    run = tmp_path / "run"
+    args = [a for a in TINY if not a.startswith(("max_iterations", "save_interval"))]
+    rc, out, err = _train_until_signal(
+        args + ["max_iterations=400", "save_interval=1000", f"run_dir={run}"], sig, tmp_path
+    )
+    assert rc == code, (out[-2000:], err[-2000:])
+    assert f"{sig}: stopping at the end of this iteration" in err and "Traceback" not in err
+    m = re.search(
+        rf"^stopped after iteration (\d+) \({sig}\); checkpoint .*model_(\d+)\.pt; continue with: "
+        rf"python train\.py resume={re.escape(str(run))}$",
+        out,
+        re.M,
+    )
+    assert m and m[1] == m[2], out[-2000:]
+    it = int(m[1])
+    assert it < 399 and _checkpoints(run) == ["model_0.pt"] + [f"model_{it}.pt"] * (it > 0)  # rsl-rl saves 0
+    rows = (run / "metrics.csv").read_text().splitlines()[1:]
+    assert [int(r.split(",")[0]) for r in rows] == list(range(it + 1))
+    training.main([f"resume={run}", f"max_iterations={it + 3}"])
+    rows = (run / "metrics.csv").read_text().splitlines()[1:]
+    assert [int(r.split(",")[0]) for r in rows] == list(range(it + 3))  # one unbroken line of training
+
+
+def test_seed_batched_training_stops_every_seed_on_a_signal(tmp_path, cpu):
+    args = [a for a in TINY if not a.startswith(("max_iterations", "save_interval", "seed="))]
+    rc, out, err = _train_until_signal(
+        args + ["seeds=[3,4]", "max_iterations=400", "save_interval=1000", f"run_dir={tmp_path / 'b'}"],
+        "SIGTERM",
+        tmp_path,
+        after_lines=2,
+    )
+    assert rc == 143, (out[-2000:], err[-2000:])
+    stopped = re.findall(r"^stopped s(\d) after iteration (\d+) \(SIGTERM\); checkpoint", out, re.M)
+    assert [s for s, _ in stopped] == ["3", "4"] and stopped[0][1] == stopped[1][1]
+    for s in (3, 4):
+        assert _checkpoints(tmp_path / "b" / f"s{s}")[-1] == f"model_{stopped[0][1]}.pt"
+
+
+def test_keep_checkpoints_keeps_the_newest(tmp_path, cpu):
+    run = tmp_path / "run"
+    args = [a for a in TINY if not a.startswith(("max_iterations", "save_interval"))]
+    training.main(args + ["max_iterations=4", "save_interval=1", "keep_checkpoints=2", f"run_dir={run}"])
+    assert _checkpoints(run) == ["model_2.pt", "model_3.pt"]
+
+
+def test_resume_removes_what_an_interrupted_checkpoint_write_left(run_copy):
+    stale = run_copy / ".model_7.pt.tmp12345"
+    stale.write_bytes(b"")  # a kill during atomic_write leaves this 0-byte file
+    training.main([f"resume={run_copy}", "max_iterations=3"])
+    assert not stale.exists() and "model_2.pt" in _checkpoints(run_copy)

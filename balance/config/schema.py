@@ -369,8 +369,12 @@ class RunConfig(Settings):
     console: str = setting("line", "line: one console line per iteration; full: rsl-rl's block as well", OneOf(Console))
     stop_after_s: Optional[float] = setting(
         None,
-        "wall seconds: after the iteration that passes it, save a checkpoint and stop (exit 0); resume= continues",
+        "wall seconds from the start of the command (the set-up counted): after the iteration that passes them, save "
+        "a checkpoint and stop (exit 0); resume= continues",
         Number(gt=0, text="a number of seconds > 0 or null", null=True),
+    )
+    keep_checkpoints: Optional[int] = setting(
+        None, "null: keep every checkpoint; N: keep only the newest N model_<it>.pt of the run", Int(1, null=True)
     )
 
 

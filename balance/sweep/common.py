@@ -39,6 +39,7 @@ NON_PROTOCOL = {
     "world_size",
     "save_interval",
     "stop_after_s",
+    "keep_checkpoints",
 }
 EVAL_EXCLUDED = ("mode", "out_dir")  # set by the sweep
 EVAL_NON_PROTOCOL = ("device",)  # evaluating on another device does not make an evaluation stale
