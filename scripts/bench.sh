@@ -8,11 +8,11 @@
 # Without options it runs the README's table: worlds 1024-16384, the env step and PPO at 3 substeps.
 set -o pipefail
 [ $# -ge 1 ] || { echo "usage: bash scripts/bench.sh OUT_DIR [python -m balance.bench options ...]" >&2; exit 2; }
-OUT=$(realpath -m "$1"); shift
+DEST=$(realpath -m "$1"); shift
 PY=${PYTHON:-python3}
 cd "$(dirname "$0")/.."   # the repository (train.py, play.py); the paths given were made absolute first
-mkdir -p "$OUT"
+mkdir -p "$DEST"
 [ $# -gt 0 ] || set -- worlds=[1024,4096,8192,16384] env=true ppo=3 profile=4096 steps=100 warmup=10
 { echo "# card: $(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null || echo CPU)"
-  echo "# $PY -m balance.bench $* json=$OUT/bench.json md=$OUT/bench.md"; } > "$OUT/bench.log"
-$PY -m balance.bench "$@" json="$OUT/bench.json" md="$OUT/bench.md" 2>&1 | tee -a "$OUT/bench.log"
+  echo "# $PY -m balance.bench $* json=$DEST/bench.json md=$DEST/bench.md"; } > "$DEST/bench.log"
+$PY -m balance.bench "$@" json="$DEST/bench.json" md="$DEST/bench.md" 2>&1 | tee -a "$DEST/bench.log"

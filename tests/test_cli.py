@@ -124,7 +124,7 @@ def test_an_unknown_key_is_one_did_you_mean_line(name, tmp_path):
 def _documented_command_lines() -> list[tuple[str, str, list[str]]]:
     """(file, module, arguments) of every ``python -m balance.{bench,curves,physics_study,mjcf,sim2sim}`` command in
     README.md, DEVELOPERS.md, results/**/*.md and results/*.sh (continuation lines joined, ``$B`` expanded as the
-    script defines it, ``$OUT``, ``$n`` and ``N`` filled in)."""
+    script defines it, ``$DEST``, ``$n`` and ``N`` filled in)."""
     files = [ROOT / "README.md", ROOT / "DEVELOPERS.md"] + [
         Path(p)
         for p in sorted(
@@ -141,7 +141,7 @@ def _documented_command_lines() -> list[tuple[str, str, list[str]]]:
             for m in re.finditer(r"python -m balance\.(bench|curves|physics_study|mjcf|sim2sim)\b([^`\n]*)", line):
                 if m.start() > 0 and line[m.start() - 1] == '"':
                     continue  # the definition of $B
-                tail = re.split(r"\s(?:2>&1|\||#|>)", m[2])[0].replace("$OUT", "/tmp/out").replace("$n", "3")
+                tail = re.split(r"\s(?:2>&1|\||#|>)", m[2])[0].replace("$DEST", "/tmp/out").replace("$n", "3")
                 tail = tail.replace("[N]", "[3]")
                 out.append((f.relative_to(ROOT).as_posix(), m[1], shlex.split(tail)))
     return out

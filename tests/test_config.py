@@ -236,7 +236,7 @@ def test_a_documented_override_composes_to_its_value(override, key, value):
 
 
 def _documented_command_lines():
-    """train.py command lines (with their continuation lines; also through results/gpu_train.sh) in the docs."""
+    """train.py command lines (with their continuation lines; also through scripts/train_chunk.sh) in the docs."""
     files = [ROOT / "README.md", ROOT / "DEVELOPERS.md"] + [
         Path(p) for p in glob.glob(str(ROOT / "results/**/*.md"), recursive=True)
     ]
@@ -249,7 +249,7 @@ def _documented_command_lines():
             while cmd.rstrip().endswith("\\") and i + 1 < len(lines):
                 i += 1
                 cmd = cmd.rstrip()[:-1] + " " + lines[i]
-            script = re.search(r"\b(train\.py|gpu_train\.sh)\s", cmd)  # gpu_train.sh RUN_DIR STOP_S overrides
+            script = re.search(r"\b(train\.py|train_chunk\.sh)\s", cmd)  # train_chunk.sh RUN_DIR STOP_S overrides
             if script:
                 tail = cmd[script.end() :].split("#")[0]
                 tokens = re.findall(r"(?<![\w./-])([a-z_][\w.]*=(?:\[[^\]\s]*\]|[^\s`'\"|),;]+))", tail)

@@ -1,5 +1,5 @@
 """One-off: the sweep records (``records/<mode>/s<seed>/``, see ``balance/sweep/``) of the runs that finished
-before the sweep kept records -- FA, FL, PA and PL, seeds 1 and 2 (sessions 6 and 7, 2026-12-12) -- rebuilt from
+before the sweep kept records -- FA, FL, PA and PL, seeds 1 and 2 (2026-12-12) -- rebuilt from
 what this folder had committed, because their run dirs (ignored, machine-local) were lost with that checkout.
 
     python results/repro/reconstruct_records.py          # writes records/{FA,FL,PA,PL}/s{1,2}/, then checks them
