@@ -13,7 +13,7 @@ The seeds are genuinely independent: seed s inside a batch gives the same result
 * rsl-rl draws from the global torch RNG (network initialization, action sampling, mini-batch permutations,
   ``init_at_random_ep_len``). Each policy keeps its own copy of the global RNG states (python, numpy, torch CPU and
   the CUDA device), seeded as :func:`balance.training.run` seeds a standalone run, and swapped in around every call
-  into that policy (:class:`RngState`).
+  into that policy (:class:`~balance.train_config.RngState`).
 
 Each seed's ``config.yaml`` is the config of the equivalent standalone run (``seed=<s>``, ``seeds: null``), so
 ``python train.py resume=<that run dir>`` continues one seed on its own. Run directories: ``run_dir=D`` gives
@@ -30,16 +30,13 @@ continues several seeds' runs together on one env (each as its standalone resume
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import datetime
 import os
-import random
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 from rsl_rl.env import VecEnv
 
@@ -61,6 +58,7 @@ from .runs import (
 )
 from .scene import CapacityError
 from .train_config import (
+    RngState,
     apply_overrides,
     compose,
     env_overrides,
@@ -71,42 +69,6 @@ from .train_config import (
     seed_everything,
     typed,
 )
-
-
-class RngState:
-    """One policy's copy of the global RNGs: python's ``random``, numpy's legacy global, torch's CPU generator and
-    (on CUDA) the device's generator. Created as :func:`balance.train_config.seed_everything` leaves them."""
-
-    def __init__(self, seed: int, device: str):
-        self.cuda = torch.device(device) if str(device).startswith("cuda") else None
-        outer = self._get()
-        seed_everything(int(seed))
-        self.state = self._get()
-        self._set(outer)
-
-    def _get(self):
-        s = [random.getstate(), np.random.get_state(), torch.get_rng_state()]
-        if self.cuda is not None:
-            s.append(torch.cuda.get_rng_state(self.cuda))
-        return s
-
-    def _set(self, s) -> None:
-        random.setstate(s[0])
-        np.random.set_state(s[1])
-        torch.set_rng_state(s[2])
-        if self.cuda is not None:
-            torch.cuda.set_rng_state(s[3], self.cuda)
-
-    @contextlib.contextmanager
-    def active(self):
-        """Swap this policy's RNG states in for the block; afterwards store them and put the outer ones back."""
-        outer = self._get()
-        self._set(self.state)
-        try:
-            yield
-        finally:
-            self.state = self._get()
-            self._set(outer)
 
 
 class EnvSlice(VecEnv):
@@ -135,6 +97,12 @@ class EnvSlice(VecEnv):
 
     def get_observations(self):
         return self.env.get_observations()[self.rows].clone()
+
+    def world_state(self):
+        return self.env.world_state(self.rows)
+
+    def load_world_state(self, state) -> None:
+        self.env.load_world_state(state, self.rows)
 
     def step(self, actions):
         raise RuntimeError("an EnvSlice is not stepped on its own; BatchedTrainer steps the whole env")
@@ -330,7 +298,7 @@ def _train_batch(cfgs, device: str, resumes=None, stop_at: float | None = None) 
     except ValueError as e:
         raise UsageError(str(e)) from None
 
-    runners, rngs = [], []
+    runners, rngs, inexact = [], [], []
     start_it = 0
     for k, (s, c) in enumerate(zip(seeds, cfgs)):
         run_dir = Path(c.run_dir)
@@ -348,10 +316,12 @@ def _train_batch(cfgs, device: str, resumes=None, stop_at: float | None = None) 
                 env_steps=env_steps,
                 wall_time=wall_time,
             )
+        runner.rng = rng
         if ckpt_path is not None:
             runner.resume_from(ckpt_path, device)
             runner.current_learning_iteration = start_it
             truncate_metrics(run_dir / "metrics.csv", start_it)
+            inexact.append((s, runner.load_continuation(ckpt_path)))
         runner.logger.label = f"s{s} "
         write_yaml(run_dir / "config.yaml", runner.config)
         runners.append(runner)
@@ -366,8 +336,10 @@ def _train_batch(cfgs, device: str, resumes=None, stop_at: float | None = None) 
         + (f" (resumed from model_{start_it - 1}.pt)" if resumes else ""),
         flush=True,
     )
+    why = dict(inexact)
     for s, d in zip(seeds, run_dirs):
-        print(f"  s{s}: {d}", flush=True)
+        note = f" (not an exact continuation: {why[s]}; its worlds start from a reset)" if why.get(s) else ""
+        print(f"  s{s}: {d}{note}", flush=True)
     if iters - start_it <= 0:
         print(
             f"nothing to do: the runs have {start_it} iterations and max_iterations={iters}"

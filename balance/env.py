@@ -490,6 +490,77 @@ class BalanceEnv(VecEnv):
         for dst, src in saved:
             wp.copy(dst, src)
 
+    #: the MuJoCo Warp data that carries over from one physics step to the next (the solver's warm start above all)
+    SOLVER_STATE = ("qpos", "qvel", "qacc", "qacc_warmstart", "act", "ctrl", "time", "qfrc_applied", "xfrc_applied")
+
+    def _world_arrays(self) -> dict:
+        """Every array that a step carries over to the next, by name, each with its worlds along the first axis (a
+        multiple of ``num_envs`` rows): the physics state, the solver's warm start, the per-world RNG streams, the
+        randomized gains, the action and sensor buffers, the observations and the episode bookkeeping. What is fixed
+        at construction (the randomized masses come from the seed) is not here."""
+        s, d = self.scene, self.scene.solver.mjw_data
+        arrays = {
+            "joint_q": s.state_0.joint_q,
+            "joint_qd": s.state_0.joint_qd,
+            "body_q": s.state_0.body_q,
+            "body_qd": s.state_0.body_qd,
+            "joint_target_q": s.control.joint_target_q,
+            "joint_target_ke": s.model.joint_target_ke,
+            "joint_target_kd": s.model.joint_target_kd,
+            "push_force": s.push_force,
+            "push_coverage": s.push_coverage,
+            "rng": self.rng,
+            "prev_target": self.prev_target,
+            "obs": self.obs,
+            "actor_obs": self.actor_obs,
+            "held_obs": self.held_obs,
+            "ep_len": self.ep_len,
+            "ep_sum": self.ep_sum,
+            "last_sum": self.last_sum,
+            "counts": self.counts,
+            "episode_length_buf": self.episode_length_buf,
+        }
+        arrays.update({f"solver.{k}": getattr(d, k) for k in self.SOLVER_STATE})
+        return arrays
+
+    def world_state(self, rows: slice = slice(None)) -> dict[str, np.ndarray]:
+        """The state of the worlds ``rows`` (all by default) after the last step, as host arrays (one host sync):
+        with :meth:`load_world_state` into an env of the same config, the next steps are those this env would take.
+        A resumed training run continues from it exactly (:mod:`balance.runner`)."""
+        n = self.num_envs
+        out = {}
+        for name, a in self._world_arrays().items():
+            host = a.cpu().numpy() if isinstance(a, torch.Tensor) else a.numpy()
+            out[name] = host.reshape(n, -1)[rows].copy()
+        return out
+
+    def load_world_state(self, state: dict[str, np.ndarray], rows: slice = slice(None)) -> None:
+        """Put :meth:`world_state` back into the worlds ``rows``. A state of another config (other arrays or
+        shapes) is a ``ValueError`` naming the first difference; nothing is changed then."""
+        arrays = self._world_arrays()
+        n = self.num_envs
+        if set(state) != set(arrays):
+            extra, missing = sorted(set(state) - set(arrays)), sorted(set(arrays) - set(state))
+            raise ValueError(f"the saved world state has {extra or 'no extra arrays'}, lacks {missing or 'nothing'}")
+        staged = []
+        for name, a in arrays.items():
+            host = a.cpu().numpy() if isinstance(a, torch.Tensor) else a.numpy()
+            full = host.reshape(n, -1).copy()
+            if full[rows].shape != np.shape(state[name]):
+                raise ValueError(
+                    f"the saved world state's {name} is {list(np.shape(state[name]))}, this env's {list(full[rows].shape)}"
+                )
+            full[rows] = state[name]
+            staged.append((a, full.reshape(host.shape)))
+        for a, full in staged:
+            if isinstance(a, torch.Tensor):
+                a.copy_(torch.from_numpy(full))
+            else:
+                a.assign(full)
+        import newton
+
+        self.scene.solver.notify_model_changed(newton.ModelFlags.JOINT_DOF_FORCE_PROPERTIES)  # the loaded gains
+
     # ------------------------------------------------------------------ VecEnv API
     def reset_all(self):
         """Reset every world (start of training / evaluation)."""

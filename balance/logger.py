@@ -286,6 +286,35 @@ class RunLogger(Logger):
         ):
             raise StopTraining(it)
 
+    def window_state(self) -> dict:
+        """What the next iterations' statistics read from earlier ones: each world's unfinished episode (return and
+        length so far) and the last :attr:`RING` finished episodes; :meth:`load_window_state` puts them back."""
+        return {
+            "cur_reward_sum": self.cur_reward_sum.cpu(),
+            "cur_episode_length": self.cur_episode_length.cpu(),
+            "ring": self._ring.cpu(),
+            "ring_head": int(self._ring_head),
+            "ring_count": int(self._ring_count),
+            "rewbuffer": list(self.rewbuffer),
+            "lenbuffer": list(self.lenbuffer),
+        }
+
+    def load_window_state(self, state: dict) -> None:
+        if tuple(state["cur_reward_sum"].shape) != tuple(self.cur_reward_sum.shape):
+            raise ValueError(
+                f"the saved episode windows are of {state['cur_reward_sum'].shape[0]} worlds, "
+                f"this run has {self.cur_reward_sum.shape[0]}"
+            )
+        self.cur_reward_sum.copy_(state["cur_reward_sum"])
+        self.cur_episode_length.copy_(state["cur_episode_length"])
+        self._ring.copy_(state["ring"])
+        self._ring_head.fill_(state["ring_head"])
+        self._ring_count.fill_(state["ring_count"])
+        self.rewbuffer.clear()
+        self.rewbuffer.extend(state["rewbuffer"])
+        self.lenbuffer.clear()
+        self.lenbuffer.extend(state["lenbuffer"])
+
     def _append_row(self, row: dict) -> None:
         new = not self.csv_path.exists() or self.csv_path.stat().st_size == 0
         if new or self._columns is None:  # a resumed run keeps its file's columns (an older file may have fewer)

@@ -16,8 +16,18 @@ from rsl_rl.runners import OnPolicyRunner
 from .config import PpoUpdate, RunConfig, TrainConfig
 from .fast_ppo import GraphPPO, SyncFreePPO
 from .logger import RunLogger
-from .runs import REPO_ROOT, UsageError, atomic_write, checkpoints, load_checkpoint, state_mismatch
-from .train_config import PPO_UPDATES, learning_rate_at, record
+from .runs import (
+    CHECKPOINT_RE,
+    REPO_ROOT,
+    STATE_RE,
+    UsageError,
+    atomic_write,
+    checkpoints,
+    load_checkpoint,
+    state_mismatch,
+    state_path,
+)
+from .train_config import PPO_UPDATES, RngState, learning_rate_at, record
 
 #: ppo_update -> the algorithm class rsl-rl trains with
 PPO_CLASSES = {PpoUpdate.RSL_RL: PPO, PpoUpdate.SYNC_FREE: SyncFreePPO, PpoUpdate.GRAPH: GraphPPO}
@@ -32,7 +42,16 @@ class BalanceRunner(OnPolicyRunner):
     before the update, so no checkpoint holds a policy trained on overflowing physics. The algorithm
     that ``train_cfg`` names is handed to rsl-rl as its class (:data:`ALGORITHMS`). ``config`` is the run's typed
     tree (its console output, the distillation's learning-rate schedule, and :attr:`config`, the dict checkpoints
-    carry); without it (benchmarks, tests) the console is the schema's default and checkpoints carry no config."""
+    carry); without it (benchmarks, tests) the console is the schema's default and checkpoints carry no config.
+
+    Beside each checkpoint ``model_<it>.pt`` it writes ``state_<it>.pt`` (:meth:`continuation_state`: the worlds,
+    the RNG states, the episode windows), keeping it for the newest checkpoint only; :meth:`load_continuation` puts
+    it back, so that a run stopped and resumed from its latest checkpoint goes on exactly as it would have without
+    the stop (bit for bit on the CPU; on CUDA the same state, but kernels that sum with atomics in varying order and
+    the re-recorded CUDA-graph update make it a statistically equivalent continuation, not an identical one)."""
+
+    #: the policy's RNG states when they are not the process's global ones (a seed of a seed-batched run)
+    rng: RngState | None = None
 
     def __init__(
         self,
@@ -119,16 +138,65 @@ class BalanceRunner(OnPolicyRunner):
                 mismatch = str(e).splitlines()[0]
         raise UsageError(f"checkpoint {path} does not fit this config: {mismatch}")
 
-    def save(self, path: str, infos: dict | None = None) -> None:
-        """rsl-rl's checkpoint dict, written to a temp file in the same folder and renamed (atomic)."""
+    def continuation_state(self) -> dict | None:
+        """What a resume needs, besides the checkpoint, to go on exactly as this run would: the env's world state
+        (physics, solver warm start, per-world RNG streams, randomized gains, sensor buffers, observations, episode
+        counters), the RNG states that rsl-rl draws from and the logger's episode windows. ``None`` for an env
+        without :meth:`~balance.env.BalanceEnv.world_state`, and under torchrun (each rank's worlds are its own)."""
+        if not hasattr(self.env, "world_state") or self.is_distributed:
+            return None
+        return {
+            "iter": self.current_learning_iteration,
+            "env": self.env.world_state(),
+            "rng": self.rng.state if self.rng is not None else RngState.capture(self.device),
+            "logger": self.logger.window_state(),
+        }
+
+    def load_continuation(self, checkpoint: Path) -> str | None:
+        """Load the ``state_<it>.pt`` of ``checkpoint`` (:meth:`continuation_state`) after :meth:`resume_from`;
+        returns why it could not (then the worlds start from a reset and the RNGs from the seed), or ``None``."""
         import torch
 
+        path = state_path(checkpoint)
+        if not path.is_file():
+            return f"{path.name} is not there"
+        try:
+            state = torch.load(path, map_location="cpu", weights_only=False)
+            if not isinstance(state, dict) or state.get("iter") != int(
+                CHECKPOINT_RE.match(path.name.replace("state_", "model_")).group(1)
+            ):
+                return f"{path.name} is not the state of {Path(checkpoint).name}"
+            self.env.load_world_state(state["env"])
+            self.logger.load_window_state(state["logger"])
+        except ValueError as e:
+            return f"{path.name} does not fit this config ({e})"
+        except Exception as e:  # truncated or foreign file
+            return f"{path.name} is unreadable ({type(e).__name__})"
+        if self.rng is not None:
+            self.rng.state = state["rng"]
+        else:
+            RngState.apply(state["rng"], self.device)
+        return None
+
+    def save(self, path: str, infos: dict | None = None) -> None:
+        """rsl-rl's checkpoint dict, written to a temp file in the same folder and renamed (atomic), after its
+        ``state_<it>.pt`` (:meth:`continuation_state`; the older ones are removed once the checkpoint is there)."""
+        import torch
+
+        path = Path(path)
+        state = self.continuation_state()
+        if state is not None:
+            atomic_write(state_path(path), lambda tmp: torch.save(state, tmp))
         saved = self.alg.save()
         saved["iter"] = self.current_learning_iteration
         saved["infos"] = self.infos() if infos is None else infos
-        atomic_write(Path(path), lambda tmp: torch.save(saved, tmp))
-        self.logger.save_model(path, self.current_learning_iteration)
+        atomic_write(path, lambda tmp: torch.save(saved, tmp))
+        self.logger.save_model(str(path), self.current_learning_iteration)
+        if state is not None:
+            for old in path.parent.iterdir():
+                if STATE_RE.match(old.name) and old.name != state_path(path).name:
+                    old.unlink(missing_ok=True)
         keep = getattr(self.run_config, "keep_checkpoints", None)
         if keep:  # keep_checkpoints=N: only the newest N of the run's checkpoints stay
-            for old in checkpoints(Path(path).parent)[:-keep]:
+            for old in checkpoints(path.parent)[:-keep]:
                 old.unlink(missing_ok=True)

@@ -30,6 +30,8 @@ from .config import UsageError
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 CHECKPOINT_RE = re.compile(r"^model_(\d+)\.pt$")
+#: ``state_<it>.pt``: the run's state at ``model_<it>.pt`` that an exact continuation needs (:func:`state_path`)
+STATE_RE = re.compile(r"^state_(\d+)\.pt$")
 
 
 # ---------------------------------------------------------------------------------------------------- run directories
@@ -105,10 +107,21 @@ def checkpoints(run_dir: str | os.PathLike) -> list[Path]:
     return [f for _, f in found]
 
 
+def state_path(checkpoint: str | os.PathLike) -> Path:
+    """``state_<it>.pt`` beside ``model_<it>.pt``: the worlds, the RNG states and the episode windows at that
+    checkpoint, with which a resume continues exactly as the run would have gone on
+    (:meth:`balance.runner.BalanceRunner.continuation_state`). A run keeps it for its newest checkpoint only."""
+    p = Path(checkpoint)
+    m = CHECKPOINT_RE.match(p.name)
+    if m is None:
+        raise ValueError(f"{p} is not a model_<iteration>.pt checkpoint")
+    return p.with_name(f"state_{m.group(1)}.pt")
+
+
 def remove_stale_temporaries(run_dir: str | os.PathLike) -> list[Path]:
     """Delete the temporary files an interrupted checkpoint write left in ``run_dir`` (``.model_<it>.pt.tmp<pid>``,
-    see :func:`atomic_write`); returns them."""
-    stale = sorted(Path(run_dir).glob(".model_*.pt.tmp*"))
+    ``.state_<it>.pt.tmp<pid>``, see :func:`atomic_write`); returns them."""
+    stale = sorted([*Path(run_dir).glob(".model_*.pt.tmp*"), *Path(run_dir).glob(".state_*.pt.tmp*")])
     for f in stale:
         f.unlink(missing_ok=True)
     return stale

@@ -8,6 +8,7 @@ resumed run's saved config with the user's overrides on top (:func:`apply_overri
 
 from __future__ import annotations
 
+import contextlib
 import random
 import sys
 
@@ -84,6 +85,58 @@ def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed % 2**32)
     torch.manual_seed(seed)
+
+
+class RngState:
+    """A copy of the global RNGs that training draws from: python's ``random``, numpy's legacy global, torch's CPU
+    generator and, on CUDA, the device's generator. ``RngState(seed, device)`` holds them as
+    :func:`seed_everything` leaves them; :meth:`active` swaps them in for a block (one policy of a seed-batched
+    run); :meth:`capture` and :meth:`apply` read and set the global ones (a checkpoint's continuation state)."""
+
+    def __init__(self, seed: int | None, device: str):
+        self.cuda = _cuda_device(device)
+        outer = self.capture(device)
+        if seed is not None:
+            seed_everything(int(seed))
+        self.state = self.capture(device)
+        self.apply(outer, device)
+
+    @staticmethod
+    def capture(device: str) -> list:
+        """The global RNG states, as :meth:`apply` takes them."""
+        import torch
+
+        s = [random.getstate(), np.random.get_state(), torch.get_rng_state()]
+        if (cuda := _cuda_device(device)) is not None:
+            s.append(torch.cuda.get_rng_state(cuda))
+        return s
+
+    @staticmethod
+    def apply(state: list, device: str) -> None:
+        import torch
+
+        random.setstate(state[0])
+        np.random.set_state(state[1])
+        torch.set_rng_state(state[2])
+        if (cuda := _cuda_device(device)) is not None and len(state) > 3:
+            torch.cuda.set_rng_state(state[3], cuda)
+
+    @contextlib.contextmanager
+    def active(self):
+        """Swap these RNG states in for the block; afterwards store them and put the outer ones back."""
+        outer = self.capture(self.cuda or "cpu")
+        self.apply(self.state, self.cuda or "cpu")
+        try:
+            yield
+        finally:
+            self.state = self.capture(self.cuda or "cpu")
+            self.apply(outer, self.cuda or "cpu")
+
+
+def _cuda_device(device):
+    import torch
+
+    return torch.device(device) if str(device).startswith("cuda") else None
 
 
 def env_overrides(cfg) -> dict:

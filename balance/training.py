@@ -165,9 +165,11 @@ def run(cfg, overrides=()) -> Path:
         env_steps=env_steps,
         wall_time=wall_time,
     )
+    inexact = None  # why a resume cannot continue exactly (no state_<it>.pt of its checkpoint, another config)
     if resume_ckpt is not None:
         runner.resume_from(resume_ckpt, device)
         runner.current_learning_iteration = start_it
+        inexact = runner.load_continuation(resume_ckpt) if not dist.distributed else "torchrun saves no world state"
         if dist.is_main and parent_run is not None:
             copy_metrics(parent_run / "metrics.csv", run_dir / "metrics.csv", start_it)
         elif dist.is_main:
@@ -195,6 +197,7 @@ def run(cfg, overrides=()) -> Path:
         )
         + f"iterations {start_it}..{tree.max_iterations - 1}"
         + (f" (resumed from {resume_ckpt.name})" if resume_ckpt and parent_run is None else "")
+        + (f" (not an exact continuation: {inexact}; the worlds start from a reset)" if inexact else "")
         + (
             f" (a new run from {resume_ckpt.name} of {parent_run}, not its latest checkpoint; the parent is kept)"
             if parent_run is not None

@@ -211,3 +211,50 @@ def test_preload_compiles_exactly_the_named_modules_a_step_loads(cpu):
     assert set(r["preloaded"]) == set(PHYSICS_MODULES + TASK_MODULES)
     for name, h in r["preloaded"].items():
         assert len(h) == 1 and r["execs"][name] == h, name  # one variant on the device, the one preloaded
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [{}, {"mode": "PLS-R", "obs": "deployable", "sensor_noise": True, "obs_latency": 1, "roller_sensor": True}],
+    ids=["paper", "deployable-noisy-late"],
+)
+def test_a_loaded_world_state_continues_exactly(cpu, overrides):
+    """world_state after 50 steps (resets, randomized gains, noisy late sensors included), loaded into a fresh env of
+    the same config that took other steps before: the next 50 steps are those of the original env. Without the load
+    they are not (the control)."""
+    kw = {"mode": "PLS-RP", "num_envs": 4, "device": cpu, "seed": 7, **overrides}
+    gen = torch.Generator().manual_seed(0)
+    a = make_env(**kw)
+    actions = [2 * torch.rand(4, a.num_actions, generator=gen) - 1 for _ in range(100)]
+
+    def run(env, steps):
+        out = []
+        for t in steps:
+            o, r, d, _ = env.step(actions[t])
+            out.append(torch.cat([o["policy"].flatten(), o["critic"].flatten(), r, d.float()]))
+        return torch.stack(out)
+
+    run(a, range(50))
+    assert a.termination_counts() != dict.fromkeys(a.termination_counts(), 0)  # resets happened
+    state = a.world_state()
+    expected = run(a, range(50, 100))
+    b = make_env(**kw)
+    run(b, range(7))
+    control = run(b, range(50, 100))
+    assert not torch.equal(control, expected)
+    b = make_env(**kw)
+    run(b, range(7))
+    b.load_world_state(state)
+    assert torch.equal(run(b, range(50, 100)), expected)
+
+
+def test_a_world_state_of_another_config_is_refused_whole(cpu):
+    a = make_env("PLS-RP", num_envs=4, device=cpu)
+    b = make_env("PLS-RP", num_envs=2, device=cpu)
+    before = b.world_state()
+    with pytest.raises(ValueError, match=r"the saved world state's joint_q is \[4, 37\], this env's \[2, 37\]"):
+        b.load_world_state(a.world_state())
+    after = b.world_state()
+    assert all(np.array_equal(before[k], after[k]) for k in before)  # nothing was changed
+    with pytest.raises(ValueError, match="lacks"):
+        b.load_world_state({k: v for k, v in before.items() if k != "rng"})

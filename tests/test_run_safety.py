@@ -203,3 +203,74 @@ def test_resume_removes_what_an_interrupted_checkpoint_write_left(run_copy):
     stale.write_bytes(b"")  # a kill during atomic_write leaves this 0-byte file
     training.main([f"resume={run_copy}", "max_iterations=3"])
     assert not stale.exists() and "model_2.pt" in _checkpoints(run_copy)
+
+
+# ---------------------------------------------------------------------------------------------------- exact continuation
+TIMING = ("wall_time_s", "steps_per_s", "collect_time_s", "learn_time_s")
+
+
+def _metrics(run: Path) -> list[dict]:
+    import csv
+
+    with open(run / "metrics.csv", newline="") as f:
+        return [{k: v for k, v in row.items() if k not in TIMING} for row in csv.DictReader(f)]
+
+
+def _same_weights(a: Path, b: Path) -> bool:
+    import torch
+
+    x, y = torch.load(a, weights_only=False), torch.load(b, weights_only=False)
+    keys = ("actor_state_dict", "critic_state_dict")
+    opt = lambda c: [t for s in c["optimizer_state_dict"]["state"].values() for t in s.values()]  # noqa: E731
+    return all(torch.equal(x[k][n], y[k][n]) for k in keys for n in x[k]) and all(
+        torch.equal(p, q) for p, q in zip(opt(x), opt(y))
+    )
+
+
+EXACT = [a for a in TINY if not a.startswith(("max_iterations", "save_interval"))] + ["save_interval=1000"]
+
+
+def test_a_run_stopped_by_sigterm_and_resumed_is_the_uninterrupted_run(tmp_path, cpu):
+    """SIGTERM mid-run, then resume: metrics.csv (all but its timing columns), weights and optimizer state at the
+    end are those of the same run trained without a stop. The state_<it>.pt beside the checkpoint is what makes it
+    so: resumed without it, the run goes on from reset worlds and differs."""
+    ref = training.main(EXACT + ["max_iterations=12", f"run_dir={tmp_path / 'ref'}"])
+    run = tmp_path / "run"
+    rc, out, err = _train_until_signal(EXACT + ["max_iterations=12", f"run_dir={run}"], "SIGTERM", tmp_path)
+    assert rc == 143, (out[-2000:], err[-2000:])
+    it = int(re.search(r"^stopped after iteration (\d+)", out, re.M)[1])
+    assert it < 11 and sorted(f.name for f in run.glob("state_*.pt")) == [f"state_{it}.pt"]
+    blind = tmp_path / "blind"
+    shutil.copytree(run, blind)
+    (blind / f"state_{it}.pt").unlink()
+    training.main([f"resume={run}"])
+    assert _metrics(run) == _metrics(ref)
+    assert _same_weights(run / "model_11.pt", ref / "model_11.pt")
+    assert sorted(f.name for f in run.glob("state_*.pt")) == ["state_11.pt"]  # the newest checkpoint's only
+    training.main([f"resume={blind}"])
+    assert _metrics(blind)[: it + 1] == _metrics(ref)[: it + 1] and _metrics(blind) != _metrics(ref)
+
+
+def test_a_seed_batch_stopped_and_resumed_is_the_uninterrupted_batch(tmp_path, cpu):
+    from balance import batched
+
+    args = [a for a in EXACT if not a.startswith("seed=")] + ["seeds=[3,4]", "max_iterations=10"]
+    batched.main(args + [f"run_dir={tmp_path / 'ref'}"])
+    rc, out, err = _train_until_signal(args + [f"run_dir={tmp_path / 'b'}"], "SIGTERM", tmp_path, after_lines=2)
+    assert rc == 143, (out[-2000:], err[-2000:])
+    assert int(re.search(r"^stopped s3 after iteration (\d+)", out, re.M)[1]) < 9
+    batched.resume_batched([tmp_path / "b" / "s3", tmp_path / "b" / "s4"])
+    for s in ("s3", "s4"):
+        assert _metrics(tmp_path / "b" / s) == _metrics(tmp_path / "ref" / s), s
+        assert _same_weights(tmp_path / "b" / s / "model_9.pt", tmp_path / "ref" / s / "model_9.pt"), s
+
+
+def test_a_resume_that_cannot_be_exact_says_why(run_copy, capsys):
+    (run_copy / "state_1.pt").unlink()
+    training.main([f"resume={run_copy}", "max_iterations=3"])
+    assert (
+        "(not an exact continuation: state_1.pt is not there; the worlds start from a reset)" in capsys.readouterr().out
+    )
+    (run_copy / "state_2.pt").write_bytes(b"garbage")
+    training.main([f"resume={run_copy}", "max_iterations=4"])
+    assert "not an exact continuation: state_2.pt is unreadable" in capsys.readouterr().out
