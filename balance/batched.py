@@ -249,7 +249,7 @@ def resume_batched(run_dirs, overrides=(), stop_at: float | None = None) -> list
     for d in run_dirs:
         remove_stale_temporaries(d)  # what a kill during a checkpoint write left behind
         ckpt_path = find_checkpoint(d)
-        ckpt = load_checkpoint(ckpt_path)
+        ckpt = load_checkpoint(ckpt_path, resume=True)
         c = apply_overrides(checkpoint_config(ckpt, ckpt_path), overrides)
         if c.seeds is not None:
             raise UsageError(f"{ckpt_path}: its config is a batch's (seeds={list(c.seeds)}), not one seed's")

@@ -127,7 +127,7 @@ class BalanceRunner(OnPolicyRunner):
     def resume_from(self, path: Path, device: str) -> None:
         """Load checkpoint ``path`` to continue training; one that does not fit this config is a
         :class:`UsageError` naming the first tensor and both shapes."""
-        saved = load_checkpoint(path, map_location=device)
+        saved = load_checkpoint(path, map_location=device, resume=True)
         mismatch = state_mismatch(saved, self.alg.save())
         del saved
         if mismatch is None:

@@ -140,8 +140,10 @@ def find_checkpoint(path: str | os.PathLike) -> Path:
     return p
 
 
-def load_checkpoint(path: Path, map_location="cpu") -> dict:
-    """``torch.load`` an rsl-rl checkpoint; a missing, unreadable or foreign file is a :class:`UsageError`."""
+def load_checkpoint(path: Path, map_location="cpu", resume: bool = False) -> dict:
+    """``torch.load`` an rsl-rl checkpoint; a missing, unreadable or foreign file is a :class:`UsageError`. A
+    weights-only checkpoint (:func:`weights_only`: no optimizer state) evaluates, exports and teaches as any
+    other; with ``resume=True`` (training goes on from it) it is a :class:`UsageError` too."""
     import torch
 
     try:
@@ -149,11 +151,23 @@ def load_checkpoint(path: Path, map_location="cpu") -> dict:
     except Exception as e:  # truncated zip, pickle garbage, wrong format
         msg = (str(e).splitlines() or ["unreadable"])[0].split(". ")[0][:160]
         raise UsageError(f"checkpoint {path} is corrupt or not a checkpoint ({type(e).__name__}: {msg})") from None
-    needed = ("actor_state_dict", "critic_state_dict", "optimizer_state_dict", "iter")
-    distilled = ("student_state_dict", "teacher_state_dict", "optimizer_state_dict", "iter")  # algo=distill
+    needed = ("actor_state_dict", "critic_state_dict", "iter")
+    distilled = ("student_state_dict", "teacher_state_dict", "iter")  # algo=distill
     if not isinstance(ckpt, dict) or (any(k not in ckpt for k in needed) and any(k not in ckpt for k in distilled)):
-        raise UsageError(f"checkpoint {path} is not an rsl-rl 5.x checkpoint (it lacks {', '.join(needed)})")
+        lacks = ", ".join(needed + ("optimizer_state_dict",))
+        raise UsageError(f"checkpoint {path} is not an rsl-rl 5.x checkpoint (it lacks {lacks})")
+    if resume and "optimizer_state_dict" not in ckpt:
+        raise UsageError(
+            f"checkpoint {path} holds the weights only (no optimizer state): it can be evaluated, exported or "
+            "teach, not be resumed"
+        )
     return ckpt
+
+
+def weights_only(ckpt: dict) -> dict:
+    """A checkpoint dict without what only training on needs (the optimizer state): about a third of the size, for
+    the final policies a result keeps (:func:`load_checkpoint` reads it; ``play.py`` evaluates it)."""
+    return {k: v for k, v in ckpt.items() if "optimizer" not in k}
 
 
 def previous_good_checkpoint(bad: Path) -> str:

@@ -101,7 +101,7 @@ def run(cfg, overrides=()) -> Path:
             raise UsageError("run_dir cannot be combined with resume: a resumed run continues in its own directory")
         resume_ckpt = find_checkpoint(tree.resume)
         try:
-            ckpt = load_checkpoint(resume_ckpt)
+            ckpt = load_checkpoint(resume_ckpt, resume=True)
         except UsageError as e:
             if not Path(tree.resume).expanduser().is_dir():
                 raise

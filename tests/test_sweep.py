@@ -162,9 +162,12 @@ def test_rerun_skips_finished_runs(first, tmp_path):
 
 
 def test_records_stand_in_for_a_lost_runs_folder(first, tmp_path, capsys):
-    """Every finished, evaluated run is recorded in <out>/records (config, curve columns, evaluation); on a machine
-    without the runs folder a rerun neither trains nor evaluates them and writes the same tables; training them on
-    or evaluating them otherwise is refused in one line."""
+    """Every finished, evaluated run is recorded in <out>/records (config, curve columns, evaluation, the final
+    weights); on a machine without the runs folder a rerun neither trains nor evaluates them and writes the same
+    tables; training them on is refused in one line; other eval settings re-evaluate them from the record's weights
+    (a record without them: refused in one line too)."""
+    from balance.runs import UsageError, load_checkpoint
+
     for m in ("PLS-R", "PLS-RP"):
         for s in (1, 2):
             rd, rec = first.runs / m / f"s{s}", first.out / "records" / m / f"s{s}"
@@ -175,8 +178,16 @@ def test_records_stand_in_for_a_lost_runs_folder(first, tmp_path, capsys):
             kept = _rows(rec / "metrics.csv")
             assert list(kept[0]) == list(sweep.RECORD_COLUMNS)
             assert kept == [{k: x[k] for k in sweep.RECORD_COLUMNS} for x in _rows(rd / "metrics.csv")]
+            weights, full = load_checkpoint(rec / "model_1.pt"), load_checkpoint(rd / "model_1.pt")
+            assert "optimizer_state_dict" not in weights and weights["iter"] == full["iter"] == 1
+            assert all(torch.equal(weights["actor_state_dict"][k], v) for k, v in full["actor_state_dict"].items())
+            assert (rec / "model_1.pt").stat().st_size < (rd / "model_1.pt").stat().st_size / 2
+            with pytest.raises(UsageError, match="holds the weights only .*not be resumed"):
+                load_checkpoint(rec / "model_1.pt", resume=True)
     out = tmp_path / "out"  # a new checkout: the results folder, no runs folder beside it
     shutil.copytree(first.out, out)
+    for rec in (out / "records" / "PLS-R").iterdir():  # PLS-R's records without their weights (older records)
+        (rec / "model_1.pt").unlink()
     before = {n: (out / n).read_text() for n in ("table_vi.md", "thresholds.md", "curves_per_seed.csv")}
     stamp = (out / "records" / "PLS-R" / "s1" / "record.json").read_text()
     capsys.readouterr()
@@ -190,15 +201,25 @@ def test_records_stand_in_for_a_lost_runs_folder(first, tmp_path, capsys):
     readme = (out / "README.md").read_text()
     assert "Known from their records only (`records/`: config, curve, evaluation): PLS-R s1, PLS-R s2" in readme
     assert sweep.main(["status", f"out={out}"]) == 0
-    assert "PLS-RP  s2   trained (2 it), evaluated (its record only: no checkpoint)" in capsys.readouterr().out
+    status = capsys.readouterr().out
+    assert "PLS-R   s2   trained (2 it), evaluated (its record only: no checkpoint)" in status, status
+    assert "PLS-RP  s2   trained (2 it), evaluated (its record and final weights only)" in status, status
     for args, text in (
         (["modes=[PLS-R]", "max_iterations=3"], "so it cannot train on to 3"),
-        (["eval.episodes=6"], "evaluated with other eval settings"),
+        (["modes=[PLS-RP]", "max_iterations=3"], "with the final weights only), so it cannot train on to 3"),
+        (["modes=[PLS-R]", "eval.episodes=6"], "evaluated with other eval settings"),
     ):
         assert sweep.main([f"out={out}", *args]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "holds no checkpoint, only this sweep's record of its 2 iterations" in err[0], err
         assert text in err[0], err
+    assert not (tmp_path / "runs").exists()
+    assert sweep.main([f"out={out}", "modes=[PLS-RP]", "eval.episodes=6"]) == 0  # re-evaluated from the weights
+    assert "PLS-RP: s1 trained (2 it), to evaluate (its record and final weights only)" in capsys.readouterr().out
+    for s in (1, 2):
+        rec = out / "records" / "PLS-RP" / f"s{s}" / "sweep_eval"
+        assert json.loads((rec / "options.json").read_text())["episodes"] == 6
+        assert json.loads((rec / "eval.json").read_text())["iteration"] == 1
     assert not (tmp_path / "runs").exists()
     shutil.rmtree(out / "records" / "PLS-RP" / "s2")  # neither run dir nor record: that seed's training is lost
     assert sweep.main(["aggregate", f"out={out}"]) == 0

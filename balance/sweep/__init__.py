@@ -30,10 +30,11 @@ State: ``<out>/sweep.json`` (the manifest) records the runs folder, the sweep's 
 The files stay the truth about progress: a (mode, seed) is *finished* when its run dir holds
 ``model_<max_iterations - 1>.pt`` (or later), *evaluated* when ``<run dir>/sweep_eval/eval.json`` belongs to its
 latest checkpoint and to the current eval settings. Each finished, evaluated run is also copied (config, the
-curve columns of metrics.csv, the evaluation) to ``<out>/records/<mode>/s<seed>/``, kept with the results: a run
-whose run dir is gone (the runs folder is machine-local) counts as its record says, finished and evaluated, and
-is neither trained nor evaluated again (training it on or re-evaluating it needs its run dir back, and is refused
-in one line). Rerunning a command therefore skips finished runs, resumes
+curve columns of metrics.csv, the evaluation, the final policy's weights without the optimizer state) to
+``<out>/records/<mode>/s<seed>/``, kept with the results: a run whose run dir is gone (the runs folder is
+machine-local) counts as its record says, finished and evaluated, and is not trained again (training it on needs
+its run dir back, and is refused in one line); with other eval settings (another disturbance protocol, more
+episodes) it is re-evaluated from the record's weights, into the record. Rerunning a command therefore skips finished runs, resumes
 unfinished ones from their latest checkpoint, and a larger ``max_iterations`` continues finished ones. Fresh
 seeds of a mode train in one seed-batched simulation (:func:`balance.batched.run_batched`); seeds that stand at
 the same checkpoint resume together (:func:`balance.batched.resume_batched`). A rerun reuses the recorded

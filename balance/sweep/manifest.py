@@ -9,7 +9,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from ..modes import MODES
-from ..runs import CHECKPOINT_RE, UsageError, atomic_write
+from ..runs import CHECKPOINT_RE, UsageError, atomic_write, load_checkpoint, weights_only
 from .common import (
     EVAL_DIR,
     EVAL_EXCLUDED,
@@ -115,14 +115,18 @@ def read_record(record_dir: Path) -> dict | None:
 def write_record(out: Path, mode: str, seed: int, run_dir: Path, iteration: int) -> Path:
     """Copy what the tables need of a finished, evaluated run into ``<out>/records/<mode>/s<seed>/``: its
     ``config.yaml``, the curve columns of its ``metrics.csv`` (up to ``iteration``), ``sweep_eval/eval.json`` and
-    ``options.json``, then ``record.json`` (written last: a record without it is incomplete and ignored)."""
+    ``options.json``, the final policy's weights (``model_<iteration>.pt`` without the optimizer state, ~0.5 MB:
+    what re-evaluating it needs), then ``record.json`` (written last: a record without it is incomplete and
+    ignored)."""
     rec = record_dir_of(out, mode, seed)
     run_dir = Path(run_dir)
     names = ("config.yaml", f"{EVAL_DIR}/eval.json", f"{EVAL_DIR}/options.json")
+    final = f"model_{int(iteration)}.pt"
     old = read_record(rec)
     if (
         old is not None
         and int(old["iteration"]) == int(iteration)
+        and ((rec / final).is_file() or not (run_dir / final).is_file())
         and all(
             (rec / n).is_file() and (rec / n).read_bytes() == (run_dir / n).read_bytes()
             for n in names
@@ -131,6 +135,14 @@ def write_record(out: Path, mode: str, seed: int, run_dir: Path, iteration: int)
     ):
         return rec  # up to date (a re-aggregation does not rewrite it)
     (rec / EVAL_DIR).mkdir(parents=True, exist_ok=True)
+    if (run_dir / final).is_file():
+        import torch
+
+        weights = weights_only(load_checkpoint(run_dir / final))
+        atomic_write(rec / final, lambda tmp: torch.save(weights, tmp))
+        for f in rec.iterdir():  # one final policy per record
+            if CHECKPOINT_RE.match(f.name) and f.name != final:
+                f.unlink()
     with open(run_dir / "metrics.csv", newline="") as f:
         reader = csv.DictReader(f)
         cols = [c for c in RECORD_COLUMNS if c in (reader.fieldnames or [])]
@@ -191,6 +203,8 @@ def run_state(runs: Path, mode: str, seed: int, target: int, opts=None, out: Pat
         "run_dir": rd,
         "source": src,
         "record_only": rec is not None,
+        # the checkpoint an evaluation reads: the run's latest, or the final weights a record keeps
+        "checkpoint": None if it is None else src / f"model_{it}.pt",
         "target": target,
         "iteration": it,
         "iterations": 0 if it is None else it + 1,
@@ -209,7 +223,7 @@ def run_state(runs: Path, mode: str, seed: int, target: int, opts=None, out: Pat
                 saved = json.loads(oj.read_text()) if oj.is_file() else None
                 want = {k: v for k, v in asdict(opts).items() if k not in EVAL_NON_PROTOCOL + EVAL_EXCLUDED}
                 same_opts = saved is not None and {k: saved.get(k, EVAL_LEGACY.get(k)) for k in want} == want
-                if rec is not None and saved is not None and not same_opts:
+                if rec is not None and saved is not None and not same_opts and not st["checkpoint"].is_file():
                     # a record cannot be re-evaluated: it counts with the protocols it ran, if nothing else differs
                     same_opts = all(saved.get(k) == v for k, v in want.items() if k in saved or k not in EVAL_LEGACY)
             st["evaluated"] = it is not None and e.get("iteration") == it and same_opts

@@ -68,8 +68,13 @@ def _describe(st: dict, evaluate: bool) -> str:
     if st["iteration"] is None:
         return f"new (target {st['target']} it)"
     if st["record_only"]:
-        s = f"trained ({st['iterations']} it)" + (", evaluated" if st["evaluated"] or not evaluate else "")
-        return s + " (its record only: no checkpoint)"
+        if not st["checkpoint"].is_file():
+            s = f"trained ({st['iterations']} it)" + (", evaluated" if st["evaluated"] or not evaluate else "")
+            return s + " (its record only: no checkpoint)"
+        s = f"trained ({st['iterations']} it)"
+        if evaluate:
+            s += ", evaluated" if st["evaluated"] else ", to evaluate"
+        return s + " (its record and final weights only)"
     if not st["finished"]:
         return f"at model_{st['iteration']}.pt of {st['target']} it, to resume"
     s = f"trained ({st['iterations']} it)"
@@ -176,16 +181,16 @@ def evaluate_mode(st: Settings, man: Manifest, mode: str, device: str, card: str
     opts = eval_options(st.eval_overrides, st.device)
     for s in st.plan[mode]:
         state = run_state(st.runs, mode, s, st.targets[(mode, s)], opts, out=st.out)
-        if not state["finished"] or state["evaluated"] or state["record_only"]:
-            continue
-        rd = state["run_dir"]
-        out = rd / EVAL_DIR
+        if not state["finished"] or state["evaluated"] or not state["checkpoint"].is_file():
+            continue  # (a record without the final weights cannot be evaluated again)
+        out = state["source"] / EVAL_DIR  # the run dir's, or the record's (a run known from its record)
         out.mkdir(parents=True, exist_ok=True)
         o = player.PlayConfig(**dict(asdict(opts), out_dir=str(out)))
         t0 = time.time()
-        res = player.run(rd / f"model_{state['iteration']}.pt", o, replace=True)  # the run's latest evaluation
+        res = player.run(state["checkpoint"], o, replace=True)  # the run's latest evaluation
         _write_json(out / "options.json", {k: v for k, v in asdict(opts).items() if k not in EVAL_EXCLUDED})
-        write_record(st.out, mode, s, rd, state["iteration"])
+        if not state["record_only"]:
+            write_record(st.out, mode, s, state["run_dir"], state["iteration"])
         man.data["evaluations"].append(
             {
                 "mode": mode,

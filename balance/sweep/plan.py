@@ -156,17 +156,19 @@ def resolve_settings(args: Args, man: Manifest) -> Settings:
                     )
             if not x["record_only"]:
                 continue
-            # a run known only from its record cannot train on or be evaluated again
+            # a run known only from its record cannot train on; without its final weights, not be evaluated again
             what = (
                 f"{m} s{s}: {x['run_dir']} holds no checkpoint, only this sweep's record of its {x['iterations']} "
-                f"iterations ({_shown(rd)})"
+                f"iterations ({_shown(rd)}"
+                + (", with the final weights only" if x["checkpoint"].is_file() else "")
+                + ")"
             )
             if not x["finished"]:
                 raise UsageError(
                     f"{what}, so it cannot train on to {x['target']}; bring the run dir back, or delete "
                     "the record to train it again from 0"
                 )
-            if args.evaluate and not x["evaluated"]:
+            if args.evaluate and not x["evaluated"] and not x["checkpoint"].is_file():
                 raise UsageError(
                     f"{what}, evaluated with other eval settings than this command's; keep the sweep's "
                     "eval settings, bring the run dir back, or delete the record to train it again"
