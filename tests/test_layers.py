@@ -39,6 +39,7 @@ LAYERS = {
         "balance.sweep",
         "balance.sweep.*",
         "balance.bench",
+        "balance.precompile",
         "balance.curves",
         "balance.physics_study",
     ],

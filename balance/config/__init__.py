@@ -19,7 +19,8 @@ Four modules, each name re-exported here (``from balance.config import X``):
 
 * :mod:`balance.config.tools`: the options of the other commands: :class:`EvalConfig` (evaluation episodes and
   the disturbance protocols of ``play.py``), :class:`Sim2SimConfig` (``python -m balance.sim2sim``),
-  :class:`SweepConfig` (``python -m balance.sweep``) and :class:`BenchConfig` (``python -m balance.bench``).
+  :class:`SweepConfig` (``python -m balance.sweep``), :class:`BenchConfig` (``python -m balance.bench``) and
+  :class:`PrecompileConfig` (``python -m balance.precompile``).
 
 * :mod:`balance.config.hydra`: the tree on the command line and in Hydra. :func:`register` stores the training
   schema in the ConfigStore (``ppo_schema``: :class:`TrainConfig`; ``distill_schema``:
@@ -124,7 +125,7 @@ from .schema import (
     TeacherModel,
     TrainConfig,
 )
-from .tools import BenchConfig, EvalConfig, Sim2SimConfig, SweepConfig
+from .tools import BenchConfig, EvalConfig, PrecompileConfig, Sim2SimConfig, SweepConfig
 
 __all__ = [
     # fields
@@ -191,6 +192,7 @@ __all__ = [
     "Sim2SimConfig",
     "SweepConfig",
     "BenchConfig",
+    "PrecompileConfig",
     # hydra
     "CONFIG_DIR",
     "GROUPS",

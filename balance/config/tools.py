@@ -1,12 +1,13 @@
 """The options of the tools around training, each field written once with ``setting(default, help, check)``:
 evaluation (:class:`EvalConfig`, ``play.py``), the second simulator (:class:`Sim2SimConfig`,
-``python -m balance.sim2sim``), seed sweeps (:class:`SweepConfig`) and the benchmark (:class:`BenchConfig`).
+``python -m balance.sim2sim``), seed sweeps (:class:`SweepConfig`), the benchmark (:class:`BenchConfig`) and the
+ahead-of-time CUDA kernel build (:class:`PrecompileConfig`).
 """
 
 from __future__ import annotations
 
 import typing
-from dataclasses import dataclass
+from dataclasses import MISSING, dataclass
 from typing import Any, Dict, List, Optional, Tuple
 
 from .fields import (
@@ -200,6 +201,22 @@ class SweepConfig(Settings):
         "this command's time budget [s] (not part of the sweep's settings)",
         Number(gt=0, text="a number of seconds > 0", null=True, finite=True, show_raw=True),
     )
+
+
+@dataclass
+class PrecompileConfig(Settings):
+    """Ahead-of-time CUDA kernel build options (``python -m balance.precompile``)."""
+
+    out: str = setting(MISSING, "the Warp kernel cache to fill (WARP_CACHE_PATH on the GPU node)", Folder())
+    arch: List[int] = setting([90], "CUDA architectures (90: H100, H200; 80: A100; 89: L40S, RTX 4090)")
+    only: Optional[str] = setting(None, "compile only the Warp modules whose name starts with this (null: all)")
+
+    def rules(self) -> None:
+        if not self.arch or any(a < 50 or a > 200 for a in self.arch):
+            raise ConfigError(
+                f"arch={render(self.arch)} is not allowed; it must be a non-empty list of CUDA architectures "
+                "such as [90] or [80,90]"
+            )
 
 
 @dataclass
