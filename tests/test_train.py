@@ -320,6 +320,24 @@ def test_buffer_overflow_stops_training_with_one_clear_line(tmp_path):
     assert not list((tmp_path / "r").glob("model_*.pt"))  # the first rollout overflowed: nothing was trained on it
 
 
+def _run_logger(folder, cfg: dict, n: int):
+    """A single-process CPU :class:`~balance.logger.RunLogger` of ``n`` worlds writing into ``folder``."""
+    from balance.logger import RunLogger
+
+    return RunLogger(
+        log_dir=str(folder),
+        cfg=cfg,
+        env_cfg={},
+        num_envs=n,
+        is_distributed=False,
+        gpu_world_size=1,
+        gpu_global_rank=0,
+        device="cpu",
+        csv_path=Path(folder) / "m.csv",
+        console="line",
+    )
+
+
 def test_sync_free_logger_keeps_the_last_episodes(tmp_path):
     """The device ring behind mean reward / episode length holds what rsl-rl's deque of the last 100 episodes
     holds (same multiset), and the per-env sums restart at each episode end; random rewards and dones."""
@@ -331,18 +349,7 @@ def test_sync_free_logger_keeps_the_last_episodes(tmp_path):
 
     n, steps = 16, 400
     cfg = {"algorithm": {}, "num_steps_per_env": 8}
-    lg = RunLogger(
-        log_dir=str(tmp_path),
-        cfg=cfg,
-        env_cfg={},
-        num_envs=n,
-        is_distributed=False,
-        gpu_world_size=1,
-        gpu_global_rank=0,
-        device="cpu",
-        csv_path=tmp_path / "m.csv",
-        console="line",
-    )
+    lg = _run_logger(tmp_path, cfg, n)
     lg.writer = object()  # as after init_logging_writer
     gen = torch.Generator().manual_seed(3)
     ref_r, ref_l = deque(maxlen=RunLogger.RING), deque(maxlen=RunLogger.RING)
@@ -377,7 +384,6 @@ def test_sync_free_logger_sums_the_env_log_on_the_device(tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     from balance.env import _LOG_NAMES, PackedLog
-    from balance.logger import RunLogger
 
     n = 8
     cfg = {"algorithm": {}, "num_steps_per_env": 8, "logger": "tensorboard"}
@@ -392,18 +398,7 @@ def test_sync_free_logger_sums_the_env_log_on_the_device(tmp_path):
     rows, scalars = {}, {}
     for free in (True, False):
         d = tmp_path / str(free)
-        lg = RunLogger(
-            log_dir=str(d),
-            cfg=cfg,
-            env_cfg={},
-            num_envs=n,
-            is_distributed=False,
-            gpu_world_size=1,
-            gpu_global_rank=0,
-            device="cpu",
-            csv_path=d / "m.csv",
-            console="line",
-        )
+        lg = _run_logger(d, cfg, n)
         lg.init_logging_writer()
         lg.sync_free = free
         for it in range(2):
