@@ -123,12 +123,14 @@ def test_an_unknown_key_is_one_did_you_mean_line(name, tmp_path):
 # ---------------------------------------------------------------------------------------------------- the docs
 def _documented_command_lines() -> list[tuple[str, str, list[str]]]:
     """(file, module, arguments) of every ``python -m balance.{bench,curves,physics_study,mjcf,sim2sim}`` command in
-    README.md, DEVELOPERS.md, results/**/*.md and results/*.sh (continuation lines joined, ``$B`` expanded as the
-    script defines it, ``$DEST``, ``$n`` and ``N`` filled in)."""
+    README.md, DEVELOPERS.md, docs/**/*.md, results/**/*.md and results/*.sh (continuation lines joined, ``$B``
+    expanded as the script defines it, ``$DEST``, ``$n`` and ``N`` filled in)."""
     files = [ROOT / "README.md", ROOT / "DEVELOPERS.md"] + [
         Path(p)
         for p in sorted(
-            glob.glob(str(ROOT / "results/**/*.md"), recursive=True) + glob.glob(str(ROOT / "results/*.sh"))
+            glob.glob(str(ROOT / "docs/**/*.md"), recursive=True)
+            + glob.glob(str(ROOT / "results/**/*.md"), recursive=True)
+            + glob.glob(str(ROOT / "results/*.sh"))
         )
     ]
     out = []

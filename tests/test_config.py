@@ -167,7 +167,7 @@ def test_register_is_idempotent_and_the_config_module_is_light():
 
 
 # ---------------------------------------------------------------------------------------------------- overrides
-#: (override, key, value): the command lines of README.md, DEVELOPERS.md, results/ and tests
+#: (override, key, value): the command lines of README.md, DEVELOPERS.md, docs/, results/ and tests
 DOCUMENTED = [
     ("task=balance", "task", "balance"),
     ("mode=PLS-RP", "mode", "PLS-RP"),
@@ -238,7 +238,9 @@ def test_a_documented_override_composes_to_its_value(override, key, value):
 def _documented_command_lines():
     """train.py command lines (with their continuation lines; also through scripts/train_chunk.sh) in the docs."""
     files = [ROOT / "README.md", ROOT / "DEVELOPERS.md"] + [
-        Path(p) for p in glob.glob(str(ROOT / "results/**/*.md"), recursive=True)
+        Path(p)
+        for p in glob.glob(str(ROOT / "docs/**/*.md"), recursive=True)
+        + glob.glob(str(ROOT / "results/**/*.md"), recursive=True)
     ]
     out = []
     for f in files:
