@@ -235,7 +235,7 @@ def test_graph_update_is_the_sync_free_update_off_cuda(cpu):
     _same(ref, got, exact=True)
 
 
-@pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA graphs need a CUDA device (run on the GPU machine)")
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA graphs need a CUDA device")
 def test_graph_update_matches_the_sync_free_update_on_cuda():
     """On CUDA: the first update eager, the second records the graph, the third replays it; losses, weights, the
     learning rate and the (re-pinned) normalizer buffers equal the eager sync-free update's to rounding."""

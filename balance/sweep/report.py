@@ -378,7 +378,7 @@ def render_readme(out: Path, data: dict, modes: dict, thr_md: str, tab_md: str, 
         )
     notes.append(
         "Physics: Newton (MuJoCo Warp solver) instead of Isaac Gym (PhysX), rsl-rl's PPO instead of "
-        "rl_games', with this port's asset fixes (README.md); the paper's numbers are not expected to match "
+        "rl_games', with this port's asset fixes (docs/scene.md); the paper's numbers are not expected to match "
         "to the digit."
     )
     for n in notes:
