@@ -114,6 +114,31 @@ def test_a_corrupt_newest_checkpoint_names_the_previous_good_one(run_copy):
         training.main([f"resume={run_copy}", "max_iterations=4"])
 
 
+# ---------------------------------------------------------------------------------------------------- exact continuation
+TIMING = ("wall_time_s", "steps_per_s", "collect_time_s", "learn_time_s")
+
+
+def _metrics(run: Path) -> list[dict]:
+    import csv
+
+    with open(run / "metrics.csv", newline="") as f:
+        return [{k: v for k, v in row.items() if k not in TIMING} for row in csv.DictReader(f)]
+
+
+def _same_weights(a: Path, b: Path) -> bool:
+    import torch
+
+    x, y = torch.load(a, weights_only=False), torch.load(b, weights_only=False)
+    keys = ("actor_state_dict", "critic_state_dict")
+    opt = lambda c: [t for s in c["optimizer_state_dict"]["state"].values() for t in s.values()]  # noqa: E731
+    return all(torch.equal(x[k][n], y[k][n]) for k in keys for n in x[k]) and all(
+        torch.equal(p, q) for p, q in zip(opt(x), opt(y))
+    )
+
+
+EXACT = [a for a in TINY if not a.startswith(("max_iterations", "save_interval"))] + ["save_interval=1000"]
+
+
 # ---------------------------------------------------------------------------------------------------- signals
 def _train_until_signal(args, sig, cwd, after_lines=1):
     """``python train.py <args>``; ``sig`` once ``after_lines`` iteration lines are printed. Returns (rc, out, err)."""
@@ -149,15 +174,14 @@ def _train_until_signal(args, sig, cwd, after_lines=1):
 
 
 @pytest.mark.parametrize("sig, code", [("SIGTERM", 143), ("SIGINT", 130)])
-def test_a_signal_saves_the_iteration_in_progress_and_resume_goes_on(tmp_path, cpu, sig, code):
+def test_a_signal_saves_the_iteration_in_progress_and_resume_goes_on_exactly(tmp_path, cpu, sig, code):
     """SIGTERM (a job scheduler's) or Ctrl-C: the run stops at the end of the iteration in progress with its
     checkpoint (save_interval is far away), says so in one line with the resume command, exits with the shell's
-    code for the signal; resume continues from that checkpoint to the end."""
+    code for the signal; resume continues from that checkpoint, and the result is the uninterrupted run's:
+    metrics.csv (all but its timing columns), weights and optimizer state. The state_<it>.pt beside the checkpoint
+    is what makes it so: resumed without it, the run goes on from reset worlds and differs."""
     run = tmp_path / "run"
-    args = [a for a in TINY if not a.startswith(("max_iterations", "save_interval"))]
-    rc, out, err = _train_until_signal(
-        args + ["max_iterations=400", "save_interval=1000", f"run_dir={run}"], sig, tmp_path
-    )
+    rc, out, err = _train_until_signal(EXACT + ["max_iterations=400", f"run_dir={run}"], sig, tmp_path)
     assert rc == code, (out[-2000:], err[-2000:])
     assert f"{sig}: stopping at the end of this iteration" in err and "Traceback" not in err
     m = re.search(
@@ -169,26 +193,45 @@ def test_a_signal_saves_the_iteration_in_progress_and_resume_goes_on(tmp_path, c
     assert m and m[1] == m[2], out[-2000:]
     it = int(m[1])
     assert it < 399 and _checkpoints(run) == ["model_0.pt"] + [f"model_{it}.pt"] * (it > 0)  # rsl-rl saves 0
+    assert sorted(f.name for f in run.glob("state_*.pt")) == [f"state_{it}.pt"]  # the newest checkpoint's only
     rows = (run / "metrics.csv").read_text().splitlines()[1:]
     assert [int(r.split(",")[0]) for r in rows] == list(range(it + 1))
-    training.main([f"resume={run}", f"max_iterations={it + 3}"])
+    blind = tmp_path / "blind"
+    shutil.copytree(run, blind)
+    (blind / f"state_{it}.pt").unlink()
+    end = it + 3
+    training.main([f"resume={run}", f"max_iterations={end}"])
     rows = (run / "metrics.csv").read_text().splitlines()[1:]
-    assert [int(r.split(",")[0]) for r in rows] == list(range(it + 3))  # one unbroken line of training
+    assert [int(r.split(",")[0]) for r in rows] == list(range(end))  # one unbroken line of training
+    ref = training.main(EXACT + [f"max_iterations={end}", f"run_dir={tmp_path / 'ref'}"])
+    assert _metrics(run) == _metrics(ref)
+    assert _same_weights(run / f"model_{end - 1}.pt", ref / f"model_{end - 1}.pt")
+    training.main([f"resume={blind}", f"max_iterations={end}"])
+    assert _metrics(blind)[: it + 1] == _metrics(ref)[: it + 1] and _metrics(blind) != _metrics(ref)
 
 
-def test_seed_batched_training_stops_every_seed_on_a_signal(tmp_path, cpu):
-    args = [a for a in TINY if not a.startswith(("max_iterations", "save_interval", "seed="))]
+def test_seed_batched_training_stops_every_seed_on_a_signal_and_resumes_exactly(tmp_path, cpu):
+    """Every seed of a batch stops at the same iteration with its checkpoint; resume_batched (the sweep's resume)
+    then gives each seed's uninterrupted metrics and weights."""
+    from balance import batched
+
+    args = [a for a in EXACT if not a.startswith("seed=")] + ["seeds=[3,4]"]
     rc, out, err = _train_until_signal(
-        args + ["seeds=[3,4]", "max_iterations=400", "save_interval=1000", f"run_dir={tmp_path / 'b'}"],
-        "SIGTERM",
-        tmp_path,
-        after_lines=2,
+        args + ["max_iterations=400", f"run_dir={tmp_path / 'b'}"], "SIGTERM", tmp_path, after_lines=2
     )
     assert rc == 143, (out[-2000:], err[-2000:])
     stopped = re.findall(r"^stopped s(\d) after iteration (\d+) \(SIGTERM\); checkpoint", out, re.M)
     assert [s for s, _ in stopped] == ["3", "4"] and stopped[0][1] == stopped[1][1]
+    it = int(stopped[0][1])
     for s in (3, 4):
-        assert _checkpoints(tmp_path / "b" / f"s{s}")[-1] == f"model_{stopped[0][1]}.pt"
+        assert _checkpoints(tmp_path / "b" / f"s{s}")[-1] == f"model_{it}.pt"
+    end = it + 3
+    batched.resume_batched([tmp_path / "b" / "s3", tmp_path / "b" / "s4"], [f"max_iterations={end}"])
+    batched.main(args + [f"max_iterations={end}", f"run_dir={tmp_path / 'ref'}"])
+    for s in ("s3", "s4"):
+        assert _metrics(tmp_path / "b" / s) == _metrics(tmp_path / "ref" / s), s
+        last = f"model_{end - 1}.pt"
+        assert _same_weights(tmp_path / "b" / s / last, tmp_path / "ref" / s / last), s
 
 
 def test_keep_checkpoints_keeps_the_newest(tmp_path, cpu):
@@ -203,66 +246,6 @@ def test_resume_removes_what_an_interrupted_checkpoint_write_left(run_copy):
     stale.write_bytes(b"")  # a kill during atomic_write leaves this 0-byte file
     training.main([f"resume={run_copy}", "max_iterations=3"])
     assert not stale.exists() and "model_2.pt" in _checkpoints(run_copy)
-
-
-# ---------------------------------------------------------------------------------------------------- exact continuation
-TIMING = ("wall_time_s", "steps_per_s", "collect_time_s", "learn_time_s")
-
-
-def _metrics(run: Path) -> list[dict]:
-    import csv
-
-    with open(run / "metrics.csv", newline="") as f:
-        return [{k: v for k, v in row.items() if k not in TIMING} for row in csv.DictReader(f)]
-
-
-def _same_weights(a: Path, b: Path) -> bool:
-    import torch
-
-    x, y = torch.load(a, weights_only=False), torch.load(b, weights_only=False)
-    keys = ("actor_state_dict", "critic_state_dict")
-    opt = lambda c: [t for s in c["optimizer_state_dict"]["state"].values() for t in s.values()]  # noqa: E731
-    return all(torch.equal(x[k][n], y[k][n]) for k in keys for n in x[k]) and all(
-        torch.equal(p, q) for p, q in zip(opt(x), opt(y))
-    )
-
-
-EXACT = [a for a in TINY if not a.startswith(("max_iterations", "save_interval"))] + ["save_interval=1000"]
-
-
-def test_a_run_stopped_by_sigterm_and_resumed_is_the_uninterrupted_run(tmp_path, cpu):
-    """SIGTERM mid-run, then resume: metrics.csv (all but its timing columns), weights and optimizer state at the
-    end are those of the same run trained without a stop. The state_<it>.pt beside the checkpoint is what makes it
-    so: resumed without it, the run goes on from reset worlds and differs."""
-    ref = training.main(EXACT + ["max_iterations=12", f"run_dir={tmp_path / 'ref'}"])
-    run = tmp_path / "run"
-    rc, out, err = _train_until_signal(EXACT + ["max_iterations=12", f"run_dir={run}"], "SIGTERM", tmp_path)
-    assert rc == 143, (out[-2000:], err[-2000:])
-    it = int(re.search(r"^stopped after iteration (\d+)", out, re.M)[1])
-    assert it < 11 and sorted(f.name for f in run.glob("state_*.pt")) == [f"state_{it}.pt"]
-    blind = tmp_path / "blind"
-    shutil.copytree(run, blind)
-    (blind / f"state_{it}.pt").unlink()
-    training.main([f"resume={run}"])
-    assert _metrics(run) == _metrics(ref)
-    assert _same_weights(run / "model_11.pt", ref / "model_11.pt")
-    assert sorted(f.name for f in run.glob("state_*.pt")) == ["state_11.pt"]  # the newest checkpoint's only
-    training.main([f"resume={blind}"])
-    assert _metrics(blind)[: it + 1] == _metrics(ref)[: it + 1] and _metrics(blind) != _metrics(ref)
-
-
-def test_a_seed_batch_stopped_and_resumed_is_the_uninterrupted_batch(tmp_path, cpu):
-    from balance import batched
-
-    args = [a for a in EXACT if not a.startswith("seed=")] + ["seeds=[3,4]", "max_iterations=10"]
-    batched.main(args + [f"run_dir={tmp_path / 'ref'}"])
-    rc, out, err = _train_until_signal(args + [f"run_dir={tmp_path / 'b'}"], "SIGTERM", tmp_path, after_lines=2)
-    assert rc == 143, (out[-2000:], err[-2000:])
-    assert int(re.search(r"^stopped s3 after iteration (\d+)", out, re.M)[1]) < 9
-    batched.resume_batched([tmp_path / "b" / "s3", tmp_path / "b" / "s4"])
-    for s in ("s3", "s4"):
-        assert _metrics(tmp_path / "b" / s) == _metrics(tmp_path / "ref" / s), s
-        assert _same_weights(tmp_path / "b" / s / "model_9.pt", tmp_path / "ref" / s / "model_9.pt"), s
 
 
 def test_a_resume_that_cannot_be_exact_says_why(run_copy, capsys):

@@ -66,28 +66,22 @@ def test_evaluate_writes_into_the_folder_it_is_given(chunked, tmp_path):
     assert log.startswith("# card: ") and "| PLS-RP |" in log
 
 
-def test_build_cuda_kernels_fills_a_warp_cache_with_sm90_builds(tmp_path):
+def test_build_cuda_kernels_fills_a_warp_cache_with_sm90_builds(tmp_path, capsys):
     """On this CPU host (NVRTC, no GPU): the kernels of balance.kernels, defined by the short CPU pass, built as sm_90
     PTX and CUBIN into OUT/<warp version>/<module identifier>/, the folders Warp looks in on a GPU node; only the
-    modules asked for. (That a GPU node then loads them instead of compiling is a check for a GPU machine.)"""
+    modules asked for. (That a GPU node then loads them instead of compiling is a check for a GPU machine.)
+    ``scripts/build_cuda_kernels.sh`` is this command with its output folder and a log."""
     import warp as wp
 
-    env_prefix = "balance.kernels.re"  # reset, rewards
-    r = subprocess.run(
-        [sys.executable, "-m", "balance.precompile", f"out={tmp_path / 'wc'}", "arch=[90]", f"only={env_prefix}"],
-        cwd=tmp_path,
-        env=dict(os.environ, PYTHONPATH=f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"),
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
-    assert r.returncode == 0, r.stderr[-2000:]
+    from balance import precompile
+
+    assert precompile.main([f"out={tmp_path / 'wc'}", "arch=[90]", "only=balance.kernels.re"]) == 0  # reset, rewards
     built = sorted(p.name for p in (tmp_path / "wc" / wp.config.version).iterdir())
     assert [n.rsplit("_", 1)[0] for n in built] == ["wp_balance.kernels.reset", "wp_balance.kernels.rewards"], built
     for name in built:
         files = sorted(f.name for f in (tmp_path / "wc" / wp.config.version / name).iterdir())
         assert f"{name}.sm90.ptx" in files and f"{name}.sm90.cubin" in files and f"{name}.meta" in files, files
-    assert "done: 4 artifacts of 2 modules" in r.stdout
+    assert "done: 4 artifacts of 2 modules" in capsys.readouterr().out
 
 
 def test_precompile_bad_input_is_one_error_line(tmp_path):
