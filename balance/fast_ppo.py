@@ -13,7 +13,10 @@ learning rate and the three mean losses once, at the end of the update. The mini
 clipping and normalizer updates rsl-rl's. What differs is rounding only: fused Adam orders its arithmetic
 differently from the default (foreach) Adam (``tests/test_fast_ppo.py`` bounds the difference).
 
-Configurations this does not cover (RND, symmetry, recurrent models, multi-GPU) fall back to rsl-rl's update.
+Under torchrun (:mod:`balance.distributed`) it averages the gradients of every mini-batch over the ranks before
+clipping them, and the KL divergence of the adaptive schedule, as rsl-rl's update does; both stay on the device
+(NCCL queues them on the stream), and every rank computes the same learning rate from the same mean KL.
+Configurations this does not cover (RND, symmetry, recurrent models) fall back to rsl-rl's update.
 Checkpoints are rsl-rl's: the optimizer is an ``torch.optim.Adam`` whose learning rate is a float between
 updates, so runs resume with either update.
 """
@@ -82,14 +85,23 @@ class SyncFreePPO(PPO):
     def _step_optimizer(self, loss, actor, critic, set_to_none: bool) -> None:
         self.optimizer.zero_grad(set_to_none=set_to_none)
         loss.backward()
+        if self.is_multi_gpu:  # the mean gradient of all ranks' mini-batches (rsl-rl's bucketed all-reduce)
+            self.reduce_parameters()
         torch.nn.utils.clip_grad_norm_(actor.parameters(), self.max_grad_norm)
         torch.nn.utils.clip_grad_norm_(critic.parameters(), self.max_grad_norm)
         self.optimizer.step()
 
     def _covered(self) -> bool:
-        return not (
-            self.rnd or self.symmetry or self.is_multi_gpu or self.actor.is_recurrent or self.critic.is_recurrent
-        )
+        return not (self.rnd or self.symmetry or self.actor.is_recurrent or self.critic.is_recurrent)
+
+    def _mean_kl(self, kl: torch.Tensor) -> torch.Tensor:
+        """The mini-batch's mean KL divergence; under torchrun its mean over the ranks (each rank's mini-batch
+        has the same size), which every rank turns into the same learning rate."""
+        kl_mean = torch.mean(kl)
+        if self.is_multi_gpu:
+            torch.distributed.all_reduce(kl_mean, op=torch.distributed.ReduceOp.SUM)
+            kl_mean /= self.gpu_world_size
+        return kl_mean
 
     def _mini_batch_size(self) -> int:
         return self.storage.num_envs * self.storage.num_transitions_per_env // self.num_mini_batches
@@ -153,7 +165,7 @@ class SyncFreePPO(PPO):
                         if adaptive:
                             with torch.no_grad():
                                 kl = self.actor.get_kl_divergence(tuple(p[idx] for p in b["params"]), params)
-                                self._schedule(torch.mean(kl), lr, lr32)
+                                self._schedule(self._mean_kl(kl), lr, lr32)
                         loss, stats = self._losses(
                             log_prob, b["log_prob"][idx], adv, values, b["values"][idx], b["returns"][idx], entropy
                         )
@@ -170,8 +182,8 @@ class GraphPPO(SyncFreePPO):
     """``ppo_update: graph``: the sync-free update with one mini-batch step (forward, losses, backward, gradient
     clipping, the adaptive learning rate, a capturable fused Adam step) recorded once as a CUDA graph and replayed
     ``num_learning_epochs x num_mini_batches`` times per update, the mini-batch indices copied into the graph's
-    index buffer before each replay. CUDA only; elsewhere (and for what :class:`SyncFreePPO` does not cover) it
-    is :class:`SyncFreePPO`.
+    index buffer before each replay. CUDA only, one process; elsewhere (the CPU, torchrun, and what
+    :class:`SyncFreePPO` does not cover) it is :class:`SyncFreePPO`.
 
     The first update runs eagerly (it creates the optimizer state and the gradients); the second records the
     graph (a checkpoint load makes the next update record anew). The graph reads the rollout from static copies
@@ -189,7 +201,12 @@ class GraphPPO(SyncFreePPO):
 
     def graphable(self) -> bool:
         """Whether updates are replayed from a CUDA graph here (else they run as :class:`SyncFreePPO`'s)."""
-        return torch.device(self.device).type == "cuda" and self._covered() and not self.use_mixed_precision
+        return (
+            torch.device(self.device).type == "cuda"
+            and self._covered()
+            and not self.use_mixed_precision
+            and not self.is_multi_gpu  # the gradient all-reduce is not recorded
+        )
 
     def load(self, loaded_dict: dict, load_cfg: dict | None, strict: bool) -> bool:
         """Loading replaces the optimizer's state tensors, which a recorded step would go on writing: record anew."""
@@ -270,7 +287,7 @@ class GraphPPO(SyncFreePPO):
         if self.desired_kl is not None and self.schedule == "adaptive":
             with torch.no_grad():
                 kl = actor.get_kl_divergence(tuple(p[idx] for p in s["params"]), params)
-                self._schedule(torch.mean(kl), self._lr, self._lr32)
+                self._schedule(self._mean_kl(kl), self._lr, self._lr32)
         loss, stats = self._losses(
             log_prob, s["log_prob"][idx], adv, values, s["values"][idx], s["returns"][idx], entropy
         )

@@ -15,6 +15,8 @@ import signal
 import sys
 import threading
 import time
+from collections import deque
+from dataclasses import dataclass
 from pathlib import Path
 
 from rsl_rl.utils.logger import Logger
@@ -24,17 +26,20 @@ from .config import Console
 
 
 class StopTraining(Exception):
-    """Raised by :class:`RunLogger` after the iteration that passes ``stop_after_s``."""
+    """Raised by :class:`RunLogger` at the end of the iteration after which the run stops: ``args`` are the
+    iteration and the name of the signal that asked for it (``None``: ``stop_after_s`` passed)."""
 
 
 class StopSignals:
     """SIGINT (Ctrl-C) and SIGTERM (what a job scheduler sends before it kills a job) while training: the first asks
     the run to stop at the end of the iteration in progress, with a checkpoint (:attr:`received` names the signal;
     :class:`RunLogger` raises :class:`StopTraining` there); a second SIGINT stops at once (``KeyboardInterrupt``).
-    A context manager; outside the main thread (where Python cannot install handlers) it does nothing."""
+    A context manager; outside the main thread (where Python cannot install handlers) it does nothing. With
+    ``announce=False`` (the ranks but 0 of a torchrun launch, which all get the signal) it prints nothing."""
 
-    def __init__(self):
+    def __init__(self, *, announce: bool = True):
         self.received: str | None = None
+        self.announce = announce
         self._old: dict = {}
 
     def __enter__(self) -> StopSignals:
@@ -47,6 +52,8 @@ class StopSignals:
         if self.received is not None and signum == signal.SIGINT:
             raise KeyboardInterrupt
         self.received = self.received or signal.Signals(signum).name
+        if not self.announce:
+            return
         print(
             f"\n{signal.Signals(signum).name}: stopping at the end of this iteration with a checkpoint"
             + (" (Ctrl-C again to stop at once)" if signum == signal.SIGINT else ""),
@@ -94,13 +101,39 @@ METRIC_COLUMNS = (
 )
 
 
+@dataclass
+class _Pooled:
+    """One iteration's statistics over every rank (:meth:`RunLogger._pooled`)."""
+
+    returns: list  # returns [-] and lengths [steps] of each rank's last RunLogger.RING finished episodes
+    lengths: list
+    episodes: int  # episodes that ended this iteration, and how many of them by time-out
+    time_outs: int
+    log_sums: dict  # the env log's entries summed over the iteration's steps and the ranks
+    log_steps: int  # the steps behind log_sums (steps x ranks)
+    losses: dict  # the update's mean losses, averaged over the ranks
+    stop: int  # the largest stop request of any rank (RunLogger._stop_request)
+
+
 class RunLogger(Logger):
     """rsl-rl's logger (TensorBoard) plus ``metrics.csv`` and, with ``console="line"``, one console line per iteration
-    instead of rsl-rl's block (``console="full"``: both; :class:`balance.config.RunConfig`)."""
+    instead of rsl-rl's block (``console="full"``: both; :class:`balance.config.RunConfig`).
 
-    def __init__(self, *args, csv_path: Path, console: str, env_steps: int = 0, wall_time: float = 0.0, **kwargs):
+    Under torchrun every rank keeps one (``csv_path=None`` and no writer on the ranks but 0): each iteration's
+    statistics are pooled over the ranks (:meth:`_pooled`) before rank 0 writes them, so ``metrics.csv``, the console
+    line and TensorBoard describe every rank's worlds: the episodes, failures, time-outs and ``ends_<reason>`` are
+    totals over the ranks, ``mean_reward`` and ``mean_episode_length`` the means over each rank's last :attr:`RING`
+    finished episodes, the ``reward_<term>`` columns means over every rank's steps, the losses means over the ranks
+    (those of one update on all ranks' data). The stop request is pooled in the same all-reduce, so every rank
+    raises :class:`StopTraining` after the same iteration."""
+
+    def __init__(
+        self, *args, csv_path: Path | None, console: str, env_steps: int = 0, wall_time: float = 0.0, **kwargs
+    ):
         super().__init__(*args, **kwargs)
-        self.csv_path = Path(csv_path)
+        self.csv_path = None if csv_path is None else Path(csv_path)
+        self.is_distributed = bool(kwargs["is_distributed"])
+        self.rank = int(kwargs["gpu_global_rank"])
         self.console = console
         self.env_steps = int(env_steps)  # cumulative over the run, resumes included
         self.wall_time_offset = float(wall_time)
@@ -123,6 +156,9 @@ class RunLogger(Logger):
         self._log_sum = None
         self._log_steps = 0
         self.after_iteration = None  # called with the iteration just logged (the runner's learning-rate schedule)
+        if self.is_distributed:  # the episodes behind the means: each rank's last RING
+            self.rewbuffer = deque(maxlen=self.RING * self.gpu_world_size)
+            self.lenbuffer = deque(maxlen=self.RING * self.gpu_world_size)
 
     def _accumulate_log(self, log: dict) -> None:
         """Add one step's ``extras["log"]`` to the iteration's device sums: the env's
@@ -148,8 +184,10 @@ class RunLogger(Logger):
     def process_env_step(self, rewards, dones, extras, intrinsic_rewards=None):
         """rsl-rl's bookkeeping without its two host syncs per step (``nonzero()`` and ``.cpu()``): the returns and
         lengths of finished episodes go into a device ring of the last :attr:`RING` episodes, read once per
-        iteration in :meth:`log`. That lets the CPU queue a whole rollout ahead of the GPU."""
-        if self.writer is None or intrinsic_rewards is not None or not self.sync_free:
+        iteration in :meth:`log`. That lets the CPU queue a whole rollout ahead of the GPU. Under torchrun every
+        rank keeps its ring (rank 0 pools them), whatever :attr:`sync_free` says."""
+        ring = self.is_distributed or (self.writer is not None and self.sync_free)
+        if intrinsic_rewards is not None or not ring:
             super().process_env_step(rewards, dones, extras, intrinsic_rewards)
             d = dones.sum()
         else:
@@ -187,28 +225,97 @@ class RunLogger(Logger):
         rnd_weight,
         **kwargs,
     ):
+        """The end of an iteration, on every rank: pool its statistics (:meth:`_pooled`), write them (rank 0: rsl-rl's
+        TensorBoard scalars, ``metrics.csv``, the console), call :attr:`after_iteration`, and raise
+        :class:`StopTraining` if a signal or ``stop_after_s`` (on any rank) asks the run to stop."""
+        stats = self._pooled(loss_dict)
+        if self.writer is not None:
+            self._write(
+                it, start_it, total_it, collect_time, learn_time, stats, learning_rate, action_std, rnd_weight, **kwargs
+            )
+        else:
+            self.ep_extras.clear()  # no writer reads them here
+        if self.after_iteration is not None:
+            self.after_iteration(it)
+        if stats.stop:
+            raise StopTraining(it, signal.Signals(stats.stop).name if stats.stop > 1 else None)
+
+    def _stop_request(self) -> int:
+        """This rank's wish: the number of the signal received, 1 once ``stop_after_s`` has passed, 0 to go on."""
+        if self.stop_signals is not None and self.stop_signals.received:
+            return int(signal.Signals[self.stop_signals.received])
+        return int(self.stop_at is not None and time.time() >= self.stop_at)
+
+    def _pooled(self, loss_dict: dict) -> _Pooled:
+        """The iteration's statistics over every rank (this rank's alone in a single process), read from the device
+        once: one float64 vector holds a slot per rank (its finished-episode ring, how full it is, its stop request)
+        and the sums (episodes, time-outs, the env log's steps and per-entry sums, the losses); under torchrun it is
+        summed over the ranks (:func:`balance.distributed.sum_over_ranks`), a rank's slot being zero elsewhere.
+        Logs other than the env's :class:`~balance.env.PackedLog` stay in rsl-rl's list: rank 0's alone."""
+        import torch
+
+        from .distributed import sum_over_ranks
+
+        ranks, slot, ring = self.gpu_world_size, 2 * self.RING + 2, self.RING
+        dev = self.cur_reward_sum.device
+        own = torch.zeros(ranks, slot, dtype=torch.float64, device=dev)
+        own[self.rank, : 2 * ring] = self._ring[:, :ring].reshape(-1)
+        own[self.rank, -2] = self._ring_count
+        own[self.rank, -1] = self._stop_request()
+        keys = self._log_keys if self._log_steps else ()
+        counts = [torch.zeros((), device=dev) if c is None else c for c in (self._dones, self._time_outs)]
+        host = [float(self._log_steps), *(float(v) for v in loss_dict.values())]
+        vec = torch.cat(
+            [
+                own.reshape(-1),
+                torch.stack([c.double() for c in counts]),
+                self._log_sum.double() if keys else torch.zeros(0, dtype=torch.float64, device=dev),
+                torch.tensor(host, dtype=torch.float64).to(dev),
+            ]
+        )
+        vec = sum_over_ranks(vec).cpu()
+        own, rest = vec[: ranks * slot].reshape(ranks, slot), vec[ranks * slot :].tolist()
+        episodes, time_outs = rest[:2]
+        sums = dict(zip(keys, rest[2 : 2 + len(keys)]))
+        steps, losses = rest[2 + len(keys)], rest[3 + len(keys) :]
+        self._dones = self._time_outs = None
+        self._log_sum, self._log_steps = None, 0
+        returns, lengths = [], []
+        for row in own:
+            n = int(row[-2])
+            returns += row[:n].tolist()
+            lengths += row[ring : ring + n].tolist()
+        return _Pooled(
+            returns=returns,
+            lengths=lengths,
+            episodes=int(round(episodes)),
+            time_outs=int(round(time_outs)),
+            log_sums=sums,
+            log_steps=int(round(steps)),
+            losses={k: v / ranks for k, v in zip(loss_dict, losses)},
+            stop=int(own[:, -1].max()),
+        )
+
+    def _write(
+        self, it, start_it, total_it, collect_time, learn_time, stats, learning_rate, action_std, rnd_weight, **kwargs
+    ):
+        """Rank 0 (or the one process): rsl-rl's log (TensorBoard, and its console block with ``console="full"``),
+        a ``metrics.csv`` row and the console line of the pooled statistics."""
         import statistics
 
         import torch
 
-        if self.writer is None:
-            return
-        if self.sync_free:  # one host sync per iteration: the finished-episode ring
-            count = int(self._ring_count)
-            if count:
-                ring = self._ring[:, :count].cpu().numpy()
-                self.rewbuffer.clear()
-                self.rewbuffer.extend(ring[0].tolist())
-                self.lenbuffer.clear()
-                self.lenbuffer.extend(ring[1].tolist())
+        if self.is_distributed or self.sync_free:  # the finished episodes of the rings (rsl-rl's deques otherwise)
+            self.rewbuffer.clear()
+            self.rewbuffer.extend(stats.returns)
+            self.lenbuffer.clear()
+            self.lenbuffer.extend(stats.lengths)
         # per-iteration sums and means of the env's log entries (before rsl-rl's log consumes them)
         sums, listed = {}, list(self.ep_extras)
-        if self._log_steps:  # the device sums of the sync-free path: one read
-            total = self._log_sum.double().cpu().tolist()
-            sums = {k: [v, self._log_steps] for k, v in zip(self._log_keys, total)}
+        if stats.log_steps:  # the device sums of the sync-free path
+            sums = {k: [v, stats.log_steps] for k, v in stats.log_sums.items()}
             # rsl-rl's log then writes each key's mean over the iteration's steps: hand it those means
-            self.ep_extras.insert(0, {k: torch.tensor(v / self._log_steps) for k, v in zip(self._log_keys, total)})
-            self._log_sum, self._log_steps = None, 0
+            self.ep_extras.insert(0, {k: torch.tensor(v / stats.log_steps) for k, v in stats.log_sums.items()})
         for ep in listed:
             for k, v in ep.items():
                 v = torch.as_tensor(v, dtype=torch.float32).reshape(-1).double()
@@ -217,6 +324,7 @@ class RunLogger(Logger):
                 s[1] += v.numel()
         vals = {k: float(s[0]) for k, s in sums.items()}
         means = {k: float(s[0]) / max(s[1], 1) for k, s in sums.items()}
+        loss_dict = stats.losses
         with contextlib.redirect_stdout(io.StringIO()) if self.console == Console.LINE else contextlib.nullcontext():
             super().log(
                 it,
@@ -237,9 +345,7 @@ class RunLogger(Logger):
         sps = size / max(it_time, 1e-9)
         mean_rew = statistics.mean(self.rewbuffer) if self.rewbuffer else math.nan
         mean_len = statistics.mean(self.lenbuffer) if self.lenbuffer else math.nan
-        episodes = int(self._dones) if self._dones is not None else 0
-        time_outs = int(self._time_outs) if self._time_outs is not None else 0
-        self._dones = self._time_outs = None
+        episodes, time_outs = stats.episodes, stats.time_outs
         row = {
             "iteration": it,
             "env_steps": self.env_steps,
@@ -265,8 +371,6 @@ class RunLogger(Logger):
         for r in REASON_NAMES:
             row[f"ends_{r}"] = int(round(vals.get(f"Episode_Termination/{r}", 0.0)))
         self._append_row(row)
-        if self.after_iteration is not None:
-            self.after_iteration(it)
         if self.console == Console.LINE:
             done = it + 1 - start_it
             eta = statistics.mean(self._iter_times) * (total_it - start_it - done)
@@ -281,10 +385,6 @@ class RunLogger(Logger):
                 + f"  {_hms(self.wall_time)} elapsed  ETA {_hms(eta)}",
                 flush=True,
             )
-        if (self.stop_at is not None and time.time() >= self.stop_at) or (
-            self.stop_signals is not None and self.stop_signals.received
-        ):
-            raise StopTraining(it)
 
     def window_state(self) -> dict:
         """What the next iterations' statistics read from earlier ones: each world's unfinished episode (return and
@@ -316,6 +416,8 @@ class RunLogger(Logger):
         self.lenbuffer.extend(state["lenbuffer"])
 
     def _append_row(self, row: dict) -> None:
+        if self.csv_path is None:
+            return
         new = not self.csv_path.exists() or self.csv_path.stat().st_size == 0
         if new or self._columns is None:  # a resumed run keeps its file's columns (an older file may have fewer)
             self._columns = METRIC_COLUMNS

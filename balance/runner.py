@@ -13,6 +13,7 @@ from pathlib import Path
 from rsl_rl.algorithms import PPO, Distillation
 from rsl_rl.runners import OnPolicyRunner
 
+from . import distributed
 from .config import PpoUpdate, RunConfig, TrainConfig
 from .fast_ppo import GraphPPO, SyncFreePPO
 from .logger import RunLogger
@@ -48,7 +49,11 @@ class BalanceRunner(OnPolicyRunner):
     the RNG states, the episode windows), keeping it for the newest checkpoint only; :meth:`load_continuation` puts
     it back, so that a run stopped and resumed from its latest checkpoint goes on exactly as it would have without
     the stop (bit for bit on the CPU; on CUDA the same state, but kernels that sum with atomics in varying order and
-    the re-recorded CUDA-graph update make it a statistically equivalent continuation, not an identical one)."""
+    the re-recorded CUDA-graph update make it a statistically equivalent continuation, not an identical one).
+
+    Under torchrun (:mod:`balance.distributed`) it joins the process group over the backend of its device
+    (:meth:`_configure_multi_gpu`), and every rank keeps a :class:`RunLogger`, which pools the ranks' statistics and
+    stop requests each iteration; rank 0's (the one with ``log_dir``) alone writes."""
 
     #: the policy's RNG states when they are not the process's global ones (a seed of a seed-batched run)
     rng: RngState | None = None
@@ -86,7 +91,7 @@ class BalanceRunner(OnPolicyRunner):
             if config is None
             else record(config, **({"world_size": self.gpu_world_size} if self.is_distributed else {}))
         )
-        if log_dir is not None:
+        if log_dir is not None or self.is_distributed:  # under torchrun every rank pools its statistics
             self.logger = RunLogger(
                 log_dir=log_dir,
                 cfg=self.cfg,
@@ -96,13 +101,26 @@ class BalanceRunner(OnPolicyRunner):
                 gpu_world_size=self.gpu_world_size,
                 gpu_global_rank=self.gpu_global_rank,
                 device=self.device,
-                csv_path=Path(log_dir) / "metrics.csv",
+                csv_path=None if log_dir is None else Path(log_dir) / "metrics.csv",
                 console=RunConfig.console if config is None else config.console,  # the schema's default, or the run's
                 env_steps=env_steps,
                 wall_time=wall_time,
             )
             self.logger.git_status_repos = [str(REPO_ROOT)]  # not rsl_rl's install (a pip package)
             self.logger.after_iteration = lambda it: self.set_learning_rate(it + 1)
+
+    def _configure_multi_gpu(self) -> None:
+        """rsl-rl's multi-GPU set-up (ranks from torchrun's environment, ``cfg["multi_gpu"]`` for the algorithm)
+        with the process group joined over the backend of this runner's device: NCCL on ``cuda:<LOCAL_RANK>``, gloo
+        on the CPU (:func:`balance.distributed.setup`; rsl-rl would take NCCL and CUDA for granted)."""
+        info = distributed.dist_info()
+        self.gpu_world_size, self.is_distributed = info.world_size, info.distributed
+        self.gpu_local_rank, self.gpu_global_rank = info.local_rank, info.rank
+        if not info.distributed:
+            self.cfg["multi_gpu"] = None
+            return
+        self.cfg["multi_gpu"] = {"global_rank": info.rank, "local_rank": info.local_rank, "world_size": info.world_size}
+        distributed.setup(info, self.device)
 
     def set_learning_rate(self, it: int) -> None:
         """Apply :func:`learning_rate_at` for iteration ``it`` to the optimizer (nothing for a constant rate)."""

@@ -12,6 +12,7 @@ of a deployable policy and the teacher of ``algo=distill``.
 from __future__ import annotations
 
 import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -87,8 +88,19 @@ def run(cfg, overrides=()) -> Path:
     ``overrides`` are the user's ``key=value`` strings, re-applied to a resumed run's saved config. With
     ``seeds=[...]`` it hands over to :func:`balance.batched.run_batched` and returns that list of run directories,
     one per seed."""
+    from . import distributed
+
     tree = typed(cfg)
+    try:
+        dist = distributed.dist_info()
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     if tree.seeds is not None:
+        if dist.distributed:
+            raise UsageError(
+                "seeds=[...] trains its seeds in one process and cannot be combined with torchrun; "
+                "launch one torchrun per seed (seed=<s>)"
+            )
         from .batched import run_batched
 
         return run_batched(tree, overrides)
@@ -109,7 +121,8 @@ def run(cfg, overrides=()) -> Path:
         tree = apply_overrides(checkpoint_config(ckpt, resume_ckpt), overrides)
         tree.resume = str(resume_ckpt)
         run_dir = resume_ckpt.parent
-        remove_stale_temporaries(run_dir)  # what a kill during a checkpoint write left behind
+        if dist.is_main:
+            remove_stale_temporaries(run_dir)  # what a kill during a checkpoint write left behind
         start_it = int(ckpt["iter"]) + 1
         latest = latest_checkpoint(run_dir)
         if latest is not None and int(CHECKPOINT_RE.match(latest.name).group(1)) >= start_it:
@@ -129,17 +142,15 @@ def run(cfg, overrides=()) -> Path:
         tree.teacher = str(teacher)
     import torch
 
-    from . import distributed
-
     try:
-        dist = distributed.dist_info()
         device = resolve_device(distributed.rank_device(dist, tree.device, torch.cuda.device_count()))
+        distributed.setup(dist, device)  # torchrun: the process group, over NCCL or gloo
     except ValueError as e:
         raise UsageError(str(e)) from None
-    distributed.prepare(dist)
-    if dist.distributed and not tree.run_dir:  # every rank must agree; rank 0 alone writes into it
-        run_dir = run_dir.parent / f"{os.environ.get('TORCHELASTIC_RUN_ID', 'ddp')}_s{tree.seed}"
-    tree.device = device
+    # under torchrun a rank's GPU is its LOCAL_RANK: the config records the kind (a resume may use other GPUs),
+    # and every rank takes rank 0's run directory (a timestamp, a branch), where rank 0 alone writes
+    tree.device = torch.device(device).type if dist.distributed else device
+    run_dir, parent_run, tree.parent = distributed.from_rank0((run_dir, parent_run, tree.parent))
     tree.run_dir = str(Path(run_dir).resolve())
     tree.num_mini_batches = num_mini_batches(tree, tree.num_envs)
 
@@ -203,43 +214,49 @@ def run(cfg, overrides=()) -> Path:
             if parent_run is not None
             else ""
         )
-        + (f"; rank {dist.rank} of {dist.world_size}, seed {seed}" if dist.distributed else "")
+        + (
+            f"; torchrun: {dist.world_size} processes of {env.num_envs} envs over {distributed.backend(device)}, "
+            f"seeds {seed}..{seed + dist.world_size - 1}"
+            if dist.distributed
+            else ""
+        )
         + f"; set up in {time.time() - t_start:.0f} s",
         flush=True,
     )
     if remaining <= 0:
         say(f"nothing to do: the run has {start_it} iterations and max_iterations={tree.max_iterations}")
+        distributed.finish(dist)
         return run_dir
-    if tree.stop_after_s is not None:
-        if dist.distributed:
-            raise UsageError(
-                "stop_after_s is not supported with torchrun (the ranks would stop at different "
-                "iterations); use max_iterations"
-            )
+    if tree.stop_after_s is not None:  # under torchrun the first rank past it stops them all (RunLogger)
         runner.logger.stop_at = t_start + float(tree.stop_after_s)
-    signals = StopSignals()
+    signals = StopSignals(announce=dist.is_main)
     runner.logger.stop_signals = signals
     try:
         with signals:
             runner.learn(remaining, init_at_random_ep_len=tree.init_at_random_ep_len and resume_ckpt is None)
     except StopTraining as e:
-        it = int(e.args[0])
-        runner.save(str(run_dir / f"model_{it}.pt"))
-        why = signals.received or f"stop_after_s={tree.stop_after_s}"
+        it, sig = int(e.args[0]), e.args[1]  # the same on every rank
+        if dist.is_main:
+            runner.save(str(run_dir / f"model_{it}.pt"))
+        distributed.finish(dist)  # the other ranks wait for that checkpoint
         say(
-            f"stopped after iteration {it} ({why}); checkpoint {run_dir / f'model_{it}.pt'}; continue with: "
-            f"python train.py resume={run_dir}",
+            f"stopped after iteration {it} ({sig or f'stop_after_s={tree.stop_after_s}'}); checkpoint "
+            f"{run_dir / f'model_{it}.pt'}; continue with: {distributed.resume_command(dist, run_dir)}",
             flush=True,
         )
-        if signals.received:  # the shell's code of a process the signal ended: not finished
-            raise SystemExit(signals.exit_code) from None
+        if not dist.is_main:
+            print(f"rank {dist.rank}: stopped after iteration {it}", flush=True)
+        if sig:  # the shell's code of a process the signal ended: not finished
+            raise SystemExit(128 + signal.Signals[sig]) from None
         return run_dir
     except KeyboardInterrupt:
-        print(
-            f"\ninterrupted; latest checkpoint: {_latest(run_dir)}; continue with: python train.py resume={run_dir}",
-            file=sys.stderr,
-            flush=True,
-        )
+        if dist.is_main:
+            print(
+                f"\ninterrupted; latest checkpoint: {_latest(run_dir)}; continue with: "
+                f"{distributed.resume_command(dist, run_dir)}",
+                file=sys.stderr,
+                flush=True,
+            )
         raise
     except CapacityError as e:  # lost contacts would corrupt the physics: stop, say what to raise
         raise UsageError(capacity_message(str(e), run_dir)) from None
