@@ -238,14 +238,15 @@ def run(cfg, overrides=()) -> Path:
         it, sig = int(e.args[0]), e.args[1]  # the same on every rank
         if dist.is_main:
             runner.save(str(run_dir / f"model_{it}.pt"))
+        else:  # one write (torchrun's python -u would write print's newline apart), before rank 0's line
+            sys.stdout.write(f"rank {dist.rank}: stopped after iteration {it}\n")
+            sys.stdout.flush()
         distributed.finish(dist)  # the other ranks wait for that checkpoint
         say(
             f"stopped after iteration {it} ({sig or f'stop_after_s={tree.stop_after_s}'}); checkpoint "
             f"{run_dir / f'model_{it}.pt'}; continue with: {distributed.resume_command(dist, run_dir)}",
             flush=True,
         )
-        if not dist.is_main:
-            print(f"rank {dist.rank}: stopped after iteration {it}", flush=True)
         if sig:  # the shell's code of a process the signal ended: not finished
             raise SystemExit(128 + signal.Signals[sig]) from None
         return run_dir

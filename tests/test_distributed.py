@@ -29,11 +29,8 @@ UPDATES = ["rsl_rl", "graph"]  # graph: the sync-free update on the CPU
 
 
 def _env() -> dict:
-    """This process's environment for a launch, without torchrun's variables and without PYTHONUNBUFFERED: the
-    ranks share the launcher's stdout, and a buffered ``print(..., flush=True)`` writes its line at once (unbuffered,
-    the text and its newline are two writes, between which another rank's line can land)."""
-    drop = ("RANK", "LOCAL_RANK", "WORLD_SIZE", "LOCAL_WORLD_SIZE", "PYTHONUNBUFFERED")
-    env = {k: v for k, v in os.environ.items() if k not in drop}
+    """This process's environment for a launch, without torchrun's variables, with this checkout first on the path."""
+    env = {k: v for k, v in os.environ.items() if k not in ("RANK", "LOCAL_RANK", "WORLD_SIZE", "LOCAL_WORLD_SIZE")}
     return dict(env, PYTHONPATH=f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
 
 
@@ -323,12 +320,14 @@ def _until_sigterm(cmd, cwd, line: str):
     return rc, "".join(out), "".join(err)
 
 
-def test_train_py_under_torchrun_resumes_writes_from_rank_0_alone_and_stops_both_ranks_on_sigterm(tiny, tmp_path):
+def test_train_py_under_torchrun_resumes_writes_from_rank_0_alone_and_stops_both_ranks_on_sigterm(
+    tiny, tmp_path, capsys
+):
     """``torchrun --standalone --nproc_per_node=2 train.py resume=<run>`` on the CPU: two processes over gloo, each
     with 4 worlds of its own (seeds 3 and 4), continue the run from model_1.pt; rank 0 alone writes (one row per
     iteration counting both ranks' steps, one more TensorBoard file, the config with its 2 processes). A SIGTERM
     to the launcher, which forwards it to both ranks, stops both after the same iteration, with rank 0's
-    checkpoint and the torchrun command that continues it."""
+    checkpoint and the torchrun command that continues it; a single process continues from that checkpoint."""
     import yaml
 
     run = tmp_path / "run"
@@ -365,3 +364,8 @@ def test_train_py_under_torchrun_resumes_writes_from_rank_0_alone_and_stops_both
     assert len(list(run.glob("events.out.tfevents.*"))) == 2  # the single-process run's and rank 0's
     cfg = yaml.safe_load((run / "config.yaml").read_text())
     assert (cfg["world_size"], cfg["device"], cfg["num_envs"], cfg["seed"]) == (2, "cpu", 4, 3)
+    # rank 0's checkpoint goes on in a single process too (from reset worlds: no rank saved its worlds)
+    training.main([f"resume={run}", f"max_iterations={it + 2}"])
+    assert f"not an exact continuation: state_{it}.pt is not there" in capsys.readouterr().out
+    rows = (run / "metrics.csv").read_text().splitlines()[1:]
+    assert [int(r.split(",")[0]) for r in rows] == list(range(it + 2))
