@@ -12,8 +12,8 @@ loads one or the other depending on the node's driver), into ``DIR/<warp version
 A module's folder is named by a hash of its code and options, which the node computes again: the artifacts are
 found only where the node runs this checkout with the same pinned packages (``pyproject.toml``). Kernels the node
 builds on CUDA paths that the CPU pass does not take, or for other sizes, are compiled there as usual: the cache
-can only save time, never change a result. The full build compiles a few hundred modules, the better part of half
-an hour on two cores; ``only=`` limits it to modules whose name starts with a prefix.
+can only save time, never change a result. Only modules that the CPU pass loaded are built; ``only=`` limits them
+to names that start with a prefix.
 """
 
 from __future__ import annotations
@@ -29,8 +29,6 @@ from .config import PrecompileConfig, UsageError, parse_options
 
 USAGE = "usage: python -m balance.precompile out=DIR [arch=[90]] [only=PREFIX]"
 
-#: module-name prefixes never launched by training or evaluation (the viewer, cloth contacts), slow to build
-SKIP = ("newton._src.viewer", "newton._src.solvers.vbd", "newton._src.geometry.kernels_soft", "soft_")
 
 
 def define_kernels(work: Path) -> None:
@@ -55,14 +53,16 @@ def define_kernels(work: Path) -> None:
 
 
 def modules(only: str | None = None) -> list:
-    """The Warp modules with something to compile (a kernel, or a generic kernel with an overload), by name."""
+    """The Warp modules that the CPU pass loaded (launched a kernel of), by name: what a node runs. Modules that are
+    imported but never launched here (the viewer, cloth and soft-body contacts, ...) are left out; some take many
+    minutes to build."""
     from warp._src import context
 
     out = []
     for m in sorted(context.user_modules.values(), key=lambda m: m.name):
-        if m.name.startswith(SKIP) or (only and not m.name.startswith(only)):
+        if only and not m.name.startswith(only):
             continue
-        if any(not k.is_generic or k.overloads for k in m.kernels.values()):
+        if m.execs and any(not k.is_generic or k.overloads for k in m.kernels.values()):
             out.append(m)
     return out
 
