@@ -30,7 +30,6 @@ from .config import PrecompileConfig, UsageError, parse_options
 USAGE = "usage: python -m balance.precompile out=DIR [arch=[90]] [only=PREFIX]"
 
 
-
 def define_kernels(work: Path) -> None:
     """Run, on the CPU, the code paths whose kernels a GPU node runs (their generic overloads included)."""
     import torch
