@@ -463,32 +463,18 @@ class BalanceEnv(VecEnv):
         self._restore(saved)
         wp.synchronize_device(self.wp_device)
 
-    def _snapshot(self):
-        s = self.scene
-        arrays = [
-            s.state_0.joint_q,
-            s.state_0.joint_qd,
-            s.state_0.body_q,
-            s.state_0.body_qd,
-            self.rng,
-            self.prev_target,
-            self.obs,
-            self.actor_obs,
-            self.held_obs,
-            self.ep_len,
-            s.model.joint_target_ke,
-            s.model.joint_target_kd,
-            s.control.joint_target_q,
-            self.ep_sum,
-            self.last_sum,
-            self.counts,
-        ]
-        return [(a, wp.clone(a)) for a in arrays]
+    def _snapshot(self) -> list:
+        """Copies of every array a step carries to the next (:meth:`_world_arrays`), for :meth:`_restore`."""
+        return [(a, a.clone() if isinstance(a, torch.Tensor) else wp.clone(a)) for a in self._world_arrays().values()]
 
     @staticmethod
-    def _restore(saved):
+    def _restore(saved) -> None:
+        """Copy a :meth:`_snapshot` back into the same arrays (a recorded graph keeps their addresses)."""
         for dst, src in saved:
-            wp.copy(dst, src)
+            if isinstance(dst, torch.Tensor):
+                dst.copy_(src)
+            else:
+                wp.copy(dst, src)
 
     #: the MuJoCo Warp data that carries over from one physics step to the next (the solver's warm start above all)
     SOLVER_STATE = ("qpos", "qvel", "qacc", "qacc_warmstart", "act", "ctrl", "time", "qfrc_applied", "xfrc_applied")
@@ -528,11 +514,7 @@ class BalanceEnv(VecEnv):
         with :meth:`load_world_state` into an env of the same config, the next steps are those this env would take.
         A resumed training run continues from it exactly (:mod:`balance.runner`)."""
         n = self.num_envs
-        out = {}
-        for name, a in self._world_arrays().items():
-            host = a.cpu().numpy() if isinstance(a, torch.Tensor) else a.numpy()
-            out[name] = host.reshape(n, -1)[rows].copy()
-        return out
+        return {name: _host(a).reshape(n, -1)[rows].copy() for name, a in self._world_arrays().items()}
 
     def load_world_state(self, state: dict[str, np.ndarray], rows: slice = slice(None)) -> None:
         """Put :meth:`world_state` back into the worlds ``rows``. A state of another config (other arrays or
@@ -544,7 +526,7 @@ class BalanceEnv(VecEnv):
             raise ValueError(f"the saved world state has {extra or 'no extra arrays'}, lacks {missing or 'nothing'}")
         staged = []
         for name, a in arrays.items():
-            host = a.cpu().numpy() if isinstance(a, torch.Tensor) else a.numpy()
+            host = _host(a)
             full = host.reshape(n, -1).copy()
             if full[rows].shape != np.shape(state[name]):
                 raise ValueError(
@@ -629,6 +611,11 @@ class BalanceEnv(VecEnv):
     @property
     def unwrapped(self):
         return self
+
+
+def _host(a) -> np.ndarray:
+    """A Warp array or torch tensor as a host numpy array."""
+    return a.cpu().numpy() if isinstance(a, torch.Tensor) else a.numpy()
 
 
 def make_env(

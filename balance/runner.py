@@ -176,13 +176,12 @@ class BalanceRunner(OnPolicyRunner):
         import torch
 
         path = state_path(checkpoint)
+        iteration = int(CHECKPOINT_RE.match(Path(checkpoint).name).group(1))
         if not path.is_file():
             return f"{path.name} is not there"
         try:
             state = torch.load(path, map_location="cpu", weights_only=False)
-            if not isinstance(state, dict) or state.get("iter") != int(
-                CHECKPOINT_RE.match(path.name.replace("state_", "model_")).group(1)
-            ):
+            if not isinstance(state, dict) or state.get("iter") != iteration:
                 return f"{path.name} is not the state of {Path(checkpoint).name}"
             self.env.load_world_state(state["env"])
             self.logger.load_window_state(state["logger"])
