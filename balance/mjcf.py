@@ -75,6 +75,7 @@ _GROUND = (2, 5)
 _ROBOT = (0, 7)
 _ROBOT_WELDED_FOOT = (0, 3)  # the right foot welded to the board: everything but the board
 _ROBOT_SELF = (8, 15)  # self_collisions=True
+_NO_CONTACT = (0, 0)  # robot_contacts=feet: every link but the feet
 _BOARD = (4, 3)
 _ROLLER = (1, 6)
 
@@ -93,6 +94,7 @@ class MjcfOptions(Settings):
     substeps: int = field_like(SceneConfig, "substeps")
     armature: float = field_like(SceneConfig, "armature")
     self_collisions: bool = field_like(SceneConfig, "self_collisions")
+    robot_contacts: str = field_like(SceneConfig, "robot_contacts")
     friction: float = field_like(SceneConfig, "friction")
     rigid_gap: float = field_like(SceneConfig, "rigid_gap")
     clearance: float = field_like(SceneConfig, "clearance")
@@ -204,6 +206,8 @@ def scene_xml(opts: MjcfOptions | None = None, limit_solref: dict[str, tuple[flo
         children.setdefault(j.parent, []).append(j)
 
     def link_contact(name):
+        if o.robot_contacts == "feet" and name not in spec.FOOT_LINKS:
+            return _NO_CONTACT
         if o.self_collisions:
             return _ROBOT_SELF
         return _ROBOT_WELDED_FOOT if (welded and name == "r_foot_link") else _ROBOT

@@ -22,7 +22,7 @@ import warp as wp
 
 from . import assets
 from . import robot_spec as spec
-from .config import ConfigError, SceneConfig  # the settings, their defaults and checks
+from .config import ConfigError, RobotContacts, SceneConfig  # the settings, their defaults and checks
 
 # mujoco_warp.OverflowType bits that mean lost contacts or constraints (ITERATIONS / LS_ITERATIONS only say the
 # solver hit its iteration cap, which is not an error), plus Newton's SOLVER_NCONMAX bit.
@@ -161,6 +161,8 @@ def _world_builder(cfg: SceneConfig):
             floating=True,
             enable_self_collisions=cfg.self_collisions,
         )
+        if cfg.robot_contacts == RobotContacts.FEET:
+            _feet_only_contacts(w)
     if cfg.contents in ("all", "board_roller"):
         if robot and cfg.board_attach == "right_foot":
             rfoot = w.body_label.index("/Robinion2/r_foot_link")
@@ -184,6 +186,20 @@ def _world_builder(cfg: SceneConfig):
         if int(jtype) == int(newton.JointType.REVOLUTE):
             w.joint_armature[w.joint_qd_start[j]] = cfg.armature
     return w
+
+
+def _feet_only_contacts(w) -> None:
+    """Take every robot collision shape but the feet's out of collision detection (``scene.robot_contacts=feet``):
+    no contact pairs with the ground, the board or the roller. Their shapes stay (the ``body_ground`` termination
+    reads their heights from :func:`balance.task.body_ground_shapes`), and so do masses and inertias (set by the
+    USD)."""
+    import newton
+
+    feet = {f"/Robinion2/{name}/" for name in spec.FOOT_LINKS}
+    off = ~int(newton.ShapeFlags.COLLIDE_SHAPES)
+    for i, label in enumerate(w.shape_label):
+        if label.startswith("/Robinion2/") and not any(label.startswith(f) for f in feet):
+            w.shape_flags[i] = int(w.shape_flags[i]) & off
 
 
 def _roller_as_capsule(w) -> None:

@@ -329,6 +329,7 @@ def test_every_documented_train_command_line_composes():
         (["scene.armature=-1"], "armature=-1 is not allowed; it must be >= 0"),
         (["scene.roller_shape=box"], "roller_shape='box' is not allowed; allowed: cylinder, capsule"),
         (["scene.solver=pgs"], "solver='pgs' is not allowed; allowed: newton, cg"),
+        (["scene.robot_contacts=hands"], "robot_contacts='hands' is not allowed; allowed: all, feet"),
         (["train=distill", "loss_type=l1"], "loss_type='l1' is not allowed; allowed: mse, huber"),
         (
             ["train=distill", "learning_rate_final=0"],
@@ -381,6 +382,10 @@ def test_one_error_type_for_bad_input():
         ),
         (["env.seeds=[1,2]"], "env.seeds is set only by seed-batched training; pass seeds=[...] instead"),
         (["algo=distill"], "algo=distill is not allowed with train=ppo; pass train=distill"),
+        (
+            ["scene.robot_contacts=feet", "scene.self_collisions=true"],
+            "scene.self_collisions=true is not allowed with scene.robot_contacts=feet; it needs scene.robot_contacts=all",
+        ),
     ],
 )
 def test_the_cross_field_rules_run_in_to_object(overrides, message):

@@ -258,3 +258,32 @@ def test_a_world_state_of_another_config_is_refused_whole(cpu):
     assert all(np.array_equal(before[k], after[k]) for k in before)  # nothing was changed
     with pytest.raises(ValueError, match="lacks"):
         b.load_world_state({k: v for k, v in before.items() if k != "rng"})
+
+
+def test_feet_only_contacts_leave_a_1000_step_rollout_identical(cpu):
+    """``scene.robot_contacts=feet`` drops the contact pairs of every robot shape but the feet (71 -> 8 per world);
+    none of them ever touches before its episode ends, so 1000 steps of random actions, with the falls and resets
+    they bring, are the same to the bit (control: the pairs are gone, and the rollout ends episodes)."""
+    envs = {
+        rc: make_env("PLS-R", num_envs=8, device=cpu, seed=11, scene={"robot_contacts": rc}) for rc in ("all", "feet")
+    }
+
+    def pairs(env):
+        m, mw = env.scene.solver.mj_model, env.scene.solver.mjw_model
+        gp = mw.nxn_geom_pair_filtered
+        gp = gp.numpy() if hasattr(gp, "numpy") else gp
+        link = [n.split("/")[-2] if "/" in n else "ground" for n in (m.geom(g).name for g in range(m.ngeom))]
+        return {tuple(sorted((link[a], link[b]))) for a, b in gp}
+
+    feet_pairs = pairs(envs["feet"])
+    assert len(pairs(envs["all"])) == 71 and len(feet_pairs) == 8
+    assert all({"l_foot_link", "r_foot_link", "Board", "Roller"} & set(p) for p in feet_pairs)
+    gen = torch.Generator().manual_seed(0)
+    dones = 0
+    for step in range(1000):
+        a = torch.rand(8, envs["all"].num_actions, generator=gen) * 2 - 1
+        (oa, ra, da, _), (of, rf, df, _) = (envs[rc].step(a) for rc in ("all", "feet"))
+        assert torch.equal(oa["policy"], of["policy"]) and torch.equal(ra, rf) and torch.equal(da, df), step
+        dones += int(da.sum())
+    assert dones >= 50, dones
+    assert np.array_equal(envs["all"].scene.joint_q(), envs["feet"].scene.joint_q())

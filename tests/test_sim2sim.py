@@ -27,7 +27,7 @@ from balance.outputs import sha256
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _env(mode="PLS-R", board_attach="right_foot", roller_shape="cylinder", **kw):
+def _env(mode="PLS-R", board_attach="right_foot", roller_shape="cylinder", robot_contacts="all", **kw):
     import balance
 
     return balance.make_env(
@@ -37,7 +37,7 @@ def _env(mode="PLS-R", board_attach="right_foot", roller_shape="cylinder", **kw)
         randomize=False,
         capture=False,
         seed=1,
-        scene={"board_attach": board_attach, "roller_shape": roller_shape},
+        scene={"board_attach": board_attach, "roller_shape": roller_shape, "robot_contacts": robot_contacts},
         **kw,
     )
 
@@ -57,19 +57,29 @@ def _newton_name(name: str) -> str:
 
 # ---------------------------------------------------------------------------------------------------- the model
 @pytest.mark.parametrize(
-    "board_attach,roller_shape", [("right_foot", "cylinder"), ("none", "cylinder"), ("right_foot", "capsule")]
+    "board_attach,roller_shape,robot_contacts",
+    [
+        ("right_foot", "cylinder", "all"),
+        ("none", "cylinder", "all"),
+        ("right_foot", "capsule", "all"),
+        ("right_foot", "capsule", "feet"),
+    ],
 )
-def test_mjcf_matches_the_model_newton_compiles(board_attach, roller_shape, cpu):
+def test_mjcf_matches_the_model_newton_compiles(board_attach, roller_shape, robot_contacts, cpu):
     """Body tree, inertia, joints, limits, PD, effort limits, geoms, contact filters and options of the MJCF equal
-    those of the MuJoCo model SolverMuJoCo builds from the USD assets (both from robot_spec)."""
+    those of the MuJoCo model SolverMuJoCo builds from the USD assets (both from robot_spec). With
+    ``robot_contacts=feet`` Newton leaves the shapes that collide with nothing out of its model; the MJCF keeps them
+    for the viewer, with contype = conaffinity = 0, and only its colliding geoms are compared."""
     import mujoco
 
-    env = _env("PLS-R", board_attach, roller_shape)
+    env = _env("PLS-R", board_attach, roller_shape, robot_contacts)
     nm, nw = env.scene.solver.mj_model, env.scene.solver.mjw_model
     m = S.MujocoBalanceEnv(env.cfg.to_dict()).model
     name = lambda mod, obj, i: mujoco.mj_id2name(mod, obj, i)  # noqa: E731
     nbody = {_newton_name(name(nm, mujoco.mjtObj.mjOBJ_BODY, i)): i for i in range(nm.nbody)}
-    assert m.nbody == nm.nbody and m.njnt == nm.njnt and m.nv == nm.nv and m.nu == nm.nu and m.ngeom == nm.ngeom
+    collides = [bool(m.geom_contype[g] or m.geom_conaffinity[g]) for g in range(m.ngeom)]
+    assert m.nbody == nm.nbody and m.njnt == nm.njnt and m.nv == nm.nv and m.nu == nm.nu
+    assert sum(collides) == nm.ngeom == (5 if robot_contacts == "feet" else m.ngeom)
 
     def full_inertia(mod, b):
         r = np.zeros(9)
@@ -92,7 +102,7 @@ def test_mjcf_matches_the_model_newton_compiles(board_attach, roller_shape, cpu)
             np.testing.assert_allclose(full_inertia(m, b), full_inertia(nm, k), atol=1e-9, err_msg=n)
             np.testing.assert_allclose(m.body_pos[b], nm.body_pos[k], atol=1e-6, err_msg=n)
             assert abs(abs(np.dot(m.body_quat[b], nm.body_quat[k])) - 1) < 1e-6, n
-        gm = [g for g in range(m.ngeom) if m.geom_bodyid[g] == b]
+        gm = [g for g in range(m.ngeom) if m.geom_bodyid[g] == b and collides[g]]
         gn = [g for g in range(nm.ngeom) if nm.geom_bodyid[g] == k]
         assert len(gm) == len(gn), n
         for g, h in zip(gm, gn):

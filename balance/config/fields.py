@@ -68,6 +68,14 @@ class Contents(enum.StrEnum):
     BOARD_ROLLER = "board_roller"
 
 
+class RobotContacts(enum.StrEnum):
+    """Which robot shapes make contacts (with the ground, the board and the roller): every one, or the feet only
+    (the others end an episode by their height before they touch anything, so their contact pairs only cost time)."""
+
+    ALL = "all"
+    FEET = "feet"
+
+
 class RollerShape(enum.StrEnum):
     """The roller's collision shape: the true cylinder, or a capsule of the same radius and overall length (the
     reference's Isaac Gym loads its cylinder as a capsule; MuJoCo collides capsules with boxes and the ground by

@@ -32,6 +32,7 @@ from .fields import (
     OneOf,
     PpoUpdate,
     Reward,
+    RobotContacts,
     RollerShape,
     ScaleRange,
     Schedule,
@@ -73,6 +74,12 @@ class SceneSettings(Settings):
     substeps: int = setting(3, "physics steps per control step: 180 Hz (the reference: 2 PhysX substeps)", Int(1))
     armature: float = setting(0.01, "[kg m^2] added to every revolute joint (reflected rotor inertia)", Number(ge=0))
     self_collisions: bool = setting(False, "robot-robot contacts (arms vs. legs, ...)")
+    robot_contacts: str = setting(
+        "all",
+        "all: every robot shape touches ground, board and roller | feet: only the feet (the others end an episode "
+        "by their height; docs/scene.md)",
+        OneOf(RobotContacts),
+    )
     friction: float = setting(spec.FRICTION, "static = dynamic friction of every contact (Table IV)", Number(gt=0))
     rigid_gap: float = setting(0.005, "[m] contact detection gap", Number(ge=0))
     clearance: float = setting(0.0005, "[m] initial air gap between roller, board and feet", Number(ge=0))
@@ -86,6 +93,13 @@ class SceneSettings(Settings):
     solver_warnings: bool = setting(False, 'MuJoCo Warp\'s "(linesearch) iteration limit reached" console notes')
     nconmax: int = setting(48, "contacts per world", Int(1))
     njmax: int = setting(256, "constraint rows per world", Int(1))
+
+    def rules(self) -> None:
+        if self.self_collisions and self.robot_contacts != RobotContacts.ALL:
+            raise ConfigError(
+                f"scene.self_collisions=true is not allowed with scene.robot_contacts={self.robot_contacts}; "
+                "it needs scene.robot_contacts=all"
+            )
 
 
 @dataclass
