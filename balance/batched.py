@@ -69,6 +69,7 @@ from .train_config import (
     seed_everything,
     typed,
 )
+from .training import init_weights, load_init_weights
 
 
 class EnvSlice(VecEnv):
@@ -302,9 +303,9 @@ def _train_batch(cfgs, device: str, resumes=None, stop_at: float | None = None) 
     start_it = 0
     for k, (s, c) in enumerate(zip(seeds, cfgs)):
         run_dir = Path(c.run_dir)
-        run_dir.mkdir(parents=True, exist_ok=True)
         slice_cfg = EnvConfig.from_dict(dict(env.cfg.to_dict(), num_envs=n, seed=s, seeds=None))
         ckpt_path, start_it, env_steps, wall_time = resumes[k] if resumes else (None, 0, 0, 0.0)
+        init = init_weights(c) if ckpt_path is None else {}  # a resumed seed has its own weights
         rng = RngState(s, device)
         with rng.active():  # the network initialization of a standalone run with this seed
             runner = BalanceRunner(
@@ -322,7 +323,9 @@ def _train_batch(cfgs, device: str, resumes=None, stop_at: float | None = None) 
             runner.current_learning_iteration = start_it
             truncate_metrics(run_dir / "metrics.csv", start_it)
             inexact.append((s, runner.load_continuation(ckpt_path)))
+        load_init_weights(runner, init, c)
         runner.logger.label = f"s{s} "
+        run_dir.mkdir(parents=True, exist_ok=True)
         write_yaml(run_dir / "config.yaml", runner.config)
         runners.append(runner)
         rngs.append(rng)

@@ -33,8 +33,10 @@ from .runs import (
     find_checkpoint,
     latest_checkpoint,
     load_checkpoint,
+    policy_state_dict,
     previous_good_checkpoint,
     remove_stale_temporaries,
+    state_mismatch,
     truncate_metrics,
     write_yaml,
 )
@@ -82,6 +84,49 @@ def teacher_model(cfg) -> tuple[Path, TeacherModel]:
     )
 
 
+#: state-dict entries a starting network does not take from ``init_actor``: the action std is this run's ``init_std``
+_NOT_INITIALIZED = ("distribution.std_param", "distribution.log_std_param")
+
+
+def init_weights(tree) -> dict:
+    """The networks a new run starts from (``init_actor``, ``init_critic``): ``{"actor" | "critic": state dict}``
+    read from their checkpoints, which must be of this run's mode; records their resolved paths and sha256 in
+    ``tree``. Their shapes are checked by :func:`load_init_weights` against the networks this config builds."""
+    out = {}
+    for part in ("actor", "critic"):
+        src = getattr(tree, f"init_{part}")
+        if not src:
+            continue
+        path = find_checkpoint(src)
+        ckpt = load_checkpoint(path)
+        saved = load_run_config(checkpoint_config(ckpt, path))
+        if saved.mode != tree.mode:
+            raise UsageError(f"init_{part} {path} was trained in mode {saved.mode}, this run is mode={tree.mode}")
+        if part == "actor":
+            weights = policy_state_dict(ckpt)
+        elif "critic_state_dict" in ckpt:
+            weights = ckpt["critic_state_dict"]
+        else:
+            raise UsageError(f"init_critic {path} has no critic (a distilled student); give a PPO checkpoint")
+        out[part] = {k: v for k, v in weights.items() if k not in _NOT_INITIALIZED}
+        setattr(tree, f"init_{part}", str(path.resolve()))
+        setattr(tree, f"init_{part}_sha256", file_sha256(path))
+    return out
+
+
+def load_init_weights(runner, weights: dict, tree) -> None:
+    """Load :func:`init_weights`' networks into a new run's runner (all entries but the action std); one that does
+    not fit this config's network is a one-line :class:`UsageError` naming the first tensor that differs."""
+    alg = runner.alg
+    for part, w in weights.items():
+        net = alg.student if part == "actor" and hasattr(alg, "student") else getattr(alg, part)  # distill: student
+        own = {k: v for k, v in net.state_dict().items() if k not in _NOT_INITIALIZED}
+        mismatch = state_mismatch({f"{part}_state_dict": w}, {f"{part}_state_dict": own})
+        if mismatch is not None:
+            raise UsageError(f"init_{part} {getattr(tree, f'init_{part}')} does not fit this run's {part}: {mismatch}")
+        net.load_state_dict(w, strict=False)
+
+
 # ---------------------------------------------------------------------------------------------------- run
 def run(cfg, overrides=()) -> Path:
     """Train (or resume) per ``cfg`` (a composed config or its typed tree); returns the run directory.
@@ -111,6 +156,10 @@ def run(cfg, overrides=()) -> Path:
     if tree.resume:
         if tree.run_dir:
             raise UsageError("run_dir cannot be combined with resume: a resumed run continues in its own directory")
+        if tree.init_actor or tree.init_critic:
+            raise UsageError(
+                "init_actor and init_critic cannot be combined with resume: a resumed run continues from its own weights"
+            )
         resume_ckpt = find_checkpoint(tree.resume)
         try:
             ckpt = load_checkpoint(resume_ckpt, resume=True)
@@ -140,6 +189,7 @@ def run(cfg, overrides=()) -> Path:
     if tree.algo == Algo.DISTILL and resume_ckpt is None:  # a resumed run has its teacher's weights
         teacher, tree.teacher_model = teacher_model(tree)
         tree.teacher = str(teacher)
+    init = init_weights(tree) if resume_ckpt is None else {}  # a resumed run has its own weights
     import torch
 
     try:
@@ -165,8 +215,6 @@ def run(cfg, overrides=()) -> Path:
 
     run_dir = Path(tree.run_dir)
     log_dir = str(run_dir) if dist.is_main else None  # rank 0 alone writes logs, metrics and checkpoints
-    if dist.is_main:
-        run_dir.mkdir(parents=True, exist_ok=True)
     runner = BalanceRunner(
         env,
         rslrl_config(tree, env.num_envs),
@@ -176,6 +224,9 @@ def run(cfg, overrides=()) -> Path:
         env_steps=env_steps,
         wall_time=wall_time,
     )
+    load_init_weights(runner, init, tree)
+    if dist.is_main:  # made once the networks are built and fit what they start from: a bad init leaves nothing
+        run_dir.mkdir(parents=True, exist_ok=True)
     inexact = None  # why a resume cannot continue exactly (no state_<it>.pt of its checkpoint, another config)
     if resume_ckpt is not None:
         runner.resume_from(resume_ckpt, device)

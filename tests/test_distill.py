@@ -13,6 +13,7 @@ import yaml
 from balance import training
 from balance.cli import UsageError
 from balance.config import ConfigError
+from balance.outputs import sha256
 from balance.runner import BalanceRunner
 
 TEACHER = ["mode=PLS-R", "num_envs=8", "num_steps_per_env=8", "max_iterations=2", "device=cpu", "seed=4"]
@@ -286,3 +287,88 @@ def test_a_resumed_run_keeps_the_columns_of_its_metrics_file(tmp_path, cpu):
         lines = list(csv.reader(f))
     assert lines[0] == old and len(lines) == 3 and all(len(ln) == len(old) for ln in lines)
     assert lines[2][0] == "1"
+
+
+# ---------------------------------------------------------------------------------------------------- fine-tuning
+FINETUNE = [
+    "mode=PLS-R",
+    "obs=deployable",
+    "env.obs_history=2",
+    "num_envs=8",
+    "num_steps_per_env=8",
+    "max_iterations=1",
+    "device=cpu",
+    "seed=6",
+    "schedule=fixed",
+    "learning_rate=1e-12",  # the networks stay (to ~1e-9) where they started
+    "init_std=0.3",
+]
+
+
+def _mlp(sd):
+    return {k: v for k, v in sd.items() if k.startswith("mlp.")}
+
+
+def test_ppo_fine_tunes_a_student_with_the_teachers_critic(runs, tmp_path):
+    """init_actor=<student> init_critic=<teacher>: PPO on the deployable observation starts from the distilled
+    student's actor (its normalizer too) and the privileged teacher's critic; the action std is init_std's; the
+    config records both checkpoints with their sha256 (control: a run without them starts elsewhere)."""
+    base, teacher, student = runs
+    d = training.main(FINETUNE + [f"init_actor={student}", f"init_critic={teacher}", f"run_dir={tmp_path / 'ft'}"])
+    ckpt = torch.load(d / "model_0.pt", weights_only=False)
+    s = torch.load(student / "model_4.pt", weights_only=False)["student_state_dict"]
+    t = torch.load(teacher / "model_1.pt", weights_only=False)["critic_state_dict"]
+    for own, src in ((ckpt["actor_state_dict"], s), (ckpt["critic_state_dict"], t)):
+        for k, v in _mlp(src).items():
+            torch.testing.assert_close(own[k], v, rtol=0, atol=1e-6)
+    assert torch.allclose(ckpt["actor_state_dict"]["distribution.std_param"], torch.tensor(0.3))
+    cfg = yaml.safe_load((d / "config.yaml").read_text())
+    assert cfg["init_actor"] == str((student / "model_4.pt").resolve())
+    assert cfg["init_critic"] == str((teacher / "model_1.pt").resolve())
+    assert cfg["init_actor_sha256"] == sha256(student / "model_4.pt") and len(cfg["init_critic_sha256"]) == 64
+    fresh = training.main(FINETUNE + [f"run_dir={tmp_path / 'fresh'}"])
+    other = torch.load(fresh / "model_0.pt", weights_only=False)["actor_state_dict"]
+    assert not torch.allclose(other["mlp.0.weight"], s["mlp.0.weight"])
+    # seed-batched: every seed starts from them
+    for r in training.main(FINETUNE + ["seeds=[1,2]", f"init_actor={student}", f"run_dir={tmp_path / 'batch'}"]):
+        own = torch.load(r / "model_0.pt", weights_only=False)["actor_state_dict"]
+        torch.testing.assert_close(own["mlp.0.weight"], s["mlp.0.weight"], rtol=0, atol=1e-6)
+        assert yaml.safe_load((r / "config.yaml").read_text())["init_actor"] == str((student / "model_4.pt").resolve())
+    # a resumed fine-tuning continues from its own weights (the checkpoint's), not the init's again
+    training.main([f"resume={d}", "max_iterations=2"])
+    assert (d / "model_1.pt").exists()
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (
+            ["init_actor=<teacher>"],
+            "init_actor <teacher>/model_1.pt does not fit this run's actor: actor.obs_normalizer._mean: saved [1, 60], this config [1, 88]",
+        ),
+        (["init_critic=<student>"], "init_critic <student>/model_4.pt has no critic (a distilled student)"),
+        (["init_actor=<student>", "mode=PLS-RP"], "was trained in mode PLS-R, this run is mode=PLS-RP"),
+        (["init_actor=<nowhere>"], "<nowhere>"),
+    ],
+)
+def test_bad_fine_tuning_input_is_one_error(runs, tmp_path, extra, message):
+    base, teacher, student = runs
+    subst = {
+        "<teacher>": str(teacher.resolve()),
+        "<student>": str(student.resolve()),
+        "<nowhere>": str(tmp_path / "no"),
+    }
+    sub = lambda x: re.sub(r"<\w+>", lambda m: subst[m.group(0)], x)  # noqa: E731
+    args = [a for a in FINETUNE if not any(a.startswith(e.split("=")[0] + "=") for e in extra)]
+    with pytest.raises(UsageError, match=re.escape(sub(message))) as e:
+        training.main(args + [sub(x) for x in extra] + [f"run_dir={tmp_path / 'bad'}"])
+    assert "\n" not in str(e.value)
+    assert not (tmp_path / "bad").exists()  # nothing written
+
+
+def test_init_with_resume_or_distill_is_refused(runs, tmp_path):
+    base, teacher, student = runs
+    with pytest.raises(UsageError, match="init_actor and init_critic cannot be combined with resume"):
+        training.main([f"resume={student}", f"init_actor={student}"])
+    with pytest.raises(ConfigError, match=re.escape("init_critic is not allowed with train=distill")):
+        training.main(STUDENT + [f"teacher={teacher}", f"init_critic={teacher}", f"run_dir={tmp_path / 'x'}"])

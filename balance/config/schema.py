@@ -303,6 +303,18 @@ class PPOConfig(Settings):
     obs_normalization: bool = setting(True, "actor and critic observation normalization (reference normalize_input)")
     init_std: float = setting(1.0, "initial action std (reference sigma_init 0: log std -> std 1)")
     init_at_random_ep_len: bool = setting(False, "start episodes at random lengths (the reference starts at step 0)")
+    init_actor: Optional[str] = setting(
+        None,
+        "a checkpoint (or run dir) whose policy -- a PPO actor or a distilled student of the same mode and actor "
+        "observation -- this new run's actor (train=distill: student) starts from; its action std is init_std",
+    )
+    init_actor_sha256: Optional[str] = setting(None, "set with init_actor: that checkpoint's sha256")
+    init_critic: Optional[str] = setting(
+        None,
+        "train=ppo: a PPO checkpoint (or run dir) of the same mode and critic observation whose critic this new "
+        "run's critic starts from (e.g. the privileged teacher's, when fine-tuning a student)",
+    )
+    init_critic_sha256: Optional[str] = setting(None, "set with init_critic: that checkpoint's sha256")
     torch_compile_mode: Optional[str] = setting(
         None,
         "null: eager; default | max-autotune-no-cudagraphs: torch.compile actor and critic",
@@ -403,6 +415,8 @@ class TrainConfig(RunConfig, PPOConfig, TaskConfig):
             raise ConfigError(f"algo={self.algo} is not allowed with train={expected}; pass train={self.algo}")
         if self.env.seeds is not None:
             raise ConfigError("env.seeds is set only by seed-batched training; pass seeds=[...] instead")
+        if self.init_critic and self.algo == Algo.DISTILL:
+            raise ConfigError("init_critic is not allowed with train=distill (a distillation has no critic)")
 
     def env_config(self) -> EnvConfig:
         """The env of this run: the task's switches, ``env:``, ``scene:`` and the run's mode, worlds and seed."""
