@@ -22,6 +22,7 @@ in the mode's order (``Mode.controlled``), joint targets in :data:`balance.robot
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -109,8 +110,15 @@ class ObservationLayout:
 
     @property
     def noise_std(self) -> np.ndarray:
-        """(frame_size,) std of each entry of a deployable frame with sensor noise on (0 for the previous targets)."""
-        return np.concatenate([np.full(size, task.SENSOR_NOISE_STD.get(name, 0.0)) for name, size in self.terms])
+        """(frame_size,) std of each entry of a deployable frame with the default sensor noise on (0 for the
+        previous targets)."""
+        return self.noise_vector()
+
+    def noise_vector(self, std: Mapping | None = None) -> np.ndarray:
+        """(frame_size,) std of each entry of a deployable frame with sensor noise of ``std`` (sensor -> std, the
+        env's ``sensor_noise_std``; a sensor it leaves out has :data:`balance.task.SENSOR_NOISE_STD`'s)."""
+        stds = {**task.SENSOR_NOISE_STD, **(std or {})}
+        return np.concatenate([np.full(size, float(stds.get(name, 0.0))) for name, size in self.terms])
 
 
 @dataclass
@@ -194,8 +202,8 @@ def paper_terms(state: PrivilegedState) -> dict:
 class Observation:
     """The actor's observation, one control step at a time: ``obs = observation(readings, prev_target)``.
 
-    ``obs=deployable`` options as the env's: Gaussian ``sensor_noise`` (:data:`balance.task.SENSOR_NOISE_STD`,
-    drawn from ``rng``), ``latency`` 0 or 1 control step of the sensors (the previous targets stay current: the
+    ``obs=deployable`` options as the env's: Gaussian ``sensor_noise`` (of ``noise_std``, sensor -> std, else
+    :data:`balance.task.SENSOR_NOISE_STD`; drawn from ``rng``), ``latency`` 0 or 1 control step of the sensors (the previous targets stay current: the
     controller holds them), and the last ``layout.history`` readings, newest first. At the first call and after
     :meth:`reset` (or ``reset=True``) the current reading fills every slot and nothing is delayed."""
 
@@ -205,12 +213,13 @@ class Observation:
         sensor_noise: bool = False,
         latency: int = 0,
         rng: np.random.Generator | None = None,
+        noise_std: Mapping | None = None,
     ):
         if latency not in (0, 1):
             raise ValueError(f"obs_latency={latency!r} is not allowed; allowed: 0, 1")
         self.layout, self.terms, self.latency = layout, layout.terms, int(latency)
         self.deployable = layout.obs == "deployable"
-        self.std = layout.noise_std if (sensor_noise and self.deployable) else None
+        self.std = layout.noise_vector(noise_std) if (sensor_noise and self.deployable) else None
         self.rng = rng if rng is not None else np.random.default_rng()
         self.targets = slice(2 * layout.num_controlled, 3 * layout.num_controlled)
         self.reset()
@@ -467,8 +476,8 @@ class Controller:
 
     ``step(readings)`` returns the 23 joints' PD targets (canonical order) for this control step; the first step
     after construction or :meth:`reset` takes the joints' measured positions as the previous targets (the env's
-    reset does the same). ``sensor_noise`` / ``latency`` add the env's simulated sensor effects (off on a robot,
-    whose sensors have their own)."""
+    reset does the same). ``sensor_noise`` (of ``noise_std``) / ``latency`` add the env's simulated sensor effects
+    (off on a robot, whose sensors have their own)."""
 
     def __init__(
         self,
@@ -477,6 +486,7 @@ class Controller:
         sensor_noise: bool = False,
         latency: int = 0,
         rng: np.random.Generator | None = None,
+        noise_std: Mapping | None = None,
     ):
         self.layout, self.policy = layout, policy
         self.action_map = ActionMap(layout.mode)
@@ -486,7 +496,7 @@ class Controller:
                 f"the policy takes {policy.num_obs} observations and gives {policy.num_actions} actions; "
                 f"the layout (mode {layout.mode}, obs={layout.obs}) has {layout.size}, the mode {na}"
             )
-        self.observation = Observation(layout, sensor_noise, latency, rng)
+        self.observation = Observation(layout, sensor_noise, latency, rng, noise_std)
         self.prev_target = self.obs = None
 
     @classmethod

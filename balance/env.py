@@ -27,7 +27,8 @@ TASK_MODULES = tuple(
     f"balance.kernels.{m}" for m in ("actions", "observations", "randomization", "reset", "rewards", "terminations")
 )
 OBS = task.OBS
-#: sensor noise std of the deployable observation (sensor_noise=true): joint encoder position [rad], velocity
+#: the default sensor noise std of the deployable observation (sensor_noise=true; env.sensor_noise_std sets each):
+#: joint encoder position [rad], velocity
 #: [rad/s], gyro [rad/s], gravity direction [-], board IMU angle [rad], board IMU rate [rad/s], roller range
 #: finder [m] (balance.task.SENSOR_NOISE_STD)
 SENSOR_NOISE = task.SENSOR_NOISE
@@ -172,7 +173,7 @@ class BalanceEnv(VecEnv):
             else self.num_obs
         )
         self.held_obs = z(n, frame)  # the deployable sensors' last readings (one frame)
-        self.sensor_noise = floats(SENSOR_NOISE if cfg.sensor_noise else (0.0,) * len(SENSOR_NOISE))
+        self.sensor_noise = floats(cfg.sensor_noise_std.vector() if cfg.sensor_noise else (0.0,) * len(SENSOR_NOISE))
         self.reward = z(n)
         self.terms = z(n, 4)
         self.reason = z(n, dtype=int)

@@ -143,7 +143,7 @@ def _make_env(train_cfg: dict, opts: PlayConfig, num_envs: int, device: str, see
         time_out=time_out,
         max_episode_length=int(opts.max_episode_length),
         scene={**over["scene"], **opts.scene},
-        **train_config.sensor_overrides(train_cfg, opts.sensor_noise, opts.obs_latency),
+        **train_config.sensor_overrides(train_cfg, opts.sensor_noise, opts.obs_latency, opts.sensor_noise_std),
     )
     try:
         return make_env(mode=train_cfg["mode"], num_envs=num_envs, device=device, **over)
@@ -186,7 +186,9 @@ def run(checkpoint, opts: PlayConfig, replace: bool = False) -> dict:
         raise UsageError(f"the config of checkpoint {ckpt_path} has no mode")
     if opts.mode is not None and opts.mode != cfg["mode"]:
         raise UsageError(f"mode={opts.mode} does not match checkpoint {ckpt_path.name}, trained in mode {cfg['mode']}")
-    sensors = train_config.sensor_overrides(cfg, opts.sensor_noise, opts.obs_latency)  # checked before any work
+    sensors = train_config.sensor_overrides(
+        cfg, opts.sensor_noise, opts.obs_latency, opts.sensor_noise_std
+    )  # checked before any work
     sha = outputs.sha256(ckpt_path)
     options = outputs.settings(opts, ("out_dir",))
     out_dir, exp_dir = out_folder(ckpt_path, opts), export_folder(ckpt_path, opts)

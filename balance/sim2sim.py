@@ -193,6 +193,7 @@ ENV_KEYS = (
     "obs",
     "board_imu",
     "sensor_noise",
+    "sensor_noise_std",
     "obs_latency",
     "roller_sensor",
     "obs_history",
@@ -226,7 +227,11 @@ class MujocoBalanceEnv:
         self.action_map = ActionMap(self.mode)
         self.rng = np.random.default_rng(0)
         self.observation = Observation(
-            self.layout, bool(self.cfg["sensor_noise"]), int(self.cfg["obs_latency"]), self.rng
+            self.layout,
+            bool(self.cfg["sensor_noise"]),
+            int(self.cfg["obs_latency"]),
+            self.rng,
+            self.cfg["sensor_noise_std"],
         )
         self.prev_target = np.zeros(self.mode.num_controlled)
         self.ep_len = 0
@@ -523,7 +528,7 @@ def run(path, opts: Sim2SimConfig) -> dict:
     seed = int(cfg.get("seed", 0) if opts.seed is None else opts.seed)
     from . import train_config
 
-    sensors = train_config.sensor_overrides(cfg, opts.sensor_noise, opts.obs_latency)
+    sensors = train_config.sensor_overrides(cfg, opts.sensor_noise, opts.obs_latency, opts.sensor_noise_std)
     val_cfg = env_config(cfg, opts.max_episode_length, time_out=True, sensors=sensors)
     tol_cfg = dict(val_cfg, time_out=False)
     try:

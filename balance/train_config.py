@@ -22,6 +22,7 @@ from .config import (
     EnvSettings,
     Obs,
     PpoUpdate,
+    SensorNoiseStd,
     TrainConfig,
     UsageError,
     check_overrides,
@@ -276,14 +277,23 @@ def apply_overrides(saved, overrides) -> TrainConfig:
     return to_object(cfg)
 
 
-def sensor_overrides(run_cfg, sensor_noise=None, obs_latency=None) -> dict:
+def sensor_overrides(run_cfg, sensor_noise=None, obs_latency=None, sensor_noise_std=None) -> dict:
     """Evaluation-time sensor settings of a deployable policy (play.py, sim2sim): ``sensor_noise`` / ``obs_latency``
-    other than the run's (``None``: as trained), each checked as the env checks it. Only an ``obs=deployable`` actor
-    (of the run's config, :func:`balance.train_config.typed`) has these sensors."""
+    other than the run's (``None``: as trained) and ``sensor_noise_std`` (sensor -> std; empty or ``None``: the
+    run's), each checked as the env checks it; the stds are returned whole (the run's, updated). Only an
+    ``obs=deployable`` actor (of the run's config, :func:`balance.train_config.typed`) has these sensors."""
     over = {k: v for k, v in (("sensor_noise", sensor_noise), ("obs_latency", obs_latency)) if v is not None}
+    if sensor_noise_std:
+        over["sensor_noise_std"] = sensor_noise_std
     if not over:
         return over
-    obs = typed(run_cfg).obs
-    if obs != Obs.DEPLOYABLE:
-        raise UsageError(f"{' and '.join(over)} apply to obs=deployable policies; this one was trained with obs={obs}")
-    return {k: check_value(EnvSettings, k, v) for k, v in over.items()}
+    t = typed(run_cfg)
+    if t.obs != Obs.DEPLOYABLE:
+        raise UsageError(
+            f"{' and '.join(over)} apply to obs=deployable policies; this one was trained with obs={t.obs}"
+        )
+    if "sensor_noise_std" in over:  # checked by SensorNoiseStd, kept a plain dict (eval.json records it)
+        over["sensor_noise_std"] = SensorNoiseStd.from_dict(
+            {**t.env.sensor_noise_std.to_dict(), **over["sensor_noise_std"]}
+        ).to_dict()
+    return {k: v if k == "sensor_noise_std" else check_value(EnvSettings, k, v) for k, v in over.items()}

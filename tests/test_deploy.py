@@ -210,10 +210,13 @@ def test_deployable_observation_matches_the_kernel(env, cpu, mode_name, board_im
     )
 
 
-def test_sensor_noise_stds(env, cpu):
+@pytest.mark.parametrize("custom", [None, {"joint_vel": 0.2, "roller_offset": 0.0}])
+def test_sensor_noise_stds(env, cpu, custom):
     """One state in 4000 worlds (kernel) and 4000 readings (runtime): the noise of each entry has mean ~0 and the
-    std of balance.task.SENSOR_NOISE_STD (within 6 %; 4000 draws give ~1.1 % of sampling error); the previous
-    targets carry none."""
+    std of balance.task.SENSOR_NOISE_STD, or of ``env.sensor_noise_std`` where it sets one (within 6 %; 4000 draws
+    give ~1.1 % of sampling error); the previous targets and a sensor of std 0 carry none."""
+    from balance.config import SensorNoiseStd
+
     mode = get_mode("PLS-R")
     layout = deploy.ObservationLayout("PLS-R", "deployable", True, True)
     one = _state(env, mode, seed=5, worlds=1)
@@ -227,21 +230,22 @@ def test_sensor_noise_stds(env, cpu):
 
     readings = _readings(env, mode, one, 0)
     clean = deploy.Observation(layout)(readings, one[4][0])
-    noisy = deploy.Observation(layout, sensor_noise=True, rng=np.random.default_rng(0))
+    noisy = deploy.Observation(layout, sensor_noise=True, rng=np.random.default_rng(0), noise_std=custom)
     draws = {
-        "kernel": kernel(task.SENSOR_NOISE) - kernel((0.0,) * 7),
+        "kernel": kernel(SensorNoiseStd.from_dict(custom).vector()) - kernel((0.0,) * 7),
         "runtime": np.stack([noisy(readings, one[4][0], reset=True) for _ in range(n)]) - clean,
     }
-    std = layout.noise_std
+    std = layout.noise_vector(custom)
     pt = layout.slices["prev_target"]
-    assert (std[pt] == 0).all() and (std > 0).sum() == layout.frame_size - mode.num_controlled
+    exact = mode.num_controlled + (1 if custom else 0)  # the previous targets (and the range finder at std 0)
+    assert (std[pt] == 0).all() and (std > 0).sum() == layout.frame_size - exact
     for who, d in draws.items():
-        np.testing.assert_array_equal(d[:, pt], 0.0, err_msg=who)
+        np.testing.assert_array_equal(d[:, std == 0], 0.0, err_msg=who)
         on = std > 0
         assert (np.abs(d[:, on].mean(0)) < 4 * std[on] / math.sqrt(n)).all(), who
         np.testing.assert_allclose(d[:, on].std(0), std[on], rtol=0.06, err_msg=who)
-    for name, sl in layout.slices.items():  # each term's std is the table's
-        assert np.allclose(std[sl], task.SENSOR_NOISE_STD.get(name, 0.0))
+    for name, sl in layout.slices.items():  # each term's std is the table's, or the one set
+        assert np.allclose(std[sl], {**task.SENSOR_NOISE_STD, **(custom or {})}.get(name, 0.0))
 
 
 # ---------------------------------------------------------------------------------------------------- actions

@@ -157,6 +157,26 @@ def test_sensor_noise_statistics(env, cpu):
     assert np.abs(noisy - clean)[:, L["roller_offset"]].max() < 6 * SENSOR_NOISE[6]
 
 
+def test_the_env_draws_the_configured_sensor_noise(cpu):
+    """env.sensor_noise_std reaches the kernel's noise vector (in balance.task.SENSOR_NOISE's order); without
+    sensor_noise every std is 0; the schema's sensors are the table's (one source for both)."""
+    from balance.config import SensorNoiseStd
+    from balance.task import SENSOR_NOISE_STD
+
+    assert list(SensorNoiseStd().to_dict()) == list(SENSOR_NOISE_STD)
+    assert SensorNoiseStd().vector() == SENSOR_NOISE
+    kw = dict(num_envs=2, device=cpu, capture=False, obs="deployable", roller_sensor=True)
+    std = {"joint_vel": 0.2, "roller_offset": 0.0}
+    env = make_env("PLS-R", sensor_noise=True, sensor_noise_std=std, **kw)
+    want = [std.get(k, v) for k, v in SENSOR_NOISE_STD.items()]
+    np.testing.assert_allclose(env.sensor_noise.numpy(), want)
+    assert env.cfg.to_dict()["sensor_noise_std"]["joint_vel"] == 0.2  # the dict a saved config carries
+    off = make_env("PLS-R", sensor_noise_std=std, **kw)
+    assert not off.sensor_noise.numpy().any()
+    with pytest.raises(ValueError, match="unknown sensor.s. gps; allowed: joint_pos, joint_vel"):
+        make_env("PLS-R", sensor_noise=True, sensor_noise_std={"gps": 1.0}, **kw)
+
+
 def test_env_groups_and_sizes(cpu):
     for board_imu, size in ((True, 44), (False, 42)):
         env = make_env("PLS-R", num_envs=2, device=cpu, capture=False, obs="deployable", board_imu=board_imu)

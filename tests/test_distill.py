@@ -2,6 +2,7 @@
 its checkpoint, metrics, resume, play.py's evaluation and ONNX export, MuJoCo C, and one-line errors."""
 
 import csv
+import dataclasses
 import math
 import re
 import shutil
@@ -153,6 +154,12 @@ def test_play_and_sim2sim_evaluate_with_other_sensors(runs, tmp_path):
     assert env.cfg.obs_history == 2 and env.cfg.obs == "deployable"  # the rest as trained
     res = player.run(student / "model_4.pt", opts)
     assert res["sensor_overrides"] == {"sensor_noise": True, "obs_latency": 1}
+    # one sensor's noise other than the run's (the others as trained), in the env and in eval.json
+    quieter = dataclasses.replace(opts, sensor_noise_std={"joint_vel": 0.5}, export=False, out_dir=str(tmp_path / "q"))
+    env = player._make_env(cfg, quieter, 2, "cpu", 0, time_out=True)
+    assert env.cfg.sensor_noise_std.joint_vel == 0.5 and env.cfg.sensor_noise_std.joint_pos == 0.005
+    res = player.run(student / "model_4.pt", quieter)
+    assert res["sensor_overrides"]["sensor_noise_std"]["joint_vel"] == 0.5
     assert (
         player.run(
             student / "model_4.pt",
@@ -172,6 +179,11 @@ def test_play_and_sim2sim_evaluate_with_other_sensors(runs, tmp_path):
     )
     out = sim2sim.run(path, o)
     assert out["sensor_overrides"] == {"sensor_noise": True, "obs_latency": 1} and out["validation"]["episodes"] == 1
+    path, o = sim2sim.parse_args(
+        [str(path), "episodes=1", "tolerance_episodes=0", "sensor_noise=true", "sensor_noise_std.joint_vel=0.5"]
+        + [f"config={student / 'config.yaml'}", f"out_dir={tmp_path / 'mj_q'}"]
+    )
+    assert sim2sim.run(path, o)["sensor_overrides"]["sensor_noise_std"]["joint_vel"] == 0.5
     # the MuJoCo env reads them: the same reset with and without noise differs in the noisy sensors only
     quiet = sim2sim.MujocoBalanceEnv(sim2sim.env_config(cfg, 1000, True))
     noisy = sim2sim.MujocoBalanceEnv(sim2sim.env_config(cfg, 1000, True, {"sensor_noise": True}), model=quiet.model)

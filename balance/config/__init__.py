@@ -122,6 +122,7 @@ from .schema import (
     RunConfig,
     SceneConfig,
     SceneSettings,
+    SensorNoiseStd,
     TaskConfig,
     TeacherModel,
     TrainConfig,
@@ -176,6 +177,7 @@ __all__ = [
     "field_default",
     # schema
     "SceneSettings",
+    "SensorNoiseStd",
     "SceneConfig",
     "EnvSettings",
     "EnvConfig",

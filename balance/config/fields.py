@@ -402,14 +402,15 @@ class Folder(Check):
 
 
 class SceneKeys(Check):
-    """A mapping of the settings of the dataclass ``cls`` (its ``from_dict`` checks their keys and values)."""
+    """A mapping of the settings of the dataclass ``cls`` (its ``from_dict`` checks their keys and values);
+    ``what`` names them in the error."""
 
-    def __init__(self, cls: type):
-        self.cls = cls
+    def __init__(self, cls: type, what: str = "scene settings"):
+        self.cls, self.what = cls, what
 
     def __call__(self, name, value, raw=None):
         if not isinstance(value, Mapping):
-            raise ConfigError(f"{name}={value!r} is not allowed; it must be a mapping of scene settings")
+            raise ConfigError(f"{name}={value!r} is not allowed; it must be a mapping of {self.what}")
         self.cls.from_dict(dict(value))
         return value
 

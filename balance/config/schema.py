@@ -13,7 +13,9 @@ from dataclasses import MISSING, dataclass, fields
 from typing import List, Optional, Tuple
 
 from .. import robot_spec as spec
-from ..task import MAX_OBS_HISTORY  # the longest observation history of the deployable actor (env.obs_history)
+
+# the longest observation history of the deployable actor (env.obs_history); the default noise of each sensor
+from ..task import MAX_OBS_HISTORY, SENSOR_NOISE_STD
 from .fields import (
     Algo,
     BoardAttach,
@@ -130,6 +132,39 @@ class SceneConfig(SceneSettings):
 
 
 # ---------------------------------------------------------------------------------------------------- the env
+def _noise(term: str, text: str):
+    return setting(SENSOR_NOISE_STD[term], text, Number(ge=0))
+
+
+@dataclass
+class SensorNoiseStd(Settings):
+    """The std of each deployable sensor's Gaussian noise (``obs=deployable env.sensor_noise=true``), per reading;
+    the defaults are :data:`balance.task.SENSOR_NOISE_STD`. 0 leaves a sensor exact."""
+
+    joint_pos: float = _noise("joint_pos", "joint encoder position [rad]")
+    joint_vel: float = _noise("joint_vel", "joint encoder velocity [rad/s]")
+    imu_ang_vel: float = _noise("imu_ang_vel", "torso gyro [rad/s]")
+    imu_gravity: float = _noise("imu_gravity", "torso IMU gravity direction [-]")
+    board_imu_angle: float = _noise("board_imu_angle", "board IMU roll angle [rad]")
+    board_imu_rate: float = _noise("board_imu_rate", "board IMU roll rate [rad/s]")
+    roller_offset: float = _noise("roller_offset", "roller range finder [m]")
+
+    @classmethod
+    def from_dict(cls, d: Mapping | None) -> SensorNoiseStd:
+        d = dict(d or {})
+        unknown = sorted(set(d) - set(SENSOR_NOISE_STD))
+        if unknown:
+            raise ConfigError(f"unknown sensor(s) {', '.join(unknown)}; allowed: {', '.join(SENSOR_NOISE_STD)}")
+        return cls(**d)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def vector(self) -> tuple[float, ...]:
+        """The stds in :data:`balance.task.SENSOR_NOISE_STD`'s order (the observation kernel's ``noise``)."""
+        return tuple(float(getattr(self, k)) for k in SENSOR_NOISE_STD)
+
+
 @dataclass
 class EnvSettings(Settings):
     """The env settings below the task's switches (the training config's ``env:``). Defaults follow the paper and
@@ -155,7 +190,11 @@ class EnvSettings(Settings):
         (0.9, 1.1), "PD damping scale, re-drawn at every reset of a world", ScaleRange()
     )
     board_imu: bool = setting(True, "obs=deployable: an IMU on the board (roll angle and rate)", Flag())
-    sensor_noise: bool = setting(False, "obs=deployable: Gaussian sensor noise (balance/env.py SENSOR_NOISE)", Flag())
+    sensor_noise: bool = setting(False, "obs=deployable: Gaussian sensor noise of sensor_noise_std", Flag())
+    sensor_noise_std: SensorNoiseStd = setting(
+        SensorNoiseStd,
+        "with sensor_noise: each sensor's noise std (SensorNoiseStd), e.g. env.sensor_noise_std.joint_vel=0.02",
+    )
     obs_latency: int = setting(
         0,
         "obs=deployable: control steps of sensor latency (0 or 1; the previous targets are never late)",
@@ -214,6 +253,8 @@ class EnvConfig(EnvSettings):
     def __post_init__(self):
         if isinstance(self.scene, Mapping):
             self.scene = SceneConfig.from_dict(self.scene)
+        if isinstance(self.sensor_noise_std, Mapping):
+            self.sensor_noise_std = SensorNoiseStd.from_dict(self.sensor_noise_std)
         super().__post_init__()
 
     def rules(self) -> None:

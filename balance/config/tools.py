@@ -33,7 +33,7 @@ from .fields import (
     render,
     setting,
 )
-from .schema import EnvConfig, SceneConfig, SceneSettings
+from .schema import EnvConfig, SceneConfig, SceneSettings, SensorNoiseStd
 
 
 # ---------------------------------------------------------------------------------------------------- other tools
@@ -114,6 +114,13 @@ class EvalConfig(Settings):
         "obs=deployable: 0 or 1 control step of latency (null: as trained)",
         OneOf((0, 1), null=True, show_null=False),
     )
+    sensor_noise_std: Dict[str, Any] = setting(
+        {},
+        "obs=deployable: sensor noise stds other than the run's, e.g. sensor_noise_std.roller_offset=0.001 (they "
+        "apply with sensor noise on)",
+        SceneKeys(SensorNoiseStd, "sensor noise stds"),
+        keys=SensorNoiseStd,
+    )
     scene: Dict[str, Any] = setting(
         {},
         "physics other than the run's, e.g. scene.roller_shape=cylinder (robustness "
@@ -165,6 +172,7 @@ class Sim2SimConfig(Settings):
         EvalConfig, "out_dir", help="null: <run>/sim2sim/model_<it>[-<the settings that differ>]/"
     )
     sensor_noise: Optional[bool] = field_like(EvalConfig, "sensor_noise")
+    sensor_noise_std: Dict[str, Any] = field_like(EvalConfig, "sensor_noise_std")
     obs_latency: Optional[int] = field_like(EvalConfig, "obs_latency")
 
     def rules(self) -> None:
