@@ -43,7 +43,7 @@ from rsl_rl.env import VecEnv
 from .cli import quiet
 from .config import Algo, EnvConfig, Seeds
 from .logger import StopSignals
-from .runner import BalanceRunner
+from .runner import BalanceRunner, init_weights, load_init_weights
 from .runs import (
     CHECKPOINT_RE,
     UsageError,
@@ -69,7 +69,6 @@ from .train_config import (
     seed_everything,
     typed,
 )
-from .training import init_weights, load_init_weights
 
 
 class EnvSlice(VecEnv):

@@ -14,7 +14,7 @@ from rsl_rl.algorithms import PPO, Distillation
 from rsl_rl.runners import OnPolicyRunner
 
 from . import distributed
-from .config import PpoUpdate, RunConfig, TrainConfig
+from .config import PpoUpdate, RunConfig, TrainConfig, load_run_config
 from .fast_ppo import GraphPPO, SyncFreePPO
 from .logger import RunLogger
 from .runs import (
@@ -23,8 +23,12 @@ from .runs import (
     STATE_RE,
     UsageError,
     atomic_write,
+    checkpoint_config,
     checkpoints,
+    file_sha256,
+    find_checkpoint,
     load_checkpoint,
+    policy_state_dict,
     state_mismatch,
     state_path,
 )
@@ -217,3 +221,47 @@ class BalanceRunner(OnPolicyRunner):
         if keep:  # keep_checkpoints=N: only the newest N of the run's checkpoints stay
             for old in checkpoints(path.parent)[:-keep]:
                 old.unlink(missing_ok=True)
+
+
+# ---------------------------------------------------------------------------------------------------- init
+#: state-dict entries a starting network does not take from ``init_actor``: the action std is this run's ``init_std``
+_NOT_INITIALIZED = ("distribution.std_param", "distribution.log_std_param")
+
+
+def init_weights(tree) -> dict:
+    """The networks a new run starts from (``init_actor``, ``init_critic``): ``{"actor" | "critic": state dict}``
+    read from their checkpoints, which must be of this run's mode; records their resolved paths and sha256 in
+    ``tree``. Their shapes are checked by :func:`load_init_weights` against the networks this config builds."""
+    out = {}
+    for part in ("actor", "critic"):
+        src = getattr(tree, f"init_{part}")
+        if not src:
+            continue
+        path = find_checkpoint(src)
+        ckpt = load_checkpoint(path)
+        saved = load_run_config(checkpoint_config(ckpt, path))
+        if saved.mode != tree.mode:
+            raise UsageError(f"init_{part} {path} was trained in mode {saved.mode}, this run is mode={tree.mode}")
+        if part == "actor":
+            weights = policy_state_dict(ckpt)
+        elif "critic_state_dict" in ckpt:
+            weights = ckpt["critic_state_dict"]
+        else:
+            raise UsageError(f"init_critic {path} has no critic (a distilled student); give a PPO checkpoint")
+        out[part] = {k: v for k, v in weights.items() if k not in _NOT_INITIALIZED}
+        setattr(tree, f"init_{part}", str(path.resolve()))
+        setattr(tree, f"init_{part}_sha256", file_sha256(path))
+    return out
+
+
+def load_init_weights(runner, weights: dict, tree) -> None:
+    """Load :func:`init_weights`' networks into a new run's runner (all entries but the action std); one that does
+    not fit this config's network is a one-line :class:`UsageError` naming the first tensor that differs."""
+    alg = runner.alg
+    for part, w in weights.items():
+        net = alg.student if part == "actor" and hasattr(alg, "student") else getattr(alg, part)  # distill: student
+        own = {k: v for k, v in net.state_dict().items() if k not in _NOT_INITIALIZED}
+        mismatch = state_mismatch({f"{part}_state_dict": w}, {f"{part}_state_dict": own})
+        if mismatch is not None:
+            raise UsageError(f"init_{part} {getattr(tree, f'init_{part}')} does not fit this run's {part}: {mismatch}")
+        net.load_state_dict(w, strict=False)

@@ -255,11 +255,16 @@ def test_train_script_help_lists_the_groups_and_every_setting(tmp_path):
     assert re.search(r"^  train=distill\|ppo +default ppo: the training algorithm", out, re.M)
     settings, distill = out.split("settings (key=default):\n")[1].split("train=distill: ")
     keys = [ln.split()[0].split("=")[0] for ln in settings.splitlines() if re.match(r"  \S", ln)]
-    tree, want = C.TrainConfig(), []
-    for f in dataclasses.fields(tree):
-        v = getattr(tree, f.name)
-        want += [f"{f.name}.{g.name}" for g in dataclasses.fields(v)] if dataclasses.is_dataclass(v) else [f.name]
-    assert keys == want
+
+    def flat(obj, prefix=""):  # every setting's dotted key, nested groups (env.sensor_noise_std.*) spelled out
+        out = []
+        for f in dataclasses.fields(obj):
+            v = getattr(obj, f.name)
+            out += flat(v, f"{prefix}{f.name}.") if dataclasses.is_dataclass(v) else [prefix + f.name]
+        return out
+
+    assert keys == flat(C.TrainConfig())
+    assert "env.sensor_noise_std.roller_offset" in keys
     assert re.search(r"^  scene\.roller_inertia_scale=12\.0 +x the true solid-cylinder inertia", settings, re.M)
     assert re.search(r"^  num_envs=4096 +parallel worlds$", settings, re.M)
     assert re.search(r"^  max_iterations=300 +300 x 32", distill, re.M)

@@ -347,12 +347,12 @@ class PPOConfig(Settings):
     init_actor: Optional[str] = setting(
         None,
         "a checkpoint (or run dir) whose policy -- a PPO actor or a distilled student of the same mode and actor "
-        "observation -- this new run's actor (train=distill: student) starts from; its action std is init_std",
+        "observation -- this new run's actor (or student, distilling) starts from; its action std is init_std",
     )
     init_actor_sha256: Optional[str] = setting(None, "set with init_actor: that checkpoint's sha256")
     init_critic: Optional[str] = setting(
         None,
-        "train=ppo: a PPO checkpoint (or run dir) of the same mode and critic observation whose critic this new "
+        "PPO: a PPO checkpoint (or run dir) of the same mode and critic observation whose critic this new "
         "run's critic starts from (e.g. the privileged teacher's, when fine-tuning a student)",
     )
     init_critic_sha256: Optional[str] = setting(None, "set with init_critic: that checkpoint's sha256")
