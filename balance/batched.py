@@ -216,6 +216,7 @@ def run_batched(cfg, overrides=(), stop_at: float | None = None) -> list[Path]:
     seeds = base.seeds  # a non-empty list of different integers (checked by the tree)
     device = resolve_device(base.device)
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    init = init_weights(base)  # read once; records the checkpoints in base, so in every seed's config
     cfgs = []
     for s in seeds:
         c = dataclasses.replace(base, seed=s, seeds=None)  # the equivalent standalone run's config
@@ -226,7 +227,7 @@ def run_batched(cfg, overrides=(), stop_at: float | None = None) -> list[Path]:
         cfgs.append(c)
     if stop_at is None and base.stop_after_s is not None:
         stop_at = t_start + float(base.stop_after_s)
-    return _train_batch(cfgs, device, stop_at=stop_at)
+    return _train_batch(cfgs, device, stop_at=stop_at, init=init)
 
 
 #: config keys in which the seeds of one batch may differ (everything else builds the one shared env and loop)
@@ -282,9 +283,10 @@ def resume_batched(run_dirs, overrides=(), stop_at: float | None = None) -> list
     return _train_batch(cfgs, device, resumes, stop_at=stop_at)
 
 
-def _train_batch(cfgs, device: str, resumes=None, stop_at: float | None = None) -> list[Path]:
+def _train_batch(cfgs, device: str, resumes=None, stop_at: float | None = None, init=None) -> list[Path]:
     """Build one env for the seeds of ``cfgs`` (one standalone typed config per seed), a runner per seed (loading
-    ``resumes[k] = (checkpoint, start_it, env_steps, wall_time)`` when given) and train them together."""
+    ``resumes[k] = (checkpoint, start_it, env_steps, wall_time)`` when given, else the networks ``init`` of
+    :func:`balance.runner.init_weights`) and train them together."""
     seeds = [c.seed for c in cfgs]
     n, k_count = cfgs[0].num_envs, len(seeds)
 
@@ -304,7 +306,6 @@ def _train_batch(cfgs, device: str, resumes=None, stop_at: float | None = None) 
         run_dir = Path(c.run_dir)
         slice_cfg = EnvConfig.from_dict(dict(env.cfg.to_dict(), num_envs=n, seed=s, seeds=None))
         ckpt_path, start_it, env_steps, wall_time = resumes[k] if resumes else (None, 0, 0, 0.0)
-        init = init_weights(c) if ckpt_path is None else {}  # a resumed seed has its own weights
         rng = RngState(s, device)
         with rng.active():  # the network initialization of a standalone run with this seed
             runner = BalanceRunner(
@@ -322,7 +323,7 @@ def _train_batch(cfgs, device: str, resumes=None, stop_at: float | None = None) 
             runner.current_learning_iteration = start_it
             truncate_metrics(run_dir / "metrics.csv", start_it)
             inexact.append((s, runner.load_continuation(ckpt_path)))
-        load_init_weights(runner, init, c)
+        load_init_weights(runner, init or {}, c)
         runner.logger.label = f"s{s} "
         run_dir.mkdir(parents=True, exist_ok=True)
         write_yaml(run_dir / "config.yaml", runner.config)

@@ -203,8 +203,9 @@ class Observation:
     """The actor's observation, one control step at a time: ``obs = observation(readings, prev_target)``.
 
     ``obs=deployable`` options as the env's: Gaussian ``sensor_noise`` (of ``noise_std``, sensor -> std, else
-    :data:`balance.task.SENSOR_NOISE_STD`; drawn from ``rng``), ``latency`` 0 or 1 control step of the sensors (the previous targets stay current: the
-    controller holds them), and the last ``layout.history`` readings, newest first. At the first call and after
+    :data:`balance.task.SENSOR_NOISE_STD`; drawn from ``rng``), ``latency`` 0 or 1 control step of the sensors
+    (the previous targets stay current: the controller holds them), and the last ``layout.history`` readings,
+    newest first. At the first call and after
     :meth:`reset` (or ``reset=True``) the current reading fills every slot and nothing is delayed."""
 
     def __init__(

@@ -50,6 +50,7 @@ from .config import (
     EffortLimit,
     EnvConfig,
     OneOf,
+    RobotContacts,
     SceneConfig,
     Settings,
     field_like,
@@ -206,7 +207,7 @@ def scene_xml(opts: MjcfOptions | None = None, limit_solref: dict[str, tuple[flo
         children.setdefault(j.parent, []).append(j)
 
     def link_contact(name):
-        if o.robot_contacts == "feet" and name not in spec.FOOT_LINKS:
+        if o.robot_contacts == RobotContacts.FEET and name not in spec.FOOT_LINKS:
             return _NO_CONTACT
         if o.self_collisions:
             return _ROBOT_SELF

@@ -283,17 +283,17 @@ def sensor_overrides(run_cfg, sensor_noise=None, obs_latency=None, sensor_noise_
     run's), each checked as the env checks it; the stds are returned whole (the run's, updated). Only an
     ``obs=deployable`` actor (of the run's config, :func:`balance.train_config.typed`) has these sensors."""
     over = {k: v for k, v in (("sensor_noise", sensor_noise), ("obs_latency", obs_latency)) if v is not None}
-    if sensor_noise_std:
-        over["sensor_noise_std"] = sensor_noise_std
-    if not over:
+    named = list(over) + (["sensor_noise_std"] if sensor_noise_std else [])
+    if not named:
         return over
     t = typed(run_cfg)
     if t.obs != Obs.DEPLOYABLE:
         raise UsageError(
-            f"{' and '.join(over)} apply to obs=deployable policies; this one was trained with obs={t.obs}"
+            f"{' and '.join(named)} apply to obs=deployable policies; this one was trained with obs={t.obs}"
         )
-    if "sensor_noise_std" in over:  # checked by SensorNoiseStd, kept a plain dict (eval.json records it)
+    over = {k: check_value(EnvSettings, k, v) for k, v in over.items()}
+    if sensor_noise_std:  # checked by SensorNoiseStd, kept a plain dict (eval.json records it)
         over["sensor_noise_std"] = SensorNoiseStd.from_dict(
-            {**t.env.sensor_noise_std.to_dict(), **over["sensor_noise_std"]}
+            {**t.env.sensor_noise_std.to_dict(), **sensor_noise_std}
         ).to_dict()
-    return {k: v if k == "sensor_noise_std" else check_value(EnvSettings, k, v) for k, v in over.items()}
+    return over
