@@ -273,10 +273,10 @@ class Observation:
 
 # ---------------------------------------------------------------------------------------------------- actions
 class ActionMap:
-    """Policy actions -> PD targets (kernels/actions.py without the training-time action noise): clip to [-1, 1];
-    controlled joint i: ``mid_i + w_i * a[src_i] * half_src_i`` (free joints: w = 1, src = itself; parallel knee
-    w = -2, ankle pitch w = +1 on the same leg's hip pitch action); held joints at their fixed targets; every
-    target clamped to its joint's limits. Gains: :meth:`gains` (controlled joints soft, held ones stiff)."""
+    """Policy actions -> PD targets (kernels/actions.py; its training-time action noise only when given): clip to
+    [-1, 1]; controlled joint i: ``mid_i + w_i * a[src_i] * half_src_i`` (free joints: w = 1, src = itself;
+    parallel knee w = -2, ankle pitch w = +1 on the same leg's hip pitch action); held joints at their fixed
+    targets; every target clamped to its joint's limits. Gains: :meth:`gains` (controlled joints soft, held ones stiff)."""
 
     def __init__(self, mode: Mode | str):
         self.mode = get_mode(mode) if isinstance(mode, str) else mode
@@ -284,13 +284,16 @@ class ActionMap:
         self.lower = np.array([j.lower for j in spec.REVOLUTE_JOINTS])
         self.upper = np.array([j.upper for j in spec.REVOLUTE_JOINTS])
 
-    def targets(self, actions) -> tuple[np.ndarray, np.ndarray]:
+    def targets(self, actions, noise=None) -> tuple[np.ndarray, np.ndarray]:
         """(PD targets of the 23 joints, canonical order; the controlled joints' targets before clamping (N,),
-        the next observation's ``prev_target``)."""
+        the next observation's ``prev_target``). ``noise`` (num_actions,): added to the clipped actions, as the
+        training-time action noise is (simulation only)."""
         m = self.mode
         a = np.clip(np.asarray(actions, dtype=np.float64).reshape(-1), -1.0, 1.0)
         if a.shape[0] != m.num_actions:
             raise ValueError(f"expected {m.num_actions} actions for mode {m.name}, got {a.shape[0]}")
+        if noise is not None:
+            a = a + np.asarray(noise, dtype=np.float64).reshape(a.shape)
         t = m.ctrl_mid + m.ctrl_weight * a[m.ctrl_action] * m.ctrl_scale
         target = np.zeros(len(self.joint_names))
         target[m.ctrl_joint] = t

@@ -8,8 +8,9 @@ The policy trained in Newton (MuJoCo Warp) runs in a scene that MuJoCo compiles 
 protocol:
 
 * **observation** and **actions** by :mod:`balance.deploy` (the layout of :mod:`balance.task`; the deployable
-  sensors read by :func:`balance.deploy.simulated_readings`, with their noise, latency and history options),
-  without action noise (evaluation runs with randomization off);
+  sensors read by :func:`balance.deploy.simulated_readings`, with their noise, latency and history options);
+* **domain randomization** (``randomize=true``; off by default, as in play.py): the env's mass, PD gain and
+  action-noise draws (:class:`Randomization`), masses and gains drawn at every episode's start;
 * **reset** as ``kernels/reset.py``: robot, board and roller at ``spec.scene_layout`` with identity orientations
   and zero velocity, every joint at 0 + U(±joint_pos_noise) clamped to its limits with a velocity
   U(±joint_vel_noise); previous targets = the controlled joints' initial positions (numpy's RNG, not Warp's);
@@ -198,7 +199,70 @@ ENV_KEYS = (
     "roller_sensor",
     "obs_history",
     "scene",
+    "randomize",
+    "mass_range",
+    "kp_range",
+    "kd_range",
+    "action_noise",
 )
+
+
+class Randomization:
+    """The env's domain randomization (paper Table IV, kernels/randomization.py and the action noise of
+    kernels/actions.py) on one MuJoCo model: :meth:`draw` scales the robot links' and the board's masses (and
+    inertias) by U[mass_range] and the actuators' kp / kv by U[kp_range] / U[kd_range] per joint, from the nominal
+    values read at construction, then redoes what MuJoCo derives from the masses (``mj_setConst``) and the joint
+    limits' solref from the new inverse weights, as Newton does when it is told the masses changed. Newton draws
+    the masses once per world at start-up and the gains at every reset; one MuJoCo world running episode after
+    episode draws both at every episode's start (each episode a fresh world)."""
+
+    def __init__(self, model, cfg: dict):
+        import mujoco
+
+        self.model, self.cfg = model, cfg
+        names = (*spec.LINK_NAMES, "board")
+        self.bodies = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in names])
+        if (self.bodies < 0).any():
+            missing = [n for n, b in zip(names, self.bodies) if b < 0]
+            raise ValueError(f"the MuJoCo model has no body {missing[0]!r} to randomize")
+        self.mass = model.body_mass[self.bodies].copy()
+        self.inertia = model.body_inertia[self.bodies].copy()
+        self.kp = model.actuator_gainprm[:, 0].copy()
+        self.kd = -model.actuator_biasprm[:, 2].copy()
+        self.mass_scale = np.ones(len(self.bodies))
+
+    def draw(self, rng: np.random.Generator, data) -> None:
+        """New masses and gains (call before the episode's reset)."""
+        c = self.cfg
+        self.apply(
+            rng.uniform(*c["mass_range"], size=len(self.bodies)),
+            rng.uniform(*c["kp_range"], size=len(self.kp)),
+            rng.uniform(*c["kd_range"], size=len(self.kd)),
+            data,
+        )
+
+    def apply(self, mass_scale, kp_scale, kd_scale, data) -> None:
+        """Masses (and inertias) of :attr:`bodies` and the actuators' kp / kv at these multiples of the nominal
+        ones, then what MuJoCo derives from the masses (``mj_setConst`` with ``data``) and the limits' solref."""
+        import mujoco
+
+        from .mjcf import limit_solrefs
+
+        m = self.model
+        self.mass_scale = np.asarray(mass_scale, dtype=np.float64)
+        m.body_mass[self.bodies] = self.mass * self.mass_scale
+        m.body_inertia[self.bodies] = self.inertia * self.mass_scale[:, None]
+        kp, kd = self.kp * np.asarray(kp_scale), self.kd * np.asarray(kd_scale)
+        m.actuator_gainprm[:, 0] = kp
+        m.actuator_biasprm[:, 1] = -kp
+        m.actuator_biasprm[:, 2] = -kd
+        mujoco.mj_setConst(m, data)
+        for name, solref in limit_solrefs(m).items():
+            m.jnt_solref[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)] = solref
+
+    def action_noise(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """N(0, action_noise) per action (added to the clipped actions)."""
+        return rng.normal(0.0, float(self.cfg["action_noise"]), size=n)
 
 
 class MujocoBalanceEnv:
@@ -206,9 +270,11 @@ class MujocoBalanceEnv:
 
     ``cfg``: the env settings (``EnvConfig.to_dict()``, or any dict with :data:`ENV_KEYS`). ``reset(rng)`` ->
     obs; ``step(action, push=None)`` -> (obs, reward, reason bits); the caller resets after a non-zero
-    ``reason & (FAILURES | TIME_OUT | NON_FINITE)``."""
+    ``reason & (FAILURES | TIME_OUT | NON_FINITE)``. With ``randomize`` on, every reset draws new masses and gains
+    and every step adds action noise (:class:`Randomization`; ``randomization=``: another env's, to share its model
+    and nominal values)."""
 
-    def __init__(self, cfg: dict, effort_limit: str = "joint", model=None):
+    def __init__(self, cfg: dict, effort_limit: str = "joint", model=None, randomization: Randomization | None = None):
         import mujoco
 
         from .mjcf import MjcfOptions, build_model, model_ids
@@ -217,6 +283,8 @@ class MujocoBalanceEnv:
         self.mode = get_mode(cfg["mode"])
         kp, kd = self.mode.gains()
         self.opts = MjcfOptions.from_scene(cfg["scene"], kp, kd, effort_limit=effort_limit)
+        if randomization is not None:
+            model = randomization.model
         self.model = model if model is not None else build_model(self.opts)
         self.data = mujoco.MjData(self.model)
         self.ids = model_ids(self.model)
@@ -235,6 +303,9 @@ class MujocoBalanceEnv:
         )
         self.prev_target = np.zeros(self.mode.num_controlled)
         self.ep_len = 0
+        self.randomization = None
+        if self.cfg["randomize"]:
+            self.randomization = randomization or Randomization(self.model, self.cfg)
 
     # ------------------------------------------------------------------ state
     def reset(self, rng: np.random.Generator | None = None) -> np.ndarray:
@@ -244,6 +315,8 @@ class MujocoBalanceEnv:
         if rng is not None:
             self.rng = self.observation.rng = rng
         m, d, ids, c = self.model, self.data, self.ids, self.cfg
+        if self.randomization is not None:
+            self.randomization.draw(self.rng, d)
         mujoco.mj_resetData(m, d)  # qpos0: the layout, identity orientations, joints at 0; zero velocity
         pn, vn = float(c["joint_pos_noise"]), float(c["joint_vel_noise"])
         lower, upper = self.action_map.lower, self.action_map.upper
@@ -286,7 +359,10 @@ class MujocoBalanceEnv:
 
         m, d, ids = self.model, self.data, self.ids
         self.ep_len += 1
-        target, self.prev_target = self.action_map.targets(action)
+        noise = None
+        if self.randomization is not None:
+            noise = self.randomization.action_noise(self.rng, self.num_actions)
+        target, self.prev_target = self.action_map.targets(action, noise)
         d.ctrl[:] = target
         f = np.zeros(3) if push is None else np.asarray(push, dtype=np.float64)
         for j in range(self.substeps):
@@ -482,9 +558,16 @@ def newton_eval(ev: Path | None, ckpt_sha: str | None, out: Path) -> dict | None
     }
 
 
-def env_config(run_cfg: dict, max_episode_length: int, time_out: bool, sensors: dict | None = None) -> dict:
+def env_config(
+    run_cfg: dict,
+    max_episode_length: int,
+    time_out: bool,
+    sensors: dict | None = None,
+    randomize: bool = False,
+    scene: dict | None = None,
+) -> dict:
     """The env settings of a run (as play.py builds its env), as a dict; ``sensors``:
-    :func:`balance.train_config.sensor_overrides`."""
+    :func:`balance.train_config.sensor_overrides`; ``scene``: physics settings over the run's."""
     from omegaconf import OmegaConf
 
     from . import train_config
@@ -498,7 +581,12 @@ def env_config(run_cfg: dict, max_episode_length: int, time_out: bool, sensors: 
             f"{(str(e).splitlines() or [''])[0][:160]})"
         ) from None
     over.update(
-        randomize=False, time_out=time_out, max_episode_length=int(max_episode_length), num_envs=1, **(sensors or {})
+        randomize=bool(randomize),
+        time_out=time_out,
+        max_episode_length=int(max_episode_length),
+        num_envs=1,
+        scene={**over["scene"], **(scene or {})},
+        **(sensors or {}),
     )
     try:
         return EnvConfig.from_dict({"mode": run_cfg["mode"], **over}).to_dict()
@@ -529,7 +617,9 @@ def run(path, opts: Sim2SimConfig) -> dict:
     from . import train_config
 
     sensors = train_config.sensor_overrides(cfg, opts.sensor_noise, opts.obs_latency, opts.sensor_noise_std)
-    val_cfg = env_config(cfg, opts.max_episode_length, time_out=True, sensors=sensors)
+    val_cfg = env_config(
+        cfg, opts.max_episode_length, time_out=True, sensors=sensors, randomize=opts.randomize, scene=opts.scene
+    )
     tol_cfg = dict(val_cfg, time_out=False)
     try:
         policy = OnnxPolicy(r["onnx"])
@@ -567,7 +657,8 @@ def run(path, opts: Sim2SimConfig) -> dict:
         "train_seed": cfg.get("seed"),
         "seed": seed,
         "deterministic": True,
-        "randomize": False,
+        "randomize": bool(opts.randomize),
+        "scene_overrides": dict(opts.scene),
         "effort_limit": opts.effort_limit,
         "timestep": env.opts.timestep,
         "substeps": env.substeps,
@@ -578,7 +669,9 @@ def run(path, opts: Sim2SimConfig) -> dict:
     if opts.episodes:
         result["validation"] = validation(env, policy, opts.episodes, seed)
     if opts.tolerance_episodes:
-        tenv = MujocoBalanceEnv(tol_cfg, effort_limit=opts.effort_limit, model=env.model)
+        tenv = MujocoBalanceEnv(
+            tol_cfg, effort_limit=opts.effort_limit, model=env.model, randomization=env.randomization
+        )
         push = PushSchedule(
             interval=opts.push_interval,
             increment=opts.push_increment,

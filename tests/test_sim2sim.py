@@ -27,14 +27,14 @@ from balance.outputs import sha256
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _env(mode="PLS-R", board_attach="right_foot", roller_shape="cylinder", robot_contacts="all", **kw):
+def _env(mode="PLS-R", board_attach="right_foot", roller_shape="cylinder", robot_contacts="all", randomize=False, **kw):
     import balance
 
     return balance.make_env(
         mode,
         1,
         device="cpu",
-        randomize=False,
+        randomize=randomize,
         capture=False,
         seed=1,
         scene={"board_attach": board_attach, "roller_shape": roller_shape, "robot_contacts": robot_contacts},
@@ -159,6 +159,83 @@ def test_mjcf_matches_the_model_newton_compiles(board_attach, roller_shape, robo
     assert (m.opt.iterations, m.opt.ls_iterations) == (int(o.iterations), int(o.ls_iterations))
     assert m.opt.tolerance == pytest.approx(float(o.tolerance.numpy()[0]))
     assert not m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_MULTICCD
+
+
+def test_randomized_model_matches_newtons_randomized_model(cpu):
+    """Domain randomization in MuJoCo C (:class:`balance.sim2sim.Randomization`) given the mass and gain factors
+    the Newton env drew gives the model Newton's SolverMuJoCo holds after its randomization: masses, inertias,
+    subtree masses, inverse weights, the joint limits' solref (from those weights) and the actuators' gains."""
+    import mujoco
+
+    env = _env("PLS-RP", randomize=True)
+    nw, nm, lay = env.scene.solver.mjw_model, env.scene.solver.mj_model, env.scene.layout
+    mj = S.MujocoBalanceEnv({**env.cfg.to_dict(), "randomize": True})
+    r, m = mj.randomization, mj.model
+    scale = env.mass_scale.numpy()[0]
+    mass_scale = np.array([scale[lay.body[n]] for n in (*spec.LINK_NAMES, "board")])
+    assert (mass_scale != 1).all() and ((mass_scale >= 0.85) & (mass_scale <= 1.15)).all()
+    kp_base, kd_base = env.mode.gains()
+    dof = lay.joint_dof
+    kp_scale = env.scene.model.joint_target_ke.numpy()[dof] / kp_base
+    kd_scale = env.scene.model.joint_target_kd.numpy()[dof] / kd_base
+    r.apply(mass_scale, kp_scale, kd_scale, mj.data)
+    name = lambda mod, obj, i: mujoco.mj_id2name(mod, obj, i)  # noqa: E731
+    nbody = {_newton_name(name(nm, mujoco.mjtObj.mjOBJ_BODY, i)): i for i in range(nm.nbody)}
+    fields = {f: getattr(nw, f).numpy()[0] for f in ("body_mass", "body_subtreemass", "body_invweight0")}
+    iner = nw.body_inertia.numpy()[0]
+    for b in range(1, m.nbody):
+        n, k = name(m, mujoco.mjtObj.mjOBJ_BODY, b), nbody[name(m, mujoco.mjtObj.mjOBJ_BODY, b)]
+        for f, ref in fields.items():
+            np.testing.assert_allclose(getattr(m, f)[b], ref[k], rtol=2e-5, atol=1e-9, err_msg=f"{n} {f}")
+        np.testing.assert_allclose(np.sort(m.body_inertia[b]), np.sort(iner[k]), rtol=1e-5, atol=1e-10, err_msg=n)
+    solref, gain, bias = nw.jnt_solref.numpy()[0], nw.actuator_gainprm.numpy()[0], nw.actuator_biasprm.numpy()[0]
+    invw = nw.dof_invweight0.numpy()[0]
+    for c, n in enumerate(spec.JOINT_NAMES):
+        j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)
+        k = [i for i in range(nm.njnt) if _newton_name(name(nm, 3, i)) == n][0]
+        np.testing.assert_allclose(m.dof_invweight0[m.jnt_dofadr[j]], invw[nm.jnt_dofadr[k]], rtol=1e-4, err_msg=n)
+        np.testing.assert_allclose(m.jnt_solref[j], solref[k], rtol=1e-4, err_msg=n)
+        a = [i for i in range(nm.nu) if nm.actuator_trnid[i][0] == k][0]
+        np.testing.assert_allclose(
+            [m.actuator_gainprm[c][0], *m.actuator_biasprm[c][1:3]], [gain[a][0], *bias[a][1:3]], rtol=1e-5
+        )
+    assert not np.allclose(kp_scale, 1) and not np.allclose(kd_scale, 1)
+
+
+def test_randomization_draws_from_the_nominal_model_each_episode(cpu):
+    """Each reset draws masses and gains within their ranges from the nominal values (no compounding), the roller
+    and the ground keep theirs, and randomize=false leaves the model alone; actions get N(0, action_noise) after
+    the clip, not clipped again."""
+    from balance.env import EnvConfig
+
+    cfg = EnvConfig.from_dict({"mode": "PLS-R", "randomize": True, "kp_range": [0.5, 0.6]}).to_dict()
+    env = S.MujocoBalanceEnv(cfg)
+    nominal = S.MujocoBalanceEnv({**cfg, "randomize": False}).model
+    r, rng = env.randomization, np.random.default_rng(3)
+    roller = env.ids.roller
+    seen = []
+    for _ in range(3):
+        env.reset(rng)
+        f = env.model.body_mass[r.bodies] / nominal.body_mass[r.bodies]
+        np.testing.assert_allclose(f, r.mass_scale)
+        assert ((f >= 0.85) & (f <= 1.15)).all()
+        kp = env.model.actuator_gainprm[:, 0] / nominal.actuator_gainprm[:, 0]
+        kd = env.model.actuator_biasprm[:, 2] / nominal.actuator_biasprm[:, 2]
+        assert ((kp >= 0.5) & (kp <= 0.6)).all() and ((kd >= 0.9) & (kd <= 1.1)).all()
+        np.testing.assert_allclose(env.model.actuator_biasprm[:, 1], -env.model.actuator_gainprm[:, 0])
+        assert env.model.body_mass[roller] == nominal.body_mass[roller] and env.model.body_mass[0] == 0
+        seen.append(f)
+    assert not np.allclose(seen[0], seen[1])
+    plain = S.MujocoBalanceEnv({**cfg, "randomize": False})
+    plain.reset(np.random.default_rng(0))
+    assert plain.randomization is None and (plain.model.body_mass == nominal.body_mass).all()
+    amap = deploy.ActionMap("PLS-R")
+    m = amap.mode
+    a, noise = rng.uniform(-0.9, 0.9, m.num_actions), rng.normal(0.0, 0.05, m.num_actions)
+    a[0], noise[0] = 1.0, 0.04  # beyond +1 after the noise: kept
+    _, prev = amap.targets(np.where(np.arange(m.num_actions) == 0, 3.0, a), noise)
+    ref = m.ctrl_mid + m.ctrl_weight * (a + noise)[m.ctrl_action] * m.ctrl_scale
+    np.testing.assert_allclose(prev, ref)
 
 
 # ---------------------------------------------------------------------------------------------------- kernels vs numpy
@@ -461,6 +538,32 @@ def test_run_dir_input_and_deterministic_seed(exported, tmp_path):
     assert first["tolerance"] is None
 
 
+def test_randomize_and_scene_options(exported, tmp_path):
+    """randomize=true runs the episodes with the env's randomization (recorded, in the folder's name, and not the
+    deterministic numbers); scene.<key>= changes the physics of the MuJoCo model (here the true roller)."""
+    ckpt, exp = exported
+    run = tmp_path / "run"
+    run.mkdir()
+    shutil.copy(ckpt, run / "model_1.pt")
+    shutil.copytree(exp, run / "exported" / "model_1")
+    args = ["episodes=3", "tolerance_episodes=0"]
+    plain = S.run(run / "model_1.pt", S.parse_args(["x", *args])[1])
+    rand = S.run(run / "model_1.pt", S.parse_args(["x", *args, "randomize=true"])[1])
+    assert Path(rand["path"]).parent.name == "model_1-episodes=3,tolerance_episodes=0,randomize=true"
+    assert rand["randomize"] is True and plain["randomize"] is False
+    assert rand["validation"]["reward_mean"] != plain["validation"]["reward_mean"]
+    true_roller = ["scene.roller_inertia_scale=1", "scene.roller_shape=cylinder"]
+    res = S.run(run / "model_1.pt", S.parse_args(["x", *args, *true_roller])[1])
+    assert res["scene_overrides"] == {"roller_inertia_scale": 1.0, "roller_shape": "cylinder"}
+    assert res["validation"]["reward_mean"] != plain["validation"]["reward_mean"]
+    cfg = S.env_config(
+        S._config_from(ckpt)[0], 1000, True, scene={"roller_inertia_scale": 1.0, "roller_shape": "cylinder"}
+    )
+    env, nominal = S.MujocoBalanceEnv(cfg), S.MujocoBalanceEnv(S.env_config(S._config_from(ckpt)[0], 1000, True))
+    r = env.ids.roller
+    np.testing.assert_allclose(env.model.body_inertia[r], nominal.model.body_inertia[r] / 12.0, rtol=1e-6)
+
+
 @pytest.mark.parametrize(
     "case",
     [
@@ -471,6 +574,8 @@ def test_run_dir_input_and_deterministic_seed(exported, tmp_path):
         "value",
         "protocol",
         "mode",
+        "scene_key",
+        "scene_value",
         "obs",
         "corrupt",
         "no_config",
@@ -511,6 +616,8 @@ def test_cli_bad_input(case, exported, tmp_path, capsys):
         "value": ([exp, "push_dir=up"], r"push_dir='up' is not allowed"),
         "protocol": ([exp, "push_protocol=isaac"], r"push_protocol='isaac' is not allowed; allowed: ours, reference"),
         "mode": ([exp, "mode=FA"], r"mode=FA does not match the run's mode PLS-RP"),
+        "scene_key": ([exp, "scene.roller_mass=2"], r"unknown key 'scene.roller_mass'"),
+        "scene_value": ([exp, "scene.roller_shape=ball"], r"roller_shape='ball' is not allowed"),
         "obs": ([exp, f"config={tmp_path / 'other.yaml'}"], r"takes 66 observations but .* gives 60"),
         "corrupt": ([bad, f"config={tmp_path / 'other.yaml'}"], r"not a loadable ONNX model"),
         "no_config": ([lone], r"no run config found"),

@@ -174,6 +174,13 @@ class Sim2SimConfig(Settings):
     sensor_noise: Optional[bool] = field_like(EvalConfig, "sensor_noise")
     sensor_noise_std: Dict[str, Any] = field_like(EvalConfig, "sensor_noise_std")
     obs_latency: Optional[int] = field_like(EvalConfig, "obs_latency")
+    randomize: bool = field_like(
+        EvalConfig,
+        "randomize",
+        help="training-time domain randomization: masses, PD gains and action noise as the run's env draws them "
+        "(masses and gains at every episode's start)",
+    )
+    scene: Dict[str, Any] = field_like(EvalConfig, "scene")
 
     def rules(self) -> None:
         if self.tolerance_max_steps < 1:
