@@ -173,7 +173,7 @@ def test_the_env_draws_the_configured_sensor_noise(cpu):
     assert env.cfg.to_dict()["sensor_noise_std"]["joint_vel"] == 0.2  # the dict a saved config carries
     off = make_env("PLS-R", sensor_noise_std=std, **kw)
     assert not off.sensor_noise.numpy().any()
-    with pytest.raises(ValueError, match="unknown sensor.s. gps; allowed: joint_pos, joint_vel"):
+    with pytest.raises(ValueError, match="unknown sensor.s. gps; allowed: board_imu_angle, board_imu_rate"):
         make_env("PLS-R", sensor_noise=True, sensor_noise_std={"gps": 1.0}, **kw)
 
 

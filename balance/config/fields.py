@@ -10,6 +10,7 @@ identifiers; a ``str`` field also keeps the saved ``config.yaml`` plain strings.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import enum
 import functools
 import math
@@ -541,6 +542,24 @@ class Settings:
 
     def rules(self) -> None:
         """Checks that involve more than one field (none by default)."""
+
+    #: what one field is called in :meth:`from_dict`'s error ("unknown <ITEM>(s) ...")
+    ITEM: typing.ClassVar[str] = "setting"
+
+    @classmethod
+    def from_dict(cls, d: Mapping | None):
+        """An instance from a dict of some of its fields (the rest at their defaults); a key that is not a field
+        is one :class:`ConfigError` line naming the allowed ones."""
+        d = dict(d or {})
+        names = sorted(f.name for f in fields(cls))
+        unknown = sorted(set(d) - set(names))
+        if unknown:
+            raise ConfigError(f"unknown {cls.ITEM}(s) {', '.join(unknown)}; allowed: {', '.join(names)}")
+        return cls(**d)
+
+    def to_dict(self) -> dict:
+        """Every field, nested settings as dicts."""
+        return dataclasses.asdict(self)
 
 
 def hint(cls: type, name: str) -> tuple[Any, bool]:

@@ -7,7 +7,6 @@ run (:class:`TaskConfig`, :class:`PPOConfig`, :class:`DistillConfig`, :class:`Ru
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Mapping
 from dataclasses import MISSING, dataclass, fields
 from typing import List, Optional, Tuple
@@ -118,17 +117,7 @@ class SceneConfig(SceneSettings):
         "all", "what a world holds: all | robot | roller | board_roller (tests, physics studies)", OneOf(Contents)
     )
 
-    @classmethod
-    def from_dict(cls, d: Mapping | None) -> SceneConfig:
-        d = dict(d or {})
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ConfigError(f"unknown scene setting(s) {', '.join(unknown)}; allowed: {', '.join(sorted(names))}")
-        return cls(**d)
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+    ITEM = "scene setting"
 
 
 # ---------------------------------------------------------------------------------------------------- the env
@@ -149,16 +138,7 @@ class SensorNoiseStd(Settings):
     board_imu_rate: float = _noise("board_imu_rate", "board IMU roll rate [rad/s]")
     roller_offset: float = _noise("roller_offset", "roller range finder [m]")
 
-    @classmethod
-    def from_dict(cls, d: Mapping | None) -> SensorNoiseStd:
-        d = dict(d or {})
-        unknown = sorted(set(d) - set(SENSOR_NOISE_STD))
-        if unknown:
-            raise ConfigError(f"unknown sensor(s) {', '.join(unknown)}; allowed: {', '.join(SENSOR_NOISE_STD)}")
-        return cls(**d)
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+    ITEM = "sensor"
 
     def vector(self) -> tuple[float, ...]:
         """The stds in :data:`balance.task.SENSOR_NOISE_STD`'s order (the observation kernel's ``noise``)."""
@@ -264,16 +244,7 @@ class EnvConfig(EnvSettings):
                 "non-empty list whose length divides num_envs"
             )
 
-    @classmethod
-    def from_dict(cls, d: Mapping) -> EnvConfig:
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ConfigError(f"unknown env setting(s) {', '.join(unknown)}; allowed: {', '.join(sorted(names))}")
-        return cls(**d)
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+    ITEM = "env setting"
 
 
 # ---------------------------------------------------------------------------------------------------- training
