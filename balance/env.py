@@ -201,6 +201,7 @@ class BalanceEnv(VecEnv):
         sc, lay, n, d = self.scene, self.scene.layout, self.num_envs, self.wp_device
         model = sc.model
         self.mass_scale = wp.ones((n, lay.bodies_per_world), dtype=float, device=d)
+        self.roller_inertia_scale = wp.ones(n, dtype=float, device=d)  # x scene.roller_inertia_scale
         if self.cfg.randomize:
             randomized = np.zeros(lay.bodies_per_world, dtype=np.int32)
             randomized[lay.robot_bodies] = 1
@@ -219,6 +220,15 @@ class BalanceEnv(VecEnv):
                     self.mass_scale,
                 ],
             )
+            if tuple(self.cfg.roller_inertia_range) != (1.0, 1.0) and "roller" in lay.body:
+                lo, hi = self.cfg.roller_inertia_range
+                wp.launch(
+                    K.scale_inertia,
+                    dim=n,
+                    device=d,
+                    inputs=[self.rng, lay.body["roller"], lo, hi, lay.bodies_per_world],
+                    outputs=[model.body_inertia, model.body_inv_inertia, self.roller_inertia_scale],
+                )
             import newton
 
             sc.solver.notify_model_changed(newton.ModelFlags.BODY_INERTIAL_PROPERTIES)

@@ -145,6 +145,8 @@ def _make_env(train_cfg: dict, opts: PlayConfig, num_envs: int, device: str, see
         scene={**over["scene"], **opts.scene},
         **train_config.sensor_overrides(train_cfg, opts.sensor_noise, opts.obs_latency, opts.sensor_noise_std),
     )
+    if opts.roller_inertia_range is not None:
+        over["roller_inertia_range"] = opts.roller_inertia_range
     try:
         return make_env(mode=train_cfg["mode"], num_envs=num_envs, device=device, **over)
     except ValueError as e:

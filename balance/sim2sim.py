@@ -204,13 +204,15 @@ ENV_KEYS = (
     "kp_range",
     "kd_range",
     "action_noise",
+    "roller_inertia_range",
 )
 
 
 class Randomization:
     """The env's domain randomization (paper Table IV, kernels/randomization.py and the action noise of
     kernels/actions.py) on one MuJoCo model: :meth:`draw` scales the robot links' and the board's masses (and
-    inertias) by U[mass_range] and the actuators' kp / kv by U[kp_range] / U[kd_range] per joint, from the nominal
+    inertias) by U[mass_range], the roller's inertia by U[roller_inertia_range] (when that is not [1, 1]) and the
+    actuators' kp / kv by U[kp_range] / U[kd_range] per joint, from the nominal
     values read at construction, then redoes what MuJoCo derives from the masses (``mj_setConst``) and the joint
     limits' solref from the new inverse weights, as Newton does when it is told the masses changed. Newton draws
     the masses once per world at start-up and the gains at every reset; one MuJoCo world running episode after
@@ -229,21 +231,25 @@ class Randomization:
         self.inertia = model.body_inertia[self.bodies].copy()
         self.kp = model.actuator_gainprm[:, 0].copy()
         self.kd = -model.actuator_biasprm[:, 2].copy()
+        self.roller = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "roller")
+        self.roller_inertia = model.body_inertia[self.roller].copy() if self.roller >= 0 else None
         self.mass_scale = np.ones(len(self.bodies))
+        self.roller_inertia_scale = 1.0
 
     def draw(self, rng: np.random.Generator, data) -> None:
         """New masses and gains (call before the episode's reset)."""
         c = self.cfg
-        self.apply(
-            rng.uniform(*c["mass_range"], size=len(self.bodies)),
-            rng.uniform(*c["kp_range"], size=len(self.kp)),
-            rng.uniform(*c["kd_range"], size=len(self.kd)),
-            data,
-        )
+        mass = rng.uniform(*c["mass_range"], size=len(self.bodies))
+        roller = 1.0
+        if tuple(c["roller_inertia_range"]) != (1.0, 1.0) and self.roller >= 0:
+            roller = rng.uniform(*c["roller_inertia_range"])
+        kp = rng.uniform(*c["kp_range"], size=len(self.kp))
+        self.apply(mass, kp, rng.uniform(*c["kd_range"], size=len(self.kd)), data, roller)
 
-    def apply(self, mass_scale, kp_scale, kd_scale, data) -> None:
-        """Masses (and inertias) of :attr:`bodies` and the actuators' kp / kv at these multiples of the nominal
-        ones, then what MuJoCo derives from the masses (``mj_setConst`` with ``data``) and the limits' solref."""
+    def apply(self, mass_scale, kp_scale, kd_scale, data, roller_inertia_scale: float = 1.0) -> None:
+        """Masses (and inertias) of :attr:`bodies`, the roller's inertia and the actuators' kp / kv at these
+        multiples of the nominal ones, then what MuJoCo derives from the masses (``mj_setConst`` with ``data``) and
+        the limits' solref."""
         import mujoco
 
         from .mjcf import limit_solrefs
@@ -252,6 +258,9 @@ class Randomization:
         self.mass_scale = np.asarray(mass_scale, dtype=np.float64)
         m.body_mass[self.bodies] = self.mass * self.mass_scale
         m.body_inertia[self.bodies] = self.inertia * self.mass_scale[:, None]
+        if self.roller_inertia is not None:
+            self.roller_inertia_scale = float(roller_inertia_scale)
+            m.body_inertia[self.roller] = self.roller_inertia * self.roller_inertia_scale
         kp, kd = self.kp * np.asarray(kp_scale), self.kd * np.asarray(kd_scale)
         m.actuator_gainprm[:, 0] = kp
         m.actuator_biasprm[:, 1] = -kp
@@ -565,9 +574,11 @@ def env_config(
     sensors: dict | None = None,
     randomize: bool = False,
     scene: dict | None = None,
+    roller_inertia_range=None,
 ) -> dict:
     """The env settings of a run (as play.py builds its env), as a dict; ``sensors``:
-    :func:`balance.train_config.sensor_overrides`; ``scene``: physics settings over the run's."""
+    :func:`balance.train_config.sensor_overrides`; ``scene``: physics settings over the run's;
+    ``roller_inertia_range``: the randomization's other than the run's (None: the run's)."""
     from omegaconf import OmegaConf
 
     from . import train_config
@@ -588,6 +599,8 @@ def env_config(
         scene={**over["scene"], **(scene or {})},
         **(sensors or {}),
     )
+    if roller_inertia_range is not None:
+        over["roller_inertia_range"] = roller_inertia_range
     try:
         return EnvConfig.from_dict({"mode": run_cfg["mode"], **over}).to_dict()
     except ValueError as e:
@@ -618,7 +631,13 @@ def run(path, opts: Sim2SimConfig) -> dict:
 
     sensors = train_config.sensor_overrides(cfg, opts.sensor_noise, opts.obs_latency, opts.sensor_noise_std)
     val_cfg = env_config(
-        cfg, opts.max_episode_length, time_out=True, sensors=sensors, randomize=opts.randomize, scene=opts.scene
+        cfg,
+        opts.max_episode_length,
+        time_out=True,
+        sensors=sensors,
+        randomize=opts.randomize,
+        scene=opts.scene,
+        roller_inertia_range=opts.roller_inertia_range,
     )
     tol_cfg = dict(val_cfg, time_out=False)
     try:

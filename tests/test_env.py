@@ -103,6 +103,33 @@ def test_randomized_masses_and_gains_in_range_and_per_world(cpu):
     assert len(np.unique(ke[:, 0])) == 6
 
 
+def test_roller_inertia_range_scales_the_roller_per_world(cpu):
+    """env.roller_inertia_range: the roller's inertia (not its mass) at U[lo, hi] x the scene's, one draw per world
+    at start-up, in MuJoCo Warp's model too; the masses drawn before it are the default range's (the gains, drawn
+    after, are not)."""
+    kw = dict(num_envs=6, device=cpu, capture=False, scene={"roller_inertia_scale": 1.0})
+    env = make_env("PLS-R", roller_inertia_range=(1.0, 12.0), **kw)
+    plain = make_env("PLS-R", **kw)
+    lay, r = env.scene.layout, env.scene.layout.body["roller"]
+    s = env.roller_inertia_scale.numpy()
+    assert ((s >= 1.0) & (s <= 12.0)).all() and len(np.unique(s)) == 6
+    assert (plain.roller_inertia_scale.numpy() == 1.0).all()
+    ine = env.scene.model.body_inertia.numpy().reshape(6, lay.bodies_per_world, 3, 3)[:, r]
+    base = plain.scene.model.body_inertia.numpy().reshape(6, lay.bodies_per_world, 3, 3)[:, r]
+    np.testing.assert_allclose(ine, base * s[:, None, None], rtol=1e-5)
+    import mujoco
+
+    nm = env.scene.solver.mj_model
+    k = [i for i in range(nm.nbody) if mujoco.mj_id2name(nm, mujoco.mjtObj.mjOBJ_BODY, i).endswith("Roller")]
+    mjw = env.scene.solver.mjw_model.body_inertia.numpy()[:, k[0]]  # (worlds, 3): principal moments
+    assert len(k) == 1
+    np.testing.assert_allclose(np.sort(mjw, axis=1), np.sort(np.linalg.eigvalsh(ine), axis=1), rtol=1e-4)
+    np.testing.assert_array_equal(env.mass_scale.numpy(), plain.mass_scale.numpy())
+    np.testing.assert_array_equal(env.scene.model.body_mass.numpy(), plain.scene.model.body_mass.numpy())
+    off = make_env("PLS-R", roller_inertia_range=(1.0, 12.0), randomize=False, **kw)
+    assert (off.roller_inertia_scale.numpy() == 1.0).all()
+
+
 def test_randomization_off_gives_identical_worlds(cpu):
     env = make_env("PLS-R", num_envs=3, device=cpu, randomize=False, joint_pos_noise=0.0, joint_vel_noise=0.0)
     sc = env.scene

@@ -153,6 +153,30 @@ def test_action_noise_statistics(cpu):
     assert noise.std() == pytest.approx(0.003, rel=0.05)
 
 
+# ------------------------------------------------------------------ randomization
+def test_scale_inertia_matches_reference(cpu):
+    """One body's inertia per world times U[lo, hi] (the factor written out), its inverse recomputed, every other
+    body and the draws' spread as a uniform's."""
+    rng = np.random.default_rng(7)
+    n, per, body, lo, hi = 2000, 5, 3, 0.5, 4.0
+    a = rng.normal(size=(n * per, 3, 3))
+    inertia = (a @ np.swapaxes(a, 1, 2) + 0.1 * np.eye(3)).astype(np.float32)  # symmetric positive definite
+    ine = wp.array(inertia, dtype=wp.mat33, device=cpu)
+    inv = wp.array(np.zeros_like(inertia), dtype=wp.mat33, device=cpu)
+    scale = wp.zeros(n, dtype=float, device=cpu)
+    seeds = wp.array(np.arange(1, n + 1, dtype=np.uint32), dtype=wp.uint32, device=cpu)
+    wp.launch(K.scale_inertia, dim=n, device=cpu, inputs=[seeds, body, lo, hi, per], outputs=[ine, inv, scale])
+    s = scale.numpy()
+    assert ((s >= lo) & (s <= hi)).all() and s.mean() == pytest.approx((lo + hi) / 2, rel=0.03)
+    ref = inertia.reshape(n, per, 3, 3).astype(np.float64)
+    ref[:, body] *= s[:, None, None]
+    out = ine.numpy().reshape(n, per, 3, 3)
+    np.testing.assert_allclose(out, ref, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(inv.numpy().reshape(n, per, 3, 3)[:, body], np.linalg.inv(ref[:, body]), rtol=2e-4)
+    assert not inv.numpy().reshape(n, per, 3, 3)[:, [0, 1, 2, 4]].any()  # only the scaled body's inverse is written
+    assert (seeds.numpy() != np.arange(1, n + 1)).all()  # the streams advanced
+
+
 # ------------------------------------------------------------------ a random but valid state
 def random_state(env, seed):
     rng = np.random.default_rng(seed)

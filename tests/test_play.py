@@ -472,6 +472,19 @@ def test_play_in_other_physics(ckpt, tmp_path):
     assert res["validation"]["episodes"] == 2
 
 
+def test_play_over_another_roller_inertia_range(ckpt):
+    """roller_inertia_range= (with randomize=true) evaluates over a roller inertia range other than the run's (here
+    the run's default [1, 1]); randomize=true alone keeps the run's."""
+    from balance import runs
+
+    cfg = runs.checkpoint_config(runs.load_checkpoint(ckpt), ckpt)
+    _, opts = player.parse_args([str(ckpt), "randomize=true", "roller_inertia_range=[2,3]"])
+    s = player._make_env(cfg, opts, 4, "cpu", 0, True).roller_inertia_scale.numpy()
+    assert ((s >= 2) & (s <= 3)).all() and len(np.unique(s)) == 4
+    _, opts = player.parse_args([str(ckpt), "randomize=true"])
+    assert (player._make_env(cfg, opts, 4, "cpu", 0, True).roller_inertia_scale.numpy() == 1).all()
+
+
 def test_play_script_needs_only_the_checkpoint(ckpt, tmp_path):
     r = _play(ckpt.parent, "episodes=2", "tolerance_episodes=0", "num_envs=2", f"out_dir={tmp_path}", cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-2000:]

@@ -164,12 +164,13 @@ def test_mjcf_matches_the_model_newton_compiles(board_attach, roller_shape, robo
 def test_randomized_model_matches_newtons_randomized_model(cpu):
     """Domain randomization in MuJoCo C (:class:`balance.sim2sim.Randomization`) given the mass and gain factors
     the Newton env drew gives the model Newton's SolverMuJoCo holds after its randomization: masses, inertias,
-    subtree masses, inverse weights, the joint limits' solref (from those weights) and the actuators' gains."""
+    subtree masses, inverse weights, the joint limits' solref (from those weights), the actuators' gains and the
+    roller's inertia (env.roller_inertia_range)."""
     import mujoco
 
-    env = _env("PLS-RP", randomize=True)
+    env = _env("PLS-RP", randomize=True, roller_inertia_range=(0.5, 2.0))
     nw, nm, lay = env.scene.solver.mjw_model, env.scene.solver.mj_model, env.scene.layout
-    mj = S.MujocoBalanceEnv({**env.cfg.to_dict(), "randomize": True})
+    mj = S.MujocoBalanceEnv(env.cfg.to_dict())
     r, m = mj.randomization, mj.model
     scale = env.mass_scale.numpy()[0]
     mass_scale = np.array([scale[lay.body[n]] for n in (*spec.LINK_NAMES, "board")])
@@ -178,7 +179,9 @@ def test_randomized_model_matches_newtons_randomized_model(cpu):
     dof = lay.joint_dof
     kp_scale = env.scene.model.joint_target_ke.numpy()[dof] / kp_base
     kd_scale = env.scene.model.joint_target_kd.numpy()[dof] / kd_base
-    r.apply(mass_scale, kp_scale, kd_scale, mj.data)
+    roller = float(env.roller_inertia_scale.numpy()[0])
+    assert roller != 1.0 and 0.5 <= roller <= 2.0
+    r.apply(mass_scale, kp_scale, kd_scale, mj.data, roller)
     name = lambda mod, obj, i: mujoco.mj_id2name(mod, obj, i)  # noqa: E731
     nbody = {_newton_name(name(nm, mujoco.mjtObj.mjOBJ_BODY, i)): i for i in range(nm.nbody)}
     fields = {f: getattr(nw, f).numpy()[0] for f in ("body_mass", "body_subtreemass", "body_invweight0")}
@@ -208,7 +211,8 @@ def test_randomization_draws_from_the_nominal_model_each_episode(cpu):
     the clip, not clipped again."""
     from balance.env import EnvConfig
 
-    cfg = EnvConfig.from_dict({"mode": "PLS-R", "randomize": True, "kp_range": [0.5, 0.6]}).to_dict()
+    cfg = {"mode": "PLS-R", "randomize": True, "kp_range": [0.5, 0.6], "roller_inertia_range": [2.0, 3.0]}
+    cfg = EnvConfig.from_dict(cfg).to_dict()
     env = S.MujocoBalanceEnv(cfg)
     nominal = S.MujocoBalanceEnv({**cfg, "randomize": False}).model
     r, rng = env.randomization, np.random.default_rng(3)
@@ -224,6 +228,9 @@ def test_randomization_draws_from_the_nominal_model_each_episode(cpu):
         assert ((kp >= 0.5) & (kp <= 0.6)).all() and ((kd >= 0.9) & (kd <= 1.1)).all()
         np.testing.assert_allclose(env.model.actuator_biasprm[:, 1], -env.model.actuator_gainprm[:, 0])
         assert env.model.body_mass[roller] == nominal.body_mass[roller] and env.model.body_mass[0] == 0
+        ri = env.model.body_inertia[roller] / nominal.body_inertia[roller]
+        np.testing.assert_allclose(ri, r.roller_inertia_scale)
+        assert 2.0 <= r.roller_inertia_scale <= 3.0
         seen.append(f)
     assert not np.allclose(seen[0], seen[1])
     plain = S.MujocoBalanceEnv({**cfg, "randomize": False})
@@ -576,6 +583,7 @@ def test_randomize_and_scene_options(exported, tmp_path):
         "mode",
         "scene_key",
         "scene_value",
+        "range_alone",
         "obs",
         "corrupt",
         "no_config",
@@ -618,6 +626,10 @@ def test_cli_bad_input(case, exported, tmp_path, capsys):
         "mode": ([exp, "mode=FA"], r"mode=FA does not match the run's mode PLS-RP"),
         "scene_key": ([exp, "scene.roller_mass=2"], r"unknown key 'scene.roller_mass'"),
         "scene_value": ([exp, "scene.roller_shape=ball"], r"roller_shape='ball' is not allowed"),
+        "range_alone": (
+            [exp, "roller_inertia_range=[1,12]"],
+            r"roller_inertia_range=\[1.0, 12.0\] needs randomize=true",
+        ),
         "obs": ([exp, f"config={tmp_path / 'other.yaml'}"], r"takes 66 observations but .* gives 60"),
         "corrupt": ([bad, f"config={tmp_path / 'other.yaml'}"], r"not a loadable ONNX model"),
         "no_config": ([lone], r"no run config found"),

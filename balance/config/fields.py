@@ -317,9 +317,15 @@ class Number(Check):
 
 
 class ScaleRange(Check):
-    """A ``(lo, hi)`` pair of scale factors with ``0 < lo <= hi``, normalized to a tuple of floats."""
+    """A ``(lo, hi)`` pair of scale factors with ``0 < lo <= hi``, normalized to a tuple of floats (``null=True``:
+    or None)."""
+
+    def __init__(self, null: bool = False):
+        self.null = null
 
     def __call__(self, name, value, raw=None):
+        if value is None and self.null:
+            return value
         if _is_list(value) and len(value) == 2 and all(_is_number(v) for v in value) and 0 < value[0] <= value[1]:
             return tuple(float(v) for v in value)
         raise ConfigError(f"{name}={value!r} is not allowed; it must be (lo, hi) with 0 < lo <= hi")

@@ -169,6 +169,14 @@ class EnvSettings(Settings):
     kd_range: Tuple[float, float] = setting(
         (0.9, 1.1), "PD damping scale, re-drawn at every reset of a world", ScaleRange()
     )
+    # not in the paper: the roller's rolling inertia is the least certain number of the scene (the reference's URDF
+    # gives ~12x the true one), so a policy for the real board can be trained over a range that holds both
+    roller_inertia_range: Tuple[float, float] = setting(
+        (1.0, 1.0),
+        "the roller's inertia scale (x scene.roller_inertia_scale), drawn once per world at start-up; e.g. "
+        "scene.roller_inertia_scale=1 env.roller_inertia_range=[1,12] spans the true roller to the reference's",
+        ScaleRange(),
+    )
     board_imu: bool = setting(True, "obs=deployable: an IMU on the board (roll angle and rate)", Flag())
     sensor_noise: bool = setting(False, "obs=deployable: Gaussian sensor noise of sensor_noise_std", Flag())
     sensor_noise_std: SensorNoiseStd = setting(

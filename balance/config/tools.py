@@ -25,6 +25,7 @@ from .fields import (
     PushDir,
     PushProtocol,
     Sampling,
+    ScaleRange,
     SceneKeys,
     Seeds,
     Settings,
@@ -37,6 +38,15 @@ from .schema import EnvConfig, SceneConfig, SceneSettings, SensorNoiseStd
 
 
 # ---------------------------------------------------------------------------------------------------- other tools
+def _randomization_rules(cfg) -> None:
+    """An evaluation's randomization options only act with ``randomize=true``."""
+    if cfg.roller_inertia_range is not None and not cfg.randomize:
+        raise ConfigError(
+            f"roller_inertia_range={list(cfg.roller_inertia_range)} needs randomize=true (without it the roller is "
+            "the scene's: scene.roller_inertia_scale=<x> sets it)"
+        )
+
+
 def _push_rules(cfg) -> None:
     """The disturbance test's rules across fields (of an :class:`EvalConfig` or a :class:`Sim2SimConfig`): the
     checks of :class:`balance.evaluation.PushSchedule`, at the scene's default control step."""
@@ -121,6 +131,12 @@ class EvalConfig(Settings):
         SceneKeys(SensorNoiseStd, "sensor noise stds"),
         keys=SensorNoiseStd,
     )
+    roller_inertia_range: Optional[Tuple[float, float]] = setting(
+        None,
+        "with randomize=true: the roller's inertia scale range other than the run's env.roller_inertia_range (null: "
+        "as trained; [1,1]: the scene's roller alone)",
+        ScaleRange(null=True),
+    )
     scene: Dict[str, Any] = setting(
         {},
         "physics other than the run's, e.g. scene.roller_shape=cylinder (robustness "
@@ -131,6 +147,7 @@ class EvalConfig(Settings):
 
     def rules(self) -> None:
         _push_rules(self)
+        _randomization_rules(self)
         if self.video and self.video_frames < 2:
             raise ConfigError("video_frames must be >= 2")
 
@@ -180,12 +197,14 @@ class Sim2SimConfig(Settings):
         help="training-time domain randomization: masses, PD gains and action noise as the run's env draws them "
         "(masses and gains at every episode's start)",
     )
+    roller_inertia_range: Optional[Tuple[float, float]] = field_like(EvalConfig, "roller_inertia_range")
     scene: Dict[str, Any] = field_like(EvalConfig, "scene")
 
     def rules(self) -> None:
         if self.tolerance_max_steps < 1:
             raise ConfigError(f"tolerance_max_steps={self.tolerance_max_steps} is not allowed; it must be >= 1")
         _push_rules(self)
+        _randomization_rules(self)
 
 
 @dataclass

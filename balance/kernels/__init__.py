@@ -14,7 +14,7 @@ from .observations import (
     deployable_layout,
     obs_layout,
 )
-from .randomization import randomize_gains, scale_masses
+from .randomization import randomize_gains, scale_inertia, scale_masses
 from .reset import count_steps, episode_bookkeeping, masks_from_done, reset_worlds
 from .rewards import PAPER, REFERENCE, TERMS, compute_rewards
 from .terminations import REASONS, compute_terminations
@@ -32,6 +32,7 @@ __all__ = [
     "ROLLER_SENSOR_TERMS",
     "randomize_gains",
     "scale_masses",
+    "scale_inertia",
     "count_steps",
     "episode_bookkeeping",
     "masks_from_done",

@@ -1,4 +1,5 @@
-"""Domain randomization (paper Table IV): link masses at start-up, PD gains at every reset of a world."""
+"""Domain randomization (paper Table IV): link masses at start-up, PD gains at every reset of a world; beyond the
+paper, the roller's inertia at start-up."""
 
 import warp as wp
 
@@ -31,6 +32,28 @@ def scale_masses(
             body_inv_mass[b] = 1.0 / m
             body_inv_inertia[b] = wp.inverse(body_inertia[b])
         scale_out[w, i] = s
+    rng[w] = state
+
+
+@wp.kernel
+def scale_inertia(
+    rng: wp.array(dtype=wp.uint32),
+    body: int,  # local index of the body
+    lo: float,
+    hi: float,
+    bodies_per_world: int,
+    body_inertia: wp.array(dtype=wp.mat33),  # in/out
+    body_inv_inertia: wp.array(dtype=wp.mat33),  # out
+    scale_out: wp.array(dtype=float),  # out (worlds,): the factor drawn
+):
+    """inertia_body *= U[lo, hi] per world (its mass unchanged), once at start-up."""
+    w = wp.tid()
+    state = rng[w]
+    s = wp.randf(state, lo, hi)
+    b = w * bodies_per_world + body
+    body_inertia[b] = body_inertia[b] * s
+    body_inv_inertia[b] = wp.inverse(body_inertia[b])
+    scale_out[w] = s
     rng[w] = state
 
 
