@@ -146,15 +146,16 @@ class BalanceRunner(OnPolicyRunner):
             "num_actions": self.env.num_actions,
         }
 
-    def resume_from(self, path: Path, device: str) -> None:
-        """Load checkpoint ``path`` to continue training; one that does not fit this config is a
-        :class:`UsageError` naming the first tensor and both shapes."""
-        saved = load_checkpoint(path, map_location=device, resume=True)
+    def resume_from(self, path: Path, device: str, saved: dict | None = None) -> None:
+        """Load checkpoint ``path`` (``saved``: its contents, already read) to continue training; one that does not
+        fit this config is a :class:`UsageError` naming the first tensor and both shapes."""
+        if saved is None:
+            saved = load_checkpoint(path, map_location=device, resume=True)
         mismatch = state_mismatch(saved, self.alg.save())
-        del saved
         if mismatch is None:
-            try:
-                self.load(str(path), map_location=device)
+            try:  # OnPolicyRunner.load without reading the file again
+                if self.alg.load(saved, None, True):
+                    self.current_learning_iteration = saved["iter"]
                 return
             except (RuntimeError, KeyError, ValueError) as e:
                 mismatch = str(e).splitlines()[0]

@@ -137,7 +137,6 @@ def run(cfg, overrides=()) -> Path:
         infos = ckpt.get("infos") or {}
         env_steps = int(infos.get("env_steps", start_it * tree.num_envs * tree.num_steps_per_env))
         wall_time = float(infos.get("wall_time_s", 0.0))
-        del ckpt
     else:
         run_dir = Path(tree.run_dir).expanduser() if tree.run_dir else default_run_dir(tree)
     teacher = None
@@ -184,7 +183,8 @@ def run(cfg, overrides=()) -> Path:
         run_dir.mkdir(parents=True, exist_ok=True)
     inexact = None  # why a resume cannot continue exactly (no state_<it>.pt of its checkpoint, another config)
     if resume_ckpt is not None:
-        runner.resume_from(resume_ckpt, device)
+        runner.resume_from(resume_ckpt, device, saved=ckpt)
+        del ckpt
         runner.current_learning_iteration = start_it
         inexact = runner.load_continuation(resume_ckpt) if not dist.distributed else "torchrun saves no world state"
         if dist.is_main and parent_run is not None:
