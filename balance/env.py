@@ -524,8 +524,7 @@ class BalanceEnv(VecEnv):
         """The state of the worlds ``rows`` (all by default) after the last step, as host arrays (one host sync):
         with :meth:`load_world_state` into an env of the same config, the next steps are those this env would take.
         A resumed training run continues from it exactly (:mod:`balance.runner`)."""
-        n = self.num_envs
-        return {name: _host(a).reshape(n, -1)[rows].copy() for name, a in self._world_arrays().items()}
+        return {name: _host_rows(a, self.num_envs, rows) for name, a in self._world_arrays().items()}
 
     def load_world_state(self, state: dict[str, np.ndarray], rows: slice = slice(None)) -> None:
         """Put :meth:`world_state` back into the worlds ``rows``. A state of another config (other arrays or
@@ -627,6 +626,17 @@ class BalanceEnv(VecEnv):
 def _host(a) -> np.ndarray:
     """A Warp array or torch tensor as a host numpy array."""
     return a.cpu().numpy() if isinstance(a, torch.Tensor) else a.numpy()
+
+
+def _host_rows(a, n: int, rows: slice) -> np.ndarray:
+    """The worlds ``rows`` (a slice of ``range(n)``) of an array with its worlds along the first axis, as a host
+    array of one row per world; only those worlds leave the device (a seed block's checkpoint copies its own)."""
+    lo, hi, step = rows.indices(n)
+    per = a.shape[0] // n
+    empty = (a.numel() if isinstance(a, torch.Tensor) else a.size) == 0  # e.g. MuJoCo's act: no actuator states
+    if step != 1 or empty:
+        return _host(a).reshape(n, -1)[rows].copy()
+    return _host(a[lo * per : hi * per]).reshape(hi - lo, -1).copy()
 
 
 def make_env(

@@ -264,6 +264,9 @@ def test_a_loaded_world_state_continues_exactly(cpu, overrides):
     run(a, range(50))
     assert a.termination_counts() != dict.fromkeys(a.termination_counts(), 0)  # resets happened
     state = a.world_state()
+    for rows in (slice(1, 3), slice(0, 4, 2)):  # a block of worlds (a seed's) is those rows of the whole
+        part = a.world_state(rows)
+        assert set(part) == set(state) and all(np.array_equal(part[k], state[k][rows]) for k in state)
     expected = run(a, range(50, 100))
     b = make_env(**kw)
     run(b, range(7))
