@@ -10,9 +10,9 @@ import sys
 import textwrap
 from pathlib import Path
 
+import _kernel_calls as calls
 import numpy as np
 import pytest
-import warp as wp
 from test_kernels import random_quats
 
 from balance import deploy, make_env, task
@@ -66,63 +66,26 @@ def _readings(env, mode, state, w) -> deploy.Readings:
     return deploy.simulated_readings(jq[w, lay.joint_coord[ctrl]], jqd[w, lay.joint_dof[ctrl]], s)
 
 
-def _arrays(cpu, state, mode, lay):
-    bq, bqd, jq, jqd, prev = state
-    f = lambda a: wp.array(np.ascontiguousarray(a), dtype=float, device=cpu)  # noqa: E731
-    i = lambda a: wp.array(np.asarray(a, np.int32), dtype=int, device=cpu)  # noqa: E731
-    return [
-        f(jq.reshape(-1)),
-        f(jqd.reshape(-1)),
-        wp.array(bq.reshape(-1, 7), dtype=wp.transform, device=cpu),
-        wp.array(bqd.reshape(-1, 6), dtype=wp.spatial_vector, device=cpu),
-        f(prev),
-        i(lay.joint_coord[mode.ctrl_joint]),
-        i(lay.joint_dof[mode.ctrl_joint]),
-        lay.coords_per_world,
-        lay.dofs_per_world,
-        lay.bodies_per_world,
-    ]
-
-
 def _paper_kernel(env, cpu, mode, state):
-    lay, b = env.scene.layout, env.scene.layout.body
-    obs = wp.zeros((len(state[0]), mode.num_obs), dtype=float, device=cpu)
-    wp.launch(
-        K.compute_observations,
-        dim=len(state[0]),
-        device=cpu,
-        inputs=_arrays(cpu, state, mode, lay)
-        + [b["torso_link"], b["l_foot_link"], b["r_foot_link"], b["board"], b["roller"], env._ideal],
-        outputs=[obs],
-    )
-    return obs.numpy()
+    return calls.paper_observations(env, cpu, state, mode=mode)
 
 
-def _deployable_kernel(env, cpu, mode, state, layout, held, obs, reset, noise=(0.0,) * 7, latency=0):
-    """One launch; ``held`` / ``obs``: the wp buffers of the step before (updated in place)."""
-    lay, b = env.scene.layout, env.scene.layout.body
-    n = len(state[0])
-    rng = wp.array(np.arange(1, n + 1, dtype=np.uint32), dtype=wp.uint32, device=cpu)
-    wp.launch(
-        K.compute_deployable_observations,
-        dim=n,
-        device=cpu,
-        inputs=_arrays(cpu, state, mode, lay)
-        + [
-            b["torso_link"],
-            b["board"],
-            b["roller"],
-            int(layout.board_imu),
-            int(layout.roller_sensor),
-            wp.array(np.asarray(noise, np.float32), dtype=float, device=cpu),
-            rng,
-            latency,
-            wp.array(np.asarray(reset, np.int32), dtype=int, device=cpu),
-            held,
-        ],
-        outputs=[obs],
+def _deployable_kernel(env, cpu, mode, state, layout, reset, held=None, obs=None, noise=(0.0,) * 7, latency=0):
+    """One launch; ``held`` / ``obs``: the step before's buffers. Returns (obs, held)."""
+    return calls.deployable_observations(
+        env,
+        cpu,
+        state,
+        board_imu=layout.board_imu,
+        roller_sensor=layout.roller_sensor,
+        history=layout.history,
+        noise=noise,
+        latency=latency,
+        reset=reset,
+        held=held,
+        obs=obs,
+        mode=mode,
     )
-    return obs.numpy()
 
 
 def _assert_close(got, ref, layout, what=""):
@@ -195,13 +158,12 @@ def test_deployable_observation_matches_the_kernel(env, cpu, mode_name, board_im
     mode = get_mode(mode_name)
     layout = deploy.ObservationLayout(mode_name, "deployable", board_imu, roller_sensor, history)
     worlds = 4
-    held = wp.zeros((worlds, layout.frame_size), dtype=float, device=cpu)
-    obs = wp.zeros((worlds, layout.size), dtype=float, device=cpu)
+    ref = held = None
     runtime = [deploy.Observation(layout, latency=latency) for _ in range(worlds)]
     seed = 100 * MODES.index(mode_name) + VARIANTS.index((board_imu, roller_sensor, history, latency))
     for step, reset in enumerate([(1, 1, 1, 1), (0, 0, 0, 0), (0, 1, 0, 0), (0, 0, 0, 0)]):
         state = _state(env, mode, seed=1000 + 10 * seed + step, worlds=worlds)
-        ref = _deployable_kernel(env, cpu, mode, state, layout, held, obs, reset, latency=latency)
+        ref, held = _deployable_kernel(env, cpu, mode, state, layout, reset, held, ref, latency=latency)
         for w in range(worlds):
             got = runtime[w](_readings(env, mode, state, w), state[4][w], reset=bool(reset[w]))
             _assert_close(got, ref[w], layout, f"step {step} world {w}")
@@ -224,9 +186,7 @@ def test_sensor_noise_stds(env, cpu, custom):
     many = tuple(np.repeat(a, n, axis=0) for a in one)
 
     def kernel(noise):
-        held = wp.zeros((n, layout.frame_size), dtype=float, device=cpu)
-        obs = wp.zeros((n, layout.size), dtype=float, device=cpu)
-        return _deployable_kernel(env, cpu, mode, many, layout, held, obs, np.ones(n), noise=noise)
+        return _deployable_kernel(env, cpu, mode, many, layout, np.ones(n), noise=noise)[0]
 
     readings = _readings(env, mode, one, 0)
     clean = deploy.Observation(layout)(readings, one[4][0])
@@ -258,37 +218,12 @@ def test_action_map_matches_the_kernel(cpu, mode_name):
     acts = rng.uniform(-1.5, 1.5, size=(n, mode.num_actions)).astype(np.float32)
     acts[0] = 0.0
     acts[1] = 1.0  # the limits' ends: parallel knees clamp there
-    tq = wp.zeros(n * coords, dtype=float, device=cpu)
-    prev = wp.zeros((n, mode.num_controlled), dtype=float, device=cpu)
     am = deploy.ActionMap(mode_name)
-    arr = lambda a, t=float: wp.array(np.asarray(a), dtype=t, device=cpu)  # noqa: E731
-    wp.launch(
-        K.map_actions,
-        dim=n,
-        device=cpu,
-        inputs=[
-            arr(acts),
-            0.0,
-            wp.zeros(n, dtype=wp.uint32, device=cpu),
-            arr(mode.ctrl_joint, int),
-            arr(mode.ctrl_action, int),
-            arr(mode.ctrl_weight),
-            arr(mode.ctrl_scale),
-            arr(mode.ctrl_mid),
-            arr(mode.held_joint, int),
-            arr(mode.held_target),
-            arr(joint_coord, int),
-            arr(am.lower.astype(np.float32)),
-            arr(am.upper.astype(np.float32)),
-            coords,
-        ],
-        outputs=[tq, prev],
-    )
-    tqn = tq.numpy().reshape(n, coords)
+    tqn, prev = calls.map_actions(cpu, acts, mode, joint_coord, am.lower, am.upper, coords)
     for w in range(n):
         target, commanded = am.targets(acts[w])
         np.testing.assert_allclose(target, tqn[w, joint_coord], atol=1e-6, err_msg=f"world {w}")
-        np.testing.assert_allclose(commanded, prev.numpy()[w], atol=1e-6, err_msg=f"world {w}")
+        np.testing.assert_allclose(commanded, prev[w], atol=1e-6, err_msg=f"world {w}")
         assert target.shape == (23,) and commanded.shape == (mode.num_controlled,)
         assert (target >= am.lower).all() and (target <= am.upper).all()
         np.testing.assert_array_equal(target[mode.held_joint], 0.0)

@@ -2,10 +2,10 @@
 
 import re
 
+import _kernel_calls as calls
 import numpy as np
 import pytest
 import torch
-import warp as wp
 from test_kernels import np_euler, np_rot, random_state
 
 from balance import kernels as K
@@ -18,57 +18,10 @@ def env(cpu):
     return make_env("PLS-R", num_envs=3, device=cpu, capture=False, obs="deployable")
 
 
-def _launch(
-    env,
-    cpu,
-    state,
-    noise=(0.0,) * 7,
-    latency=0,
-    reset=(1, 1, 1),
-    held=None,
-    board_imu=1,
-    roller_sensor=0,
-    history=1,
-    obs=None,
-):
-    """One launch of the kernel on ``state``; ``held`` / ``obs``: the buffers it reads from the step before.
-    Returns (obs, held) as numpy arrays."""
-    bq, bqd, jq, jqd, prev = state
-    lay, m, n = env.scene.layout, env._m, env.num_envs
-    b = lay.body
-    dim = 3 * env.mode.num_controlled + 6 + 2 * board_imu + roller_sensor
-    held = wp.array(np.zeros((n, dim), np.float32) if held is None else held, dtype=float, device=cpu)
-    out = wp.array(np.zeros((n, dim * history), np.float32) if obs is None else obs, dtype=float, device=cpu)
-    rng = wp.array(np.arange(1, n + 1, dtype=np.uint32), dtype=wp.uint32, device=cpu)
-    wp.launch(
-        K.compute_deployable_observations,
-        dim=n,
-        device=cpu,
-        inputs=[
-            wp.array(jq.reshape(-1), dtype=float, device=cpu),
-            wp.array(jqd.reshape(-1), dtype=float, device=cpu),
-            wp.array(bq.reshape(-1, 7), dtype=wp.transform, device=cpu),
-            wp.array(bqd.reshape(-1, 6), dtype=wp.spatial_vector, device=cpu),
-            wp.array(prev, dtype=float, device=cpu),
-            m["ctrl_coord"],
-            m["ctrl_dof"],
-            lay.coords_per_world,
-            lay.dofs_per_world,
-            lay.bodies_per_world,
-            b["torso_link"],
-            b["board"],
-            b["roller"],
-            board_imu,
-            roller_sensor,
-            wp.array(np.asarray(noise, np.float32), dtype=float, device=cpu),
-            rng,
-            latency,
-            wp.array(np.asarray(reset, np.int32), dtype=int, device=cpu),
-            held,
-        ],
-        outputs=[out],
-    )
-    return out.numpy(), held.numpy()
+def _launch(env, cpu, state, reset=(1, 1, 1), **kw):
+    """One launch of the kernel on ``state`` (``kw``: :func:`_kernel_calls.deployable_observations`'s). Returns
+    (obs, held) as numpy arrays."""
+    return calls.deployable_observations(env, cpu, state, reset=reset, **kw)
 
 
 @pytest.mark.parametrize("board_imu,roller_sensor", [(1, 0), (1, 1), (0, 1)])

@@ -2,6 +2,7 @@
 
 import math
 
+import _kernel_calls as calls
 import numpy as np
 import pytest
 import warp as wp
@@ -80,37 +81,12 @@ def test_map_actions_matches_reference(cpu, mode_name):
     n, coords = 5, 40
     joint_coord = rng.permutation(np.arange(3, coords))[:23].astype(np.int32)  # any layout
     acts = rng.uniform(-1.5, 1.5, size=(n, mode.num_actions)).astype(np.float32)
-    tq = wp.zeros(n * coords, dtype=float, device=cpu)
-    prev = wp.zeros((n, mode.num_controlled), dtype=float, device=cpu)
     lower = np.array([j.lower for j in spec.REVOLUTE_JOINTS], dtype=np.float32)
     upper = np.array([j.upper for j in spec.REVOLUTE_JOINTS], dtype=np.float32)
-    arr = lambda a, t=float: wp.array(np.asarray(a), dtype=t, device=cpu)  # noqa: E731
-    wp.launch(
-        K.map_actions,
-        dim=n,
-        device=cpu,
-        inputs=[
-            arr(acts),
-            0.0,
-            wp.zeros(n, dtype=wp.uint32, device=cpu),
-            arr(mode.ctrl_joint, int),
-            arr(mode.ctrl_action, int),
-            arr(mode.ctrl_weight),
-            arr(mode.ctrl_scale),
-            arr(mode.ctrl_mid),
-            arr(mode.held_joint, int),
-            arr(mode.held_target),
-            arr(joint_coord, int),
-            arr(lower),
-            arr(upper),
-            coords,
-        ],
-        outputs=[tq, prev],
-    )
+    tqn, prev = calls.map_actions(cpu, acts, mode, joint_coord, lower, upper, coords)
     expect, act_names = ref_targets(mode_name, acts)
     assert tuple(act_names) == mode.actions
-    np.testing.assert_allclose(prev.numpy(), expect, atol=1e-5)
-    tqn = tq.numpy().reshape(n, coords)
+    np.testing.assert_allclose(prev, expect, atol=1e-5)
     for i, name in enumerate(mode.controlled):
         j = spec.JOINT_NAMES.index(name)
         np.testing.assert_allclose(tqn[:, joint_coord[j]], np.clip(expect[:, i], *LIMITS[name]), atol=1e-5)
@@ -121,34 +97,23 @@ def test_map_actions_matches_reference(cpu, mode_name):
 def test_action_noise_statistics(cpu):
     mode = get_mode("FA")
     n = 4000
-    arr = lambda a, t=float: wp.array(np.asarray(a), dtype=t, device=cpu)  # noqa: E731
-    tq = wp.zeros(n * 23, dtype=float, device=cpu)
-    prev = wp.zeros((n, 23), dtype=float, device=cpu)
-    rng = arr(np.arange(1, n + 1, dtype=np.uint32), wp.uint32)
     big = np.full(23, 1e3, dtype=np.float32)
-    wp.launch(
-        K.map_actions,
-        dim=n,
-        device=cpu,
-        inputs=[
-            arr(np.zeros((n, 23), np.float32)),
-            0.003,
-            rng,
-            arr(mode.ctrl_joint, int),
-            arr(mode.ctrl_action, int),
-            arr(np.ones(23, np.float32)),
-            arr(np.ones(23, np.float32)),
-            arr(np.zeros(23, np.float32)),
-            arr(np.zeros(0, np.int32), int),
-            arr(np.zeros(0, np.float32)),
-            arr(np.arange(23, dtype=np.int32), int),
-            arr(-big),
-            arr(big),
-            23,
-        ],
-        outputs=[tq, prev],
-    )
-    noise = prev.numpy()
+    one, zero = np.ones(23), np.zeros(23)
+    _, noise = calls.map_actions(
+        cpu,
+        np.zeros((n, 23)),
+        mode,
+        np.arange(23),
+        -big,
+        big,
+        23,
+        noise_std=0.003,
+        ctrl_weight=one,
+        ctrl_scale=one,
+        ctrl_mid=zero,
+        held_joint=[],
+        held_target=[],
+    )  # targets = the noise alone
     assert abs(noise.mean()) < 2e-4
     assert noise.std() == pytest.approx(0.003, rel=0.05)
 
@@ -193,34 +158,8 @@ def random_state(env, seed):
 
 def test_observations_match_reference(env, cpu):
     bq, bqd, jq, jqd, prev = random_state(env, 2)
-    lay, m, n = env.scene.layout, env._m, env.num_envs
-    b = lay.body
-    obs = wp.zeros((n, env.num_obs), dtype=float, device=cpu)
-    wp.launch(
-        K.compute_observations,
-        dim=n,
-        device=cpu,
-        inputs=[
-            wp.array(jq.reshape(-1), dtype=float, device=cpu),
-            wp.array(jqd.reshape(-1), dtype=float, device=cpu),
-            wp.array(bq.reshape(-1, 7), dtype=wp.transform, device=cpu),
-            wp.array(bqd.reshape(-1, 6), dtype=wp.spatial_vector, device=cpu),
-            wp.array(prev, dtype=float, device=cpu),
-            m["ctrl_coord"],
-            m["ctrl_dof"],
-            lay.coords_per_world,
-            lay.dofs_per_world,
-            lay.bodies_per_world,
-            b["torso_link"],
-            b["l_foot_link"],
-            b["r_foot_link"],
-            b["board"],
-            b["roller"],
-            env._ideal,
-        ],
-        outputs=[obs],
-    )
-    o = obs.numpy()
+    lay, b = env.scene.layout, env.scene.layout.body
+    o = calls.paper_observations(env, cpu, (bq, bqd, jq, jqd, prev))
     L = env.obs_layout
     ctrl = env.mode.ctrl_joint
     np.testing.assert_allclose(o[:, L["joint_pos"]], jq[:, lay.joint_coord[ctrl]], atol=1e-6)
