@@ -212,11 +212,11 @@ class Randomization:
     """The env's domain randomization (paper Table IV, kernels/randomization.py and the action noise of
     kernels/actions.py) on one MuJoCo model: :meth:`draw` scales the robot links' and the board's masses (and
     inertias) by U[mass_range], the roller's inertia by U[roller_inertia_range] (when that is not [1, 1]) and the
-    actuators' kp / kv by U[kp_range] / U[kd_range] per joint, from the nominal
-    values read at construction, then redoes what MuJoCo derives from the masses (``mj_setConst``) and the joint
-    limits' solref from the new inverse weights, as Newton does when it is told the masses changed. Newton draws
-    the masses once per world at start-up and the gains at every reset; one MuJoCo world running episode after
-    episode draws both at every episode's start (each episode a fresh world)."""
+    actuators' kp / kv by U[kp_range] / U[kd_range] per joint, from the nominal values read at construction, then
+    redoes what MuJoCo derives from the masses (``mj_setConst``) and the joint limits' solref from the new inverse
+    weights, as Newton does when it is told the masses changed. Newton draws the masses once per world at start-up
+    and the gains at every reset; one MuJoCo world running episode after episode draws both at every episode's
+    start (each episode a fresh world)."""
 
     def __init__(self, model, cfg: dict):
         import mujoco
@@ -237,7 +237,7 @@ class Randomization:
         self.roller_inertia_scale = 1.0
 
     def draw(self, rng: np.random.Generator, data) -> None:
-        """New masses and gains (call before the episode's reset)."""
+        """New masses, roller inertia and gains (call before the episode's reset)."""
         c = self.cfg
         mass = rng.uniform(*c["mass_range"], size=len(self.bodies))
         roller = 1.0
