@@ -205,8 +205,8 @@ class Observation:
     ``obs=deployable`` options as the env's: Gaussian ``sensor_noise`` (of ``noise_std``, sensor -> std, else
     :data:`balance.task.SENSOR_NOISE_STD`; drawn from ``rng``), ``latency`` 0 or 1 control step of the sensors
     (the previous targets stay current: the controller holds them), and the last ``layout.history`` readings,
-    newest first. At the first call and after
-    :meth:`reset` (or ``reset=True``) the current reading fills every slot and nothing is delayed."""
+    newest first. At the first call and after :meth:`reset` (or ``reset=True``) the current reading fills every
+    slot and nothing is delayed."""
 
     def __init__(
         self,
@@ -276,7 +276,8 @@ class ActionMap:
     """Policy actions -> PD targets (kernels/actions.py; its training-time action noise only when given): clip to
     [-1, 1]; controlled joint i: ``mid_i + w_i * a[src_i] * half_src_i`` (free joints: w = 1, src = itself;
     parallel knee w = -2, ankle pitch w = +1 on the same leg's hip pitch action); held joints at their fixed
-    targets; every target clamped to its joint's limits. Gains: :meth:`gains` (controlled joints soft, held ones stiff)."""
+    targets; every target clamped to its joint's limits. Gains: :meth:`gains` (controlled joints soft, held ones
+    stiff)."""
 
     def __init__(self, mode: Mode | str):
         self.mode = get_mode(mode) if isinstance(mode, str) else mode

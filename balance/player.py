@@ -132,21 +132,18 @@ def build_actor(train_cfg: dict, device: str):
 
 
 def _make_env(train_cfg: dict, opts: PlayConfig, num_envs: int, device: str, seed: int, time_out: bool):
-    from omegaconf import OmegaConf
-
     from . import make_env
 
-    over = train_config.env_overrides(OmegaConf.create(train_cfg))
-    over.update(
-        seed=seed,
-        randomize=bool(opts.randomize),
+    over = train_config.eval_env_overrides(
+        train_cfg,
         time_out=time_out,
-        max_episode_length=int(opts.max_episode_length),
-        scene={**over["scene"], **opts.scene},
-        **train_config.sensor_overrides(train_cfg, opts.sensor_noise, opts.obs_latency, opts.sensor_noise_std),
+        max_episode_length=opts.max_episode_length,
+        randomize=opts.randomize,
+        scene=opts.scene,
+        roller_inertia_range=opts.roller_inertia_range,
+        sensors=train_config.sensor_overrides(train_cfg, opts.sensor_noise, opts.obs_latency, opts.sensor_noise_std),
     )
-    if opts.roller_inertia_range is not None:
-        over["roller_inertia_range"] = opts.roller_inertia_range
+    over["seed"] = seed
     try:
         return make_env(mode=train_cfg["mode"], num_envs=num_envs, device=device, **over)
     except ValueError as e:

@@ -576,31 +576,28 @@ def env_config(
     scene: dict | None = None,
     roller_inertia_range=None,
 ) -> dict:
-    """The env settings of a run (as play.py builds its env), as a dict; ``sensors``:
-    :func:`balance.train_config.sensor_overrides`; ``scene``: physics settings over the run's;
-    ``roller_inertia_range``: the randomization's other than the run's (None: the run's)."""
-    from omegaconf import OmegaConf
-
+    """The env settings of a run (as play.py builds its env: :func:`balance.train_config.eval_env_overrides`), as a
+    dict, one world; ``sensors``: :func:`balance.train_config.sensor_overrides`; ``scene``: physics settings over
+    the run's; ``roller_inertia_range``: the randomization's other than the run's (None: the run's)."""
     from . import train_config
     from .env import EnvConfig
 
     try:
-        over = train_config.env_overrides(OmegaConf.create(run_cfg))
+        over = train_config.eval_env_overrides(
+            run_cfg,
+            time_out=time_out,
+            max_episode_length=max_episode_length,
+            randomize=randomize,
+            scene=scene,
+            roller_inertia_range=roller_inertia_range,
+            sensors=sensors,
+        )
     except Exception as e:  # a hand-written or foreign config: missing keys
         raise UsageError(
             f"the run config is not a training config.yaml ({type(e).__name__}: "
             f"{(str(e).splitlines() or [''])[0][:160]})"
         ) from None
-    over.update(
-        randomize=bool(randomize),
-        time_out=time_out,
-        max_episode_length=int(max_episode_length),
-        num_envs=1,
-        scene={**over["scene"], **(scene or {})},
-        **(sensors or {}),
-    )
-    if roller_inertia_range is not None:
-        over["roller_inertia_range"] = roller_inertia_range
+    over["num_envs"] = 1
     try:
         return EnvConfig.from_dict({"mode": run_cfg["mode"], **over}).to_dict()
     except ValueError as e:

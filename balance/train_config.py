@@ -148,6 +148,35 @@ def env_overrides(cfg) -> dict:
     return env
 
 
+def eval_env_overrides(
+    run_cfg: dict,
+    *,
+    time_out: bool,
+    max_episode_length: int,
+    randomize: bool = False,
+    scene: dict | None = None,
+    roller_inertia_range=None,
+    sensors: dict | None = None,
+) -> dict:
+    """:func:`balance.make_env` keyword overrides for evaluating a run (play.py, ``balance.sim2sim``): the run's env
+    settings (:func:`env_overrides` of its config dict) with the evaluation's over them: randomization, time-out,
+    episode length, ``scene`` settings over the run's, the roller inertia range (None: the run's) and ``sensors``
+    (:func:`sensor_overrides`)."""
+    from omegaconf import OmegaConf
+
+    over = env_overrides(OmegaConf.create(run_cfg))
+    over.update(
+        randomize=bool(randomize),
+        time_out=time_out,
+        max_episode_length=int(max_episode_length),
+        scene={**over["scene"], **(scene or {})},
+        **(sensors or {}),
+    )
+    if roller_inertia_range is not None:
+        over["roller_inertia_range"] = roller_inertia_range
+    return over
+
+
 def num_mini_batches(cfg, num_envs: int) -> int:
     """Table II's mini-batch of 32768 transitions: ``max(1, num_envs * horizon // mini_batch_size)``, unless
     ``num_mini_batches`` is set."""

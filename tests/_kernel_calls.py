@@ -102,14 +102,17 @@ def deployable_observations(
     return out.numpy(), held.numpy()
 
 
+#: the fields of a :class:`balance.modes.Mode` that map_actions reads
+MAPPING = ("ctrl_joint", "ctrl_action", "ctrl_weight", "ctrl_scale", "ctrl_mid", "held_joint", "held_target")
+
+
 def map_actions(device, actions, mode, joint_coord, lower, upper, coords, noise_std=0.0, **mapping):
     """``map_actions`` of ``actions`` (worlds, num_actions) onto a layout of ``coords`` coordinates per world with
     the canonical joints at ``joint_coord``; ``mapping`` replaces the mode's ``ctrl_joint``, ``ctrl_action``,
     ``ctrl_weight``, ``ctrl_scale``, ``ctrl_mid``, ``held_joint`` or ``held_target``. Returns (targets (worlds,
     coords), prev_target (worlds, controlled))."""
     n = len(actions)
-    m = {k: mapping.get(k, getattr(mode, k)) for k in ("ctrl_joint", "ctrl_action", "ctrl_weight", "ctrl_scale")}
-    m.update({k: mapping.get(k, getattr(mode, k)) for k in ("ctrl_mid", "held_joint", "held_target")})
+    m = {k: mapping.get(k, getattr(mode, k)) for k in MAPPING}
     tq = wp.zeros(n * coords, dtype=float, device=device)
     prev = wp.zeros((n, len(m["ctrl_joint"])), dtype=float, device=device)
     wp.launch(
