@@ -202,10 +202,10 @@ def paper_terms(state: PrivilegedState) -> dict:
 class Observation:
     """The actor's observation, one control step at a time: ``obs = observation(readings, prev_target)``.
 
-    ``obs=deployable`` options as the env's: Gaussian ``sensor_noise`` (of ``noise_std``, sensor -> std, else
+    The env's options: Gaussian ``sensor_noise`` (``obs=deployable``; of ``noise_std``, sensor -> std, else
     :data:`balance.task.SENSOR_NOISE_STD`; drawn from ``rng``), ``latency`` 0 or 1 control step of the sensors
-    (the previous targets stay current: the controller holds them), and the last ``layout.history`` readings,
-    newest first. At the first call and after :meth:`reset` (or ``reset=True``) the current reading fills every
+    (of the whole Table III state with ``obs=paper``; the previous targets stay current: the controller holds
+    them), and the last ``layout.history`` readings, newest first. At the first call and after :meth:`reset` (or ``reset=True``) the current reading fills every
     slot and nothing is delayed."""
 
     def __init__(
@@ -256,8 +256,6 @@ class Observation:
 
     def __call__(self, readings: Readings, prev_target, reset: bool = False) -> np.ndarray:
         v = self.frame(readings, prev_target)
-        if not self.deployable:
-            return v
         if self.std is not None:
             v = v + self.std * self.rng.standard_normal(len(v))
         reset = reset or self._frames is None

@@ -166,13 +166,15 @@ class BalanceEnv(VecEnv):
         self.obs = z(n, self.num_privileged_obs)  # the Table III state (the critic's, and the paper actor's)
         cfg = self.cfg
         self.deployable = cfg.obs == "deployable"
-        self.actor_obs = z(n, self.num_obs) if self.deployable else self.obs
+        # obs=paper with latency: the actor reads the Table III state of the step before, the critic the current one
+        self.late_paper = not self.deployable and cfg.obs_latency > 0
+        self.actor_obs = z(n, self.num_obs) if (self.deployable or self.late_paper) else self.obs
         frame = (
             task.deployable_frame_size(self.mode.num_controlled, cfg.board_imu, cfg.roller_sensor)
             if self.deployable
             else self.num_obs
         )
-        self.held_obs = z(n, frame)  # the deployable sensors' last readings (one frame)
+        self.held_obs = z(n, frame)  # the last readings (one frame) the latency holds back
         self.sensor_noise = floats(cfg.sensor_noise_std.vector() if cfg.sensor_noise else (0.0,) * len(SENSOR_NOISE))
         self.reward = z(n)
         self.terms = z(n, 4)
@@ -441,6 +443,15 @@ class BalanceEnv(VecEnv):
                 ],
                 outputs=[self.actor_obs],
             )
+        elif self.late_paper:
+            targets = self.critic_obs_layout["prev_target"]
+            wp.launch(
+                K.delay_observations,
+                dim=self.num_envs,
+                device=self.wp_device,
+                inputs=[self.obs, reset, targets.start, targets.stop, self.held_obs],
+                outputs=[self.actor_obs],
+            )
 
     def _step_body(self):
         wp.launch(K.count_steps, dim=self.num_envs, inputs=[self.ep_len], device=self.wp_device)
@@ -565,7 +576,7 @@ class BalanceEnv(VecEnv):
         from tensordict import TensorDict
 
         critic = self._obs_t.clone()
-        policy = self._actor_obs_t.clone() if self.deployable else critic
+        policy = self._actor_obs_t.clone() if self.actor_obs is not self.obs else critic
         return TensorDict({"policy": policy, "critic": critic}, batch_size=[self.num_envs], device=self.device)
 
     def get_observations(self):

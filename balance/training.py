@@ -74,6 +74,11 @@ def teacher_model(cfg) -> tuple[Path, TeacherModel]:
             f"teacher {path} was trained with obs={tc.obs}; a teacher must read the privileged "
             "Table III state (obs=paper)"
         )
+    if tc.env.obs_latency:
+        raise UsageError(
+            f"teacher {path} was trained with env.obs_latency={tc.env.obs_latency}; the distillation's teacher reads "
+            "the current Table III state (a teacher trained without latency, or init_critic= for PPO fine-tuning)"
+        )
     return path.resolve(), TeacherModel(
         hidden_dims=list(tc.hidden_dims),
         activation=tc.activation,

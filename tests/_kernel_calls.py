@@ -102,6 +102,21 @@ def deployable_observations(
     return out.numpy(), held.numpy()
 
 
+def delay_observations(device, obs, held, reset, targets: slice) -> tuple[np.ndarray, np.ndarray]:
+    """``delay_observations`` of ``obs`` (worlds, size) with the step before's ``held`` and the worlds that reset;
+    ``targets``: the previous targets' entries. Returns (late, held)."""
+    held = _f(held, device)
+    late = wp.zeros(np.shape(obs), dtype=float, device=device)
+    wp.launch(
+        K.delay_observations,
+        dim=len(obs),
+        device=device,
+        inputs=[_f(obs, device), _i(reset, device), targets.start, targets.stop, held],
+        outputs=[late],
+    )
+    return late.numpy(), held.numpy()
+
+
 #: the fields of a :class:`balance.modes.Mode` that map_actions reads
 MAPPING = ("ctrl_joint", "ctrl_action", "ctrl_weight", "ctrl_scale", "ctrl_mid", "held_joint", "held_target")
 

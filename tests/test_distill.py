@@ -132,7 +132,8 @@ def test_play_exports_the_student_and_mujoco_runs_it(runs, tmp_path):
 
 def test_play_and_sim2sim_evaluate_with_other_sensors(runs, tmp_path):
     """sensor_noise / obs_latency at evaluation (play.py and the MuJoCo C check) of a deployable policy trained
-    without them: the env is built with them, the results say so, and a privileged policy is refused."""
+    without them: the env is built with them, the results say so; a privileged policy takes the latency, and is
+    refused the noise."""
     base, teacher, student = runs
     import numpy as np
     import yaml as _yaml
@@ -189,6 +190,10 @@ def test_play_and_sim2sim_evaluate_with_other_sensors(runs, tmp_path):
     noisy = sim2sim.MujocoBalanceEnv(sim2sim.env_config(cfg, 1000, True, {"sensor_noise": True}), model=quiet.model)
     a, b = quiet.reset(np.random.default_rng(3)), noisy.reset(np.random.default_rng(3))
     assert a.shape == b.shape and not np.allclose(a, b)
+    late = dataclasses.replace(opts, sensor_noise=None, export=False, out_dir=str(tmp_path / "late"))
+    teacher_cfg = _yaml.safe_load((teacher / "config.yaml").read_text())
+    assert player._make_env(teacher_cfg, late, 2, "cpu", 0, time_out=True).late_paper
+    assert player.run(teacher / "model_1.pt", late)["sensor_overrides"] == {"obs_latency": 1}
     with pytest.raises(
         UsageError, match="sensor_noise apply to obs=deployable policies; this one was trained with obs=paper"
     ):
@@ -210,6 +215,7 @@ def test_play_and_sim2sim_evaluate_with_other_sensors(runs, tmp_path):
         ([], "algo=distill needs teacher="),
         (["teacher=<teacher>", "mode=PLS-RP"], "was trained in mode PLS-R, this run is mode=PLS-RP"),
         (["teacher=<deployable>"], "was trained with obs=deployable; a teacher must read the privileged"),
+        (["teacher=<late>"], "was trained with env.obs_latency=1; the distillation's teacher reads the current"),
         (["teacher=<student>"], "is not a PPO checkpoint"),
         (
             ["teacher=<teacher>", "gradient_length=3"],
@@ -227,21 +233,13 @@ def test_play_and_sim2sim_evaluate_with_other_sensors(runs, tmp_path):
 )
 def test_bad_distillation_input_is_one_error(runs, tmp_path, extra, message):
     base, teacher, student = runs
-    deployable = base / "deployable_teacher"
-    if "teacher=<deployable>" in extra and not deployable.exists():
-        training.main(
-            [
-                "obs=deployable",
-                "num_envs=2",
-                "num_steps_per_env=4",
-                "max_iterations=1",
-                "device=cpu",
-                f"run_dir={deployable}",
-            ]
-        )
-    subst = {"<teacher>": str(teacher), "<deployable>": str(deployable), "<student>": str(student)}
+    subst = {"<teacher>": str(teacher), "<student>": str(student)}
+    for name, over in {"deployable": "obs=deployable", "late": "env.obs_latency=1"}.items():  # teachers it refuses
+        d = subst[f"<{name}>"] = base / f"{name}_teacher"
+        if f"teacher=<{name}>" in extra and not d.exists():
+            training.main([over, "num_envs=2", "num_steps_per_env=4", "max_iterations=1", "device=cpu", f"run_dir={d}"])
     args = [a for a in STUDENT if not any(a.startswith(e.split("=")[0] + "=") for e in extra)]
-    extra = [re.sub(r"<\w+>", lambda m: subst[m.group(0)], e) for e in extra]
+    extra = [re.sub(r"<\w+>", lambda m: str(subst[m.group(0)]), e) for e in extra]
     with pytest.raises(UsageError, match=re.escape(message)):
         training.main(args + extra + [f"run_dir={tmp_path / 'bad'}"])
 

@@ -52,6 +52,25 @@ def test_step_returns_fresh_tensors_and_rsl_rl_shapes(env4):
     assert ((lens == 501) | (lens == 0)).all()
 
 
+def test_paper_latency_the_actor_reads_the_state_of_the_step_before(cpu):
+    """obs=paper env.obs_latency=1: the actor's observation is the critic's of the step before, but for its own
+    previous targets (current) and in a world just reset (its fresh state); the critic's is current."""
+    env = make_env("PLS-RP", 4, device=cpu, seed=3, obs_latency=1)
+    gen = torch.Generator().manual_seed(1)
+    o = env.get_observations()
+    assert torch.equal(o["policy"], o["critic"])  # every world just reset
+    targets = torch.zeros(env.num_obs, dtype=torch.bool)
+    targets[env.obs_layout["prev_target"]] = True
+    resets = 0
+    for _ in range(80):
+        before = o["critic"]
+        o, _, done, _ = env.step(2 * torch.rand(4, env.num_actions, generator=gen) - 1)
+        now = targets[None, :] | (done[:, None] == 1)
+        torch.testing.assert_close(o["policy"], torch.where(now, o["critic"], before), rtol=0, atol=0)
+        resets += int(done.sum())
+    assert resets > 0 and not torch.equal(o["policy"], o["critic"])
+
+
 def test_masked_reset_changes_exactly_the_masked_worlds(cpu):
     env = make_env("PLS-R", num_envs=4, device=cpu, capture=False)
     for _ in range(10):
@@ -242,8 +261,12 @@ def test_preload_compiles_exactly_the_named_modules_a_step_loads(cpu):
 
 @pytest.mark.parametrize(
     "overrides",
-    [{}, {"mode": "PLS-R", "obs": "deployable", "sensor_noise": True, "obs_latency": 1, "roller_sensor": True}],
-    ids=["paper", "deployable-noisy-late"],
+    [
+        {},
+        {"obs_latency": 1},
+        {"mode": "PLS-R", "obs": "deployable", "sensor_noise": True, "obs_latency": 1, "roller_sensor": True},
+    ],
+    ids=["paper", "paper-late", "deployable-noisy-late"],
 )
 def test_a_loaded_world_state_continues_exactly(cpu, overrides):
     """world_state after 50 steps (resets, randomized gains, noisy late sensors included), loaded into a fresh env of

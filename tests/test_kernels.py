@@ -184,6 +184,25 @@ def test_observations_match_reference(env, cpu):
     np.testing.assert_allclose(o[:, L["roller_pos"]], roller[:, :3], atol=1e-6)
 
 
+@pytest.mark.parametrize("mode_name", ["PLS-R", "FA"])
+def test_delay_observations_matches_reference(cpu, mode_name):
+    """One step of latency on the Table III state (obs=paper env.obs_latency=1), random observations, held rows
+    and resets: the entries of the step before but the previous targets; a reset world's own; held <- current."""
+    n = get_mode(mode_name).num_controlled
+    rng = np.random.default_rng(11)
+    worlds, size = 64, 3 * n + 24
+    obs, held = rng.normal(size=(2, worlds, size)).astype(np.float32)
+    reset = rng.integers(0, 2, worlds)
+    targets = K.obs_layout(n)["prev_target"]
+    late, held2 = calls.delay_observations(cpu, obs, held, reset, targets)
+    current = np.zeros(size, bool)
+    current[targets] = True
+    want = np.where(current[None, :] | (reset[:, None] == 1), obs, held)
+    np.testing.assert_array_equal(late, want)
+    np.testing.assert_array_equal(held2, obs)
+    assert 0 < reset.sum() < worlds and not np.array_equal(late, obs)
+
+
 @pytest.mark.parametrize("variant", ["paper", "reference"])
 def test_rewards_match_reference(env, cpu, variant):
     bq, bqd, *_ = random_state(env, 3)

@@ -288,10 +288,14 @@ def test_deployable_observation_matches_the_env(mode, board_imu, roller_sensor, 
         assert not np.array_equal(obs2[:frame], obs[:frame])
 
 
-def test_deployable_latency_delays_the_sensors_not_the_targets(cpu):
-    """obs_latency=1, one step from the same state under the same action in both simulators: the sensors read as at
-    the reset (one step late), the previous targets are the step's own (the controller holds them, never late)."""
-    env = _env("PLS-R", obs="deployable", roller_sensor=True, obs_latency=1)
+@pytest.mark.parametrize(
+    "obs", [{"obs": "deployable", "roller_sensor": True}, {"obs": "paper"}], ids=["deployable", "paper"]
+)
+def test_latency_delays_the_sensors_not_the_targets(cpu, obs):
+    """obs_latency=1, one step from the same state under the same action in both simulators: the sensors (obs=paper:
+    the Table III state) read as at the reset (one step late), the previous targets are the step's own (the
+    controller holds them, never late)."""
+    env = _env("PLS-R", obs_latency=1, **obs)
     mj, obs0 = _mirror(env)
     a = np.linspace(-0.5, 0.5, mj.num_actions)
     obs1, _, _ = mj.step(a)

@@ -185,7 +185,8 @@ class EnvSettings(Settings):
     )
     obs_latency: int = setting(
         0,
-        "obs=deployable: control steps of sensor latency (0 or 1; the previous targets are never late)",
+        "control steps the actor's readings are late (0 or 1; the previous targets never are; obs=paper: the "
+        "actor acts on the state of the step before, the critic sees the current one)",
         OneOf((0, 1)),
     )
     roller_sensor: bool = setting(

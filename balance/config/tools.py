@@ -121,7 +121,7 @@ class EvalConfig(Settings):
     )
     obs_latency: Optional[int] = setting(
         None,
-        "obs=deployable: 0 or 1 control step of latency (null: as trained)",
+        "0 or 1 control step of the actor's sensor latency (null: as trained)",
         OneOf((0, 1), null=True, show_null=False),
     )
     sensor_noise_std: Dict[str, Any] = setting(

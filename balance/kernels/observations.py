@@ -187,3 +187,25 @@ def compute_deployable_observations(
                 obs[w, k * frame + i] = obs[w, (k - 1) * frame + i]
         obs[w, i] = cur
     rng[w] = state
+
+
+@wp.kernel
+def delay_observations(
+    obs: wp.array2d(dtype=float),  # (worlds, size) the current observation
+    reset: wp.array(dtype=int),  # worlds just reset: no reading from the previous episode leaks in
+    targets_begin: int,  # [targets_begin, targets_end): the previous targets' entries, never late
+    targets_end: int,
+    held: wp.array2d(dtype=float),  # (worlds, size) in/out: the previous step's observation
+    late: wp.array2d(dtype=float),  # (worlds, size) out: the observation one control step late
+):
+    """One control step of latency on an observation computed whole (``obs=paper env.obs_latency=1``: the actor
+    acts on the Table III state of the step before, the critic on the current one): every entry but the previous
+    targets (the controller's own) is the previous step's; in a world just reset, the current one."""
+    w = wp.tid()
+    for i in range(obs.shape[1]):
+        v = obs[w, i]
+        cur = v
+        if reset[w] == 0 and (i < targets_begin or i >= targets_end):
+            cur = held[w, i]
+        held[w, i] = v
+        late[w, i] = cur
