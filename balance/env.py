@@ -18,7 +18,7 @@ import warp as wp
 from . import kernels as K
 from . import robot_spec as spec
 from . import task
-from .config import EnvConfig  # the settings, their defaults and checks
+from .config import EnvConfig, draws_roller_inertia  # the settings, their defaults and checks
 from .modes import get_mode
 from .scene import Scene
 
@@ -222,7 +222,7 @@ class BalanceEnv(VecEnv):
                     self.mass_scale,
                 ],
             )
-            if tuple(self.cfg.roller_inertia_range) != (1.0, 1.0) and "roller" in lay.body:
+            if draws_roller_inertia(self.cfg.roller_inertia_range) and "roller" in lay.body:
                 lo, hi = self.cfg.roller_inertia_range
                 wp.launch(
                     K.scale_inertia,

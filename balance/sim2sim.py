@@ -50,7 +50,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from . import robot_spec as spec
-from .config import Sim2SimConfig, parse_options
+from .config import Sim2SimConfig, draws_roller_inertia, parse_options
 from .deploy import (
     ActionMap,
     BodyPose,
@@ -241,7 +241,7 @@ class Randomization:
         c = self.cfg
         mass = rng.uniform(*c["mass_range"], size=len(self.bodies))
         roller = 1.0
-        if tuple(c["roller_inertia_range"]) != (1.0, 1.0) and self.roller >= 0:
+        if draws_roller_inertia(c["roller_inertia_range"]) and self.roller >= 0:
             roller = rng.uniform(*c["roller_inertia_range"])
         kp = rng.uniform(*c["kp_range"], size=len(self.kp))
         self.apply(mass, kp, rng.uniform(*c["kd_range"], size=len(self.kd)), data, roller)

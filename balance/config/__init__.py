@@ -126,6 +126,7 @@ from .schema import (
     TaskConfig,
     TeacherModel,
     TrainConfig,
+    draws_roller_inertia,
 )
 from .tools import BenchConfig, EvalConfig, PrecompileConfig, Sim2SimConfig, SweepConfig
 
@@ -187,6 +188,7 @@ __all__ = [
     "DistillConfig",
     "RunConfig",
     "TrainConfig",
+    "draws_roller_inertia",
     "DistillTrainConfig",
     "TRAIN_SCHEMAS",
     "LEGACY",

@@ -211,6 +211,12 @@ class EnvSettings(Settings):
     )
 
 
+def draws_roller_inertia(scale_range) -> bool:
+    """Whether ``env.roller_inertia_range`` draws anything (the env and MuJoCo C alike): its default [1, 1] leaves the
+    scene's roller, and every run's random streams, as they were."""
+    return tuple(float(x) for x in scale_range) != (1.0, 1.0)
+
+
 @dataclass
 class EnvConfig(EnvSettings):
     """Task settings of :class:`balance.env.BalanceEnv`: :class:`EnvSettings` plus the mode, the number of worlds,
