@@ -259,8 +259,7 @@ def resume_batched(run_dirs, overrides=(), stop_at: float | None = None) -> list
         start_it = int(ckpt["iter"]) + 1
         infos = ckpt.get("infos") or {}
         env_steps = int(infos.get("env_steps", start_it * c.num_envs * c.num_steps_per_env))
-        resumes.append((ckpt_path, start_it, env_steps, float(infos.get("wall_time_s", 0.0))))
-        del ckpt
+        resumes.append((ckpt_path, start_it, env_steps, float(infos.get("wall_time_s", 0.0)), ckpt))
         cfgs.append(c)
     Seeds()("seeds", [c.seed for c in cfgs])  # distinct seeds
     shared = [{k: v for k, v in record(c).items() if k not in PER_SEED_KEYS} for c in cfgs]
@@ -285,8 +284,8 @@ def resume_batched(run_dirs, overrides=(), stop_at: float | None = None) -> list
 
 def _train_batch(cfgs, device: str, resumes=None, stop_at: float | None = None, init=None) -> list[Path]:
     """Build one env for the seeds of ``cfgs`` (one standalone typed config per seed), a runner per seed (loading
-    ``resumes[k] = (checkpoint, start_it, env_steps, wall_time)`` when given, else the networks ``init`` of
-    :func:`balance.runner.init_weights`) and train them together."""
+    ``resumes[k] = (checkpoint, start_it, env_steps, wall_time, its contents)`` when given, else the networks
+    ``init`` of :func:`balance.runner.init_weights`) and train them together."""
     seeds = [c.seed for c in cfgs]
     n, k_count = cfgs[0].num_envs, len(seeds)
 
@@ -305,7 +304,7 @@ def _train_batch(cfgs, device: str, resumes=None, stop_at: float | None = None, 
     for k, (s, c) in enumerate(zip(seeds, cfgs)):
         run_dir = Path(c.run_dir)
         slice_cfg = EnvConfig.from_dict(dict(env.cfg.to_dict(), num_envs=n, seed=s, seeds=None))
-        ckpt_path, start_it, env_steps, wall_time = resumes[k] if resumes else (None, 0, 0, 0.0)
+        ckpt_path, start_it, env_steps, wall_time, saved = resumes[k] if resumes else (None, 0, 0, 0.0, None)
         rng = RngState(s, device)
         with rng.active():  # the network initialization of a standalone run with this seed
             runner = BalanceRunner(
@@ -319,7 +318,7 @@ def _train_batch(cfgs, device: str, resumes=None, stop_at: float | None = None, 
             )
         runner.rng = rng
         if ckpt_path is not None:
-            runner.resume_from(ckpt_path, device)
+            runner.resume_from(ckpt_path, device, saved=saved)  # the file read once, above
             runner.current_learning_iteration = start_it
             truncate_metrics(run_dir / "metrics.csv", start_it)
             inexact.append((s, runner.load_continuation(ckpt_path)))
