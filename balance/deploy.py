@@ -205,8 +205,8 @@ class Observation:
     The env's options: Gaussian ``sensor_noise`` (``obs=deployable``; of ``noise_std``, sensor -> std, else
     :data:`balance.task.SENSOR_NOISE_STD`; drawn from ``rng``), ``latency`` 0 or 1 control step of the sensors
     (of the whole Table III state with ``obs=paper``; the previous targets stay current: the controller holds
-    them), and the last ``layout.history`` readings, newest first. At the first call and after :meth:`reset` (or ``reset=True``) the current reading fills every
-    slot and nothing is delayed."""
+    them), and the last ``layout.history`` readings, newest first. At the first call and after :meth:`reset` (or
+    ``reset=True``) the current reading fills every slot and nothing is delayed."""
 
     def __init__(
         self,
