@@ -168,6 +168,7 @@ class BalanceEnv(VecEnv):
         self.deployable = cfg.obs == "deployable"
         # obs=paper with latency: the actor reads the Table III state of the step before, the critic the current one
         self.late_paper = not self.deployable and cfg.obs_latency > 0
+        self._prev_targets = self.critic_obs_layout["prev_target"]  # never late (the controller's own)
         self.actor_obs = z(n, self.num_obs) if (self.deployable or self.late_paper) else self.obs
         frame = (
             task.deployable_frame_size(self.mode.num_controlled, cfg.board_imu, cfg.roller_sensor)
@@ -444,12 +445,12 @@ class BalanceEnv(VecEnv):
                 outputs=[self.actor_obs],
             )
         elif self.late_paper:
-            targets = self.critic_obs_layout["prev_target"]
+            t = self._prev_targets
             wp.launch(
                 K.delay_observations,
                 dim=self.num_envs,
                 device=self.wp_device,
-                inputs=[self.obs, reset, targets.start, targets.stop, self.held_obs],
+                inputs=[self.obs, reset, t.start, t.stop, self.held_obs],
                 outputs=[self.actor_obs],
             )
 
