@@ -97,6 +97,20 @@ def compute_observations(
         obs[w, k + ROLLER_POS + c] = rp[c]
 
 
+@wp.func
+def one_step_late(
+    held: wp.array2d(dtype=float), reset: wp.array(dtype=int), w: int, i: int, v: float, controller_own: bool
+):
+    """Entry ``i`` of world ``w`` one control step late: the value ``held`` from the step before (``v`` is held
+    for the next), but the controller's own entries (its previous targets) and every entry of a world just reset
+    (no reading from the previous episode leaks in) are current."""
+    late = held[w, i]
+    held[w, i] = v
+    if controller_own or reset[w] != 0:
+        return v
+    return late
+
+
 @wp.kernel
 def compute_deployable_observations(
     joint_q: wp.array(dtype=float),
@@ -175,10 +189,9 @@ def compute_deployable_observations(
             s = noise[6]
         if s > 0.0:
             v = v + s * wp.randn(state)
-        cur = v
-        if latency > 0 and reset[w] == 0 and (i < 2 * n or i >= 3 * n):
-            cur = held[w, i]
-        held[w, i] = v
+        cur = one_step_late(held, reset, w, i, v, i >= 2 * n and i < 3 * n)
+        if latency == 0:
+            cur = v
         for j in range(history - 1):  # age the older readings by one step (the oldest drops out)
             k = history - 1 - j
             if reset[w] != 0:
@@ -203,9 +216,4 @@ def delay_observations(
     targets (the controller's own) is the previous step's; in a world just reset, the current one."""
     w = wp.tid()
     for i in range(obs.shape[1]):
-        v = obs[w, i]
-        cur = v
-        if reset[w] == 0 and (i < targets_begin or i >= targets_end):
-            cur = held[w, i]
-        held[w, i] = v
-        late[w, i] = cur
+        late[w, i] = one_step_late(held, reset, w, i, obs[w, i], i >= targets_begin and i < targets_end)
