@@ -98,15 +98,13 @@ def compute_observations(
 
 
 @wp.func
-def one_step_late(
-    held: wp.array2d(dtype=float), reset: wp.array(dtype=int), w: int, i: int, v: float, controller_own: bool
-):
+def one_step_late(held: wp.array2d(dtype=float), reset: wp.array(dtype=int), w: int, i: int, v: float, current: bool):
     """Entry ``i`` of world ``w`` one control step late: the value ``held`` from the step before (``v`` is held
-    for the next), but the controller's own entries (its previous targets) and every entry of a world just reset
-    (no reading from the previous episode leaks in) are current."""
+    for the next), but ``current`` entries (the controller's own previous targets; every entry without latency)
+    and every entry of a world just reset (no reading from the previous episode leaks in) are the current ``v``."""
     late = held[w, i]
     held[w, i] = v
-    if controller_own or reset[w] != 0:
+    if current or reset[w] != 0:
         return v
     return late
 
@@ -189,9 +187,7 @@ def compute_deployable_observations(
             s = noise[6]
         if s > 0.0:
             v = v + s * wp.randn(state)
-        cur = one_step_late(held, reset, w, i, v, i >= 2 * n and i < 3 * n)
-        if latency == 0:
-            cur = v
+        cur = one_step_late(held, reset, w, i, v, latency == 0 or (i >= 2 * n and i < 3 * n))
         for j in range(history - 1):  # age the older readings by one step (the oldest drops out)
             k = history - 1 - j
             if reset[w] != 0:
