@@ -40,6 +40,7 @@ one-world env, e.g. MuJoCo C in :mod:`balance.sim2sim`) and the reported numbers
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -163,6 +164,27 @@ class PushSchedule:
         return dirs * (self.level(t).to(dirs.dtype) * self.increment * self.active(t).to(dirs.dtype)).unsqueeze(1)
 
 
+class Progress:
+    """A line ``<label>: <k> of <n> episodes, <m:ss> elapsed`` at most every ``every_s`` seconds while an evaluation
+    runs (``every_s=0``: silent), so that a long one (2048 episodes on a CPU: about an hour) shows it is moving.
+    ``progress(k)`` is called with the episodes counted so far; :meth:`due` tells a caller whether counting them
+    now is worth its cost (the batched evaluation reads them off the device)."""
+
+    def __init__(self, label: str, n: int, every_s: float, out=print, clock=time.monotonic):
+        self.label, self.n, self.every_s, self.out, self.clock = label, int(n), float(every_s), out, clock
+        self.start = self.last = clock()
+
+    def due(self) -> bool:
+        return self.every_s > 0 and self.clock() - self.last >= self.every_s
+
+    def __call__(self, counted: int) -> None:
+        if not self.due():
+            return
+        self.last = now = self.clock()
+        m, s = divmod(int(now - self.start), 60)
+        self.out(f"{self.label}: {int(counted)} of {self.n} episodes, {m}:{s:02d} elapsed", flush=True)
+
+
 def run_episode(
     env, policy, rng: np.random.Generator, push: PushSchedule | None = None, max_steps: int | None = None
 ) -> dict:
@@ -208,6 +230,7 @@ def collect_episodes(
     sampling: str = "quota",
     max_steps: int | None = None,
     check_every: int = 16,
+    progress: Progress | None = None,
 ) -> dict[str, np.ndarray]:
     """Run ``policy`` on ``env`` until exactly ``n`` episodes are counted (see the module docstring).
 
@@ -215,6 +238,7 @@ def collect_episodes(
     before each step (the tolerance test sets its push there). Returns per-episode arrays: ``reward`` (sum),
     ``length`` (steps), ``failed`` (ended by a failure condition), ``truncated`` (time-out or the env's NaN guard),
     ``last_t`` (0-based index of the final step), ``slot`` and ``censored`` (still running at ``max_steps``).
+    ``progress`` (:class:`Progress`) is told the episodes counted every ``check_every`` steps when it is due.
     """
     import torch
 
@@ -285,6 +309,8 @@ def collect_episodes(
             if steps % check_every == 0 or quota is None:
                 if (quota is not None and bool((count >= quota).all())) or (quota is None and len(first) >= n):
                     break
+                if progress is not None and progress.due():
+                    progress(int(torch.minimum(count, quota).sum()) if quota is not None else len(first))
             if max_steps is not None and steps >= max_steps:
                 break
     env.push_force.zero_()
@@ -377,12 +403,10 @@ def _check_capacity(env) -> None:
         check()
 
 
-def validation_episodes(env, policy, n: int, sampling: str = "quota") -> dict:
+def validation_episodes(env, policy, n: int, sampling: str = "quota", progress: Progress | None = None) -> dict:
     """Table VI "Reward" and "Steps": mean ± std over ``n`` episodes (``env`` with its time limit)."""
-    import time
-
     t0 = time.time()
-    r = collect_episodes(env, policy, n, sampling=sampling)
+    r = collect_episodes(env, policy, n, sampling=sampling, progress=progress)
     _check_capacity(env)
     out = validation_summary(
         r["reward"],
@@ -397,13 +421,18 @@ def validation_episodes(env, policy, n: int, sampling: str = "quota") -> dict:
 
 
 def tolerance_episodes(
-    env, policy, n: int, schedule: PushSchedule, seed: int = 0, sampling: str = "quota", max_steps: int = 24000
+    env,
+    policy,
+    n: int,
+    schedule: PushSchedule,
+    seed: int = 0,
+    sampling: str = "quota",
+    max_steps: int = 24000,
+    progress: Progress | None = None,
 ) -> dict:
     """Table VI "Tolerance": the last push force survived [N], mean ± std over ``n`` episodes. ``env`` must have
     no time limit (``time_out=False``). Episodes still up after ``max_steps`` steps count as censored at the last
     force they survived."""
-    import time
-
     import torch
 
     if getattr(env.cfg, "time_out", True):
@@ -422,7 +451,9 @@ def tolerance_episodes(
             env.push_coverage.copy_(schedule.coverage(t).to(env.push_coverage.dtype))
 
     try:
-        r = collect_episodes(env, policy, n, before_step=before_step, sampling=sampling, max_steps=max_steps)
+        r = collect_episodes(
+            env, policy, n, before_step=before_step, sampling=sampling, max_steps=max_steps, progress=progress
+        )
     finally:
         env.push_coverage.fill_(1.0)
     _check_capacity(env)

@@ -67,6 +67,7 @@ EVAL_FIELDS = (
 NOT_IN_NAME = (
     "device",
     "mode",
+    "progress_s",
     "video",
     "video_frames",
     "video_width",
@@ -278,7 +279,7 @@ def _evaluate(ckpt, ckpt_path, cfg, opts, device, seed, sensors, actor, work, sh
     """The episodes, video and USD of :func:`run` (files into ``work``, shown at ``shown``)."""
     import gc
 
-    from .evaluation import tolerance_episodes, validation_episodes
+    from .evaluation import Progress, tolerance_episodes, validation_episodes
 
     n_max = max(opts.episodes, opts.tolerance_episodes, 1)
     num_envs = opts.num_envs or min(n_max, 2048 if device.startswith("cuda") else 64)
@@ -321,7 +322,8 @@ def _evaluate(ckpt, ckpt_path, cfg, opts, device, seed, sensors, actor, work, sh
         env = _make_env(cfg, opts, num_envs, device, seed, time_out=True)
         result["_sample_obs"] = env.get_observations()["policy"][:64].cpu()
         if opts.episodes:
-            v = validation_episodes(env, actor, opts.episodes, sampling=opts.sampling)
+            progress = Progress("validation", opts.episodes, opts.progress_s)
+            v = validation_episodes(env, actor, opts.episodes, sampling=opts.sampling, progress=progress)
             result["validation"] = v
             print(
                 f"validation: {v['episodes']} episodes, reward {v['reward_mean']:.1f} ± {v['reward_std']:.1f}, "
@@ -355,6 +357,7 @@ def _evaluate(ckpt, ckpt_path, cfg, opts, device, seed, sensors, actor, work, sh
                 seed=seed,
                 sampling=opts.sampling,
                 max_steps=opts.tolerance_max_steps,
+                progress=Progress(f"tolerance ({sched.label})", opts.tolerance_episodes, opts.progress_s),
             )
             result["tolerances"][sched.label] = t
             if result["tolerance"] is None:

@@ -63,7 +63,7 @@ from .deploy import (
     read_manifest,
     simulated_readings,
 )
-from .evaluation import PushSchedule, run_episode, tolerance_summary, validation_summary
+from .evaluation import Progress, PushSchedule, run_episode, tolerance_summary, validation_summary
 from .modes import get_mode
 from .outputs import check_folder, folder_name, relative, settings, sha256, write_json
 from .outputs import resolve as resolve_path  # noqa: I001 (beside this module's own resolve)
@@ -387,10 +387,20 @@ class MujocoBalanceEnv:
 
 
 # ---------------------------------------------------------------------------------------------------- protocol
-def validation(env: MujocoBalanceEnv, policy, n: int, seed: int) -> dict:
+def _episodes(n: int, progress: Progress | None, episode) -> list[dict]:
+    """``n`` results of ``episode()``, telling ``progress`` (:class:`~balance.evaluation.Progress`) after each."""
+    eps = []
+    for _ in range(n):
+        eps.append(episode())
+        if progress is not None:
+            progress(len(eps))
+    return eps
+
+
+def validation(env: MujocoBalanceEnv, policy, n: int, seed: int, progress: Progress | None = None) -> dict:
     t0 = time.time()
     rng = np.random.default_rng([seed, 1])
-    eps = [run_episode(env, policy, rng) for _ in range(n)]
+    eps = _episodes(n, progress, lambda: run_episode(env, policy, rng))
     length = [e["length"] for e in eps]
     counts = {name: sum(1 for e in eps if e["reason"] & bit) for bit, name in REASONS.items()}
     out = validation_summary(
@@ -405,10 +415,18 @@ def validation(env: MujocoBalanceEnv, policy, n: int, seed: int) -> dict:
     return out
 
 
-def tolerance(env: MujocoBalanceEnv, policy, n: int, push: PushSchedule, seed: int, max_steps: int) -> dict:
+def tolerance(
+    env: MujocoBalanceEnv,
+    policy,
+    n: int,
+    push: PushSchedule,
+    seed: int,
+    max_steps: int,
+    progress: Progress | None = None,
+) -> dict:
     t0 = time.time()
     rng = np.random.default_rng([seed, 2])
-    eps = [run_episode(env, policy, rng, push=push, max_steps=max_steps) for _ in range(n)]
+    eps = _episodes(n, progress, lambda: run_episode(env, policy, rng, push=push, max_steps=max_steps))
     survived = np.array([push.survived(e["last_t"]) for e in eps])
     out = tolerance_summary(
         push,
@@ -457,7 +475,7 @@ def _config_from(path: Path) -> tuple[dict, Path | None]:
 
 #: options that do not change the numbers or name files: left out of an output folder's name and of the check
 #: that an ``out_dir`` holds the same settings (``config`` is recorded as a path of its own)
-NOT_IN_NAME = ("mode", "config", "out_dir")
+NOT_IN_NAME = ("mode", "config", "out_dir", "progress_s")
 
 
 def resolve(path: Path, opts: Sim2SimConfig) -> dict:
@@ -683,7 +701,9 @@ def run(path, opts: Sim2SimConfig) -> dict:
         "tolerance": None,
     }
     if opts.episodes:
-        result["validation"] = validation(env, policy, opts.episodes, seed)
+        result["validation"] = validation(
+            env, policy, opts.episodes, seed, Progress("validation", opts.episodes, opts.progress_s)
+        )
     if opts.tolerance_episodes:
         tenv = MujocoBalanceEnv(
             tol_cfg, effort_limit=opts.effort_limit, model=env.model, randomization=env.randomization
@@ -697,7 +717,10 @@ def run(path, opts: Sim2SimConfig) -> dict:
             duration_s=opts.push_duration_s,
             step_dt=env.opts.control_dt,
         )
-        result["tolerance"] = tolerance(tenv, policy, opts.tolerance_episodes, push, seed, opts.tolerance_max_steps)
+        progress = Progress(f"tolerance ({push.label})", opts.tolerance_episodes, opts.progress_s)
+        result["tolerance"] = tolerance(
+            tenv, policy, opts.tolerance_episodes, push, seed, opts.tolerance_max_steps, progress
+        )
     ne = newton_eval(r["newton_eval"], ck_sha, out)
     if ne is not None:
         result["newton_eval"] = ne

@@ -582,6 +582,8 @@ def test_parse_options_takes_a_fraction_for_a_float():
         (C.EvalConfig, ["sampling=last"], "sampling='last' is not allowed; allowed: quota, first"),
         (C.EvalConfig, ["push_duration=200"], "push_duration=200 is not allowed; it must be in 1..120"),
         (C.EvalConfig, ["push_increment=0"], "push_increment=0 is not allowed; it must be > 0"),
+        (C.EvalConfig, ["progress_s=-1"], "progress_s=-1 is not allowed; it must be >= 0"),
+        (C.Sim2SimConfig, ["progress_s=-5"], "progress_s=-5 is not allowed; it must be >= 0"),
         (C.EvalConfig, ["video=true", "video_frames=1"], "video_frames must be >= 2"),
         (C.EvalConfig, ["obs_latency=2"], "obs_latency=2 is not allowed; allowed: 0, 1"),
         (C.EvalConfig, ["scene.roller_shape=box"], "roller_shape='box' is not allowed; allowed: cylinder, capsule"),

@@ -80,6 +80,49 @@ def test_exactly_n_episodes_and_the_quota_is_unbiased():
     assert v["episodes"] == 5 and v["failures"] + v["time_outs"] == 5
 
 
+def test_progress_lines():
+    lines, now = [], [0.0]
+    p = evaluation.Progress(
+        "validation", 64, every_s=25, out=lambda line, flush: lines.append(line), clock=lambda: now[0]
+    )
+    for t, k in ((10, 1), (30, 2), (50, 3), (95, 4), (96, 5)):
+        now[0] = t
+        p(k)
+    assert lines == ["validation: 2 of 64 episodes, 0:30 elapsed", "validation: 4 of 64 episodes, 1:35 elapsed"]
+    silent = evaluation.Progress("x", 4, every_s=0, out=lambda *a, **k: lines.append(a), clock=lambda: now[0])
+    now[0] = 1000
+    silent(1)
+    assert not silent.due() and len(lines) == 2
+
+
+class EveryCheck(evaluation.Progress):
+    """Due at every check of collect_episodes: records the episodes counted."""
+
+    def __init__(self, n):
+        super().__init__("v", n, every_s=1)
+        self.seen = []
+
+    def due(self):
+        return True
+
+    def __call__(self, counted):
+        self.seen.append(counted)
+
+
+def test_progress_counts_the_episodes_collected():
+    # slot i of 3 falls after 5 + 3 i steps; 7 episodes: quotas 3, 2, 2, met after 22 steps; counted every 2 steps
+    env = FakeEnv(3, lambda i, t, f: t == 4 + 3 * i)
+    p = EveryCheck(7)
+    r = evaluation.collect_episodes(env, policy, 7, check_every=2, progress=p)
+    assert len(r["length"]) == 7 and r["steps"] == 22
+    steps = range(2, 22, 2)
+    assert p.seen == [min(s // 5, 3) + min(s // 8, 2) + min(s // 11, 2) for s in steps]
+    # sampling="first": told at every step, the finished episodes in order, up to the step before the 7th
+    p = EveryCheck(7)
+    r = evaluation.collect_episodes(env, policy, 7, sampling="first", progress=p)
+    assert p.seen == [s // 5 + s // 8 + s // 11 for s in range(1, r["steps"])] and p.seen[-1] < 7
+
+
 def test_push_schedule():
     s = PushSchedule(interval=120, increment=10.0, duration=1)
     dirs = torch.tensor([[1.0, 0.0, 0.0]] * 5)
@@ -395,7 +438,9 @@ def test_evaluations_are_kept_apart_by_checkpoint_and_settings(run_copy):
     assert outputs.folder_name("model_1", player.PlayConfig()) == "model_1"
     assert (
         outputs.folder_name(
-            "model_1", player.PlayConfig(video=True, export=True, device="cpu", out_dir="x"), player.NOT_IN_NAME
+            "model_1",
+            player.PlayConfig(video=True, export=True, device="cpu", out_dir="x", progress_s=5),
+            player.NOT_IN_NAME,
         )
         == "model_1"
     )

@@ -532,7 +532,7 @@ def test_cli_end_to_end_on_an_exported_policy(exported, tmp_path):
     assert 1 <= v["steps_mean"] <= 1000 and v["failures"] + v["time_outs"] + v["non_finite"] == 2
 
 
-def test_run_dir_input_and_deterministic_seed(exported, tmp_path):
+def test_run_dir_input_and_deterministic_seed(exported, tmp_path, capsys):
     ckpt, exp = exported
     run = tmp_path / "run"
     run.mkdir()
@@ -542,8 +542,12 @@ def test_run_dir_input_and_deterministic_seed(exported, tmp_path):
     assert S.main([str(run), *args]) == 0
     out = run / "sim2sim" / "model_1-episodes=2,tolerance_episodes=0,seed=5"
     first = json.loads((out / "sim2sim.json").read_text())
-    assert S.main([str(run / "model_1.pt"), *args]) == 0
-    assert [p.name for p in (run / "sim2sim").iterdir()] == [out.name]
+    capsys.readouterr()
+    assert S.main([str(run / "model_1.pt"), *args, "progress_s=1e-9"]) == 0  # a line after each episode
+    lines = capsys.readouterr().out.splitlines()
+    assert [ln.split(",")[0] for ln in lines[:2]] == ["validation: 1 of 2 episodes", "validation: 2 of 2 episodes"]
+    assert all(re.fullmatch(r"validation: \d of 2 episodes, 0:\d\d elapsed", ln) for ln in lines[:2]), lines
+    assert [p.name for p in (run / "sim2sim").iterdir()] == [out.name]  # progress_s names no folder
     again = json.loads((out / "sim2sim.json").read_text())
     assert first["validation"]["steps"] == again["validation"]["steps"] and first["seed"] == 5
     assert first["tolerance"] is None

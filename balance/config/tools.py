@@ -98,6 +98,11 @@ class EvalConfig(Settings):
         "safety cap on the disturbance test's length (censors what is still up)",
         Int(0, text=">= 0", show_repr=False),
     )
+    progress_s: float = setting(
+        60.0,
+        "a line of the episodes counted so far at most every this many seconds (0: none)",
+        Number(ge=0, text=">= 0"),
+    )
     video: bool = setting(False, "MP4 + GIF of a few episodes (software renderer, headless)")
     video_frames: int = setting(
         1200, "20 s at 60 Hz: a full 1000-step episode and the start of the next", Int(0, text=">= 0", show_repr=False)
@@ -180,6 +185,7 @@ class Sim2SimConfig(Settings):
     tolerance_max_steps: int = field_like(
         EvalConfig, "tolerance_max_steps", help="per episode (>= 1); an episode still up then is censored"
     )
+    progress_s: float = field_like(EvalConfig, "progress_s")
     effort_limit: str = setting(
         "joint",
         "joint: actuatorfrcrange on the joint (as Newton compiles it) | actuator: the actuator's forcerange",
