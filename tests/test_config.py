@@ -669,7 +669,7 @@ def test_the_front_ends_take_their_options_from_the_tree(monkeypatch):
 
     assert player.PlayConfig is C.EvalConfig and sim2sim.Sim2SimConfig is C.Sim2SimConfig
     shared = [f for f in dataclasses.fields(C.Sim2SimConfig) if f.name in C.EvalConfig.__dataclass_fields__]
-    assert len(shared) == 19
+    assert len(shared) == 20
     for f in shared:
         e = C.EvalConfig.__dataclass_fields__[f.name]
         assert f.metadata.get("check") is e.metadata.get("check"), f.name
