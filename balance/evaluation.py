@@ -166,9 +166,9 @@ class PushSchedule:
 
 class Progress:
     """A line ``<label>: <k> of <n> episodes, <m:ss> elapsed`` at most every ``every_s`` seconds while an evaluation
-    runs (``every_s=0``: silent), so that a long one (2048 episodes on a CPU: about an hour) shows it is moving.
-    ``progress(k)`` is called with the episodes counted so far; :meth:`due` tells a caller whether counting them
-    now is worth its cost (the batched evaluation reads them off the device)."""
+    runs (``every_s=0``: silent), so that a long one (2048 episodes on a 2-core CPU: half an hour or more) shows it
+    is moving. ``progress(k)`` is called with the episodes counted so far; :meth:`due` tells a caller whether
+    counting them now is worth its cost (the batched evaluation reads them off the device)."""
 
     def __init__(self, label: str, n: int, every_s: float, out=print, clock=time.monotonic):
         self.label, self.n, self.every_s, self.out, self.clock = label, int(n), float(every_s), out, clock
