@@ -7,8 +7,9 @@
 * :class:`Readings`: one control step's sensor readings; :class:`Observation` turns them and the controller's
   previous targets into the observation vector, with the env's sensor noise, latency and history options;
 * :class:`Policy`: the exported policy (``exported/model_<it>/`` of ``python play.py <checkpoint> export=true``): the
-  ONNX file through onnxruntime when installed, or the numpy MLP of ``policy.npz``, checked against the folder's
-  ``manifest.json`` (:func:`read_manifest`) when it has one;
+  ONNX file through onnxruntime when installed, or the numpy MLP (or GRU / LSTM and MLP) of ``policy.npz``, checked
+  against the folder's ``manifest.json`` (:func:`read_manifest`) when it has one; a recurrent policy keeps its
+  memory from call to call, cleared by ``reset()`` at the start of an episode;
 * :class:`ActionMap`: actions -> PD targets of all 23 joints (paper §II-C: clip, free joints ``mid + a * half``,
   the parallel legs, held joints, limits);
 * :class:`Controller`: the loop, ``Controller.step(readings) -> joint targets``.
@@ -356,18 +357,24 @@ def layout_from_manifest(manifest: dict) -> ObservationLayout:
 
 class Policy:
     """An exported policy, one observation at a time: ``policy(obs (num_obs,)) -> actions (num_actions,)``, the
-    deterministic mean before the action map's clipping. :meth:`load` picks the backend."""
+    deterministic mean before the action map's clipping. :meth:`load` picks the backend. A recurrent policy
+    (``is_recurrent``) also carries its memory from one call to the next; :meth:`reset` clears it."""
 
     backend = ""
+    is_recurrent = False
     num_obs: int | None = None
     num_actions: int | None = None
     manifest: dict | None = None  # the exported folder's manifest.json, when it has one
 
+    def reset(self) -> None:
+        """Clear the memory at the start of an episode (a recurrent policy's state to zeros; nothing for an MLP)."""
+
     @staticmethod
     def load(path, backend: str = "auto") -> Policy:
         """``path``: an exported folder or its ``policy.onnx`` / ``policy.npz``. ``backend``: ``onnx``
-        (onnxruntime), ``numpy`` (policy.npz) or ``auto`` (onnxruntime when installed and the ONNX file is there,
-        else numpy). With a ``manifest.json`` in the folder the file's sha256 and sizes are checked against it."""
+        (onnxruntime), ``numpy`` (policy.npz: :class:`MlpPolicy`, or :class:`RecurrentPolicy` for a recurrent one)
+        or ``auto`` (onnxruntime when installed and the ONNX file is there, else numpy). With a ``manifest.json`` in
+        the folder the file's sha256, sizes and recurrence are checked against it."""
         path = Path(path)
         folder = path.parent if path.is_file() else path
         onnx = path if path.suffix == ".onnx" else folder / "policy.onnx"
@@ -387,18 +394,23 @@ class Policy:
         file = onnx if backend == "onnx" else npz
         if file.is_file():
             check_file(manifest, file)
-        policy = OnnxPolicy(onnx) if backend == "onnx" else MlpPolicy(npz)
+        policy = OnnxPolicy(onnx) if backend == "onnx" else numpy_policy(npz)
         if manifest is not None:
             for key in ("num_obs", "num_actions"):
                 if getattr(policy, key) not in (None, manifest.get(key)):
                     raise ValueError(f"{file} has {key} {getattr(policy, key)}, its manifest {manifest.get(key)}")
+            if "recurrent" in manifest and (manifest["recurrent"] is not None) != policy.is_recurrent:
+                kind = "a recurrent" if policy.is_recurrent else "an MLP"
+                raise ValueError(f"{file} is {kind} policy, its manifest says recurrent={manifest['recurrent']}")
             policy.manifest = manifest
         return policy
 
 
 class OnnxPolicy(Policy):
     """``policy.onnx`` (input ``obs`` (batch, num_obs), output ``actions``) on onnxruntime's CPU provider, one
-    thread."""
+    thread. A recurrent export (:class:`balance.export.FoldedRecurrentPolicy`: inputs ``obs``, ``h_in``[, ``c_in``]
+    (num_layers, batch, hidden_dim), outputs ``actions``, ``h_out``[, ``c_out``]) runs with batch 1 and keeps its
+    state here: zeros after construction and :meth:`reset`, then each call's output state."""
 
     backend = "onnx"
 
@@ -415,15 +427,42 @@ class OnnxPolicy(Policy):
                 f"{path} is not a loadable ONNX model ({type(e).__name__}: {(str(e).splitlines() or [''])[0][:160]})"
             ) from None
         inp, outs = self.session.get_inputs(), self.session.get_outputs()
-        if len(inp) != 1 or inp[0].name != "obs" or not any(o.name == "actions" for o in outs):
-            raise ValueError(f"{path} is not an exported policy (expected input 'obs' and output 'actions')")
+        names, out_names = [i.name for i in inp], [o.name for o in outs]
+        self.state_in = names[1:]
+        self.state_out = [f"{n[: -len('_in')]}_out" for n in self.state_in]
+        if (
+            names[:1] != ["obs"]
+            or self.state_in not in ([], ["h_in"], ["h_in", "c_in"])
+            or not {"actions", *self.state_out} <= set(out_names)
+        ):
+            raise ValueError(
+                f"{path} is not an exported policy (expected inputs 'obs' [, 'h_in' [, 'c_in']] and outputs "
+                f"'actions' [, 'h_out' [, 'c_out']]; it has {names} -> {out_names})"
+            )
         self.num_obs = inp[0].shape[-1] if isinstance(inp[0].shape[-1], int) else None
         act = next(o for o in outs if o.name == "actions")
         self.num_actions = act.shape[-1] if isinstance(act.shape[-1], int) else None
+        self.is_recurrent = bool(self.state_in)
+        self._shapes = []
+        for i in inp[1:]:
+            if len(i.shape) != 3 or not all(isinstance(d, int) for d in (i.shape[0], i.shape[2])):
+                raise ValueError(
+                    f"{path}: input {i.name} has shape {i.shape}, expected (num_layers, batch, hidden_dim)"
+                )
+            self._shapes.append((i.shape[0], 1, i.shape[2]))
+        self.reset()
+
+    def reset(self) -> None:
+        self.state = [np.zeros(shape, np.float32) for shape in self._shapes]
 
     def __call__(self, obs) -> np.ndarray:
         x = np.asarray(obs, dtype=np.float32).reshape(1, -1)
-        return self.session.run(["actions"], {"obs": x})[0][0]
+        if not self.is_recurrent:
+            return self.session.run(["actions"], {"obs": x})[0][0]
+        actions, *self.state = self.session.run(
+            ["actions", *self.state_out], {"obs": x, **dict(zip(self.state_in, self.state))}
+        )
+        return actions[0]
 
 
 #: activations of ``policy.npz``: name -> f(x, param)
@@ -441,6 +480,39 @@ ACTIVATIONS = {
 }
 
 
+def _read_npz(path) -> dict:
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            return dict(f)
+    except Exception as e:
+        raise ValueError(f"{path} is not a readable policy.npz ({type(e).__name__})") from None
+
+
+def _mlp_layers(path, data: dict) -> list:
+    """The MLP of a policy.npz: (kind, weight or param, bias) per layer, float32."""
+    kinds = [str(k) for k in data.get("layers", [])]
+    if "linear" not in kinds or not set(kinds) <= {"linear", *ACTIVATIONS}:
+        raise ValueError(f"{path}: layers {kinds} are not linear layers and {', '.join(ACTIVATIONS)}")
+    return [
+        (k, data[f"weight_{i}"].astype(np.float32), data[f"bias_{i}"].astype(np.float32))
+        if k == "linear"
+        else (k, np.float32(data.get(f"param_{i}", 0.0)), None)
+        for i, k in enumerate(kinds)
+    ]
+
+
+def _run_mlp(layers: list, x: np.ndarray) -> np.ndarray:
+    for kind, a, b in layers:
+        x = a @ x + b if kind == "linear" else ACTIVATIONS[kind](x, a)
+    return x
+
+
+def numpy_policy(path) -> Policy:
+    """``policy.npz`` in numpy: :class:`RecurrentPolicy` when it holds recurrent layers (``rnn_type``), else
+    :class:`MlpPolicy`."""
+    return RecurrentPolicy(path) if "rnn_type" in _read_npz(path) else MlpPolicy(path)
+
+
 class MlpPolicy(Policy):
     """``policy.npz`` (:func:`balance.export.export_policy`) in numpy, float32: ``layers`` (``linear`` or an
     :data:`ACTIVATIONS` name, in order), ``weight_<i>`` / ``bias_<i>`` of linear layer i, ``param_<i>`` of an
@@ -449,28 +521,105 @@ class MlpPolicy(Policy):
     backend = "numpy"
 
     def __init__(self, path):
-        try:
-            with np.load(path, allow_pickle=False) as f:
-                data = dict(f)
-        except Exception as e:
-            raise ValueError(f"{path} is not a readable policy.npz ({type(e).__name__})") from None
-        kinds = [str(k) for k in data.get("layers", [])]
-        if "linear" not in kinds or not set(kinds) <= {"linear", *ACTIVATIONS}:
-            raise ValueError(f"{path}: layers {kinds} are not linear layers and {', '.join(ACTIVATIONS)}")
-        self.layers = [
-            (k, data[f"weight_{i}"].astype(np.float32), data[f"bias_{i}"].astype(np.float32))
-            if k == "linear"
-            else (k, np.float32(data.get(f"param_{i}", 0.0)), None)
-            for i, k in enumerate(kinds)
-        ]
+        data = _read_npz(path)
+        if "rnn_type" in data:
+            raise ValueError(f"{path} is a recurrent policy; load it with RecurrentPolicy or Policy.load")
+        self.layers = _mlp_layers(path, data)
         linear = [w for k, w, _ in self.layers if k == "linear"]
         self.num_obs, self.num_actions = int(linear[0].shape[1]), int(linear[-1].shape[0])
 
     def __call__(self, obs) -> np.ndarray:
+        return _run_mlp(self.layers, np.asarray(obs, dtype=np.float32).reshape(-1))
+
+
+def _sigmoid(x):
+    return np.float32(0.5) * (np.float32(1.0) + np.tanh(np.float32(0.5) * x))
+
+
+def gru_cell(x, h, w_ih, w_hh, b_ih, b_hh) -> np.ndarray:
+    """One step of a ``torch.nn.GRU`` layer: gates r, z, n stacked in that order in ``w_ih`` (3H, inputs), ``w_hh``
+    (3H, H), ``b_ih``, ``b_hh`` (3H,); ``r = s(W_ir x + b_ir + W_hr h + b_hr)``, ``z`` likewise,
+    ``n = tanh(W_in x + b_in + r * (W_hn h + b_hn))``, ``h' = (1 - z) * n + z * h``."""
+    gi, gh = w_ih @ x + b_ih, w_hh @ h + b_hh
+    i_r, i_z, i_n = np.split(gi, 3)
+    h_r, h_z, h_n = np.split(gh, 3)
+    r, z = _sigmoid(i_r + h_r), _sigmoid(i_z + h_z)
+    n = np.tanh(i_n + r * h_n)
+    return (np.float32(1.0) - z) * n + z * h
+
+
+def lstm_cell(x, h, c, w_ih, w_hh, b_ih, b_hh) -> tuple[np.ndarray, np.ndarray]:
+    """One step of a ``torch.nn.LSTM`` layer: gates i, f, g, o stacked in that order in ``w_ih`` (4H, inputs),
+    ``w_hh`` (4H, H), ``b_ih``, ``b_hh`` (4H,); ``i, f, o = s(W x + b_i + W_h h + b_h)`` of their rows,
+    ``g = tanh(...)``, ``c' = f * c + i * g``, ``h' = o * tanh(c')``. Returns (h', c')."""
+    i, f, g, o = np.split(w_ih @ x + b_ih + w_hh @ h + b_hh, 4)
+    c = _sigmoid(f) * c + _sigmoid(i) * np.tanh(g)
+    return _sigmoid(o) * np.tanh(c), c
+
+
+#: recurrent layers of ``policy.npz``: rnn_type -> (gates per unit, state names)
+RNN_TYPES = {"gru": (3, ("h",)), "lstm": (4, ("h", "c"))}
+
+
+class RecurrentPolicy(Policy):
+    """A recurrent ``policy.npz`` (:func:`balance.export.export_policy` of a GRU or LSTM actor) in numpy, float32:
+    the recurrent layers (``rnn_type``, ``rnn_num_layers``, ``rnn_hidden_dim``, per layer l ``rnn_weight_ih_<l>``,
+    ``rnn_weight_hh_<l>``, ``rnn_bias_ih_<l>``, ``rnn_bias_hh_<l>`` as torch stores them, the normalizer folded
+    into layer 0), then the MLP of :class:`MlpPolicy` on the last layer's output. ``state``: ``(h,)`` for a GRU,
+    ``(h, c)`` for an LSTM, each (num_layers, hidden_dim); zeros after construction and :meth:`reset`."""
+
+    backend = "numpy"
+    is_recurrent = True
+
+    def __init__(self, path):
+        data = _read_npz(path)
+        self.rnn_type = str(data.get("rnn_type", ""))
+        if self.rnn_type not in RNN_TYPES:
+            raise ValueError(f"{path}: rnn_type {self.rnn_type!r} is not allowed; allowed: {', '.join(RNN_TYPES)}")
+        gates, self.state_names = RNN_TYPES[self.rnn_type]
+        keys = ("weight_ih", "weight_hh", "bias_ih", "bias_hh")
+        try:
+            self.num_layers, self.hidden_dim = int(data["rnn_num_layers"]), int(data["rnn_hidden_dim"])
+            if self.num_layers < 1:
+                raise ValueError(f"{path}: rnn_num_layers {self.num_layers} is not allowed; it must be at least 1")
+            self.rnn = [
+                tuple(data[f"rnn_{k}_{layer}"].astype(np.float32) for k in keys) for layer in range(self.num_layers)
+            ]
+        except KeyError as e:
+            raise ValueError(f"{path}: a recurrent policy.npz without {e.args[0]}") from None
+        g, h = gates * self.hidden_dim, self.hidden_dim
+        self.num_obs = int(self.rnn[0][0].shape[-1])
+        for layer, weights in enumerate(self.rnn):
+            want = ((g, self.num_obs if layer == 0 else h), (g, h), (g,), (g,))
+            got = tuple(w.shape for w in weights)
+            if got != want:
+                raise ValueError(
+                    f"{path}: recurrent layer {layer} ({', '.join(keys)}) has shapes {got}; a {self.rnn_type} of {h} "
+                    f"units takes {want}"
+                )
+        self.layers = _mlp_layers(path, data)
+        linear = [w for k, w, _ in self.layers if k == "linear"]
+        if linear[0].shape[1] != h:
+            raise ValueError(f"{path}: the MLP takes {linear[0].shape[1]} inputs, the recurrent layers give {h}")
+        self.num_actions = int(linear[-1].shape[0])
+        self.reset()
+
+    def reset(self) -> None:
+        self.state = tuple(np.zeros((self.num_layers, self.hidden_dim), np.float32) for _ in self.state_names)
+
+    def __call__(self, obs) -> np.ndarray:
         x = np.asarray(obs, dtype=np.float32).reshape(-1)
-        for kind, a, b in self.layers:
-            x = a @ x + b if kind == "linear" else ACTIVATIONS[kind](x, a)
-        return x
+        if x.shape[0] != self.num_obs:
+            raise ValueError(f"expected {self.num_obs} observations, got {x.shape[0]}")
+        new = [np.empty_like(s) for s in self.state]
+        for layer, weights in enumerate(self.rnn):
+            if self.rnn_type == "gru":
+                x = new[0][layer] = gru_cell(x, self.state[0][layer], *weights)
+            else:
+                x, new[1][layer] = lstm_cell(x, self.state[0][layer], self.state[1][layer], *weights)
+                new[0][layer] = x
+        self.state = tuple(new)
+        return _run_mlp(self.layers, x)
 
 
 # ---------------------------------------------------------------------------------------------------- the loop
@@ -526,7 +675,9 @@ class Controller:
         return cls(ObservationLayout.from_config(config), policy)
 
     def reset(self) -> None:
+        """Start an episode: the observation's history, the previous targets and the policy's memory."""
         self.observation.reset()
+        self.policy.reset()
         self.prev_target = None
 
     def step(self, readings: Readings) -> np.ndarray:

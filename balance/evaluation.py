@@ -185,6 +185,19 @@ class Progress:
         self.out(f"{self.label}: {int(counted)} of {self.n} episodes, {m}:{s:02d} elapsed", flush=True)
 
 
+def reset_memory(policy, dones=None) -> None:
+    """Clear a recurrent policy's memory (``is_recurrent``: rsl-rl's ``RNNModel``, an exported recurrent
+    :class:`balance.deploy.Policy`): all of it (``dones`` None: a test or an episode starts) or that of the worlds
+    whose episode has just ended (``dones``: the env's done flags; their next observation is a new episode's
+    first). Nothing for a feed-forward policy."""
+    if not getattr(policy, "is_recurrent", False):
+        return
+    if dones is None:
+        policy.reset()
+    else:
+        policy.reset(dones)
+
+
 def run_episode(
     env, policy, rng: np.random.Generator, push: PushSchedule | None = None, max_steps: int | None = None
 ) -> dict:
@@ -195,6 +208,7 @@ def run_episode(
     of each push window and the force of the episode's own step. Returns length, last_t (0-based index of the
     final step), reward (sum), reason (bits of the final step), failed, censored."""
     obs = env.reset(rng)
+    reset_memory(policy)
     total, t, direction = 0.0, 0, np.zeros(3)
     reason = 0
     while max_steps is None or t < max_steps:
@@ -250,6 +264,7 @@ def collect_episodes(
     env.reset_all()
     env.push_force.zero_()
     obs = env.get_observations()
+    reset_memory(policy)
     ret = torch.zeros(E, dtype=torch.float64, device=dev)
     length = torch.zeros(E, dtype=torch.long, device=dev)
     quota = _quotas(n, E, dev) if sampling == "quota" else None
@@ -274,6 +289,7 @@ def collect_episodes(
             if before_step is not None:
                 before_step(t)
             obs, rew, dones, extras = env.step(policy(obs))
+            reset_memory(policy, dones)
             steps += 1
             ret += rew.double()
             length += 1

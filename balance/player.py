@@ -111,10 +111,11 @@ def push_schedules(opts: PlayConfig, step_dt: float = 1 / 60) -> list:
 
 
 def build_actor(train_cfg: dict, device: str):
-    """The trained actor (rsl-rl ``MLPModel``, eval mode) for a run config, weights not yet loaded."""
+    """The trained actor (rsl-rl ``MLPModel``, or ``RNNModel`` for a run with ``rnn_type``; eval mode) for a run
+    config, weights not yet loaded."""
     import torch
     from omegaconf import OmegaConf
-    from rsl_rl.models import MLPModel
+    from rsl_rl import models
     from tensordict import TensorDict
 
     from .modes import get_mode
@@ -122,14 +123,14 @@ def build_actor(train_cfg: dict, device: str):
     mode = get_mode(train_cfg["mode"])
     rc = train_config.rslrl_config(OmegaConf.create(train_cfg), 1)
     kw = dict(rc["actor"] if "actor" in rc else rc["student"])  # PPO's actor, or a distilled student
-    kw.pop("class_name")
+    model = getattr(models, kw.pop("class_name"))
     from .env import EnvConfig, policy_obs_size
 
     env_cfg = EnvConfig.from_dict(
         {"mode": mode.name, "num_envs": 1, **train_config.env_overrides(OmegaConf.create(train_cfg))}
     )
     obs = TensorDict({"policy": torch.zeros(1, policy_obs_size(env_cfg))}, batch_size=[1])
-    return MLPModel(obs, {"actor": ["policy"]}, "actor", mode.num_actions, **kw).to(device).eval()
+    return model(obs, {"actor": ["policy"]}, "actor", mode.num_actions, **kw).to(device).eval()
 
 
 def _make_env(train_cfg: dict, opts: PlayConfig, num_envs: int, device: str, seed: int, time_out: bool):

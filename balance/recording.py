@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .evaluation import reset_memory
+
 # newton.GeoType values (checked against newton.GeoType at run time)
 _SPHERE, _CAPSULE, _CYLINDER, _BOX, _PLANE = 3, 4, 6, 7, 1
 
@@ -333,6 +335,7 @@ def rollout_frames(
     env.reset_all()
     env.push_force.zero_()
     obs = env.get_observations()
+    reset_memory(policy)
     dt = env.step_dt
     out, episode, t_ep, ends = [], 1, 0, 0
 
@@ -343,6 +346,7 @@ def rollout_frames(
     with torch.inference_mode():
         for _ in range(frames - 1):
             obs, _, dones, _ = env.step(policy(obs))
+            reset_memory(policy, dones)
             t_ep += 1
             if bool(dones[world]):
                 episode, t_ep, ends = episode + 1, 0, ends + 1
@@ -366,11 +370,13 @@ def record_usd(env, policy, path: Path, frames: int, world: int = 0) -> dict:
     env.reset_all()
     env.push_force.zero_()
     obs = env.get_observations()
+    reset_memory(policy)
     t = 0.0
     with torch.inference_mode():
         for k in range(frames):
             if k:
-                obs, _, _, _ = env.step(policy(obs))
+                obs, _, dones, _ = env.step(policy(obs))
+                reset_memory(policy, dones)
                 t += env.step_dt
             viewer.begin_frame(t)
             viewer.log_state(env.scene.state_0)

@@ -196,6 +196,23 @@ def _gaussian_mlp(hidden_dims, activation, obs_normalization, init_std) -> dict:
     )
 
 
+def actor_model(cfg) -> dict:
+    """The rsl-rl model config of the policy a run trains (PPO's actor, a distillation's student): the Gaussian MLP
+    of ``hidden_dims``, or with ``rnn_type`` rsl-rl's ``RNNModel`` (the normalized observation through
+    ``rnn_num_layers`` GRU / LSTM layers of ``rnn_hidden_dim``, then that MLP)."""
+    t = typed(cfg)
+    model = _gaussian_mlp(t.hidden_dims, t.activation, t.obs_normalization, t.init_std)
+    if t.rnn_type is None:
+        return model
+    return dict(
+        model,
+        class_name="RNNModel",
+        rnn_type=str(t.rnn_type),
+        rnn_hidden_dim=int(t.rnn_hidden_dim),
+        rnn_num_layers=int(t.rnn_num_layers),
+    )
+
+
 def rslrl_config(cfg, num_envs: int) -> dict:
     """The rsl-rl 5.5.1 ``OnPolicyRunner`` train config for a training config (:func:`typed`; ``algo=distill``:
     rsl-rl's ``Distillation`` with a ``student`` on the actor observation and a ``teacher`` on the privileged
@@ -227,7 +244,7 @@ def rslrl_config(cfg, num_envs: int) -> dict:
             "use_clipped_value_loss": t.use_clipped_value_loss,
             "normalize_advantage_per_mini_batch": t.normalize_advantage_per_mini_batch,
         },
-        "actor": _gaussian_mlp(t.hidden_dims, t.activation, t.obs_normalization, t.init_std),
+        "actor": actor_model(t),
         "critic": dict(model),
     }
 
@@ -263,7 +280,7 @@ def distill_config(cfg) -> dict:
             "max_grad_norm": float(t.max_grad_norm),
             "loss_type": t.loss_type,
         },
-        "student": _gaussian_mlp(t.hidden_dims, t.activation, t.obs_normalization, t.init_std),
+        "student": actor_model(t),
         "teacher": _gaussian_mlp(teacher.hidden_dims, teacher.activation, teacher.obs_normalization, teacher.init_std),
     }
 

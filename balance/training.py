@@ -74,6 +74,10 @@ def teacher_model(cfg) -> tuple[Path, TeacherModel]:
             f"teacher {path} was trained with obs={tc.obs}; a teacher must read the privileged "
             "Table III state (obs=paper)"
         )
+    if tc.rnn_type is not None:
+        raise UsageError(
+            f"teacher {path} has a recurrent actor (rnn_type={tc.rnn_type}); a distillation's teacher is an MLP actor"
+        )
     if tc.env.obs_latency:
         raise UsageError(
             f"teacher {path} was trained with env.obs_latency={tc.env.obs_latency}; the distillation's teacher reads "

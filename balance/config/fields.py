@@ -160,6 +160,13 @@ class LossType(enum.StrEnum):
     HUBER = "huber"
 
 
+class RnnType(enum.StrEnum):
+    """The recurrent layer of a recurrent actor (rsl-rl's ``RNNModel``)."""
+
+    GRU = "gru"
+    LSTM = "lstm"
+
+
 class PushDir(enum.StrEnum):
     """Direction of the disturbance test's pushes: uniform in the ground plane, or on the sphere."""
 

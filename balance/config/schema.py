@@ -33,6 +33,7 @@ from .fields import (
     OneOf,
     PpoUpdate,
     Reward,
+    RnnType,
     RobotContacts,
     RollerShape,
     ScaleRange,
@@ -329,6 +330,14 @@ class PPOConfig(Settings):
     activation: str = setting("elu", "actor and critic activation")
     obs_normalization: bool = setting(True, "actor and critic observation normalization (reference normalize_input)")
     init_std: float = setting(1.0, "initial action std (reference sigma_init 0: log std -> std 1)")
+    rnn_type: Optional[str] = setting(
+        None,
+        "null: the MLP actor of Fig. 2; gru | lstm: a recurrent actor (or student), the observation through "
+        "rnn_num_layers recurrent layers of rnn_hidden_dim, then the MLP of hidden_dims (the critic stays an MLP)",
+        OneOf(RnnType, null=True),
+    )
+    rnn_hidden_dim: int = setting(256, "with rnn_type: the recurrent layers' width (their state per layer)", Int(1))
+    rnn_num_layers: int = setting(1, "with rnn_type: the number of stacked recurrent layers", Int(1))
     init_at_random_ep_len: bool = setting(False, "start episodes at random lengths (the reference starts at step 0)")
     init_actor: Optional[str] = setting(
         None,
