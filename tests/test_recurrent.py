@@ -224,3 +224,34 @@ def test_a_recurrent_teacher_and_an_mlp_init_are_refused(runs, tmp_path):
     with pytest.raises(UsageError, match=r"^init_actor .* does not fit this run's actor"):
         training.main(TEACHER + RNN + [f"init_actor={teacher}", f"run_dir={tmp_path / 'bad2'}"])
     assert not (tmp_path / "bad").exists() and not (tmp_path / "bad2").exists()
+
+
+def test_the_recordings_clear_the_memory_when_an_episode_ends(runs, tmp_path, monkeypatch):
+    """play.py's video and USD rollouts of a recurrent policy: the memory cleared at the start and for every world
+    whose episode ended (the untrained student falls within a few steps, so episodes end during the rollout)."""
+    from balance import recording
+
+    base, teacher, student = runs
+    calls = []
+
+    def spy(policy, dones=None):
+        calls.append(None if dones is None else int(dones.sum()))
+        evaluation.reset_memory(policy, dones)
+
+    monkeypatch.setattr(recording, "reset_memory", spy)
+    opts = player.PlayConfig(
+        episodes=0,
+        tolerance_episodes=0,
+        video=True,
+        video_frames=150,
+        video_width=64,
+        video_height=48,
+        record_usd=True,
+        usd_frames=150,
+        num_envs=2,
+        out_dir=str(tmp_path / "rec"),
+    )
+    res = player.run(student / "model_4.pt", opts)
+    assert res["video"]["episodes_ended"] >= 1
+    assert calls.count(None) == 2  # the video's rollout and the USD's each start from an empty memory
+    assert len(calls) == 2 + 149 + 149 and sum(c for c in calls if c) >= 2
