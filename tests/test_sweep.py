@@ -490,3 +490,124 @@ def test_git_version_ignores_the_sweeps_own_output_folder(tmp_path):
     (repo / "untracked.py").write_text("")
     git("checkout", "-q", "--", "code.py")
     assert sweep.git_version(exclude=out, root=repo)["dirty"] is False  # untracked files are not the code's state
+
+
+# ---------------------------------------------------------------------------------------------------- compare
+def _fake_sweep(out: Path, train_overrides: dict, runs: dict) -> None:
+    """A sweep folder whose manifest names ``runs`` ({(mode, seed): (rewards(x), evaluation or None)}), each run
+    evaluated with the sweep's default evaluation options where an evaluation is given."""
+    import dataclasses
+
+    opts = {
+        k: v
+        for k, v in dataclasses.asdict(sweep.eval_options({})).items()
+        if k not in sweep.EVAL_NON_PROTOCOL + sweep.EVAL_EXCLUDED
+    }
+    x = np.arange(1, 301) * 131072 * 8.0  # 300 logged iterations up to 314.6 M steps
+    for (mode, seed), (curve, evaluation) in runs.items():
+        _fake_run(out / "runs", mode, seed, x, curve(x), evaluation)
+        if evaluation:
+            (out / "runs" / mode / f"s{seed}" / "sweep_eval" / "options.json").write_text(json.dumps(opts))
+    man = sweep.Manifest(out)
+    man.data.update(runs="runs", train_overrides=train_overrides, targets={f"{m}/s{s}": 300 for m, s in runs})
+    man.add_members({m: [s for x, s in runs if x == m] for m, _ in runs})
+    man.save()
+
+
+def test_compare_draws_two_sweeps_together_and_tabulates_them_side_by_side(tmp_path, monkeypatch):
+    adaptive, fixed, out = tmp_path / "adaptive", tmp_path / "fixed", tmp_path / "lr"
+    ref = {"reward": "reward=reference"}
+    _fake_sweep(
+        adaptive,
+        ref,
+        {
+            ("PLS-R", 1): (lambda x: 5 * x / 1e6 - 50, (910.0, 970.0, 40.0)),
+            ("PLS-R", 2): (lambda x: 5 * x / 1e6 + 50, (930.0, 980.0, 44.0)),
+            ("PLS-RP", 1): (lambda x: 4 * x / 1e6, (800.0, 900.0, 30.0)),
+            ("FA", 1): (lambda x: x / 1e6, None),
+        },
+    )
+    slow = {"schedule": "schedule=fixed", "learning_rate": "learning_rate=3e-5"}
+    _fake_sweep(
+        fixed,
+        {**ref, **slow},
+        {
+            ("PLS-R", 1): (lambda x: np.minimum(700.0, 4 * x / 1e6), (650.0, 700.0, 20.0)),
+            ("PLS-R", 2): (lambda x: np.minimum(700.0, 4 * x / 1e6), None),
+        },
+    )
+    monkeypatch.chdir(tmp_path)
+    args = ["compare", "sweeps=[adaptive,fixed]", 'labels=[adaptive,"fixed 3e-5"]', "modes=[PLS-R,PLS-RP]", "out=lr"]
+    assert sweep.main(args) == 0
+    md = (out / "compare.md").read_text()
+    assert "| adaptive | `../adaptive` | `reward=reference` |" in md
+    assert "| fixed 3e-5 | `../fixed` | `reward=reference`, `schedule=fixed`, `learning_rate=3e-5` |" in md
+    # crossings: the adaptive PLS-R mean is 5 per million steps (800 at 160 M); the fixed rate levels off at 700
+    assert "| PLS-R | adaptive | 2 | 314.6 M | 160.0 M | ≈ 140 M | s1: 170.0 M, s2: 150.0 M |" in md, md
+    assert re.search(
+        r"^\| PLS-R \| fixed 3e-5 \| 2 \| 314\.6 M \| not reached \(max 700 at 175\.\d M\) \| ≈ 140 M \| "
+        r"s1: not reached, s2: not reached \|$",
+        md,
+        re.M,
+    ), md
+    assert "| PLS-RP | adaptive | 1 | 314.6 M | 200.0 M | ≈ 210 M | s1: 200.0 M |" in md
+    assert "| PLS-RP | fixed 3e-5 | – | not run | – | ≈ 210 M | – |" in md
+    # Table VI: the evaluated seeds of each sweep, then the paper's row
+    assert "| PLS-R | adaptive | 2 | 920 ± 10 | 975 ± 5 | 42 ± 2 | – | – |" in md
+    assert "| PLS-R | fixed 3e-5 | 1 | 650 ± 0 | 700 ± 0 | 20 ± 0 | – | – |" in md
+    assert "| PLS-R | paper | 5 | 922 ± 14 | 974 ± 13 | – | – | 104 ± 3 (its own test) |" in md
+    assert "| FA |" not in md  # not asked for
+    rows = _rows(out / "compare.csv")
+    assert [(r["mode"], r["sweep"], r["seeds"]) for r in rows] == [
+        ("PLS-R", "adaptive", "2"),
+        ("PLS-R", "fixed 3e-5", "2"),
+        ("PLS-RP", "adaptive", "1"),
+    ]
+    assert float(rows[0]["crossing_env_steps"]) == pytest.approx(160e6, rel=1e-6)
+    assert rows[1]["crossing_env_steps"] == "" and float(rows[1]["max_mean_reward"]) == 700.0
+    assert float(rows[1]["reward_mean"]) == 650.0 and float(rows[0]["tolerance_mean"]) == 42.0
+    assert (out / "fig5_compare.png").read_bytes()[:4] == b"\x89PNG"
+    # the refresh command in compare.md is the one that was run, quotes and all
+    command = re.search(r"```\n(python -m balance\.sweep compare .*)\n```", md).group(1)
+    import shlex
+
+    words = shlex.split(command)
+    assert words[:4] == ["python", "-m", "balance.sweep", "compare"]
+    assert words[4:] == args[1:]
+    assert json.loads((out / "compare.json").read_text())["sweeps"][1] == {
+        "label": "fixed 3e-5",
+        "folder": "../fixed",
+        "settings": ["reward=reference", "schedule=fixed", "learning_rate=3e-5"],
+    }
+    # the sweeps themselves are only read
+    assert not (adaptive / "fig5.png").exists() and not (fixed / "records").exists()
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["sweeps=[a]", "out=o"], r"compare needs at least two sweep folders: sweeps=\[A,B,...\] \(got 1\)"),
+        (["sweeps=[a,b]"], r"compare needs sweeps=\[A,B,...\] \(the sweeps' out= folders\) and out=DIR"),
+        (["sweeps=[a,a]", "out=o"], r"sweeps= names a folder twice"),
+        (["sweeps=[a,b]", "labels=[x]", "out=o"], r"labels= has 1 labels for 2 sweeps; give one per sweep"),
+        (["sweeps=[a,b]", "labels=[x,x]", "out=o"], r"labels \['x', 'x'\] are not distinct"),
+        (["sweeps=[a,b]", 'labels=[x,"it\'s"]', "out=o"], r"label \"it's\" is not allowed; a label is non-empty"),
+        (["sweeps=[a,nope]", "out=o"], r"nope is not a sweep folder \(no sweep.json\); sweeps= takes the out= of"),
+        (["sweeps=[a,b]", "out=a"], r"out=.*a is a sweep folder; give compare a folder of its own"),
+        (["sweeps=[a,b]", "out=o", "num_envs=4"], r"compare takes only sweeps=, labels=, modes=, threshold=, out="),
+        (["sweeps=[a,b]", "out=o", "modes=[FL]"], r"none of the sweeps has runs of FL"),
+    ],
+)
+def test_compare_bad_input_is_one_error_line(args, message, tmp_path, monkeypatch, capsys):
+    for name in ("a", "b"):
+        _fake_sweep(tmp_path / name, {}, {("PLS-R", 1): (lambda x: x / 1e6, None)})
+    monkeypatch.chdir(tmp_path)
+    assert sweep.main(["compare", *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and re.search(message, err[0]), err
+    assert not (tmp_path / "o").exists()
+
+
+def test_sweeps_and_labels_belong_to_compare(tmp_path, capsys):
+    assert sweep.main(["sweeps=[a,b]", f"out={tmp_path / 'out'}"]) == 2
+    assert "sweeps= and labels= are options of compare" in capsys.readouterr().err

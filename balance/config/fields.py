@@ -401,6 +401,23 @@ class Choices(Check):
         raise ConfigError(f"{name}={value!r} is not allowed; it must be a list of {', '.join(self.values)}")
 
 
+class TextList(Check):
+    """A non-empty list of non-empty strings (one string: a list of one), or null; ``what`` names an item in the
+    error (``folder``, ``label``)."""
+
+    def __init__(self, what: str = "text"):
+        self.what = what
+
+    def __call__(self, name, value, raw=None):
+        if value is None:
+            return value
+        value = [value] if isinstance(value, str) else value
+        if _is_list(value) and value and all(isinstance(v, str) and v.strip() for v in value):
+            return list(value)
+        shown = raw if raw is not None else render(value)
+        raise ConfigError(f"{name}={shown} is not allowed; it must be a list of {self.what}s, e.g. {name}=[a,b]")
+
+
 class Folder(Check):
     """A non-empty path (or null with ``null=True``)."""
 

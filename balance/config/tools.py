@@ -29,6 +29,7 @@ from .fields import (
     SceneKeys,
     Seeds,
     Settings,
+    TextList,
     TorchCompileMode,
     field_like,
     render,
@@ -240,6 +241,12 @@ class SweepConfig(Settings):
         None,
         "this command's time budget [s] (not part of the sweep's settings)",
         Number(gt=0, text="a number of seconds > 0", null=True, finite=True, show_raw=True),
+    )
+    sweeps: Optional[List[str]] = setting(
+        None, "compare: the sweep folders (their out=) drawn and tabulated together, 2 to 4", TextList("folder")
+    )
+    labels: Optional[List[str]] = setting(
+        None, "compare: one label per sweep (null: each folder's name)", TextList("label")
     )
 
 

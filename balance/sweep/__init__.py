@@ -7,8 +7,10 @@ threshold crossings and Table VI beside the paper's numbers.
     python -m balance.sweep out=results/repro max_iterations=2250     # later: extend the same sweep to ~295 M steps
     python -m balance.sweep status out=results/repro                   # what is trained / evaluated
     python -m balance.sweep aggregate out=results/repro                # only (re)write the figure, tables and README
+    python -m balance.sweep compare sweeps=[results/repro,results/lr_fixed] labels=[adaptive,fixed] out=results/lr
 
-Commands: ``run`` (the default), ``aggregate``, ``status``. Options (``key=value``, train.py's syntax; ``--help``
+Commands: ``run`` (the default), ``aggregate``, ``status``, ``compare`` (sweeps side by side, e.g. an ablation
+trained as a sweep of its own: :mod:`balance.sweep.compare`). Options (``key=value``, train.py's syntax; ``--help``
 lists the sweep's own, :class:`balance.config.SweepConfig`):
 
 * ``modes=[...]`` (default: the sweep's recorded modes, else all six), ``seeds=[...]`` (default: each mode's
@@ -51,7 +53,8 @@ input: one ``error: ...`` line, exit 2.
 
 # The parts, each importing only those above it: common (names, defaults, the paper's numbers), options (the command
 # line), manifest (sweep.json, run dirs, records), plan (settings and protocol checks), report (markdown), aggregation
-# (curves, crossings, Table VI, the out folder's files), orchestrate (training chunks, evaluations, status).
+# (curves, crossings, Table VI, the out folder's files), compare (several sweeps' figure and tables), orchestrate
+# (training chunks, evaluations, status).
 
 from __future__ import annotations
 
@@ -79,6 +82,7 @@ from .common import (
     RECORDS,
     THRESHOLD,
 )
+from .compare import compare
 from .manifest import Manifest, latest_iteration, read_record, record_dir_of, run_dir_of, run_state, write_record
 from .options import COMMANDS, RESERVED_KEYS, SWEEP_KEYS, USAGE, Args, parse_args
 from .orchestrate import Budget, card_name, evaluate_mode, git_version, run_sweep, status, train_mode
@@ -116,6 +120,7 @@ __all__ = [
     "aggregate",
     "card_name",
     "collect",
+    "compare",
     "eval_options",
     "evaluate_mode",
     "first_crossing",
@@ -157,6 +162,8 @@ def main(argv: list[str] | None = None) -> int:
             aggregate(args.out, args.runs, args.threshold)
         elif args.command == "status":
             status(args)
+        elif args.command == "compare":
+            compare(args.sweeps, args.out, args.labels, args.modes, args.threshold)
         else:
             run_sweep(args)
 

@@ -186,13 +186,17 @@ def summarize(seeds: list[dict], threshold: float = THRESHOLD) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------------- outputs
+#: one colour per control mode, in every figure of a sweep (``fig5.png``, ``fig5_compare.png``)
+MODE_COLORS = dict(zip(MODES, ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")))
+
+
 def plot_fig5(modes: dict, path: Path, threshold: float = THRESHOLD, title: str | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    colors = dict(zip(MODES, ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")))
+    colors = MODE_COLORS
     xmax = max((float(v["grid"][-1]) for v in modes.values() if len(v["grid"])), default=1.0)
     scale, unit = (1e6, "million env steps per seed") if xmax >= 1e5 else (1.0, "env steps per seed")
     fig, ax = plt.subplots(figsize=(8, 5), dpi=120)

@@ -29,14 +29,16 @@ from .common import DEFAULT_OUT, EVAL_EXCLUDED, THRESHOLD
 
 USAGE = """usage: python -m balance.sweep [run|aggregate|status] [modes=[PLS-R,PLS-RP]] [seeds=[1,2,3,4,5]]
     [max_iterations=N] [num_envs=N] [out=results/repro] [runs=runs/sweep] [eval.episodes=N] [key=value ...]
+       python -m balance.sweep compare sweeps=[A,B] out=DIR [labels=[a,b]] [modes=[...]] [threshold=800]
 
 Commands: run (the default: train and evaluate what is missing, then aggregate), aggregate (only write the figure,
-tables and README), status. Besides the sweep's own options below, eval.<key>=<value> is a play.py option for the
+tables and README), status, compare (sweeps side by side: one Fig. 5, their crossings and Table VI rows, into out=). Besides the sweep's own options below, eval.<key>=<value> is a play.py option for the
 evaluation of each final policy (python play.py --help lists them; mode and out_dir are the sweep's), and every
 other key=value a train.py override (num_envs=, max_iterations=, device=, ...; reward=reference by default); mode,
 seed, run_dir and resume are set by the sweep."""
-COMMANDS = ("run", "aggregate", "status")
+COMMANDS = ("run", "aggregate", "status", "compare")
 SWEEP_KEYS = tuple(f.name for f in fields(SweepConfig))
+COMPARE_KEYS = ("sweeps", "labels", "modes", "threshold", "out")
 RESERVED_KEYS = {
     "mode": "modes=[...]",
     "seed": "seeds=[...]",
@@ -58,6 +60,8 @@ class Args:
     evaluate: bool = SweepConfig.evaluate
     threshold: float = THRESHOLD
     stop_after_s: float | None = None  # this command's time budget [s] (not part of the sweep's settings)
+    sweeps: list | None = None  # compare: the sweep folders
+    labels: list | None = None  # compare: their labels
     train: dict = field(default_factory=dict)  # train.py key -> "key=value"
     eval: dict = field(default_factory=dict)  # PlayConfig key -> "key=value"
 
@@ -126,8 +130,22 @@ def parse_args(argv: list[str]) -> Args:
     args.modes, args.seeds, args.evaluate, args.stop_after_s = cfg.modes, cfg.seeds, cfg.evaluate, cfg.stop_after_s
     args.out, args.runs = Path(cfg.out).expanduser(), Path(cfg.runs).expanduser() if cfg.runs else None
     args.threshold = cfg.threshold
-    if args.command != "run":
+    args.sweeps = [Path(s).expanduser() for s in cfg.sweeps] if cfg.sweeps else None
+    args.labels = cfg.labels
+    if args.command == "compare":
+        extra = [k for k in seen if k not in COMPARE_KEYS]
+        if extra:
+            raise UsageError(
+                f"compare takes only {', '.join(f'{k}=' for k in COMPARE_KEYS)}, not {', '.join(sorted(extra))}="
+            )
+        if not args.sweeps or "out" not in seen:
+            raise UsageError("compare needs sweeps=[A,B,...] (the sweeps' out= folders) and out=DIR (its own folder)")
+    elif args.command != "run":
         extra = [k for k in seen if k not in ("out", "runs", "threshold")]
         if extra:
             raise UsageError(f"{args.command} takes only out=, runs= and threshold=, not {', '.join(sorted(extra))}=")
+    elif args.sweeps or args.labels:
+        raise UsageError(
+            "sweeps= and labels= are options of compare (python -m balance.sweep compare sweeps=[A,B] out=DIR)"
+        )
     return args
