@@ -553,9 +553,10 @@ def test_compare_draws_two_sweeps_together_and_tabulates_them_side_by_side(tmp_p
     assert "| PLS-RP | adaptive | 1 | 314.6 M | 200.0 M | ≈ 210 M | s1: 200.0 M |" in md
     assert "| PLS-RP | fixed 3e-5 | – | not run | – | ≈ 210 M | – |" in md
     # Table VI: the evaluated seeds of each sweep, then the paper's row
-    assert "| PLS-R | adaptive | 2 | 920 ± 10 | 975 ± 5 | 42 ± 2 | – | – |" in md
-    assert "| PLS-R | fixed 3e-5 | 1 | 650 ± 0 | 700 ± 0 | 20 ± 0 | – | – |" in md
-    assert "| PLS-R | paper | 5 | 922 ± 14 | 974 ± 13 | – | – | 104 ± 3 (its own test) |" in md
+    assert "| PLS-R | adaptive | 2 | 920 ± 10 | 975 ± 5 | 42 ± 2 | – | – | – |" in md
+    assert "| PLS-R | fixed 3e-5 | 1 | 650 ± 0 | 700 ± 0 | 20 ± 0 | – | – | – |" in md
+    assert "| PLS-R | paper | 5 | 922 ± 14 | 974 ± 13 | – | – | – | 104 ± 3 |" in md
+    assert "| PLS-RP | fixed 3e-5 | – | not run | not run | not run | not run | not run | – |" in md
     assert "| FA |" not in md  # not asked for
     rows = _rows(out / "compare.csv")
     assert [(r["mode"], r["sweep"], r["seeds"]) for r in rows] == [

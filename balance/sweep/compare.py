@@ -20,6 +20,7 @@ from .aggregation import MODE_COLORS, collect, summarize
 from .common import (
     MANIFEST,
     PAPER_CROSSINGS,
+    PAPER_SEEDS,
     PAPER_TABLE_VI,
     REFERENCE_TOLERANCES,
     THRESHOLD,
@@ -141,12 +142,14 @@ def render(entries: list[dict], out: Path, threshold: float, command: str) -> st
             a(f"| {m} | {e['label']} | {len(v['curve_seeds'])} | {trained} | {cross} | {paper} | {per} |")
     refs = " | ".join(f"Tolerance [N], {label}" for _, label in REFERENCE_TOLERANCES)
     a("\n## Table VI (evaluated seeds' mean ± std)\n")
-    a(f"| Control mode | Sweep | Seeds evaluated | Reward | Steps | Tolerance [N], ours | {refs} |")
-    a("|---|---|---|---|---|---|" + "---|" * len(REFERENCE_TOLERANCES))
+    a(
+        f"| Control mode | Sweep | Seeds evaluated | Reward | Steps | Tolerance [N], ours | {refs} | Tolerance [N] (paper) |"
+    )
+    a("|---|---|---|---|---|---|" + "---|" * len(REFERENCE_TOLERANCES) + "---|")
+    k = 3 + len(REFERENCE_TOLERANCES)
     for m in _row_modes(entries):
         for e in entries:
             v = e["modes"].get(m)
-            k = 3 + len(REFERENCE_TOLERANCES)
             if v is None:
                 cells, n = ["not run"] * k, "–"
             elif not v["evaluated_seeds"]:
@@ -155,12 +158,12 @@ def render(entries: list[dict], out: Path, threshold: float, command: str) -> st
                 cells = [_pm(v["reward"]), _pm(v["steps"]), _pm(v["tolerance"])]
                 cells += [_pm(v.get(key)) for key, _ in REFERENCE_TOLERANCES]
                 n = str(len(v["evaluated_seeds"]))
-            a(f"| {m} | {e['label']} | {n} | " + " | ".join(cells) + " |")
+            a(f"| {m} | {e['label']} | {n} | " + " | ".join(cells) + " | – |")
         p = PAPER_TABLE_VI[m]
         a(
-            f"| {m} | paper | 5 | {_paper_pm(p[0])} | {_paper_pm(p[1])} | – | "
-            + " | ".join(["–"] * (len(REFERENCE_TOLERANCES) - 1) + [f"{_paper_pm(p[2])} (its own test)"])
-            + " |"
+            f"| {m} | paper | {PAPER_SEEDS} | {_paper_pm(p[0])} | {_paper_pm(p[1])} | "
+            + "– | " * (k - 2)
+            + f"{_paper_pm(p[2])} |"
         )
     a(
         "\nEach sweep's own `README.md` says how it was trained and evaluated (cards, episodes, protocols); the "
