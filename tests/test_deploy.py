@@ -5,14 +5,12 @@ the exported policy in numpy, the controller loop, bad input, and that the runti
 
 import json
 import math
-import subprocess
-import sys
-import textwrap
 from pathlib import Path
 
 import _kernel_calls as calls
 import numpy as np
 import pytest
+from _numpy_only import run_numpy_only
 from test_kernels import random_quats
 
 from balance import deploy, make_env, task
@@ -365,17 +363,8 @@ def test_runtime_runs_without_warp_torch_mujoco_or_onnxruntime(tmp_path):
         weight_2=rng.normal(size=(n_act, 16)).astype(np.float32),
         bias_2=np.zeros(n_act, np.float32),
     )
-    code = textwrap.dedent(f"""
-        import json, sys
-        BLOCKED = {{"warp", "torch", "newton", "mujoco", "onnxruntime"}}
-
-        class Block:
-            def find_spec(self, name, path=None, target=None):
-                if name.split(".")[0] in BLOCKED:
-                    raise ImportError("blocked: " + name)
-                return None
-
-        sys.meta_path.insert(0, Block())
+    out = run_numpy_only(
+        f"""
         import numpy as np
         from balance import deploy
 
@@ -389,20 +378,11 @@ def test_runtime_runs_without_warp_torch_mujoco_or_onnxruntime(tmp_path):
         s = deploy.PrivilegedState(pose, np.zeros(3), np.zeros(3), np.zeros(3), pose, np.zeros(3), np.zeros(3))
         paper = deploy.Observation(deploy.ObservationLayout("PLS-R"))(
             deploy.simulated_readings(r.joint_pos, r.joint_vel, s), r.joint_pos)
-        print(json.dumps({{"targets": targets.tolist(), "obs": len(ctl.obs), "backend": ctl.policy.backend,
-                          "paper": len(paper), "up_proj": float(paper[3 * n + 16]),
-                          "loaded": sorted(m for m in BLOCKED if m in sys.modules)}}))
-    """)
-    r = subprocess.run(
-        [sys.executable, "-c", code],
+        RESULT = {{"targets": targets.tolist(), "obs": len(ctl.obs), "backend": ctl.policy.backend,
+                  "paper": len(paper), "up_proj": float(paper[3 * n + 16])}}
+        """,
         cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=120,
-        env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"},
     )
-    assert r.returncode == 0, r.stderr[-2000:]
-    out = json.loads(r.stdout)
     assert out["loaded"] == [] and out["backend"] == "numpy" and out["obs"] == n_obs
     assert out["paper"] == get_mode("PLS-R").num_obs and out["up_proj"] == 1.0
     targets = np.array(out["targets"])

@@ -6,15 +6,13 @@ export says it is not recurrent."""
 
 import copy
 import json
-import subprocess
-import sys
-import textwrap
 import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from _numpy_only import run_numpy_only
 from rsl_rl.models import MLPModel, RNNModel
 from tensordict import TensorDict
 
@@ -336,36 +334,18 @@ def test_runtime_runs_without_torch(exported):
     export's controller (numpy) and steps it as this one does."""
     out, *_ = exported
     n = LAYOUT.num_controlled
-    code = textwrap.dedent(f"""
-        import json, sys
-        BLOCKED = {{"warp", "torch", "newton", "mujoco", "onnxruntime"}}
-
-        class Block:
-            def find_spec(self, name, path=None, target=None):
-                if name.split(".")[0] in BLOCKED:
-                    raise ImportError("blocked: " + name)
-                return None
-
-        sys.meta_path.insert(0, Block())
+    res = run_numpy_only(
+        f"""
         import numpy as np
         from balance import deploy
 
         ctl = deploy.Controller.load({str(out)!r}, backend="numpy")
         r = deploy.Readings(joint_pos=np.full({n}, 0.1), joint_vel=np.zeros({n}), gyro=np.zeros(3),
                             gravity=np.array([0.0, 0.0, -1.0]), board_angle=0.02, board_rate=0.0)
-        targets = [ctl.step(r).tolist() for _ in range(3)]
-        print(json.dumps({{"targets": targets, "loaded": sorted(m for m in BLOCKED if m in sys.modules)}}))
-    """)
-    r = subprocess.run(
-        [sys.executable, "-c", code],
+        RESULT = {{"targets": [ctl.step(r).tolist() for _ in range(3)]}}
+        """,
         cwd=out,
-        capture_output=True,
-        text=True,
-        timeout=120,
-        env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"},
     )
-    assert r.returncode == 0, r.stderr[-2000:]
-    res = json.loads(r.stdout)
     ctl = deploy.Controller.load(out, backend="numpy")
     reading = deploy.Readings(
         joint_pos=np.full(n, 0.1),

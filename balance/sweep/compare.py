@@ -31,7 +31,7 @@ from .common import (
     _write_text,
 )
 from .manifest import Manifest
-from .report import _crossing_cell, _paper_pm, _pm, _steps
+from .report import _paper_pm, crossing_cells, table_vi_cells
 
 #: one line style per sweep, in the order given (at most this many sweeps)
 LINE_STYLES = ("-", "--", ":", "-.")
@@ -130,15 +130,7 @@ def render(entries: list[dict], out: Path, threshold: float, command: str) -> st
             if v is None:
                 a(f"| {m} | {e['label']} | – | not run | – | {paper} | – |")
                 continue
-            if v["crossing"] is not None:
-                cross = _steps(v["crossing"])
-            elif v["max_mean"] is not None:
-                cross = f"not reached (max {v['max_mean'][0]:.0f} at {_steps(v['max_mean'][1])})"
-            else:
-                cross = "no curve yet"
-            es = v["env_steps"]
-            trained = "–" if not es else _steps(es[-1]) if len(es) == 1 else f"{_steps(es[0])} – {_steps(es[-1])}"
-            per = ", ".join(f"s{s}: {_crossing_cell(c, s in v['curve_seeds'])}" for s, c in v["seed_crossings"].items())
+            trained, cross, per = crossing_cells(v)
             a(f"| {m} | {e['label']} | {len(v['curve_seeds'])} | {trained} | {cross} | {paper} | {per} |")
     refs = " | ".join(f"Tolerance [N], {label}" for _, label in REFERENCE_TOLERANCES)
     a("\n## Table VI (evaluated seeds' mean ± std)\n")
@@ -146,23 +138,14 @@ def render(entries: list[dict], out: Path, threshold: float, command: str) -> st
         f"| Control mode | Sweep | Seeds evaluated | Reward | Steps | Tolerance [N], ours | {refs} | Tolerance [N] (paper) |"
     )
     a("|---|---|---|---|---|---|" + "---|" * len(REFERENCE_TOLERANCES) + "---|")
-    k = 3 + len(REFERENCE_TOLERANCES)
     for m in _row_modes(entries):
         for e in entries:
-            v = e["modes"].get(m)
-            if v is None:
-                cells, n = ["not run"] * k, "–"
-            elif not v["evaluated_seeds"]:
-                cells, n = ["not evaluated"] * k, "0"
-            else:
-                cells = [_pm(v["reward"]), _pm(v["steps"]), _pm(v["tolerance"])]
-                cells += [_pm(v.get(key)) for key, _ in REFERENCE_TOLERANCES]
-                n = str(len(v["evaluated_seeds"]))
+            n, cells = table_vi_cells(e["modes"].get(m))
             a(f"| {m} | {e['label']} | {n} | " + " | ".join(cells) + " | – |")
         p = PAPER_TABLE_VI[m]
         a(
             f"| {m} | paper | {PAPER_SEEDS} | {_paper_pm(p[0])} | {_paper_pm(p[1])} | "
-            + "– | " * (k - 2)
+            + "– | " * (1 + len(REFERENCE_TOLERANCES))
             + f"{_paper_pm(p[2])} |"
         )
     a(

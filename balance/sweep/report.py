@@ -52,6 +52,35 @@ def _paper_pm(p) -> str:
     return f"{p[0]} ± {p[1]}"
 
 
+def crossing_cells(v: dict) -> tuple[str, str, str]:
+    """A mode's cells in a crossing table (``v``: :func:`balance.sweep.summarize`'s entry): the env steps trained per
+    seed, the seed mean's first crossing (or its best), and each seed's crossing."""
+    if v["crossing"] is not None:
+        cross = _steps(v["crossing"])
+    elif v["max_mean"] is not None:
+        cross = f"not reached (max {v['max_mean'][0]:.0f} at {_steps(v['max_mean'][1])})"
+    else:
+        cross = "no curve yet"
+    es = v["env_steps"]
+    trained = "–" if not es else (_steps(es[0]) if len(es) == 1 else f"{_steps(es[0])} – {_steps(es[-1])}")
+    per = ", ".join(f"s{s}: {_crossing_cell(c, s in v['curve_seeds'])}" for s, c in v["seed_crossings"].items())
+    return trained, cross, per
+
+
+def table_vi_cells(v: dict | None) -> tuple[str, list[str]]:
+    """A mode's cells in a Table VI (``v``: :func:`balance.sweep.summarize`'s entry, None: not run): the number of
+    seeds evaluated, then reward, steps, our tolerance and the reference protocol's (:data:`REFERENCE_TOLERANCES`)."""
+    k = 3 + len(REFERENCE_TOLERANCES)
+    if v is None:
+        return "–", ["not run"] * k
+    if not v["evaluated_seeds"]:
+        return "0", ["not evaluated"] * k
+    cells = [_pm(v["reward"]), _pm(v["steps"]), _pm(v["tolerance"])] + [
+        _pm(v.get(key)) for key, _ in REFERENCE_TOLERANCES
+    ]
+    return str(len(v["evaluated_seeds"])), cells
+
+
 # ---------------------------------------------------------------------------------------------------- tables
 def threshold_table(modes: dict, threshold: float = THRESHOLD) -> str:
     lines = [
@@ -65,15 +94,7 @@ def threshold_table(modes: dict, threshold: float = THRESHOLD) -> str:
             lines.append(f"| {m} | – | not run | – | {paper} | – |")
             continue
         v = modes[m]
-        if v["crossing"] is not None:
-            ours = _steps(v["crossing"])
-        elif v["max_mean"] is not None:
-            ours = f"not reached (max {v['max_mean'][0]:.0f} at {_steps(v['max_mean'][1])})"
-        else:
-            ours = "no curve yet"
-        es = v["env_steps"]
-        trained = "–" if not es else (_steps(es[0]) if len(es) == 1 else f"{_steps(es[0])} – {_steps(es[-1])}")
-        per = ", ".join(f"s{s}: {_crossing_cell(c, s in v['curve_seeds'])}" for s, c in v["seed_crossings"].items())
+        trained, ours, per = crossing_cells(v)
         lines.append(f"| {m} | {len(v['curve_seeds'])} | {trained} | {ours} | {paper} | {per} |")
     return "\n".join(lines)
 
@@ -90,19 +111,7 @@ def table_vi(modes: dict) -> str:
     ]
     for m in MODES:
         p = PAPER_TABLE_VI[m]
-        v = modes.get(m)
-        k = 3 + len(REFERENCE_TOLERANCES)
-        if v is None:
-            ours = ["not run"] * k
-            n = "–"
-        elif not v["evaluated_seeds"]:
-            ours = ["not evaluated"] * k
-            n = "0"
-        else:
-            ours = [_pm(v["reward"]), _pm(v["steps"]), _pm(v["tolerance"])] + [
-                _pm(v.get(key)) for key, _ in REFERENCE_TOLERANCES
-            ]
-            n = str(len(v["evaluated_seeds"]))
+        n, ours = table_vi_cells(modes.get(m))
         lines.append(
             f"| {m} | {n} | {ours[0]} | {_paper_pm(p[0])} | {ours[1]} | {_paper_pm(p[1])} | "
             + " | ".join(ours[2:])
