@@ -190,27 +190,31 @@ def summarize(seeds: list[dict], threshold: float = THRESHOLD) -> dict:
 MODE_COLORS = dict(zip(MODES, ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")))
 
 
+def steps_axis(xmax: float) -> tuple[float, str]:
+    """The env-steps axis of a sweep's figures: (divisor, label) for curves that reach ``xmax`` steps."""
+    return (1e6, "million env steps per seed") if xmax >= 1e5 else (1.0, "env steps per seed")
+
+
 def plot_fig5(modes: dict, path: Path, threshold: float = THRESHOLD, title: str | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    colors = MODE_COLORS
     xmax = max((float(v["grid"][-1]) for v in modes.values() if len(v["grid"])), default=1.0)
-    scale, unit = (1e6, "million env steps per seed") if xmax >= 1e5 else (1.0, "env steps per seed")
+    scale, unit = steps_axis(xmax)
     fig, ax = plt.subplots(figsize=(8, 5), dpi=120)
     for m, v in modes.items():
         if not len(v["grid"]):
             continue
         x = v["grid"] / scale
-        ax.plot(x, v["mean"], color=colors[m], lw=1.6, label=f"{m} ({len(v['curve_seeds'])} seeds)")
-        ax.fill_between(x, v["mean"] - v["std"], v["mean"] + v["std"], color=colors[m], alpha=0.2, lw=0)
+        ax.plot(x, v["mean"], color=MODE_COLORS[m], lw=1.6, label=f"{m} ({len(v['curve_seeds'])} seeds)")
+        ax.fill_between(x, v["mean"] - v["std"], v["mean"] + v["std"], color=MODE_COLORS[m], alpha=0.2, lw=0)
     ax.axhline(threshold, color="k", ls="--", lw=1, label=f"{threshold:g} (paper: PLS-R ≈140 M, PLS-RP ≈210 M)")
     marked = False
     for m, xc in PAPER_CROSSINGS.items():
         if m in modes and xc <= xmax:
-            ax.plot([xc / scale], [threshold], marker="x", color=colors[m], ms=9, mew=2, ls="none")
+            ax.plot([xc / scale], [threshold], marker="x", color=MODE_COLORS[m], ms=9, mew=2, ls="none")
             marked = True
     if marked:
         ax.plot([], [], marker="x", color="0.3", ms=7, mew=2, ls="none", label="paper's crossing (same colour)")

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from ..modes import MODES
 from ..runs import UsageError, atomic_write
-from .aggregation import MODE_COLORS, collect, summarize
+from .aggregation import MODE_COLORS, collect, steps_axis, summarize
 from .common import (
     MANIFEST,
     PAPER_CROSSINGS,
@@ -81,7 +81,7 @@ def plot(entries: list[dict], path: Path, threshold: float = THRESHOLD) -> None:
 
     grids = [float(v["grid"][-1]) for e in entries for v in e["modes"].values() if len(v["grid"])]
     xmax = max(grids, default=1.0)
-    scale, unit = (1e6, "million env steps per seed") if xmax >= 1e5 else (1.0, "env steps per seed")
+    scale, unit = steps_axis(xmax)
     fig, ax = plt.subplots(figsize=(8, 5), dpi=120)
     for e, ls in zip(entries, LINE_STYLES):
         for m, v in e["modes"].items():
@@ -199,7 +199,7 @@ def compare(
     """Write ``fig5_compare.png``, ``compare.md``, ``compare.csv`` and ``compare.json`` into ``out``; returns
     ``out/compare.md``. ``out`` may not be one of the sweeps or hold a sweep of its own."""
     out = Path(out).resolve()
-    if out in {Path(s).resolve() for s in sweeps} or (out / MANIFEST).exists():
+    if (out / MANIFEST).exists():
         raise UsageError(f"out={out} is a sweep folder; give compare a folder of its own (e.g. results/<ablation>)")
     entries = load(sweeps, labels, modes, threshold)
     parts = ["python -m balance.sweep compare", _list_arg("sweeps", [_shown(e["out"]) for e in entries])]

@@ -32,8 +32,9 @@ USAGE = """usage: python -m balance.sweep [run|aggregate|status] [modes=[PLS-R,P
        python -m balance.sweep compare sweeps=[A,B] out=DIR [labels=[a,b]] [modes=[...]] [threshold=800]
 
 Commands: run (the default: train and evaluate what is missing, then aggregate), aggregate (only write the figure,
-tables and README), status, compare (sweeps side by side: one Fig. 5, their crossings and Table VI rows, into out=). Besides the sweep's own options below, eval.<key>=<value> is a play.py option for the
-evaluation of each final policy (python play.py --help lists them; mode and out_dir are the sweep's), and every
+tables and README), status, compare (sweeps side by side: one Fig. 5, their crossings and Table VI rows, into
+out=). Besides the sweep's own options below, eval.<key>=<value> is a play.py option for the evaluation of each final
+policy (python play.py --help lists them; mode and out_dir are the sweep's), and every
 other key=value a train.py override (num_envs=, max_iterations=, device=, ...; reward=reference by default); mode,
 seed, run_dir and resume are set by the sweep."""
 COMMANDS = ("run", "aggregate", "status", "compare")
