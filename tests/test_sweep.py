@@ -229,6 +229,59 @@ def test_records_stand_in_for_a_lost_runs_folder(first, tmp_path, capsys):
     assert per[("PLS-RP", "2")]["iterations"] == "0" and per[("PLS-RP", "1")]["iterations"] == "2"
 
 
+def test_the_report_names_training_no_chunk_records(first, tmp_path):
+    """Iterations of a seed that no chunk of the manifest covers (trained before the manifest, or by another sweep
+    folder) are named in one line, so the hardware line's wall time is not read as the whole training."""
+    for n in ("out", "runs"):
+        shutil.copytree(getattr(first, n), tmp_path / n)
+    out = tmp_path / "out"
+    man = json.loads((out / "sweep.json").read_text())
+    assert "no chunk of this manifest" not in (out / "README.md").read_text()  # every iteration recorded
+    chunks = [c for c in man["chunks"] if c["mode"] != "PLS-RP"]  # PLS-RP's training: recorded nowhere
+    assert len(chunks) == 1 and chunks[0]["mode"] == "PLS-R"
+    chunks[0]["from_iteration"] = 1  # PLS-R's first iteration: before the manifest's chunk
+    man["chunks"] = chunks
+    (out / "sweep.json").write_text(json.dumps(man))
+    assert sweep.main(["aggregate", f"out={out}"]) == 0
+    lines = [x for x in (out / "README.md").read_text().splitlines() if "no chunk of this manifest" in x]
+    assert len(lines) == 1 and lines[0].endswith(": PLS-R s1, s2, iterations 0–0; PLS-RP s1, s2, iterations 0–1."), (
+        lines
+    )
+
+
+def test_unrecorded_iterations_against_a_set_reference():
+    """report._unrecorded on random chunks (overlapping, out of order, with and without 'reached') against the
+    iterations no chunk's span holds, counted one by one."""
+    from balance.sweep.report import _unrecorded
+
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        now = {(m, s): int(rng.integers(0, 30)) for m in ("PLS-R", "FA") for s in (1, 2)}
+        chunks = []
+        for _ in range(int(rng.integers(0, 5))):
+            lo = int(rng.integers(0, 30))
+            c = {"mode": str(rng.choice(["PLS-R", "FA"])), "seeds": [1, 2] if rng.random() < 0.5 else [2]}
+            c |= {"from_iteration": lo, "to_iteration": lo + int(rng.integers(0, 10))}
+            if rng.random() < 0.5:
+                c["reached"] = {f"s{s}": lo + int(rng.integers(0, 10)) for s in c["seeds"]}
+            chunks.append(c)
+        want = {}
+        for (m, s), its in now.items():
+            held = set()
+            for c in chunks:
+                if c["mode"] == m and s in c["seeds"]:
+                    hi = (c.get("reached") or {}).get(f"s{s}", c["to_iteration"] + 1)
+                    held |= set(range(c["from_iteration"], hi))
+            missing = sorted(set(range(its)) - held)
+            want[(m, s)] = missing
+        got = {k: [] for k in now}
+        for (m, lo, hi), seeds in _unrecorded(chunks, now):
+            assert lo < hi
+            for s in seeds:
+                got[(m, s)] += list(range(lo, hi))
+        assert {k: sorted(v) for k, v in got.items()} == want, (chunks, now)
+
+
 def test_extending_max_iterations_resumes(first):
     # a later command: only the mode and the new length; every other setting comes from the manifest
     assert sweep.main([f"out={first.out}", "modes=[PLS-R]", "max_iterations=3"]) == 0

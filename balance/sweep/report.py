@@ -37,6 +37,27 @@ def _steps(x) -> str:
     return f"{x / 1e6:.1f} M" if x >= 1e5 else f"{x:,.0f}"
 
 
+def _unrecorded(chunks: list[dict], now: dict) -> list[tuple[tuple[str, int, int], list[int]]]:
+    """The iterations ``[lo, hi)`` of each seed (``now``: (mode, seed) -> its iterations) that no training chunk
+    covers (a chunk covers ``from_iteration`` up to what it ``reached``, or to its ``to_iteration`` where it did not
+    record that), the seeds with the same gap together: ``[((mode, lo, hi), [seeds])]``."""
+    gaps: dict[tuple[str, int, int], list[int]] = {}
+    for (mode, seed), its in sorted(now.items()):
+        spans = sorted(
+            (int(c["from_iteration"]), int((c.get("reached") or {}).get(f"s{seed}", int(c["to_iteration"]) + 1)))
+            for c in chunks
+            if c["mode"] == mode and seed in c["seeds"]
+        )
+        at = 0
+        for lo, hi in [*spans, (its, its)]:
+            if min(lo, its) > at:
+                gaps.setdefault((mode, at, min(lo, its)), []).append(seed)
+            at = max(at, hi)
+            if at >= its:
+                break
+    return list(gaps.items())
+
+
 def _crossing_cell(c, has_curve: bool) -> str:
     """A seed's threshold crossing: where it was, 'not reached', or 'not trained' (no logged iteration yet)."""
     if c is not None:
@@ -262,6 +283,14 @@ def render_readme(out: Path, data: dict, modes: dict, thr_md: str, tab_md: str, 
                     for c in lost
                 )
                 + ". The hardware line counts them."
+            )
+        gaps = _unrecorded(chunks, now)
+        if gaps:
+            a(
+                "* Training that no chunk of this manifest records (trained before it or by another sweep folder; "
+                "its wall time and card are not in the hardware line): "
+                + "; ".join(f"{m} s{', s'.join(map(str, ss))}, iterations {lo}–{hi - 1}" for (m, lo, hi), ss in gaps)
+                + "."
             )
     else:
         a("* **Training hardware**: not recorded (the runs were not trained by this sweep).")
