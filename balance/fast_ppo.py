@@ -32,11 +32,29 @@ from rsl_rl.algorithms import PPO
 LR_MIN, LR_MAX, LR_FACTOR = 1e-5, 1e-2, 1.5
 
 
-class SyncFreePPO(PPO):
-    """:class:`rsl_rl.algorithms.PPO` whose :meth:`update` reads from the device once, at its end."""
+#: rl_games' soft bound of the policy mean (its bounds loss; the env clips actions to [-1, 1])
+SOFT_BOUND = 1.1
 
-    def __init__(self, *args, **kwargs):
+
+def bounds_loss(mean: torch.Tensor) -> torch.Tensor:
+    """rl_games' action-bounds loss (``a2c_continuous``, as fixed in rl_games 1.3; before, a sign error made it
+    ``(mean - SOFT_BOUND)^2`` everywhere, and which version the reference ran is not stated): per sample the squared
+    excess of each action's mean beyond [-SOFT_BOUND, SOFT_BOUND], summed over the actions; the mean over the
+    mini-batch. Without it nothing keeps a mean the env clips from drifting further out (the clipped action no
+    longer changes)."""
+    over = torch.clamp_min(mean - SOFT_BOUND, 0.0).square() + torch.clamp_max(mean + SOFT_BOUND, 0.0).square()
+    return over.sum(dim=-1).mean()
+
+
+class SyncFreePPO(PPO):
+    """:class:`rsl_rl.algorithms.PPO` whose :meth:`update` reads from the device once, at its end; with
+    ``bounds_loss_coef`` > 0 its loss adds that weight times :func:`bounds_loss` of the policy mean."""
+
+    bounds_loss_coef = 0.0
+
+    def __init__(self, *args, bounds_loss_coef: float = 0.0, **kwargs):
         super().__init__(*args, **kwargs)
+        self.bounds_loss_coef = float(bounds_loss_coef)  # rl_games' bounds loss (bounds_loss below); 0: off
         params = list(chain(self.actor.parameters(), self.critic.parameters()))
         if type(self.optimizer) is not torch.optim.Adam:
             raise ValueError(f"ppo_update=sync_free needs rsl-rl's Adam optimizer, got {type(self.optimizer).__name__}")
@@ -67,9 +85,9 @@ class SyncFreePPO(PPO):
         )
         lr32.copy_(lr)
 
-    def _losses(self, log_prob, old_log_prob, adv, values, old_values, returns, entropy):
-        """rsl-rl's PPO losses of one mini-batch: the total, and (value, surrogate, entropy) detached for the
-        update's device sums."""
+    def _losses(self, log_prob, old_log_prob, adv, values, old_values, returns, entropy, mean):
+        """rsl-rl's PPO losses of one mini-batch, plus ``bounds_loss_coef`` x :func:`bounds_loss` of the policy
+        ``mean``: the total, and (value, surrogate, entropy, bounds) detached for the update's device sums."""
         ratio = torch.exp(log_prob - torch.squeeze(old_log_prob))
         a = torch.squeeze(adv)
         c = self.clip_param
@@ -80,7 +98,9 @@ class SyncFreePPO(PPO):
         else:
             value_loss = (returns - values).pow(2).mean()
         loss = surrogate_loss + self.value_loss_coef * value_loss - self.entropy_coef * entropy.mean()
-        return loss, torch.stack([value_loss, surrogate_loss, entropy.mean()]).detach().float()
+        bounds = bounds_loss(mean) if self.bounds_loss_coef > 0.0 else torch.zeros_like(value_loss)
+        loss = loss + self.bounds_loss_coef * bounds
+        return loss, torch.stack([value_loss, surrogate_loss, entropy.mean(), bounds]).detach().float()
 
     def _step_optimizer(self, loss, actor, critic, set_to_none: bool) -> None:
         self.optimizer.zero_grad(set_to_none=set_to_none)
@@ -125,9 +145,10 @@ class SyncFreePPO(PPO):
         obs_all = self.storage.observations.flatten(0, 1)
         self.actor.update_normalization(obs_all)
         self.critic.update_normalization(obs_all)
-        value, surrogate, ent = (sums / (self.num_learning_epochs * self.num_mini_batches)).tolist()
+        value, surrogate, ent, bounds = (sums / (self.num_learning_epochs * self.num_mini_batches)).tolist()
         self.storage.clear()
-        return {"value": value, "surrogate": surrogate, "entropy": ent}
+        out = {"value": value, "surrogate": surrogate, "entropy": ent}
+        return {**out, "bounds": bounds} if self.bounds_loss_coef > 0.0 else out
 
     def update(self) -> dict[str, float]:
         if not self._covered():
@@ -142,7 +163,7 @@ class SyncFreePPO(PPO):
         groups = self.optimizer.param_groups
         for g in groups:
             g["lr"] = lr32
-        sums = torch.zeros(3, dtype=torch.float32, device=self.device)  # value, surrogate, entropy
+        sums = torch.zeros(4, dtype=torch.float32, device=self.device)  # value, surrogate, entropy, bounds
         try:
             for _ in range(self.num_learning_epochs):
                 for i in range(self.num_mini_batches):
@@ -167,7 +188,14 @@ class SyncFreePPO(PPO):
                                 kl = self.actor.get_kl_divergence(tuple(p[idx] for p in b["params"]), params)
                                 self._schedule(self._mean_kl(kl), lr, lr32)
                         loss, stats = self._losses(
-                            log_prob, b["log_prob"][idx], adv, values, b["values"][idx], b["returns"][idx], entropy
+                            log_prob,
+                            b["log_prob"][idx],
+                            adv,
+                            values,
+                            b["values"][idx],
+                            b["returns"][idx],
+                            entropy,
+                            params[0],
                         )
                     self._step_optimizer(loss, self.actor, self.critic, set_to_none=True)
                     sums += stats
@@ -289,7 +317,7 @@ class GraphPPO(SyncFreePPO):
                 kl = actor.get_kl_divergence(tuple(p[idx] for p in s["params"]), params)
                 self._schedule(self._mean_kl(kl), self._lr, self._lr32)
         loss, stats = self._losses(
-            log_prob, s["log_prob"][idx], adv, values, s["values"][idx], s["returns"][idx], entropy
+            log_prob, s["log_prob"][idx], adv, values, s["values"][idx], s["returns"][idx], entropy, params[0]
         )
         self._step_optimizer(loss, actor, critic, set_to_none=False)  # the recorded gradients stay in place
         self._sums += stats
@@ -305,7 +333,7 @@ class GraphPPO(SyncFreePPO):
         self._idx = torch.arange(self._mini_batch_size(), device=self.device)
         self._lr = torch.tensor(self.learning_rate, dtype=torch.float64, device=self.device)
         self._lr32 = self._lr.float()
-        self._sums = torch.zeros(3, dtype=torch.float32, device=self.device)
+        self._sums = torch.zeros(4, dtype=torch.float32, device=self.device)
         self._norm_std = [n._std for n in self._normalizers()]
         opt = self.optimizer
         for g in opt.param_groups:

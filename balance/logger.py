@@ -97,7 +97,8 @@ METRIC_COLUMNS = (
         "loss_entropy",
         "action_std",
         "loss_behavior",
-    ]  # algo=distill: the student's regression loss on the teacher's actions
+        "loss_bounds",
+    ]  # loss_behavior: algo=distill's regression loss on the teacher's actions; loss_bounds: with bounds_loss_coef
 )
 
 
@@ -365,6 +366,7 @@ class RunLogger(Logger):
             "loss_entropy": loss_dict.get("entropy", math.nan),
             "action_std": float(action_std.detach().mean()),
             "loss_behavior": loss_dict.get("behavior", math.nan),
+            "loss_bounds": loss_dict.get("bounds", math.nan),
         }
         for t in TERM_NAMES:
             row[f"reward_{t}"] = means.get(f"Episode_Reward/{t}", math.nan)

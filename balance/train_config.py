@@ -243,6 +243,8 @@ def rslrl_config(cfg, num_envs: int) -> dict:
             "max_grad_norm": float(t.max_grad_norm),
             "use_clipped_value_loss": t.use_clipped_value_loss,
             "normalize_advantage_per_mini_batch": t.normalize_advantage_per_mini_batch,
+            # SyncFreePPO's (and GraphPPO's) own term; rsl-rl's PPO takes no such argument (refused with it)
+            **({"bounds_loss_coef": float(t.bounds_loss_coef)} if t.bounds_loss_coef > 0 else {}),
         },
         "actor": actor_model(t),
         "critic": dict(model),

@@ -386,12 +386,38 @@ def test_one_error_type_for_bad_input():
             ["scene.robot_contacts=feet", "scene.self_collisions=true"],
             "scene.self_collisions=true is not allowed with scene.robot_contacts=feet; it needs scene.robot_contacts=all",
         ),
+        (
+            ["bounds_loss_coef=1e-4", "ppo_update=rsl_rl"],
+            "bounds_loss_coef=0.0001 needs ppo_update=sync_free or graph and an MLP actor (got ppo_update=rsl_rl, "
+            "rnn_type=None: rsl-rl's own update, which has no bounds loss)",
+        ),
+        (
+            ["bounds_loss_coef=1e-4", "rnn_type=gru"],
+            "bounds_loss_coef=0.0001 needs ppo_update=sync_free or graph and an MLP actor (got ppo_update=graph, "
+            "rnn_type=gru",
+        ),
+        (
+            ["train=distill", "bounds_loss_coef=1e-4"],
+            "bounds_loss_coef is not allowed with train=distill (a PPO loss term)",
+        ),
     ],
 )
 def test_the_cross_field_rules_run_in_to_object(overrides, message):
     cfg = C.compose(overrides)  # each value is fine on its own
     with pytest.raises(C.ConfigError, match=re.escape(message)):
         C.to_object(cfg)
+
+
+def test_the_bounds_loss_reaches_the_update_only_when_on():
+    """bounds_loss_coef > 0 is an argument of the sync-free / graph PPO; at 0 (the default) the algorithm config is
+    the one rsl-rl's own PPO takes too, as before the setting existed."""
+    from balance import train_config
+
+    off = train_config.rslrl_config(C.to_object(C.compose([])), 4096)["algorithm"]
+    on = train_config.rslrl_config(C.to_object(C.compose(["bounds_loss_coef=1e-4"])), 4096)["algorithm"]
+    assert "bounds_loss_coef" not in off and on.pop("bounds_loss_coef") == 1e-4 and on == off
+    with pytest.raises(C.ConfigError, match=re.escape("bounds_loss_coef=-1 is not allowed; it must be >= 0")):
+        C.to_object(C.compose(["bounds_loss_coef=-1"]))
 
 
 def test_unknown_key_suggestions():

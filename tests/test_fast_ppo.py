@@ -4,7 +4,9 @@ mini-batches, the same learning-rate schedule decisions (exactly), and losses an
 
 import copy
 import csv
+import functools
 
+import numpy as np
 import pytest
 import torch
 from _tiny_run import TINY
@@ -249,3 +251,72 @@ def test_graph_update_matches_the_sync_free_update_on_cuda():
     ck = alg.save()
     alg.load(ck, None, True)
     assert alg._graph is None  # recorded anew after a load
+
+
+def test_bounds_loss_against_a_numpy_reference():
+    """rl_games' bounds loss: the squared excess of each mean beyond +-1.1, summed over actions, averaged over
+    samples; zero inside the bound, with the gradient pointing back inside."""
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        mu = rng.normal(0.0, 2.0, size=(int(rng.integers(1, 300)), int(rng.integers(1, 12))))
+        excess = np.maximum(np.abs(mu) - 1.1, 0.0)
+        want = (excess**2).sum(axis=1).mean()
+        x = torch.tensor(mu, requires_grad=True)
+        got = fast_ppo.bounds_loss(x)
+        assert got.item() == pytest.approx(want, rel=1e-12, abs=1e-15)
+        got.backward()
+        np.testing.assert_allclose(x.grad.numpy(), 2.0 * np.sign(mu) * excess / len(mu), rtol=1e-12, atol=1e-15)
+    assert fast_ppo.bounds_loss(torch.full((5, 3), 1.1)).item() == 0.0
+
+
+def _means_beyond_the_bound(cls, coef, cycles=3):
+    """The synthetic PPO with every action's mean pushed to ~+3 (the actor's last bias), ``cycles`` updates; the
+    loss dicts and the mean's bounds loss on fixed observations before and after."""
+    alg, rollout = _synthetic(functools.partial(cls, bounds_loss_coef=coef) if coef else cls, "cpu")
+    last = [m for m in alg.actor.mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
+    with torch.no_grad():
+        last.bias.fill_(3.0)
+    probe, losses, before = None, [], None
+    for c in range(cycles):
+        rollout(300 + c)
+        if before is None:
+            probe = alg.storage.observations.flatten(0, 1).clone()
+            before = fast_ppo.bounds_loss(alg.actor(probe)).item()
+        torch.manual_seed(400 + c)
+        losses.append(alg.update())
+    with torch.no_grad():
+        after = fast_ppo.bounds_loss(alg.actor(probe)).item()
+    return alg, losses, before, after
+
+
+def test_the_bounds_loss_pulls_clipped_means_back(cpu):
+    """With bounds_loss_coef the update pulls means beyond +-1.1 back (PPO alone leaves them there), logs the term
+    as 'bounds', and ppo_update=graph is still the sync-free update bit for bit off CUDA."""
+    _, plain, before, after_plain = _means_beyond_the_bound(fast_ppo.SyncFreePPO, 0.0)
+    alg, bounded, before_b, after_b = _means_beyond_the_bound(fast_ppo.SyncFreePPO, 1.0)
+    assert before == pytest.approx(before_b) and before > 4 * 1.9**2 * 0.9  # 4 actions, ~1.9 beyond the bound
+    assert all("bounds" not in x for x in plain) and all(x["bounds"] > 0.0 for x in bounded)
+    assert bounded[0]["bounds"] == pytest.approx(before, rel=0.2)  # the update's mean of the term, first update
+    assert after_b < 0.75 * after_plain and after_plain > 0.9 * before, (
+        before,
+        after_plain,
+        after_b,
+    )  # Adam: ~lr a step
+    graph, g_losses, _, g_after = _means_beyond_the_bound(fast_ppo.GraphPPO, 1.0)
+    assert graph._graph is None and g_losses == bounded and g_after == after_b
+
+
+def test_train_with_the_bounds_loss_logs_it_and_resumes(tmp_path, cpu):
+    """train.py with bounds_loss_coef: the run's config keeps it, metrics.csv's loss_bounds holds the term (NaN in
+    a run without it), and a resume goes on with it."""
+    d = tmp_path / "b"
+    base = [a for a in TINY if not a.startswith("max_iterations=")]
+    out = training.main(base + ["max_iterations=1", "bounds_loss_coef=1e-4", f"run_dir={d}"])
+    assert torch.load(out / "model_0.pt", weights_only=False)["infos"]["config"]["bounds_loss_coef"] == 1e-4
+    training.main([f"resume={d}", "max_iterations=2"])
+    with open(d / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["iteration"]) for r in rows] == [0, 1] and all(float(r["loss_bounds"]) >= 0.0 for r in rows)
+    plain = training.main(base + ["max_iterations=1", f"run_dir={tmp_path / 'p'}"])
+    with open(plain / "metrics.csv") as f:
+        assert all(r["loss_bounds"] == "nan" for r in csv.DictReader(f))

@@ -315,6 +315,12 @@ class PPOConfig(Settings):
     desired_kl: float = setting(0.008, 'Table II "KL threshold"')
     clip_param: float = setting(0.2, "Table II")
     entropy_coef: float = setting(0.0, "Table II")
+    bounds_loss_coef: float = setting(
+        0.0,
+        "weight of rl_games' bounds loss on the policy mean beyond +-1.1 (the reference's config: 1e-4; rsl-rl has "
+        "none): 0 off; needs ppo_update=sync_free or graph and an MLP actor",
+        Number(ge=0),
+    )
     gamma: float = setting(0.99, "Table II")
     lam: float = setting(0.95, "Table II (GAE lambda)")
     num_learning_epochs: int = setting(4, "passes over each rollout (reference mini_epochs)", Int(1))
@@ -453,6 +459,14 @@ class TrainConfig(RunConfig, PPOConfig, TaskConfig):
             raise ConfigError("env.seeds is set only by seed-batched training; pass seeds=[...] instead")
         if self.init_critic and self.algo == Algo.DISTILL:
             raise ConfigError("init_critic is not allowed with train=distill (a distillation has no critic)")
+        if self.bounds_loss_coef > 0 and self.algo == Algo.DISTILL:
+            raise ConfigError("bounds_loss_coef is not allowed with train=distill (a PPO loss term)")
+        if self.bounds_loss_coef > 0 and (self.ppo_update == PpoUpdate.RSL_RL or self.rnn_type is not None):
+            raise ConfigError(
+                f"bounds_loss_coef={self.bounds_loss_coef:g} needs ppo_update=sync_free or graph and an MLP actor "
+                f"(got ppo_update={self.ppo_update}, rnn_type={self.rnn_type}: rsl-rl's own update, which has no "
+                "bounds loss)"
+            )
 
     def env_config(self) -> EnvConfig:
         """The env of this run: the task's switches, ``env:``, ``scene:`` and the run's mode, worlds and seed."""
@@ -490,8 +504,8 @@ class DistillTrainConfig(DistillConfig, TrainConfig):
 TRAIN_SCHEMAS = {Algo.PPO: TrainConfig, Algo.DISTILL: DistillTrainConfig}
 #: settings introduced after runs were saved without them, with the value such a run was trained with; every other
 #: setting added since the first saved runs (seeds, obs and its sensors, stop_after_s, torch_compile_mode,
-#: scene.solver_warnings, env.obs_history, env.roller_sensor, learning_rate_final) came with the behaviour before it
-#: as its default
+#: scene.solver_warnings, env.obs_history, env.roller_sensor, learning_rate_final, bounds_loss_coef) came with the
+#: behaviour before it as its default
 LEGACY = {
     "scene.roller_shape": "cylinder",  # the cylinder roller was the only shape before scene.roller_shape
     "scene.roller_inertia_scale": 1.0,  # the true roller's inertia before scene.roller_inertia_scale
