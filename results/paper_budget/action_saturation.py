@@ -1,0 +1,44 @@
+"""How far each action's policy mean lies beyond the env's clip to [-1, 1] (a = +-1 puts the PD target on the
+joint's limit), on the policy's own states, with the policy's std per action:
+    python results/paper_budget/action_saturation.py WORLDS STEPS CHECKPOINT [...] > OUT.md
+(CPU; deterministic actions, randomization as trained, no pushes; 32 worlds x 300 steps: ~1 min per checkpoint
+on 2 cores)."""
+
+import sys
+
+import numpy as np
+import torch
+from omegaconf import OmegaConf
+
+from balance import cli, player, runs, train_config
+from balance.env import make_env
+from balance.modes import get_mode
+
+cli.quiet()
+worlds, steps, paths = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3:]
+print(f"`python results/paper_budget/action_saturation.py {worlds} {steps} <checkpoint>`: {worlds} worlds x {steps}")
+print("control steps each, the deterministic policy (its mean, before the clip), episodes reset as they end.\n")
+for path in paths:
+    ckpt = runs.load_checkpoint(path)
+    cfg = runs.checkpoint_config(ckpt, runs.find_checkpoint(path))
+    env = make_env(
+        cfg["mode"], worlds, device="cpu", **{**train_config.env_overrides(OmegaConf.create(cfg)), "seed": 3}
+    )
+    actor = player.build_actor(cfg, "cpu")
+    actor.load_state_dict(runs.policy_state_dict(ckpt))
+    obs, mus = env.get_observations(), []
+    for _ in range(steps):
+        with torch.no_grad():
+            mu = actor(obs)
+        mus.append(mu.numpy().copy())
+        obs, *_ = env.step(mu)
+    mu = np.concatenate(mus)
+    std = ckpt["actor_state_dict"]["distribution.std_param"].numpy()  # rsl-rl: a state-independent std
+    names = get_mode(cfg["mode"]).actions
+    print(f"**{path}** (iteration {ckpt['iter']}):\n")
+    print("| action | share of steps with abs(mean) > 1 | mean abs(mean) | largest abs(mean) | policy std |")
+    print("|---|---|---|---|---|")
+    for i, n in enumerate(names):
+        a = np.abs(mu[:, i])
+        print(f"| {n} | {(a > 1).mean():.2f} | {a.mean():.2f} | {a.max():.1f} | {std[i]:.3f} |")
+    print()
