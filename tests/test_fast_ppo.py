@@ -297,11 +297,8 @@ def test_the_bounds_loss_pulls_clipped_means_back(cpu):
     assert before == pytest.approx(before_b) and before > 4 * 1.9**2 * 0.9  # 4 actions, ~1.9 beyond the bound
     assert all("bounds" not in x for x in plain) and all(x["bounds"] > 0.0 for x in bounded)
     assert bounded[0]["bounds"] == pytest.approx(before, rel=0.2)  # the update's mean of the term, first update
-    assert after_b < 0.75 * after_plain and after_plain > 0.9 * before, (
-        before,
-        after_plain,
-        after_b,
-    )  # Adam: ~lr a step
+    # Adam moves each weight by ~lr a step: in 3 updates the means are pulled back, not yet inside
+    assert after_b < 0.75 * after_plain and after_plain > 0.9 * before, (before, after_plain, after_b)
     graph, g_losses, _, g_after = _means_beyond_the_bound(fast_ppo.GraphPPO, 1.0)
     assert graph._graph is None and g_losses == bounded and g_after == after_b
 
