@@ -2,6 +2,7 @@
 
     python -m balance.bench worlds=[1024,4096,16384] [substeps=[2,4]] [env=true] [ppo=5] [profile=4096]
                             [device=cuda:0] [json=out.json] [md=out.md] [scene.<key>=<value> ...]
+                            [variants=['robot_contacts=feet','iterations=5 ls_iterations=5']] [kernels=50]
 
 The options are ``key=value``, the fields of :class:`balance.config.BenchConfig` (``--help`` lists them with their
 defaults). Physics-only: one control step = ``substeps`` SolverMuJoCo steps of the full scene (robot + board +
@@ -12,7 +13,10 @@ two more rows on the same env: rsl-rl's ``OnPolicyRunner.learn`` (the training c
 inference, storage, GAE, 4 epochs of updates, logging) over K timed iterations after one warm-up, once with our
 sync-free logger (what ``train.py`` uses) and once with rsl-rl's stock per-step bookkeeping (two host syncs per
 step); ``ppo_compile=MODE`` and ``ppo_update=[sync_free,graph]`` add a row each (torch.compile'd networks; each
-``ppo_update``). ``kernels=N`` (CUDA) times every physics kernel over N eager control steps. ``profile=N`` splits
+``ppo_update``). ``kernels=N`` (CUDA) times every physics kernel over N eager control steps and sums them per
+family (broad and narrow phase, constraint assembly, the solver's iterations and line search, integration, ...:
+:data:`KERNEL_FAMILIES`). ``variants=[...]`` repeats every row (and the profiles) once per set of scene settings
+over ``scene.*``, so that levers are measured alone against the baseline on the same card in one run. ``profile=N`` splits
 one training iteration at N worlds into its phases (each phase synchronised, so the sum is a little above the
 free-running iteration). Rates are control steps x worlds per second of wall time, synchronised. Memory is what
 the device has in use at the end of the row (cudaMemGetInfo), earlier rows freed.
@@ -22,10 +26,12 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 import sys
 import time
 
 from .config import BenchConfig, SceneConfig, parse_options
+from .config.tools import scene_variant
 from .runs import UsageError
 
 USAGE = "usage: python -m balance.bench [key=value ...], e.g. worlds=[1024,4096] substeps=[3,4] env=true ppo=3"
@@ -323,6 +329,69 @@ def profile_iteration(env, iterations: int = 2) -> dict:
     return ms
 
 
+#: (prefix of the Python module that defines a Warp kernel, its family in the kernel profile); the first match wins
+KERNEL_FAMILIES = (
+    ("mujoco_warp._src.collision_driver", "collision: broad phase"),
+    ("mujoco_warp._src.collision_", "collision: narrow phase"),
+    ("mujoco_warp._src.constraint", "constraint assembly"),
+    ("mujoco_warp._src.solver", "solver"),  # split by kernel name: LINE_SEARCH or not
+    ("mujoco_warp._src.smooth", "kinematics and dynamics (smooth)"),
+    ("mujoco_warp._src.forward", "integration (forward)"),
+    ("mujoco_warp._src.", "MuJoCo Warp, other"),
+    ("newton.", "Newton: state and control transfer"),
+    ("balance.", "ours: pushes and overflow flags"),
+)
+#: the solver's kernels whose name has this are its line search
+LINE_SEARCH = "linesearch"
+_HASH = re.compile(r"_[0-9a-f]{7,}$")
+
+
+def module_family(module: str, key: str) -> str:
+    """The family of a kernel named ``key`` defined in the Python module ``module`` (:data:`KERNEL_FAMILIES`)."""
+    for prefix, family in KERNEL_FAMILIES:
+        if module.startswith(prefix):
+            if family == "solver":
+                return "solver: line search" if LINE_SEARCH in key else "solver: iterations (gradient, Hessian)"
+            return family
+    return module
+
+
+def kernel_families() -> dict[str, str]:
+    """Every loaded Warp kernel's name (as CUDA timing reports it, and without its hash) -> its family."""
+    import warp._src.context as ctx
+
+    out = {}
+    for module in list(ctx.user_modules.values()):
+        for kernel in list(getattr(module, "kernels", {}).values()):
+            family = module_family(getattr(kernel.func, "__module__", "") or module.name, kernel.key)
+            out.setdefault(kernel.key, family)
+            try:
+                out.setdefault(kernel.get_mangled_name(), family)
+            except RuntimeError:  # a kernel never built has no hash yet: its key alone names it
+                pass
+    return out
+
+
+def family_of(name: str, families: dict[str, str]) -> str:
+    """The family of a kernel timing row's ``name`` ("forward kernel <mangled name>"; unknown: "other")."""
+    bare = name.removeprefix("forward kernel ").removeprefix("backward kernel ")
+    return families.get(bare) or families.get(_HASH.sub("", bare)) or "other"
+
+
+def aggregate_families(rows: list[dict], families: dict[str, str]) -> list[dict]:
+    """Kernel rows (:func:`aggregate_timing`'s) summed per family: ``family``, ``kernels`` (distinct names),
+    ``calls``, ``ms``, ``share``, largest first."""
+    tot: dict[str, list] = {}
+    for r in rows:
+        t = tot.setdefault(family_of(r["name"], families), [0, 0.0, 0.0, 0.0])
+        t[0] += 1
+        t[1] += r["calls"]
+        t[2] += r["ms"]
+        t[3] += r["share"]
+    out = [dict(family=f, kernels=k, calls=c, ms=ms, share=sh) for f, (k, c, ms, sh) in tot.items()]
+    return sorted(out, key=lambda r: -r["ms"])
+
+
 def aggregate_timing(results) -> list[dict]:
     """Warp activity timings (``wp.timing_end()`` results: ``.name``, ``.elapsed`` [ms]) -> one row per name,
     ``calls``, ``ms`` (sum) and ``share`` of the total, largest first."""
@@ -354,26 +423,54 @@ def kernel_profile(worlds: int, substeps: int, device: str, steps: int, warmup: 
     for r in rows:
         r["ms"] /= steps
         r["calls"] /= steps
-    return dict(worlds=worlds, substeps=substeps, ms_per_step=sum(r["ms"] for r in rows), kernels=rows)
+    fam = kernel_families()
+    for r in rows:
+        r["family"] = family_of(r["name"], fam)
+    return dict(
+        worlds=worlds,
+        substeps=substeps,
+        ms_per_step=sum(r["ms"] for r in rows),
+        families=aggregate_families(rows, fam),
+        kernels=rows,
+    )
 
 
 def kernel_table(prof: dict, name: str, top: int = 25) -> list[str]:
+    """:func:`kernel_profile`'s result as Markdown: the ``top`` kernels (the rest in one row), then, when the
+    profile has them, the kernel families."""
+    fam = "family" in (prof["kernels"][0] if prof["kernels"] else {})
     lines = [
         "",
         f"GPU time per kernel, physics-only control step at {prof['worlds']} worlds "
         f"({prof['substeps']} substeps, eager) on {name}: {prof['ms_per_step']:.2f} ms of kernels per step",
         "",
-        "| kernel | launches per step | ms per step | share |",
-        "|---|---|---|---|",
+        "| kernel | launches per step | ms per step | share |" + (" family |" if fam else ""),
+        "|---|---|---|---|" + ("---|" if fam else ""),
     ]
     for r in prof["kernels"][:top]:
-        lines.append(f"| {r['name']} | {r['calls']:.0f} | {r['ms']:.3f} | {100 * r['share']:.1f} % |")
+        lines.append(
+            f"| {r['name']} | {r['calls']:.0f} | {r['ms']:.3f} | {100 * r['share']:.1f} % |"
+            + (f" {r['family']} |" if fam else "")
+        )
     rest = prof["kernels"][top:]
     if rest:
         lines.append(
             f"| ({len(rest)} others) | {sum(r['calls'] for r in rest):.0f} | "
-            f"{sum(r['ms'] for r in rest):.3f} | {100 * sum(r['share'] for r in rest):.1f} % |"
+            f"{sum(r['ms'] for r in rest):.3f} | {100 * sum(r['share'] for r in rest):.1f} % |" + (" |" if fam else "")
         )
+    if prof.get("families"):
+        lines += [
+            "",
+            f"The same per kernel family (the MuJoCo Warp, Newton or balance module that defines each kernel; "
+            f"the solver's kernels named *{LINE_SEARCH}* are its line search):",
+            "",
+            "| family | kernels | launches per step | ms per step | share |",
+            "|---|---|---|---|---|",
+        ]
+        lines += [
+            f"| {r['family']} | {r['kernels']} | {r['calls']:.0f} | {r['ms']:.3f} | {100 * r['share']:.1f} % |"
+            for r in prof["families"]
+        ]
     return lines
 
 
@@ -400,9 +497,12 @@ def main(argv=None) -> int:
 
 def run(args: BenchConfig) -> list[dict]:
     """Time every row of ``args`` (printed as they finish; the table and rows written to ``md`` and ``json``);
-    returns the rows."""
+    returns the rows. With ``variants`` the rows come once for ``scene`` alone (variant ``baseline``) and once per
+    variant (its settings over ``scene``'s), each set with its own profile and kernel profile."""
     scene = dict(args.scene)
     substeps = args.substeps if args.substeps is not None else [SceneConfig.substeps]
+    sets = [("baseline", {})] + [(v, scene_variant(v)) for v in args.variants]
+    labelled = bool(args.variants)
 
     import warp as wp
 
@@ -414,77 +514,75 @@ def run(args: BenchConfig) -> list[dict]:
     name = _device_name(device)
     rows = []
     header = [
-        "| device | kind | worlds | substeps | env steps/s | ms/step | GPU mem used [GiB] |",
-        "|---|---|---|---|---|---|---|",
+        "| device |" + (" variant |" if labelled else "") + " kind | worlds | substeps | env steps/s | ms/step | "
+        "GPU mem used [GiB] |",
+        "|---|---|---|---|---|---|---|" + ("---|" if labelled else ""),
     ]
     if scene:
         header = [f"Scene settings: {' '.join(f'{k}={v}' for k, v in scene.items())}", ""] + header
     lines = list(header)
     print("\n".join(header))
-    for sub in substeps:
-        for n in args.worlds:
-            got = []
-            if args.env:
-                try:
-                    got = bench_env(
-                        n,
-                        sub,
-                        device,
-                        args.steps,
-                        args.warmup,
-                        mode=args.mode,
-                        ppo_iterations=args.ppo,
-                        profile=args.profile == n,
-                        scene=scene,
-                        ppo_compile=args.ppo_compile,
-                        ppo_updates=tuple(args.ppo_update),
+    extra = []  # the profile and kernel tables, after the rows
+    for label, variant in sets:
+        sc = {**scene, **variant}
+        for sub in substeps:
+            for n in args.worlds:
+                got = []
+                if args.env:
+                    try:
+                        got = bench_env(
+                            n,
+                            sub,
+                            device,
+                            args.steps,
+                            args.warmup,
+                            mode=args.mode,
+                            ppo_iterations=args.ppo,
+                            profile=args.profile == n,
+                            scene=sc,
+                            ppo_compile=args.ppo_compile,
+                            ppo_updates=tuple(args.ppo_update),
+                        )
+                    except Exception as e:  # report and go on: one row failing (e.g. memory) is a result too
+                        got = [_failed(f"env ({args.mode})", n, sub, e)]
+                if not args.env or "error" in got[0]:
+                    try:
+                        got.insert(0, bench_physics(n, sub, device, args.steps, args.warmup, **sc))
+                    except Exception as e:
+                        got.insert(0, _failed("physics", n, sub, e))
+                mem = _mem_gib(device)
+                for row in got:
+                    row["device"] = name
+                    row["mem_gib"] = mem
+                    row["scene"] = sc
+                    if labelled:
+                        row["variant"] = label
+                    rows.append(row)
+                    line = (
+                        f"| {name} |"
+                        + (f" {label} |" if labelled else "")
+                        + f" {row['kind']} | {n} | {sub} | {row['steps_per_s']:,.0f} | "
+                        f"{row['ms_per_step']:.2f} | {row['mem_gib']:.2f} |"
+                        + (f" {row['error']}" if "error" in row else "")
                     )
-                except Exception as e:  # report and go on: one row failing (e.g. memory) is a result too
-                    got = [_failed(f"env ({args.mode})", n, sub, e)]
-            if not args.env or "error" in got[0]:
-                try:
-                    got.insert(0, bench_physics(n, sub, device, args.steps, args.warmup, **scene))
-                except Exception as e:
-                    got.insert(0, _failed("physics", n, sub, e))
-            mem = _mem_gib(device)
-            for row in got:
-                row["device"] = name
-                row["mem_gib"] = mem
-                row["scene"] = scene
-                rows.append(row)
-                line = (
-                    f"| {name} | {row['kind']} | {n} | {sub} | {row['steps_per_s']:,.0f} | "
-                    f"{row['ms_per_step']:.2f} | {row['mem_gib']:.2f} |"
-                    + (f" {row['error']}" if "error" in row else "")
-                )
-                lines.append(line)
-                print(line, flush=True)
-            del got
+                    lines.append(line)
+                    print(line, flush=True)
+                    if "profile" in row:
+                        extra += _profile_table(row, name, label if labelled else None)
+                del got
+                _release(device)
+        if args.kernels:
+            try:
+                kp = kernel_profile(args.worlds[0], substeps[0], device, args.kernels, args.warmup, **sc)
+            except ValueError as e:
+                raise UsageError(str(e)) from None
+            rows.append(
+                dict(kind="kernel profile", device=name, scene=sc, **kp, **({"variant": label} if labelled else {}))
+            )
+            extra += kernel_table(kp, name + (f", {label}" if labelled else ""))
             _release(device)
-    prof = [r for r in rows if "profile" in r]
-    if prof:
-        r = prof[0]
-        p = r["profile"]
-        lines += [
-            "",
-            f"One PPO iteration at {r['worlds']} worlds ({r['substeps']} substeps) on {name}, "
-            "each phase synchronised [ms]:",
-            "",
-            "| phase | ms per iteration | share |",
-            "|---|---|---|",
-        ]
-        lines += [f"| {k} | {v:.1f} | {100 * v / p['total']:.0f} % |" for k, v in p.items() if k != "total"]
-        lines.append(f"| total | {p['total']:.1f} | 100 % |")
-        print("\n".join(lines[-len(p) - 5 :]), flush=True)
-    if args.kernels:
-        try:
-            kp = kernel_profile(args.worlds[0], substeps[0], device, args.kernels, args.warmup, **scene)
-        except ValueError as e:
-            raise UsageError(str(e)) from None
-        rows.append(dict(kind="kernel profile", device=name, scene=scene, **kp))
-        tab = kernel_table(kp, name)
-        lines += tab
-        print("\n".join(tab), flush=True)
+    lines += extra
+    print("\n".join(extra), flush=True)
     if args.md:
         with open(args.md, "w") as f:
             f.write("\n".join(lines) + "\n")
@@ -492,6 +590,21 @@ def run(args: BenchConfig) -> list[dict]:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=1)
     return rows
+
+
+def _profile_table(row: dict, name: str, label: str | None) -> list[str]:
+    p = row["profile"]
+    return [
+        "",
+        f"One PPO iteration at {row['worlds']} worlds ({row['substeps']} substeps) on {name}"
+        + (f", {label}" if label else "")
+        + ", each phase synchronised [ms]:",
+        "",
+        "| phase | ms per iteration | share |",
+        "|---|---|---|",
+        *(f"| {k} | {v:.1f} | {100 * v / p['total']:.0f} % |" for k, v in p.items() if k != "total"),
+        f"| total | {p['total']:.1f} | 100 % |",
+    ]
 
 
 if __name__ == "__main__":

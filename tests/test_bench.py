@@ -55,6 +55,11 @@ def test_bench_writes_table(tmp_path, capsys):
         (["worlds=[2]", "scene.warp_speed=9"], "unknown key 'scene.warp_speed'; allowed: scene.roller_fixed, "),
         (["worlds=[2]", "scene.substeps=2"], "scene.substeps is not a bench setting; use substeps=[...]"),
         (["--worlds", "2"], "unknown argument '--worlds': options are key=value"),
+        (["variants=['substeps=2']"], "variants entry 'substeps=2': substeps is not a variant setting"),
+        (["variants=['iterations=0']"], "variants entry 'iterations=0': iterations=0 is not allowed"),
+        (["variants=['warp_speed=9']"], "variants entry 'warp_speed=9': unknown scene setting(s) warp_speed; allowed:"),
+        (["variants=['iterations']"], "variants entry 'iterations': 'iterations' is not key=value"),
+        (["variants=[3]"], "variants=[3] is not allowed; it must be a list of quoted scene settings"),
     ],
 )
 def test_bench_rejects_bad_options(argv, message, tmp_path, capsys):
@@ -84,6 +89,41 @@ def test_bench_scene_settings(tmp_path, capsys):
     assert rows[0]["scene"] == {"iterations": 5, "cone": "elliptic"} and rows[0]["steps_per_s"] > 0
     assert [r["substeps"] for r in rows] == [SceneConfig.substeps]  # no substeps=: the scene's default
     assert "Scene settings: iterations=5 cone=elliptic" in capsys.readouterr().out
+
+
+def test_bench_variants_each_get_their_rows(tmp_path, capsys):
+    """variants= benchmarks each set of scene settings over scene.* in the same run, labelled, the baseline first;
+    a variant the scene refuses is a row with its error, and the next variant still runs."""
+    out_json, out_md = tmp_path / "b.json", tmp_path / "b.md"
+    argv = [
+        "worlds=[2]",
+        "steps=2",
+        "warmup=1",
+        "device=cpu",
+        "scene.cone=elliptic",
+        f"json={out_json}",
+        f"md={out_md}",
+    ]
+    variants = "variants=['robot_contacts=feet','nconmax=2','iterations=5 ls_iterations=4']"
+    assert bench.main(argv + [variants]) == 0
+    rows = json.loads(out_json.read_text())
+    assert [r["variant"] for r in rows] == [
+        "baseline",
+        "robot_contacts=feet",
+        "nconmax=2",
+        "iterations=5 ls_iterations=4",
+    ]
+    assert [r["scene"] for r in rows] == [
+        {"cone": "elliptic"},
+        {"cone": "elliptic", "robot_contacts": "feet"},
+        {"cone": "elliptic", "nconmax": 2},
+        {"cone": "elliptic", "iterations": 5, "ls_iterations": 4},
+    ]
+    assert "error" in rows[2] and "scene.nconmax>=" in rows[2]["error"]  # the variant reached the scene
+    assert all(r["steps_per_s"] > 0 and "error" not in r for r in rows[:2] + rows[3:])
+    md = out_md.read_text()
+    assert "| device | variant | kind |" in md and "| robot_contacts=feet | physics | 2 |" in md
+    assert "| iterations=5 ls_iterations=4 | physics | 2 |" in md
 
 
 def test_bench_ppo_compiled_row(tmp_path):
@@ -142,3 +182,54 @@ def test_bench_kernels_needs_cuda(capsys):
     assert bench.main(["worlds=[2]", "kernels=3", "device=cpu"]) == 2
     err = capsys.readouterr().err.splitlines()
     assert err == ["error: kernels= needs a CUDA device (Warp's CUDA activity timing), got 'cpu'"]
+
+
+def test_kernel_families_of_the_scene_kernels():
+    """Every kernel the scene loads gets the family of the module that defines it (the solver's split into its line
+    search and the rest), found by the name CUDA timing reports, with or without its hash; the family table sums
+    the kernel rows as a numpy reference does."""
+    import numpy as np
+    from mujoco_warp._src import constraint, forward, smooth, solver
+
+    from balance import scene as scene_module
+
+    scene = bench._held_scene(2, 1, "cpu")
+    scene.step()
+    fam = bench.kernel_families()
+    expect = {
+        solver._linesearch_zero_jv: "solver: line search",
+        solver._inertia_scale: "solver: iterations (gradient, Hessian)",
+        constraint._zero_constraint_counts: "constraint assembly",
+        smooth._kinematics_branch: "kinematics and dynamics (smooth)",
+        forward._next_velocity: "integration (forward)",
+        scene_module._apply_push: "ours: pushes and overflow flags",
+    }
+    for kernel, family in expect.items():
+        assert bench.family_of(f"forward kernel {kernel.get_mangled_name()}", fam) == family, kernel.key
+        assert bench.family_of(f"forward kernel {kernel.key}_0123abcdef", fam) == family, kernel.key
+    assert bench.family_of("forward kernel no_such_kernel_0123abcdef", fam) == "other"
+    assert bench.module_family("mujoco_warp._src.collision_driver", "_nxn_broadphase") == "collision: broad phase"
+    assert bench.module_family("mujoco_warp._src.collision_primitive", "k") == "collision: narrow phase"
+    assert bench.module_family("mujoco_warp._src.passive", "k") == "MuJoCo Warp, other"
+    assert bench.module_family("newton._src.solvers.mujoco.solver_mujoco", "k") == "Newton: state and control transfer"
+
+    rng = np.random.default_rng(5)
+    names = [f"forward kernel {k.get_mangled_name()}" for k in expect] + ["forward kernel mystery_00aa11bb"]
+    ms, calls = rng.uniform(0.01, 1.0, len(names)), rng.integers(1, 40, len(names)).astype(float)
+    rows = [dict(name=n, calls=c, ms=m, share=m / ms.sum()) for n, c, m in zip(names, calls, ms)]
+    got = {r["family"]: r for r in bench.aggregate_families(rows, fam)}
+    labels = np.array([*expect.values(), "other"])
+    for family in set(labels):
+        sel = labels == family
+        assert got[family]["kernels"] == sel.sum()
+        np.testing.assert_allclose([got[family]["calls"], got[family]["ms"]], [calls[sel].sum(), ms[sel].sum()])
+    np.testing.assert_allclose(sum(r["share"] for r in got.values()), 1.0)
+    prof = dict(
+        worlds=2,
+        substeps=1,
+        ms_per_step=ms.sum(),
+        kernels=[dict(r, family=bench.family_of(r["name"], fam)) for r in rows],
+    )
+    prof["families"] = bench.aggregate_families(rows, fam)
+    lines = bench.kernel_table(prof, "gpu")
+    assert lines[3].endswith("| family |") and "| solver: line search | 1 |" in "\n".join(lines)

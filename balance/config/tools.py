@@ -11,6 +11,7 @@ from dataclasses import MISSING, dataclass
 from typing import Any, Dict, List, Optional, Tuple
 
 from .fields import (
+    Check,
     Choices,
     ConfigError,
     EffortLimit,
@@ -266,6 +267,45 @@ class PrecompileConfig(Settings):
             )
 
 
+def scene_variant(text: str) -> dict:
+    """One entry of the benchmark's ``variants``: space-separated ``key=value`` scene settings (Hydra's value
+    grammar), e.g. ``'iterations=5 ls_iterations=5'`` -> ``{"iterations": 5, "ls_iterations": 5}``, checked as
+    :class:`SceneConfig` settings; anything else is one :class:`ConfigError` line."""
+    from .hydra import parse_overrides
+
+    out = {}
+    for item in str(text).split():
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"variants entry {text!r}: {item!r} is not key=value")
+        if key == "substeps":
+            raise ConfigError(f"variants entry {text!r}: substeps is not a variant setting; use substeps=[...]")
+        out[key] = parse_overrides([item])[0].value()
+    if not out:
+        raise ConfigError("variants entries must not be empty; e.g. variants=['robot_contacts=feet','iterations=5']")
+    try:
+        SceneConfig.from_dict(out)
+    except ConfigError as e:
+        raise ConfigError(f"variants entry {text!r}: {e}") from None
+    return out
+
+
+class SceneVariants(Check):
+    """A list of :func:`scene_variant` strings (one string: a list of one)."""
+
+    def __call__(self, name, value, raw=None):
+        value = [value] if isinstance(value, str) else value
+        if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+            shown = raw if raw is not None else render(value)
+            raise ConfigError(
+                f"{name}={shown} is not allowed; it must be a list of quoted scene settings, "
+                f"e.g. {name}=['robot_contacts=feet','iterations=5 ls_iterations=5']"
+            )
+        for v in value:
+            scene_variant(v)
+        return list(value)
+
+
 @dataclass
 class BenchConfig(Settings):
     """Throughput benchmark options (``python -m balance.bench``)."""
@@ -300,6 +340,12 @@ class BenchConfig(Settings):
         "scene settings for every row, e.g. scene.iterations=10 scene.cone=elliptic",
         SceneKeys(SceneConfig),
         keys=SceneConfig,
+    )
+    variants: List[str] = setting(
+        [],
+        "scene settings benchmarked against scene.* alone in the same run, one set of rows each (space-separated "
+        "key=value), e.g. variants=['robot_contacts=feet','iterations=5 ls_iterations=5']",
+        SceneVariants(),
     )
     json: Optional[str] = setting(None, "write the rows to this JSON file")
     md: Optional[str] = setting(None, "write the table to this Markdown file")
