@@ -292,30 +292,44 @@ def export_policy(actor, out_dir: Path, sample_obs: torch.Tensor | None = None, 
 
         mlp = MlpPolicy(npz_path)
         err["numpy"] = float(np.abs(np.stack([mlp(row) for row in x.numpy()]) - ref).max())
-    info = {
-        "onnx": str(onnx_path),
-        "onnx_input_shape": _onnx_obs_shape(onnx_path),
-        "torchscript": str(jit_path),
-        "numpy": str(npz_path) if layers is not None else None,
-        "num_obs": n,
-        "num_actions": int(ref.shape[1]),
-        "input": "obs (batch, num_obs): the env's 'policy' observation, unnormalized",
-        "output": "actions (batch, num_actions): the policy mean, before the env's clipping",
-        "normalizer": "folded into the first linear layer",
-        "recurrent": None,
-        "onnx_runtime": runtime,
-        "checked_samples": int(x.shape[0]),
-        "max_abs_error": err,
-        "atol": atol,
-    }
-    _raise_on_mismatch(err, atol)
-    return info
+    return _checked_info(
+        (onnx_path, jit_path, npz_path if layers is not None else None),
+        n,
+        int(ref.shape[1]),
+        input="obs (batch, num_obs): the env's 'policy' observation, unnormalized",
+        output="actions (batch, num_actions): the policy mean, before the env's clipping",
+        normalizer="folded into the first linear layer",
+        recurrent=None,
+        runtime=runtime,
+        checked=int(x.shape[0]),
+        err=err,
+        atol=atol,
+    )
 
 
-def _raise_on_mismatch(err: dict, atol: float) -> None:
+def _checked_info(paths, num_obs, num_actions, *, input, output, normalizer, recurrent, runtime, checked, err, atol):
+    """The export's description (what the manifest's ``policy`` entry is built from) once the exports matched the
+    torch policy on ``checked`` samples; a max abs error ``err`` above ``atol`` raises instead."""
     bad = {k: v for k, v in err.items() if not v <= atol}
     if bad:
         raise RuntimeError(f"exported policy does not match the torch policy: max abs error {bad} > {atol}")
+    onnx_path, jit_path, npz_path = paths
+    return {
+        "onnx": str(onnx_path),
+        "onnx_input_shape": _onnx_obs_shape(onnx_path),
+        "torchscript": str(jit_path),
+        "numpy": None if npz_path is None else str(npz_path),
+        "num_obs": num_obs,
+        "num_actions": num_actions,
+        "input": input,
+        "output": output,
+        "normalizer": normalizer,
+        "recurrent": recurrent,
+        "onnx_runtime": runtime,
+        "checked_samples": checked,
+        "max_abs_error": err,
+        "atol": atol,
+    }
 
 
 #: one check sequence: observations (T, B, num_obs) and {step t: the envs whose episode starts at t (state zeroed)}
@@ -452,36 +466,31 @@ def _export_recurrent(actor, out_dir: Path, sample_obs, atol: float) -> dict:
         err["numpy"] = _max_error(ref, _numpy_steps(npz_path, seqs))
     shape = [model.num_layers, "batch", model.hidden_dim]
     dims = "(num_layers, batch, hidden_dim)"
-    info = {
-        "onnx": str(onnx_path),
-        "onnx_input_shape": _onnx_obs_shape(onnx_path),
-        "torchscript": str(jit_path),
-        "numpy": str(npz_path) if layers is not None else None,
-        "num_obs": n,
-        "num_actions": int(ref[0][0][0].shape[1]),
-        "input": (
+    return _checked_info(
+        (onnx_path, jit_path, npz_path if layers is not None else None),
+        n,
+        int(ref[0][0][0].shape[1]),
+        input=(
             f"obs (batch, num_obs): the env's 'policy' observation, unnormalized; {', '.join(state_in)} {dims}: the "
             f"recurrent state, zeros at the start of every episode, then the previous step's {', '.join(state_out)}"
         ),
-        "output": (
+        output=(
             f"actions (batch, num_actions): the policy mean, before the env's clipping; {', '.join(state_out)} "
             f"{dims}: the recurrent state after this step, the next step's {', '.join(state_in)}"
         ),
-        "normalizer": "folded into the first recurrent layer's input weights",
-        "recurrent": {
+        normalizer="folded into the first recurrent layer's input weights",
+        recurrent={
             "type": model.rnn_type,
             "hidden_dim": model.hidden_dim,
             "num_layers": model.num_layers,
             "state": list(names),
             "state_shape": shape,
         },
-        "onnx_runtime": runtime,
-        "checked_samples": int(sum(x.shape[0] * x.shape[1] for x, _ in seqs)),
-        "max_abs_error": err,
-        "atol": atol,
-    }
-    _raise_on_mismatch(err, atol)
-    return info
+        runtime=runtime,
+        checked=int(sum(x.shape[0] * x.shape[1] for x, _ in seqs)),
+        err=err,
+        atol=atol,
+    )
 
 
 def action_mapping(mode_name: str) -> dict:

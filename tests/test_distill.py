@@ -10,6 +10,7 @@ import shutil
 import pytest
 import torch
 import yaml
+from _tiny_run import tiny_teacher
 
 from balance import training
 from balance.cli import UsageError
@@ -17,7 +18,6 @@ from balance.config import ConfigError
 from balance.outputs import sha256
 from balance.runner import BalanceRunner
 
-TEACHER = ["mode=PLS-R", "num_envs=8", "num_steps_per_env=8", "max_iterations=2", "device=cpu", "seed=4"]
 STUDENT = [
     "mode=PLS-R",
     "obs=deployable",
@@ -44,7 +44,7 @@ def _first_weight(sd):
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory, cpu):
     base = tmp_path_factory.mktemp("distill")
-    teacher = training.main(TEACHER + [f"run_dir={base / 'teacher'}"])
+    teacher = tiny_teacher(tmp_path_factory.getbasetemp())
     student = training.main(STUDENT + [f"teacher={teacher}", f"run_dir={base / 'student'}"])
     return base, teacher, student
 

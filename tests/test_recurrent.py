@@ -8,13 +8,13 @@ import re
 import pytest
 import torch
 import yaml
+from _tiny_run import TEACHER, tiny_teacher
 from tensordict import TensorDict
 
 from balance import evaluation, player, sim2sim, training
 from balance.cli import UsageError
 from balance.config import ConfigError
 
-TEACHER = ["mode=PLS-R", "num_envs=8", "num_steps_per_env=8", "max_iterations=2", "device=cpu", "seed=4"]
 RNN = ["rnn_type=gru", "rnn_hidden_dim=16", "hidden_dims=[32,16]"]
 STUDENT = [
     "mode=PLS-R",
@@ -35,7 +35,7 @@ STUDENT = [
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory, cpu):
     base = tmp_path_factory.mktemp("recurrent")
-    teacher = training.main(TEACHER + [f"run_dir={base / 'teacher'}"])
+    teacher = tiny_teacher(tmp_path_factory.getbasetemp())
     student = training.main(STUDENT + [f"teacher={teacher}", f"run_dir={base / 'student'}"])
     return base, teacher, student
 
