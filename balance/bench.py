@@ -13,10 +13,11 @@ two more rows on the same env: rsl-rl's ``OnPolicyRunner.learn`` (the training c
 inference, storage, GAE, 4 epochs of updates, logging) over K timed iterations after one warm-up, once with our
 sync-free logger (what ``train.py`` uses) and once with rsl-rl's stock per-step bookkeeping (two host syncs per
 step); ``ppo_compile=MODE`` and ``ppo_update=[sync_free,graph]`` add a row each (torch.compile'd networks; each
-``ppo_update``). ``kernels=N`` (CUDA) times every physics kernel over N eager control steps and sums them per
-family (broad and narrow phase, constraint assembly, the solver's iterations and line search, integration, ...:
-:data:`KERNEL_FAMILIES`). ``variants=[...]`` repeats every row (and the profiles) once per set of scene settings
-over ``scene.*``, so that levers are measured alone against the baseline on the same card in one run. ``profile=N`` splits
+``ppo_update``). ``kernels=N`` (CUDA) times every kernel of the env step (physics and ours) over N eager control
+steps under the random actions, on the env's diverse worlds, and sums them per family (broad and narrow phase,
+constraint assembly, the solver's iterations and line search, integration, ...: :data:`KERNEL_FAMILIES`).
+``variants=[...]`` repeats every row (and the profiles) once per set of scene settings over ``scene.*``, so that
+levers are measured alone against the baseline on the same card in one run. ``profile=N`` splits
 one training iteration at N worlds into its phases (each phase synchronised, so the sum is a little above the
 free-running iteration). Rates are control steps x worlds per second of wall time, synchronised. Memory is what
 the device has in use at the end of the row (cudaMemGetInfo), earlier rows freed.
@@ -107,6 +108,22 @@ def bench_physics(worlds: int, substeps: int, device: str, steps: int, warmup: i
     )
 
 
+def _random_steps(env):
+    """A function that steps ``env`` once with the benchmark's random actions (uniform in [-1, 1], 64 batches drawn
+    from seed 0, taken in turn)."""
+    import torch
+
+    gen = torch.Generator(device=env.device).manual_seed(0)
+    acts = torch.rand((64, env.num_envs, env.num_actions), generator=gen, device=env.device) * 2 - 1
+    k = [0]
+
+    def step():
+        env.step(acts[k[0] % len(acts)])
+        k[0] += 1
+
+    return step
+
+
 def bench_env(
     worlds: int,
     substeps: int,
@@ -122,20 +139,12 @@ def bench_env(
 ) -> list[dict]:
     """Full env step with random actions, then physics-only on the same scene (one build for both rows), then
     (``ppo_iterations`` > 0) end-to-end PPO on the same env and (``profile``) the phase split of one iteration."""
-    import torch
     import warp as wp
 
     from . import make_env
 
     env = make_env(mode=mode, num_envs=worlds, device=device, scene={**(scene or {}), "substeps": substeps})
-    gen = torch.Generator(device=env.device).manual_seed(0)
-    acts = torch.rand((64, worlds, env.num_actions), generator=gen, device=env.device) * 2 - 1
-    k = [0]
-
-    def step():
-        env.step(acts[k[0] % len(acts)])
-        k[0] += 1
-
+    step = _random_steps(env)
     sync = lambda: wp.synchronize_device(device)  # noqa: E731
     dt_env = _timeit(step, sync, steps, warmup)
     env.scene.check_capacity()
@@ -339,7 +348,7 @@ KERNEL_FAMILIES = (
     ("mujoco_warp._src.forward", "integration (forward)"),
     ("mujoco_warp._src.", "MuJoCo Warp, other"),
     ("newton.", "Newton: state and control transfer"),
-    ("balance.", "ours: pushes and overflow flags"),
+    ("balance.", "ours: the env's kernels, pushes, overflow flags"),
 )
 #: the solver's kernels whose name has this are its line search
 LINE_SEARCH = "linesearch"
@@ -405,21 +414,32 @@ def aggregate_timing(results) -> list[dict]:
     return sorted(rows, key=lambda r: -r["ms"])
 
 
-def kernel_profile(worlds: int, substeps: int, device: str, steps: int, warmup: int, **scene_kw) -> dict:
-    """GPU time per kernel of the physics-only control step (eager, not captured, so every launch is timed by
-    Warp's CUDA activity timing): ``{"ms_per_step": kernel ms per control step, "kernels": aggregate_timing rows
-    with ms per control step}``. CUDA only."""
+def kernel_profile(
+    worlds: int, substeps: int, device: str, steps: int, warmup: int, mode: str = "PLS-R", **scene_kw
+) -> dict:
+    """GPU time per kernel of the env step under the benchmark's random actions (eager, not captured, so every
+    launch is timed by Warp's CUDA activity timing): ``{"ms_per_step": kernel ms per control step, "families":
+    :func:`aggregate_families` rows, "kernels": aggregate_timing rows with ms and launches per control step, each
+    with its family}``. On the env's own diverse worlds, not the held scene of the physics-only rows: there every
+    world is the same and the solver converges in ~1 iteration, while under random actions a world takes ~3 and the
+    slowest of 4096 ~7 (``results/solver_iterations/``); the solver's iteration kernels' launches per step show the
+    loop count. CUDA only."""
     import warp as wp
 
     if not wp.get_device(device).is_cuda:
         raise ValueError(f"kernels= needs a CUDA device, got {device!r}")
-    scene = _held_scene(worlds, substeps, device, **scene_kw)
+    from . import make_env
+
+    env = make_env(mode=mode, num_envs=worlds, device=device, scene={**scene_kw, "substeps": substeps}, capture=False)
+    step = _random_steps(env)
     for _ in range(warmup):
-        scene.step()
+        step()
+    wp.synchronize_device(device)
     wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
     for _ in range(steps):
-        scene.step()
+        step()
     rows = aggregate_timing(wp.timing_end())
+    env.scene.check_capacity()
     for r in rows:
         r["ms"] /= steps
         r["calls"] /= steps
@@ -441,7 +461,7 @@ def kernel_table(prof: dict, name: str, top: int = 25) -> list[str]:
     fam = "family" in (prof["kernels"][0] if prof["kernels"] else {})
     lines = [
         "",
-        f"GPU time per kernel, physics-only control step at {prof['worlds']} worlds "
+        f"GPU time per kernel, env step under random actions at {prof['worlds']} worlds "
         f"({prof['substeps']} substeps, eager) on {name}: {prof['ms_per_step']:.2f} ms of kernels per step",
         "",
         "| kernel | launches per step | ms per step | share |" + (" family |" if fam else ""),
@@ -573,7 +593,7 @@ def run(args: BenchConfig) -> list[dict]:
                 _release(device)
         if args.kernels:
             try:
-                kp = kernel_profile(args.worlds[0], substeps[0], device, args.kernels, args.warmup, **sc)
+                kp = kernel_profile(args.worlds[0], substeps[0], device, args.kernels, args.warmup, args.mode, **sc)
             except ValueError as e:
                 raise UsageError(str(e)) from None
             rows.append(

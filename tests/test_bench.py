@@ -202,7 +202,7 @@ def test_kernel_families_of_the_scene_kernels():
         constraint._zero_constraint_counts: "constraint assembly",
         smooth._kinematics_branch: "kinematics and dynamics (smooth)",
         forward._next_velocity: "integration (forward)",
-        scene_module._apply_push: "ours: pushes and overflow flags",
+        scene_module._apply_push: "ours: the env's kernels, pushes, overflow flags",
     }
     for kernel, family in expect.items():
         assert bench.family_of(f"forward kernel {kernel.get_mangled_name()}", fam) == family, kernel.key

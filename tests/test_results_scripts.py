@@ -16,14 +16,7 @@ def test_action_saturation_reports_every_action_of_a_committed_checkpoint():
     """results/paper_budget/action_saturation.py on a committed PLS-RP checkpoint (2 worlds x 4 steps): one row per
     action of the mode, shares in [0, 1], and the checkpoint's own std per action."""
     ckpt = "results/paper_budget/records/PLS-RP/s1/model_2249.pt"
-    out = subprocess.run(
-        [sys.executable, "results/paper_budget/action_saturation.py", "2", "4", ckpt],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=600,
-        env=dict(os.environ, PYTHONPATH=f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"),
-    )
+    out = _script("results/paper_budget/action_saturation.py", "2", "4", ckpt)
     assert out.returncode == 0, out.stderr[-2000:]
     rows = [r.split("|")[1:-1] for r in out.stdout.splitlines() if r.startswith("| ") and "_joint" in r]
     std = torch.load(ROOT / ckpt, weights_only=False, map_location="cpu")["actor_state_dict"]["distribution.std_param"]
@@ -32,3 +25,39 @@ def test_action_saturation_reports_every_action_of_a_committed_checkpoint():
         share, mean_abs, largest, got_std = (float(x) for x in r[1:])
         assert 0.0 <= share <= 1.0 and 0.0 <= mean_abs <= largest + 0.05
         assert abs(got_std - s) <= 5e-4
+
+
+def _script(*args, timeout=900):
+    return subprocess.run(
+        [sys.executable, *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=dict(os.environ, PYTHONPATH=f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"),
+    )
+
+
+def test_solver_iterations_compares_every_variant_against_a_repeatable_default():
+    """results/solver_iterations/solver_iterations.py (2 worlds x 3 control steps under run 5's policy): the default step taken twice
+    from one state agrees to the bit, a variant of 20 iterations changes nothing, and a cap of 2 iterations is never
+    exceeded."""
+    out = _script("results/solver_iterations/solver_iterations.py", "policy", "2", "3")
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "differs by at most 0.0e+00 in a joint velocity" in out.stdout
+    rows = {r.split("|")[1].strip(): r.split("|")[2:-1] for r in out.stdout.splitlines() if r.startswith("| ")}
+    assert rows["ls_iterations 5"][2].strip() == "0.0e+00 / 0.0e+00 / 0.0e+00"  # the solver never needs 5 here
+    assert int(rows["iterations 2"][0].split("/")[1]) <= 2 and int(rows["default (20, 10, 1e-8)"][0].split("/")[1]) > 2
+
+
+def test_rollout_fingerprint_of_one_stack_matches_itself(tmp_path):
+    """results/warp_release/rollout_fingerprint.py: two recordings on one software stack compare identical (exit 0); a recording
+    of another mode does not (exit 1)."""
+    a, b, c = (str(tmp_path / f"{k}.npz") for k in "abc")
+    for path, mode in ((a, "PLS-R"), (b, "PLS-R"), (c, "PLS-RP")):
+        rec = _script("results/warp_release/rollout_fingerprint.py", "record", path, mode, "2", "20")
+        assert rec.returncode == 0, rec.stderr[-2000:]
+    same = _script("results/warp_release/rollout_fingerprint.py", "compare", a, b)
+    assert same.returncode == 0 and same.stdout.count("identical") == 3, same.stdout
+    other = _script("results/warp_release/rollout_fingerprint.py", "compare", a, c)
+    assert other.returncode == 1 and "differ" in other.stdout, other.stdout
