@@ -345,7 +345,9 @@ KERNEL_FAMILIES = (
     ("mujoco_warp._src.constraint", "constraint assembly"),
     ("mujoco_warp._src.solver", "solver"),  # split by kernel name: LINE_SEARCH or not
     ("mujoco_warp._src.smooth", "kinematics and dynamics (smooth)"),
-    ("mujoco_warp._src.forward", "integration (forward)"),
+    ("mujoco_warp._src.forward", "actuation and integration (forward)"),
+    ("mujoco_warp._src.derivative", "implicit integration's derivatives"),
+    ("mujoco_warp._src.passive", "passive forces (gravity, springs, damping)"),
     ("mujoco_warp._src.", "MuJoCo Warp, other"),
     ("newton.", "Newton: state and control transfer"),
     ("balance.", "ours: the env's kernels, pushes, overflow flags"),

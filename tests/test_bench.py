@@ -201,7 +201,7 @@ def test_kernel_families_of_the_scene_kernels():
         solver._inertia_scale: "solver: iterations (gradient, Hessian)",
         constraint._zero_constraint_counts: "constraint assembly",
         smooth._kinematics_branch: "kinematics and dynamics (smooth)",
-        forward._next_velocity: "integration (forward)",
+        forward._next_velocity: "actuation and integration (forward)",
         scene_module._apply_push: "ours: the env's kernels, pushes, overflow flags",
     }
     for kernel, family in expect.items():
@@ -210,7 +210,8 @@ def test_kernel_families_of_the_scene_kernels():
     assert bench.family_of("forward kernel no_such_kernel_0123abcdef", fam) == "other"
     assert bench.module_family("mujoco_warp._src.collision_driver", "_nxn_broadphase") == "collision: broad phase"
     assert bench.module_family("mujoco_warp._src.collision_primitive", "k") == "collision: narrow phase"
-    assert bench.module_family("mujoco_warp._src.passive", "k") == "MuJoCo Warp, other"
+    assert bench.module_family("mujoco_warp._src.passive", "k") == "passive forces (gravity, springs, damping)"
+    assert bench.module_family("mujoco_warp._src.support", "k") == "MuJoCo Warp, other"
     assert bench.module_family("newton._src.solvers.mujoco.solver_mujoco", "k") == "Newton: state and control transfer"
 
     rng = np.random.default_rng(5)
