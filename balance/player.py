@@ -133,6 +133,47 @@ def build_actor(train_cfg: dict, device: str):
     return model(obs, {"actor": ["policy"]}, "actor", mode.num_actions, **kw).to(device).eval()
 
 
+def checkpoint_env(path, num_envs: int, device: str = "cpu", seed: int = 3, **overrides):
+    """A checkpoint's env as it was trained (its env settings, ``overrides`` over them, the env's ``seed``) and its
+    actor with the checkpoint's weights: ``(env, actor, train_cfg, checkpoint)`` (the analysis scripts under
+    ``results/``)."""
+    from omegaconf import OmegaConf
+
+    from . import make_env
+
+    found = runs.find_checkpoint(path)
+    ckpt = runs.load_checkpoint(found)
+    cfg = runs.checkpoint_config(ckpt, found)
+    over = {**train_config.env_overrides(OmegaConf.create(cfg)), "seed": seed, **overrides}
+    env = make_env(cfg["mode"], num_envs, device=device, **over)
+    actor = build_actor(cfg, device)
+    actor.load_state_dict(runs.policy_state_dict(ckpt))
+    return env, actor, cfg, ckpt
+
+
+def drive(env, actor, steps: int, push_std: float = 0.0, push_every: int = 120, push_at: int = 60, seed: int = 0):
+    """Step ``env`` ``steps`` times and yield ``(t, actions, obs, rewards, dones)`` after each step: the actor's
+    deterministic actions on the current observation (``actor=None``: uniform random actions in [-1, 1] from a torch
+    generator seeded with ``seed``), and with ``push_std`` > 0 a horizontal push at the torso, N(0, ``push_std``) N
+    per axis from a numpy generator seeded with ``seed``, for the one control step ``t % push_every == push_at``
+    (none otherwise)."""
+    import numpy as np
+    import torch
+
+    gen, rng = torch.Generator().manual_seed(seed), np.random.default_rng(seed)
+    n = env.num_envs
+    obs = env.get_observations()
+    for t in range(steps):
+        with torch.no_grad():
+            a = actor(obs) if actor is not None else torch.rand((n, env.num_actions), generator=gen) * 2 - 1
+        push = np.zeros((n, 3), np.float32)
+        if push_std > 0 and t % push_every == push_at:
+            push[:, :2] = rng.normal(0.0, push_std, (n, 2))
+        env.scene.push_force.assign(push)
+        obs, rew, done, _ = env.step(a.to(env.device))
+        yield t, a, obs, rew, done
+
+
 def _make_env(train_cfg: dict, opts: PlayConfig, num_envs: int, device: str, seed: int, time_out: bool):
     from . import make_env
 

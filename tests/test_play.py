@@ -579,3 +579,27 @@ def test_play_script_bad_input(case, ckpt, tmp_path):
     assert len(errors) == 1 and re.search(pattern, errors[0]), r.stderr
     assert "Traceback" not in r.stderr
     assert not (tmp_path / "eval.json").exists()
+
+
+# ---------------------------------------------------------------------------------------------------- analysis drivers
+def test_checkpoint_env_and_drive_act_and_push_as_asked():
+    """player.checkpoint_env builds a committed checkpoint's env and actor with its weights; player.drive steps it
+    with the actor's deterministic actions on the last observation (or seeded uniform random actions), and pushes
+    horizontally, N(0, push_std) per axis from a seeded generator, exactly on the scheduled steps."""
+    path = "results/pls_r/run5_sub3_s42/model_1144.pt"
+    env, actor, cfg, ckpt = player.checkpoint_env(ROOT / path, 2)
+    assert cfg["mode"] == "PLS-R" and env.num_envs == 2 and env.cfg.seed == 3
+    assert all(torch.equal(v, ckpt["actor_state_dict"][k]) for k, v in actor.state_dict().items())
+    rng, prev, pushes = np.random.default_rng(0), env.get_observations(), []
+    for _, a, obs, *_ in player.drive(env, actor, 7, push_std=40.0, push_every=3, push_at=1):
+        with torch.no_grad():
+            assert torch.equal(a, actor(prev))
+        pushes.append(env.scene.push_force.numpy().copy())
+        prev = obs
+    pushes = np.array(pushes)
+    assert not pushes[[0, 2, 3, 5, 6]].any() and not pushes[..., 2].any()
+    np.testing.assert_array_equal(pushes[[1, 4], :, :2], np.float32([rng.normal(0.0, 40.0, (2, 2)) for _ in range(2)]))
+    gen = torch.Generator().manual_seed(0)
+    for _, a, *_ in player.drive(env, None, 3):
+        assert torch.equal(a, torch.rand((2, env.num_actions), generator=gen) * 2 - 1)
+    assert not env.scene.push_force.numpy().any()

@@ -8,10 +8,8 @@ import sys
 
 import numpy as np
 import torch
-from omegaconf import OmegaConf
 
-from balance import cli, player, runs, train_config
-from balance.env import make_env
+from balance import cli, player
 from balance.modes import get_mode
 
 cli.quiet()
@@ -19,13 +17,7 @@ worlds, steps, paths = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3:]
 print(f"`python results/paper_budget/action_saturation.py {worlds} {steps} <checkpoint>`: {worlds} worlds x {steps}")
 print("control steps each, the deterministic policy (its mean, before the clip), episodes reset as they end.\n")
 for path in paths:
-    ckpt = runs.load_checkpoint(path)
-    cfg = runs.checkpoint_config(ckpt, runs.find_checkpoint(path))
-    env = make_env(
-        cfg["mode"], worlds, device="cpu", **{**train_config.env_overrides(OmegaConf.create(cfg)), "seed": 3}
-    )
-    actor = player.build_actor(cfg, "cpu")
-    actor.load_state_dict(runs.policy_state_dict(ckpt))
+    env, actor, cfg, ckpt = player.checkpoint_env(path, worlds)
     obs, mus = env.get_observations(), []
     for _ in range(steps):
         with torch.no_grad():

@@ -16,11 +16,8 @@ as if the worlds were independent."""
 import sys
 
 import numpy as np
-import torch
-from omegaconf import OmegaConf
 
-from balance import bench, player, runs, train_config
-from balance.env import make_env
+from balance import bench, player
 
 #: (label, iterations, ls_iterations, tolerance); the first is the scene's default
 VARIANTS = (
@@ -39,13 +36,7 @@ VARIANTS = (
 if len(sys.argv) != 4 or sys.argv[1] not in ("random", "policy", "held"):
     sys.exit("usage: python results/solver_iterations/solver_iterations.py random|policy|held WORLDS STEPS")
 who, n, steps = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
-path = runs.find_checkpoint("results/pls_r/run5_sub3_s42/model_1144.pt")
-ckpt = runs.load_checkpoint(path)
-cfg = runs.checkpoint_config(ckpt, path)
-overrides = {**train_config.env_overrides(OmegaConf.create(cfg)), "seed": 3, "capture": False}
-env = make_env(cfg["mode"], n, device="cpu", **overrides)
-actor = player.build_actor(cfg, "cpu")
-actor.load_state_dict(runs.policy_state_dict(ckpt))
+env, actor, *_ = player.checkpoint_env("results/pls_r/run5_sub3_s42/model_1144.pt", n, capture=False)
 # held: the benchmark's physics-only scene, every joint PD-held, every world the same
 scene = bench._held_scene(n, env.scene.cfg.substeps, "cpu") if who == "held" else env.scene
 solver = scene.solver
@@ -85,21 +76,14 @@ def compared_step(s_in, s_out, control, contacts, dt, **kw):
 
 
 solver.step = compared_step
-gen, rng = torch.Generator().manual_seed(0), np.random.default_rng(0)
-obs = env.get_observations()
 ends = 0
-for t in range(steps):
-    if who == "held":
+if who == "held":
+    for _ in range(steps):
         scene.step()
-        continue
-    with torch.no_grad():
-        a = actor(obs) if who == "policy" else torch.rand((n, env.num_actions), generator=gen) * 2 - 1
-    push = np.zeros((n, 3), np.float32)
-    if who == "policy" and t % 120 == 60:
-        push[:, :2] = rng.normal(0.0, 40.0, (n, 2))
-    env.scene.push_force.assign(push)
-    obs, _, done, _ = env.step(a)
-    ends += int(done.sum())
+else:
+    policy = who == "policy"
+    for *_, done in player.drive(env, actor if policy else None, steps, push_std=40.0 if policy else 0.0):
+        ends += int(done.sum())
 
 ref = np.concatenate(niter[VARIANTS[0][0]])
 print(
