@@ -423,9 +423,10 @@ def kernel_profile(
     launch is timed by Warp's CUDA activity timing): ``{"ms_per_step": kernel ms per control step, "families":
     :func:`aggregate_families` rows, "kernels": aggregate_timing rows with ms and launches per control step, each
     with its family}``. On the env's own diverse worlds, not the held scene of the physics-only rows: there every
-    world is the same and the solver converges in ~1 iteration, while under random actions a world takes ~3 and the
-    slowest of 4096 ~7 (``results/solver_iterations/``); the solver's iteration kernels' launches per step show the
-    loop count. CUDA only."""
+    world is the same, so a step's solver loop runs what one world needs (~1 iteration while the held robot stands,
+    2.5 on average over 200 steps through its fall), while under random actions a world takes ~3 and the slowest of
+    4096, which the loop waits for, ~7 (``results/solver_iterations/``); the solver's iteration kernels' launches
+    per step show the loop count. CUDA only."""
     import warp as wp
 
     if not wp.get_device(device).is_cuda:

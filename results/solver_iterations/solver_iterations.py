@@ -94,8 +94,11 @@ hist = np.bincount(ref, minlength=VARIANTS[0][1] + 1)
 print(f"iterations per world-substep at the default: mean {ref.mean():.2f}, max {ref.max()}; counts of 0..max:")
 print("  " + " ".join(f"{k}:{c}" for k, c in enumerate(hist) if c))
 cdf = np.cumsum(hist) / hist.sum()
-for worlds in (n, 4096, 16384):
-    print(f"  expected max over {worlds} worlds: {np.sum(1 - cdf[:-1] ** worlds):.2f}")
+if who == "held":  # every world the same: a step's loop runs as many iterations as each world needs
+    print(f"  every world the same: a substep's loop runs what one world needs, {ref.mean():.2f} on average")
+else:
+    for worlds in (n, 4096, 16384):
+        print(f"  expected max over {worlds} worlds: {np.sum(1 - cdf[:-1] ** worlds):.2f}")
 print()
 print(
     "| variant | iterations per world-substep: mean / max | at its cap | joint-velocity change vs the default in one "
