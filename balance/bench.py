@@ -434,14 +434,22 @@ def kernel_profile(
     from . import make_env
 
     env = make_env(mode=mode, num_envs=worlds, device=device, scene={**scene_kw, "substeps": substeps}, capture=False)
+    return profile_env_kernels(env, steps, warmup, lambda: wp.timing_begin(cuda_filter=wp.TIMING_KERNEL), wp.timing_end)
+
+
+def profile_env_kernels(env, steps: int, warmup: int, begin, end) -> dict:
+    """:func:`kernel_profile`'s measurement on a built (uncaptured) ``env``: ``warmup`` random-action steps, then
+    ``begin()``, ``steps`` timed steps, ``end()`` (-> timing results with ``.name`` and ``.elapsed`` [ms])."""
+    import warp as wp
+
     step = _random_steps(env)
     for _ in range(warmup):
         step()
-    wp.synchronize_device(device)
-    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
+    wp.synchronize_device(env.wp_device)
+    begin()
     for _ in range(steps):
         step()
-    rows = aggregate_timing(wp.timing_end())
+    rows = aggregate_timing(end())
     env.scene.check_capacity()
     for r in rows:
         r["ms"] /= steps
@@ -450,8 +458,8 @@ def kernel_profile(
     for r in rows:
         r["family"] = family_of(r["name"], fam)
     return dict(
-        worlds=worlds,
-        substeps=substeps,
+        worlds=env.num_envs,
+        substeps=env.scene.cfg.substeps,
         ms_per_step=sum(r["ms"] for r in rows),
         families=aggregate_families(rows, fam),
         kernels=rows,

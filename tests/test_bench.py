@@ -234,3 +234,35 @@ def test_kernel_families_of_the_scene_kernels():
     prof["families"] = bench.aggregate_families(rows, fam)
     lines = bench.kernel_table(prof, "gpu")
     assert lines[3].endswith("| family |") and "| solver: line search | 1 |" in "\n".join(lines)
+
+
+def test_the_kernel_profile_times_the_random_action_env_steps_and_sums_families():
+    """The kernel profile's measurement on a CPU env with a stand-in for Warp's CUDA timing: the timer opens after
+    the warm-up and closes after the timed steps, every kernel row is per control step with its family, and the
+    families sum the rows."""
+    from types import SimpleNamespace as R
+
+    from mujoco_warp._src import solver
+
+    import balance
+
+    env = balance.make_env("PLS-R", 2, device="cpu", capture=False)
+    calls, seen = [], []
+    name = f"forward kernel {solver._linesearch_zero_jv.get_mangled_name()}"
+
+    def end():
+        calls.append(("end", env._steps))
+        return [R(name=name, elapsed=0.5)] * 6 + [R(name="forward kernel mystery_00aa11bb", elapsed=1.0)] * 3
+
+    def begin():
+        calls.append(("begin", env._steps))
+        seen.append(env.scene.graph is None)
+
+    prof = bench.profile_env_kernels(env, 3, 2, begin, end)
+    assert calls == [("begin", 2), ("end", 5)] and seen == [True]  # eager: every launch is timed
+    rows = {r["name"]: r for r in prof["kernels"]}
+    assert rows[name]["calls"] == 2 and rows[name]["ms"] == 1.0 and rows[name]["family"] == "solver: line search"
+    assert rows["forward kernel mystery_00aa11bb"]["family"] == "other"
+    assert prof["ms_per_step"] == 2.0 and prof["worlds"] == 2 and prof["substeps"] == SceneConfig.substeps
+    fam = {r["family"]: r for r in prof["families"]}
+    assert fam["solver: line search"]["ms"] == 1.0 and fam["other"]["calls"] == 1
