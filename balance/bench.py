@@ -540,7 +540,7 @@ def run(args: BenchConfig) -> list[dict]:
     wp.config.log_level = wp.LOG_WARNING
     wp.init()
     device = args.device or ("cuda:0" if wp.is_cuda_available() else "cpu")
-    if args.kernels and not wp.get_device(device).is_cuda:
+    if args.kernels and not _has_cuda_timing(device):
         raise UsageError(f"kernels= needs a CUDA device (Warp's CUDA activity timing), got {device!r}")
     name = _device_name(device)
     rows = []
@@ -599,28 +599,42 @@ def run(args: BenchConfig) -> list[dict]:
                     lines.append(line)
                     print(line, flush=True)
                     if "profile" in row:
-                        extra += _profile_table(row, name, label if labelled else None)
+                        table = _profile_table(row, name, label if labelled else None)
+                        extra += table
+                        print("\n".join(table), flush=True)
                 del got
                 _release(device)
         if args.kernels:
+            tag = {"variant": label} if labelled else {}
             try:
                 kp = kernel_profile(args.worlds[0], substeps[0], device, args.kernels, args.warmup, args.mode, **sc)
-            except ValueError as e:
-                raise UsageError(str(e)) from None
-            rows.append(
-                dict(kind="kernel profile", device=name, scene=sc, **kp, **({"variant": label} if labelled else {}))
-            )
-            extra += kernel_table(kp, name + (f", {label}" if labelled else ""))
+                rows.append(dict(kind="kernel profile", device=name, scene=sc, **kp, **tag))
+                table = kernel_table(kp, name + (f", {label}" if labelled else ""))
+            except Exception as e:  # like a row: the error is the result, the other variants still run
+                rows.append(
+                    dict(_failed("kernel profile", args.worlds[0], substeps[0], e), device=name, scene=sc, **tag)
+                )
+                table = ["", f"Kernel profile{f' ({label})' if labelled else ''}: {rows[-1]['error']}"]
+            extra += table
+            print("\n".join(table), flush=True)
             _release(device)
-    lines += extra
-    print("\n".join(extra), flush=True)
+        _write(args, lines + extra, rows)  # after every set: what finished is on disk if a later set never ends
+    return rows
+
+
+def _has_cuda_timing(device) -> bool:
+    import warp as wp
+
+    return wp.get_device(device).is_cuda
+
+
+def _write(args: BenchConfig, lines: list[str], rows: list[dict]) -> None:
     if args.md:
         with open(args.md, "w") as f:
             f.write("\n".join(lines) + "\n")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=1)
-    return rows
 
 
 def _profile_table(row: dict, name: str, label: str | None) -> list[str]:

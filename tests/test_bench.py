@@ -266,3 +266,37 @@ def test_the_kernel_profile_times_the_random_action_env_steps_and_sums_families(
     assert prof["ms_per_step"] == 2.0 and prof["worlds"] == 2 and prof["substeps"] == SceneConfig.substeps
     fam = {r["family"]: r for r in prof["families"]}
     assert fam["solver: line search"]["ms"] == 1.0 and fam["other"]["calls"] == 1
+
+
+def test_a_failing_kernel_profile_is_a_row_and_every_set_is_written_when_done(tmp_path, monkeypatch, capsys):
+    """With kernels= and variants=, a variant whose kernel profile fails is a row with its error and the next variant
+    still runs; the table and rows are on disk after each set (a stand-in for the CUDA-only profile)."""
+    out_json, out_md = tmp_path / "b.json", tmp_path / "b.md"
+    seen = []
+
+    def fake_profile(worlds, substeps, device, steps, warmup, mode, **scene):
+        seen.append(json.loads(out_json.read_text()) if out_json.exists() else None)
+        if scene.get("iterations") == 4:
+            raise RuntimeError("no such luck")
+        kernels = [dict(name="forward kernel k_00aa11bb", calls=3.0, ms=0.5, share=1.0, family="other")]
+        return dict(worlds=worlds, substeps=substeps, ms_per_step=0.5, families=[], kernels=kernels)
+
+    monkeypatch.setattr(bench, "kernel_profile", fake_profile)
+    monkeypatch.setattr(bench, "_has_cuda_timing", lambda device: True)
+    argv = ["worlds=[2]", "steps=2", "warmup=1", "device=cpu", "kernels=2", f"json={out_json}", f"md={out_md}"]
+    assert bench.main(argv + ["variants=['iterations=4','iterations=5']"]) == 0
+    assert seen[0] is None and [r["variant"] for r in seen[1]] == ["baseline", "baseline"]  # written after set 1
+    rows = json.loads(out_json.read_text())
+    kinds = [(r["variant"], r["kind"]) for r in rows]
+    assert kinds == [
+        ("baseline", "physics"),
+        ("baseline", "kernel profile"),
+        ("iterations=4", "physics"),
+        ("iterations=4", "kernel profile"),
+        ("iterations=5", "physics"),
+        ("iterations=5", "kernel profile"),
+    ]
+    assert rows[3]["error"] == "RuntimeError: no such luck" and "error" not in rows[5]
+    md = out_md.read_text()
+    assert "Kernel profile (iterations=4): RuntimeError: no such luck" in md
+    assert md.count("| forward kernel k_00aa11bb | 3 | 0.500 | 100.0 % | other |") == 2
