@@ -104,26 +104,21 @@ def test_bench_variants_each_get_their_rows(tmp_path, capsys):
         f"json={out_json}",
         f"md={out_md}",
     ]
-    variants = "variants=['robot_contacts=feet','nconmax=2','iterations=5 ls_iterations=4']"
-    assert bench.main(argv + [variants]) == 0
+    last = "iterations=5 ls_iterations=4 control_dt=1/60"  # a fraction for a float setting, as scene.<key>= takes
+    assert bench.main(argv + [f"variants=['robot_contacts=feet','nconmax=2','{last}']"]) == 0
     rows = json.loads(out_json.read_text())
-    assert [r["variant"] for r in rows] == [
-        "baseline",
-        "robot_contacts=feet",
-        "nconmax=2",
-        "iterations=5 ls_iterations=4",
-    ]
+    assert [r["variant"] for r in rows] == ["baseline", "robot_contacts=feet", "nconmax=2", last]
     assert [r["scene"] for r in rows] == [
         {"cone": "elliptic"},
         {"cone": "elliptic", "robot_contacts": "feet"},
         {"cone": "elliptic", "nconmax": 2},
-        {"cone": "elliptic", "iterations": 5, "ls_iterations": 4},
+        {"cone": "elliptic", "iterations": 5, "ls_iterations": 4, "control_dt": 1 / 60},
     ]
     assert "error" in rows[2] and "scene.nconmax>=" in rows[2]["error"]  # the variant reached the scene
     assert all(r["steps_per_s"] > 0 and "error" not in r for r in rows[:2] + rows[3:])
     md = out_md.read_text()
     assert "| device | variant | kind |" in md and "| robot_contacts=feet | physics | 2 |" in md
-    assert "| iterations=5 ls_iterations=4 | physics | 2 |" in md
+    assert f"| {last} | physics | 2 |" in md
 
 
 def test_bench_ppo_compiled_row(tmp_path):

@@ -271,7 +271,7 @@ def scene_variant(text: str) -> dict:
     """One entry of the benchmark's ``variants``: space-separated ``key=value`` scene settings (Hydra's value
     grammar), e.g. ``'iterations=5 ls_iterations=5'`` -> ``{"iterations": 5, "ls_iterations": 5}``, checked as
     :class:`SceneConfig` settings; anything else is one :class:`ConfigError` line."""
-    from .hydra import parse_overrides
+    from .hydra import _fraction, parse_overrides
 
     out = {}
     for item in str(text).split():
@@ -280,7 +280,8 @@ def scene_variant(text: str) -> dict:
             raise ConfigError(f"variants entry {text!r}: {item!r} is not key=value")
         if key == "substeps":
             raise ConfigError(f"variants entry {text!r}: substeps is not a variant setting; use substeps=[...]")
-        out[key] = parse_overrides([item])[0].value()
+        value = parse_overrides([item])[0].value()
+        out[key] = _fraction(BenchConfig, f"scene.{key}", value) if key in SceneConfig.__dataclass_fields__ else value
     if not out:
         raise ConfigError("variants entries must not be empty; e.g. variants=['robot_contacts=feet','iterations=5']")
     try:
