@@ -1,4 +1,4 @@
-"""Tiny training runs trained once per session: a PPO run shared by tests/test_train.py and tests/test_play.py,
+"""Tiny training runs trained once per pytest run: a PPO run shared by tests/test_train.py and tests/test_play.py,
 and the PLS-R teacher of the distillation tests (tests/test_distill.py, tests/test_recurrent.py)."""
 
 from pathlib import Path
@@ -20,7 +20,7 @@ def tiny_run(base: Path) -> Path:
 
 
 def tiny_teacher(base: Path) -> Path:
-    """Train :data:`TEACHER` into ``base/teacher`` (once; read only by the tests) and return the run dir."""
+    """Train :data:`TEACHER` into ``base/teacher`` (once per pytest run; read only by the tests) and return the run dir."""
     if "teacher" not in _cache:
         from balance import training
 
