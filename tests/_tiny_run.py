@@ -20,7 +20,8 @@ def tiny_run(base: Path) -> Path:
 
 
 def tiny_teacher(base: Path) -> Path:
-    """Train :data:`TEACHER` into ``base/teacher`` (once per pytest run; read only by the tests) and return the run dir."""
+    """Train :data:`TEACHER` into ``base/teacher`` (once per pytest run; the tests only read it); return the run
+    dir."""
     if "teacher" not in _cache:
         from balance import training
 
