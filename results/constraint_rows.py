@@ -6,9 +6,9 @@ robot shape colliding (``all``, the default) or the feet alone (``feet``, ``scen
 import sys
 
 import numpy as np
-import torch
 
 import balance
+from balance import player
 
 sub, n, steps = (int(a) for a in sys.argv[1:4])
 robot = sys.argv[4] if len(sys.argv) > 4 else "all"
@@ -16,10 +16,8 @@ scene = {"substeps": sub, "njmax": 512, "nconmax": 96, "robot_contacts": robot}
 env = balance.make_env("PLS-R", n, device="cpu", scene=scene, capture=False)
 env.reset_all()
 d = env.scene.solver.mjw_data
-gen = torch.Generator().manual_seed(0)
 rows, contacts = [], []
-for _ in range(steps):
-    env.step(torch.rand((n, env.num_actions), generator=gen) * 2 - 1)
+for _ in player.drive(env, None, steps):  # uniform random actions in [-1, 1], torch seed 0
     rows.append(d.nefc.numpy().copy())  # after the control step's last substep
     k = int(d.nacon.numpy()[0])
     contacts.append(np.bincount(d.contact.worldid.numpy()[:k], minlength=n))

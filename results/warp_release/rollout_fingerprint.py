@@ -13,17 +13,15 @@ import numpy as np
 
 
 def record(out: str, mode: str = "PLS-R", worlds: int = 8, steps: int = 600) -> None:
-    import torch
     import warp as wp
 
     import balance
+    from balance import player
 
     env = balance.make_env(mode, worlds, device="cpu")
     env.reset_all()
-    gen = torch.Generator().manual_seed(0)
     obs, rew, done = [], [], []
-    for _ in range(steps):
-        o, r, d, _ = env.step(torch.rand((worlds, env.num_actions), generator=gen) * 2 - 1)
+    for _, _, o, r, d in player.drive(env, None, steps):
         obs.append(o["policy"].numpy().copy())
         rew.append(r.numpy().copy())
         done.append(d.numpy().copy())
