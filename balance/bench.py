@@ -8,7 +8,8 @@ The options are ``key=value``, the fields of :class:`balance.config.BenchConfig`
 defaults). Physics-only: one control step = ``substeps`` SolverMuJoCo steps of the full scene (robot + board +
 roller), captured in a CUDA graph (a Warp CPU graph on CPU) and replayed. With ``env=true`` the rows come from one
 env build per setting: ``BalanceEnv.step`` with random actions (action mapping, physics, observations, rewards,
-terminations and the masked reset, all captured), then the physics-only graph of the same scene. With ``ppo=K``
+terminations and the masked reset, all captured), then the physics-only graph of the same scene, on the worlds those
+steps left (where the env row fails, the physics row is the held scene's, kind ``physics (held scene)``). With ``ppo=K``
 two more rows on the same env: rsl-rl's ``OnPolicyRunner.learn`` (the training config of ``train.py``: policy
 inference, storage, GAE, 4 epochs of updates, logging) over K timed iterations after one warm-up, once with our
 sync-free logger (what ``train.py`` uses) and once with rsl-rl's stock per-step bookkeeping (two host syncs per
@@ -577,10 +578,13 @@ def run(args: BenchConfig) -> list[dict]:
                     except Exception as e:  # report and go on: one row failing (e.g. memory) is a result too
                         got = [_failed(f"env ({args.mode})", n, sub, e)]
                 if not args.env or "error" in got[0]:
+                    # with env=true the physics row comes from the env's worlds after its random steps; where the env
+                    # failed, from the held scene, a different load (every world the same, standing): labelled so
+                    kind = "physics (held scene)" if args.env else "physics"
                     try:
-                        got.insert(0, bench_physics(n, sub, device, args.steps, args.warmup, **sc))
+                        got.insert(0, dict(bench_physics(n, sub, device, args.steps, args.warmup, **sc), kind=kind))
                     except Exception as e:
-                        got.insert(0, _failed("physics", n, sub, e))
+                        got.insert(0, _failed(kind, n, sub, e))
                 mem = _mem_gib(device)
                 for row in got:
                     row["device"] = name
@@ -618,8 +622,54 @@ def run(args: BenchConfig) -> list[dict]:
             extra += table
             print("\n".join(table), flush=True)
             _release(device)
-        _write(args, lines + extra, rows)  # after every set: what finished is on disk if a later set never ends
+        # after every set: what finished is on disk if a later set never ends
+        _write(args, lines + extra + (variant_tables(rows) if labelled else []), rows)
     return rows
+
+
+def variant_tables(rows: list[dict]) -> list[str]:
+    """With ``variants``: each variant's rows against the baseline's of the same kind, worlds and substeps
+    (steps/s and the change in %), then, where kernel profiles ran, each variant's kernel time per family."""
+    order = list(dict.fromkeys(r["variant"] for r in rows))
+    timed = [r for r in rows if r["kind"] != "kernel profile"]
+    keys = list(dict.fromkeys((r["kind"], r["worlds"], r["substeps"]) for r in timed))
+    cell = {(r["variant"], r["kind"], r["worlds"], r["substeps"]): r for r in timed}
+
+    def speed(v, key):
+        r, b = cell.get((v, *key)), cell.get(("baseline", *key))
+        if r is None:
+            return "–"
+        if "error" in r:
+            return "error"
+        if v == "baseline" or b is None or "error" in b:
+            return f"{r['steps_per_s']:,.0f}"
+        return f"{r['steps_per_s']:,.0f} ({100 * (r['steps_per_s'] / b['steps_per_s'] - 1):+.1f} %)"
+
+    out = [
+        "",
+        "Each variant against the baseline (env steps/s; the change against the baseline's row of the same kind, "
+        "worlds and substeps):",
+        "",
+        "| kind | worlds | substeps | " + " | ".join(order) + " |",
+        "|---|---|---|" + "---|" * len(order),
+        *(f"| {k} | {n} | {sub} | " + " | ".join(speed(v, (k, n, sub)) for v in order) + " |" for k, n, sub in keys),
+    ]
+    prof = {r["variant"]: r for r in rows if r["kind"] == "kernel profile" and "families" in r}
+    if prof:
+        cols = [v for v in order if v in prof]
+        ms = {v: {f["family"]: f["ms"] for f in prof[v]["families"]} for v in cols}
+        fams = sorted({f for v in cols for f in ms[v]}, key=lambda f: -max(ms[v].get(f, 0.0) for v in cols))
+        out += [
+            "",
+            f"Kernel time per family, env step under random actions at {prof[cols[0]]['worlds']} worlds, eager "
+            "[ms per control step]:",
+            "",
+            "| family | " + " | ".join(cols) + " |",
+            "|---|" + "---|" * len(cols),
+            *(f"| {f} | " + " | ".join(f"{ms[v].get(f, 0.0):.3f}" for v in cols) + " |" for f in fams),
+            "| total | " + " | ".join(f"{prof[v]['ms_per_step']:.2f}" for v in cols) + " |",
+        ]
+    return out
 
 
 def _has_cuda_timing(device) -> bool:

@@ -119,6 +119,43 @@ def test_bench_variants_each_get_their_rows(tmp_path, capsys):
     md = out_md.read_text()
     assert "| device | variant | kind |" in md and "| robot_contacts=feet | physics | 2 |" in md
     assert f"| {last} | physics | 2 |" in md
+    assert f"| kind | worlds | substeps | baseline | robot_contacts=feet | nconmax=2 | {last} |" in md
+
+
+def test_variant_tables_compare_each_variant_with_the_baseline():
+    """The summary of a variants= run: each row's steps/s and its change against the baseline's row of the same
+    kind, worlds and substeps (an error row says so); each kernel profile's ms per family side by side."""
+
+    def row(v, kind, n, sps, **kw):
+        return dict(variant=v, kind=kind, worlds=n, substeps=3, steps_per_s=sps, **kw)
+
+    def prof(v, total, fams):
+        families = [dict(family=f, ms=ms) for f, ms in fams.items()]
+        return dict(variant=v, kind="kernel profile", worlds=64, substeps=3, ms_per_step=total, families=families)
+
+    rows = [
+        row("baseline", "physics", 64, 1000.0),
+        row("baseline", "env (PLS-R)", 64, 800.0),
+        prof("baseline", 10.0, {"solver": 6.0, "smooth": 4.0}),
+        row("a=1", "physics", 64, 1250.0),
+        row("a=1", "env (PLS-R)", 64, float("nan"), error="CapacityError: ..."),
+        prof("a=1", 7.0, {"smooth": 5.0, "solver": 1.5, "narrow": 0.5}),
+        row("b=2", "physics", 64, 900.0),
+    ]
+    text = "\n".join(bench.variant_tables(rows))
+    assert "| kind | worlds | substeps | baseline | a=1 | b=2 |" in text
+    assert "| physics | 64 | 3 | 1,000 | 1,250 (+25.0 %) | 900 (-10.0 %) |" in text
+    assert "| env (PLS-R) | 64 | 3 | 800 | error | – |" in text
+    assert "| family | baseline | a=1 |" in text
+    lines = text.splitlines()
+    fam = lines[lines.index("| family | baseline | a=1 |") + 2 :]
+    assert fam == [
+        "| solver | 6.000 | 1.500 |",
+        "| smooth | 4.000 | 5.000 |",
+        "| narrow | 0.000 | 0.500 |",
+        "| total | 10.00 | 7.00 |",
+    ]
+    assert "family" not in "\n".join(bench.variant_tables(rows[:2]))  # no kernel profile: no family table
 
 
 def test_bench_ppo_compiled_row(tmp_path):
@@ -295,3 +332,30 @@ def test_a_failing_kernel_profile_is_a_row_and_every_set_is_written_when_done(tm
     md = out_md.read_text()
     assert "Kernel profile (iterations=4): RuntimeError: no such luck" in md
     assert md.count("| forward kernel k_00aa11bb | 3 | 0.500 | 100.0 % | other |") == 2
+
+
+def test_a_failed_env_row_gets_a_held_scene_physics_row_labelled_so(tmp_path, monkeypatch):
+    """With env=true the physics row comes from the env's own worlds; where the env row fails (here a stand-in
+    raising the env's overflow), the physics row that replaces it is the held scene's, a different load, and its kind
+    says so: the variants' summary does not set it against the baseline's env-world physics row."""
+    out_json = tmp_path / "b.json"
+    real = bench.bench_env
+
+    def env_or_overflow(n, sub, device, steps, warmup, **kw):
+        if kw["scene"].get("njmax") == 300:
+            raise RuntimeError("CapacityError: physics buffer overflow in 1 of 2 worlds")
+        return real(n, sub, device, steps, warmup, **kw)
+
+    monkeypatch.setattr(bench, "bench_env", env_or_overflow)
+    argv = ["worlds=[2]", "steps=2", "warmup=1", "device=cpu", "env=true", f"json={out_json}"]
+    assert bench.main(argv + ["variants=['njmax=300']"]) == 0
+    rows = json.loads(out_json.read_text())
+    assert [(r["variant"], r["kind"], "error" in r) for r in rows] == [
+        ("baseline", "physics", False),
+        ("baseline", "env (PLS-R)", False),
+        ("njmax=300", "physics (held scene)", False),
+        ("njmax=300", "env (PLS-R)", True),
+    ]
+    text = "\n".join(bench.variant_tables(rows))
+    assert "| physics (held scene) | 2 | 3 | – | " in text and "| env (PLS-R) | 2 | 3 | " in text
+    assert "| physics | 2 | 3 | " in text and text.split("| physics | 2 | 3 | ")[1].split("\n")[0].endswith("| – |")
