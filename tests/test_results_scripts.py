@@ -51,13 +51,18 @@ def test_solver_iterations_compares_every_variant_against_a_repeatable_default()
 
 
 def test_rollout_fingerprint_of_one_stack_matches_itself(tmp_path):
-    """results/warp_release/rollout_fingerprint.py: two recordings on one software stack compare identical (exit 0); a recording
-    of another mode does not (exit 1)."""
-    a, b, c = (str(tmp_path / f"{k}.npz") for k in "abc")
-    for path, mode in ((a, "PLS-R"), (b, "PLS-R"), (c, "PLS-RP")):
-        rec = _script("results/warp_release/rollout_fingerprint.py", "record", path, mode, "2", "20")
+    """results/warp_release/rollout_fingerprint.py: two recordings on one software stack compare identical (exit 0), also
+    with larger constraint buffers (scene settings after the positional arguments); a recording of another mode does
+    not (exit 1)."""
+    a, b, c, d = (str(tmp_path / f"{k}.npz") for k in "abcd")
+    for path, mode, *scene in ((a, "PLS-R"), (b, "PLS-R"), (c, "PLS-RP"), (d, "PLS-R", "njmax=300", "nconmax=50")):
+        rec = _script("results/warp_release/rollout_fingerprint.py", "record", path, mode, "2", "20", *scene)
         assert rec.returncode == 0, rec.stderr[-2000:]
-    same = _script("results/warp_release/rollout_fingerprint.py", "compare", a, b)
-    assert same.returncode == 0 and same.stdout.count("identical") == 3, same.stdout
+    assert "scene njmax=300 nconmax=50" in rec.stdout
+    for other in (b, d):
+        same = _script("results/warp_release/rollout_fingerprint.py", "compare", a, other)
+        assert same.returncode == 0 and same.stdout.count("identical") == 3, same.stdout
+    bad = _script("results/warp_release/rollout_fingerprint.py", "record", a, "njmax=300", "PLS-R")
+    assert bad.returncode == 1 and "KEY=VALUE are scene settings" in bad.stderr, bad.stderr
     other = _script("results/warp_release/rollout_fingerprint.py", "compare", a, c)
     assert other.returncode == 1 and "differ" in other.stdout, other.stdout
