@@ -516,6 +516,48 @@ def test_a_time_budget_stops_the_sweep_and_a_rerun_finishes_it(tmp_path, cpu, ca
     assert len(man["evaluations"]) == 4
 
 
+def test_the_sweep_folder_alone_continues_an_unfinished_run(tmp_path, cpu, capsys):
+    """After every chunk each run's latest checkpoint (with the optimizer), config and full curve are kept in
+    <out>/ckpt/<mode>/s<seed>: with the runs folder gone, status and the figure and tables still see the runs, a rerun
+    restores the checkpoints into the run dirs and finishes from there, and once the records hold the final weights
+    the kept checkpoints are gone."""
+    from balance.runs import load_checkpoint
+
+    out, runs = tmp_path / "out", tmp_path / "runs"
+    args = [a for a in TINY if not a.startswith("modes=")] + ["modes=[PLS-R]", f"out={out}", f"runs={runs}"]
+    assert sweep.main(args + ["stop_after_s=0.001"]) == 0
+    for s in (1, 2):
+        kept, rd = out / "ckpt" / "PLS-R" / f"s{s}", runs / "PLS-R" / f"s{s}"
+        assert sorted(p.name for p in kept.iterdir()) == ["config.yaml", "metrics.csv", "model_0.pt"]
+        for n in ("config.yaml", "metrics.csv", "model_0.pt"):
+            assert (kept / n).read_bytes() == (rd / n).read_bytes(), n
+        assert "optimizer_state_dict" in load_checkpoint(kept / "model_0.pt")  # what resuming needs
+    shutil.rmtree(runs)  # another machine: the sweep folder alone
+    capsys.readouterr()
+    assert sweep.main(["status", f"out={out}"]) == 0
+    status = capsys.readouterr().out
+    assert f"PLS-R   s2   at model_0.pt of 2 it, kept in {out / 'ckpt' / 'PLS-R' / 's2'}" in status, status
+    assert sweep.main(["aggregate", f"out={out}"]) == 0
+    thr = {ln.split(" | ")[0]: ln for ln in (out / "thresholds.md").read_text().splitlines()}
+    assert thr["| PLS-R"].endswith("| s1: not reached, s2: not reached |"), thr  # the kept curves
+    assert "Known from their kept checkpoints only (`ckpt/`" in (out / "README.md").read_text()
+    assert not runs.exists()
+    assert sweep.main(args) == 0
+    log = capsys.readouterr().out
+    assert f"PLS-R s1: model_0.pt restored from {out / 'ckpt' / 'PLS-R' / 's1'} into {runs / 'PLS-R' / 's1'}" in log
+    assert "PLS-R: s1 at model_0.pt of 2 it, to resume, s2 at model_0.pt of 2 it, to resume" in log, log
+    man = json.loads((out / "sweep.json").read_text())
+    assert [(c["kind"], c["from_iteration"], c["finished"]) for c in man["chunks"]] == [
+        ("fresh", 0, False),
+        ("resume", 1, True),
+    ]
+    assert len(man["evaluations"]) == 2
+    for s in (1, 2):
+        assert [int(r["iteration"]) for r in _rows(runs / "PLS-R" / f"s{s}" / "metrics.csv")] == [0, 1]
+        assert (out / "records" / "PLS-R" / f"s{s}" / "model_1.pt").is_file()
+    assert not (out / "ckpt").exists()  # the records hold the final weights
+
+
 def test_git_version_ignores_the_sweeps_own_output_folder(tmp_path):
     """The sweep rewrites its out folder (sweep.json) before each chunk; that alone must not mark the code dirty."""
     if shutil.which("git") is None:

@@ -36,7 +36,11 @@ curve columns of metrics.csv, the evaluation, the final policy's weights without
 ``<out>/records/<mode>/s<seed>/``, kept with the results: a run whose run dir is gone (the runs folder is
 machine-local) counts as its record says, finished and evaluated, and is not trained again (training it on needs
 its run dir back, and is refused in one line); with other eval settings (another disturbance protocol, more
-episodes) it is re-evaluated from the record's weights, into the record. Rerunning a command therefore skips finished runs, resumes
+episodes) it is re-evaluated from the record's weights, into the record. After every training chunk each run's
+latest checkpoint (weights and optimizer), config and full metrics.csv are also copied to
+``<out>/ckpt/<mode>/s<seed>/``, until its record holds the final weights: a sweep folder alone continues an
+unfinished run (a run command puts the kept checkpoint back into a run dir that lacks it, then resumes; without
+the worlds' state beside it every world starts a new episode), and its curve counts in the figure and tables. Rerunning a command therefore skips finished runs, resumes
 unfinished ones from their latest checkpoint, and a larger ``max_iterations`` continues finished ones. Fresh
 seeds of a mode train in one seed-batched simulation (:func:`balance.batched.run_batched`); seeds that stand at
 the same checkpoint resume together (:func:`balance.batched.resume_batched`). A rerun reuses the recorded
@@ -70,6 +74,7 @@ from .common import (
     EVAL_EXCLUDED,
     EVAL_NON_PROTOCOL,
     FREE_KEYS,
+    KEPT,
     MANIFEST,
     NON_PROTOCOL,
     PAPER_CROSSINGS,
@@ -83,7 +88,18 @@ from .common import (
     THRESHOLD,
 )
 from .compare import compare
-from .manifest import Manifest, latest_iteration, read_record, record_dir_of, run_dir_of, run_state, write_record
+from .manifest import (
+    Manifest,
+    keep_checkpoint,
+    kept_dir_of,
+    latest_iteration,
+    read_record,
+    record_dir_of,
+    restore_kept,
+    run_dir_of,
+    run_state,
+    write_record,
+)
 from .options import COMMANDS, RESERVED_KEYS, SWEEP_KEYS, USAGE, Args, parse_args
 from .orchestrate import Budget, card_name, evaluate_mode, git_version, run_sweep, status, train_mode
 from .plan import Settings, eval_options, protocol, protocol_diff, resolve_settings
@@ -99,6 +115,7 @@ __all__ = [
     "EVAL_EXCLUDED",
     "EVAL_NON_PROTOCOL",
     "FREE_KEYS",
+    "KEPT",
     "MANIFEST",
     "NON_PROTOCOL",
     "PAPER_CROSSINGS",
@@ -125,6 +142,8 @@ __all__ = [
     "evaluate_mode",
     "first_crossing",
     "git_version",
+    "keep_checkpoint",
+    "kept_dir_of",
     "latest_iteration",
     "main",
     "mean_std",
@@ -137,6 +156,7 @@ __all__ = [
     "record_dir_of",
     "render_readme",
     "resolve_settings",
+    "restore_kept",
     "run_dir_of",
     "run_state",
     "run_sweep",

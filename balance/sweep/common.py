@@ -16,6 +16,10 @@ EVAL_DIR = "sweep_eval"  # per run dir: eval.json, table_vi.md (play.py's) and o
 #: ``<out>/records/<mode>/s<seed>``: what the tables need of each finished, evaluated run (config, curve, evaluation),
 #: kept with the results so that they survive the loss of the (ignored, machine-local) runs folder
 RECORDS = "records"
+#: ``<out>/ckpt/<mode>/s<seed>``: each run's latest checkpoint (weights and optimizer), config and full curve, kept
+#: in the sweep folder after every training chunk until its record holds the final weights, so that a sweep folder
+#: alone (committed, copied) continues an unfinished run where the runs folder is gone
+KEPT = "ckpt"
 RECORD_FILE = "record.json"
 RECORD_COLUMNS = ("iteration", "env_steps", "wall_time_s", "mean_reward", "mean_episode_length")
 #: the defaults of out= and threshold=, and a new sweep's runs folder and seeds (balance.config.SweepConfig)

@@ -1,5 +1,6 @@
 """The sweep's state on disk: the manifest ``<out>/sweep.json``, each run dir's checkpoints, the records of finished,
-evaluated runs in ``<out>/records/<mode>/s<seed>/``, and what they say of one (mode, seed) (:func:`run_state`)."""
+evaluated runs in ``<out>/records/<mode>/s<seed>/``, the kept checkpoints of runs not yet recorded in
+``<out>/ckpt/<mode>/s<seed>/``, and what they say of one (mode, seed) (:func:`run_state`)."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from .common import (
     EVAL_EXCLUDED,
     EVAL_LEGACY,
     EVAL_NON_PROTOCOL,
+    KEPT,
     MANIFEST,
     RECORD_COLUMNS,
     RECORD_FILE,
@@ -102,6 +104,54 @@ def record_dir_of(out: Path, mode: str, seed: int) -> Path:
     return Path(out) / RECORDS / mode / f"s{seed}"
 
 
+def kept_dir_of(out: Path, mode: str, seed: int) -> Path:
+    return Path(out) / KEPT / mode / f"s{seed}"
+
+
+KEPT_FILES = ("config.yaml", "metrics.csv")
+
+
+def keep_checkpoint(out: Path, mode: str, seed: int, run_dir: Path) -> Path | None:
+    """Copy a run's latest checkpoint (weights and optimizer: what resuming needs), its ``config.yaml`` and its
+    full ``metrics.csv`` into ``<out>/ckpt/<mode>/s<seed>/``, the older kept checkpoint dropped; None when the run
+    has no checkpoint. (The worlds' state beside the checkpoint, ``state_<it>.pt``, is not kept: a resume from the
+    kept checkpoint starts every world on a new episode.)"""
+    it = latest_iteration(run_dir)
+    if it is None:
+        return None
+    dest = kept_dir_of(out, mode, seed)
+    dest.mkdir(parents=True, exist_ok=True)
+    name = f"model_{it}.pt"
+    if latest_iteration(dest) != it:
+        data = (Path(run_dir) / name).read_bytes()
+        atomic_write(dest / name, lambda tmp: tmp.write_bytes(data))
+    for n in KEPT_FILES:
+        if (Path(run_dir) / n).is_file():
+            data = (Path(run_dir) / n).read_bytes()
+            atomic_write(dest / n, lambda tmp, data=data: tmp.write_bytes(data))
+    for f in dest.iterdir():  # one checkpoint per kept run
+        if CHECKPOINT_RE.match(f.name) and f.name != name:
+            f.unlink()
+    return dest / name
+
+
+def restore_kept(out: Path, runs: Path, mode: str, seed: int) -> int | None:
+    """Put a kept checkpoint (:func:`keep_checkpoint`) back into the run dir where the run dir has none or an older
+    one; returns its iteration, None when nothing was restored."""
+    kd = kept_dir_of(out, mode, seed)
+    kept = latest_iteration(kd)
+    rd = run_dir_of(runs, mode, seed)
+    have = latest_iteration(rd)
+    if kept is None or (have is not None and have >= kept):
+        return None
+    rd.mkdir(parents=True, exist_ok=True)
+    for n in (f"model_{kept}.pt", *KEPT_FILES):
+        if (kd / n).is_file():
+            data = (kd / n).read_bytes()
+            atomic_write(rd / n, lambda tmp, data=data: tmp.write_bytes(data))
+    return kept
+
+
 def read_record(record_dir: Path) -> dict | None:
     """A record's ``record.json`` (None: no complete record there)."""
     try:
@@ -133,6 +183,7 @@ def write_record(out: Path, mode: str, seed: int, run_dir: Path, iteration: int)
             if (run_dir / n).is_file()
         )
     ):
+        _drop_kept(out, mode, seed, rec / final)
         return rec  # up to date (a re-aggregation does not rewrite it)
     (rec / EVAL_DIR).mkdir(parents=True, exist_ok=True)
     if (run_dir / final).is_file():
@@ -183,7 +234,20 @@ def write_record(out: Path, mode: str, seed: int, run_dir: Path, iteration: int)
             "created": _now(),
         },
     )
+    _drop_kept(out, mode, seed, rec / final)
     return rec
+
+
+def _drop_kept(out: Path, mode: str, seed: int, recorded_weights: Path) -> None:
+    """Once a record holds the final weights, the run's kept checkpoint has served: removed."""
+    import shutil
+
+    kd = kept_dir_of(out, mode, seed)
+    if recorded_weights.is_file() and kd.is_dir():
+        shutil.rmtree(kd)
+        for parent in (kd.parent, kd.parent.parent):  # <out>/ckpt/<mode>, <out>/ckpt: removed once empty
+            if parent.is_dir() and not any(parent.iterdir()):
+                parent.rmdir()
 
 
 def run_state(runs: Path, mode: str, seed: int, target: int, opts=None, out: Path | None = None) -> dict:

@@ -16,7 +16,16 @@ from pathlib import Path
 from ..runs import REPO_ROOT, UsageError
 from .aggregation import aggregate
 from .common import EVAL_DIR, EVAL_EXCLUDED, FREE_KEYS, MANIFEST, _now, _rel, _write_json
-from .manifest import Manifest, latest_iteration, run_dir_of, run_state, write_record
+from .manifest import (
+    Manifest,
+    keep_checkpoint,
+    kept_dir_of,
+    latest_iteration,
+    restore_kept,
+    run_dir_of,
+    run_state,
+    write_record,
+)
 from .options import Args
 from .plan import Settings, eval_options, resolve_settings
 from .report import _steps
@@ -170,6 +179,8 @@ def train_mode(st: Settings, man: Manifest, mode: str, device: str, card: str, b
             chunk["reached"] = {f"s{s}": 0 if it is None else it + 1 for s, it in reached.items()}
             chunk["finished"] = all(v >= target for v in chunk["reached"].values())
             man.save()
+            for s in seeds:  # the sweep folder alone can continue each run (until its record holds the weights)
+                keep_checkpoint(st.out, mode, s, run_dir_of(st.runs, mode, s))
             _release(device)
     return all(run_state(st.runs, mode, s, st.targets[(mode, s)], out=st.out)["finished"] for s in st.plan[mode])
 
@@ -212,6 +223,11 @@ def run_sweep(args: Args) -> Path:
     t_start = time.time()
     man = Manifest(args.out)
     st = resolve_settings(args, man)
+    restored = [(m, s, it) for m, s in man.members() if (it := restore_kept(st.out, st.runs, m, s)) is not None]
+    for m, s, it in restored:
+        print(f"  {m} s{s}: model_{it}.pt restored from {kept_dir_of(st.out, m, s)} into {run_dir_of(st.runs, m, s)}")
+    if restored:  # the restored runs are checked against the sweep's protocol like any run on disk
+        st = resolve_settings(args, man)
     cli.quiet()
     device = train_config.resolve_device(st.device)
     card = card_name(device)
@@ -266,5 +282,10 @@ def status(args: Args) -> int:
     )
     for m, s in man.members():
         x = run_state(man.runs, m, s, man.target(m, s) or 0, opts, out=man.out.resolve())
-        print(f"  {m:<7} s{s:<3} {_describe(x, True)}")
+        kept = latest_iteration(kept_dir_of(man.out, m, s))
+        if x["iteration"] is None and kept is not None:
+            what = f"at model_{kept}.pt of {x['target']} it, kept in {kept_dir_of(man.out, m, s)} (the next run resumes it)"
+        else:
+            what = _describe(x, True)
+        print(f"  {m:<7} s{s:<3} {what}")
     return 0

@@ -10,6 +10,7 @@ from pathlib import Path
 from ..modes import MODES
 from .common import (
     EVAL_DIR,
+    KEPT,
     MANIFEST,
     PAPER_CROSSINGS,
     PAPER_EPISODES,
@@ -407,6 +408,12 @@ def render_readme(out: Path, data: dict, modes: dict, thr_md: str, tab_md: str, 
             "their run dirs and checkpoints are not here, so they cannot be trained further (a larger "
             "`max_iterations=` is refused for them) nor evaluated again."
         )
+    kept = [f"{r['mode']} s{r['seed']}" for r in seeds if r.get("kept_only")]
+    if kept:
+        notes.append(
+            f"Known from their kept checkpoints only (`{KEPT}/`: the latest checkpoint, config, curve): "
+            f"{', '.join(kept)}; the sweep command puts them back into the runs folder and resumes them."
+        )
     if reward != "reference":
         notes.append(f"Reward `{reward}` instead of `reference`: the numbers cannot be compared with the paper's.")
     if cfg.get("board_attach") not in (None, "right_foot"):
@@ -429,8 +436,10 @@ def render_readme(out: Path, data: dict, modes: dict, thr_md: str, tab_md: str, 
         + (f", `{MANIFEST}` (the sweep's state: settings, members, training chunks, evaluations)" if man.exists else "")
         + f"; each run's `metrics.csv`, checkpoints and `{EVAL_DIR}/eval.json` under `{_rel(data['runs'], out)}`"
         + (
-            f" (not kept in git), and the record of every finished, evaluated run (its config, curve and evaluation, "
-            f"what these tables need) under `{RECORDS}/<mode>/s<seed>/`"
+            f" (not kept in git), the record of every finished, evaluated run (its config, curve and evaluation, "
+            f"what these tables need) under `{RECORDS}/<mode>/s<seed>/`, and the latest checkpoint of every run not "
+            f"yet recorded (with the optimizer state, what resuming needs), its config and curve under "
+            f"`{KEPT}/<mode>/s<seed>/`"
             if man.exists
             else ""
         )
