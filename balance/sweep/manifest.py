@@ -122,13 +122,7 @@ def keep_checkpoint(out: Path, mode: str, seed: int, run_dir: Path) -> Path | No
     dest = kept_dir_of(out, mode, seed)
     dest.mkdir(parents=True, exist_ok=True)
     name = f"model_{it}.pt"
-    if latest_iteration(dest) != it:
-        data = (Path(run_dir) / name).read_bytes()
-        atomic_write(dest / name, lambda tmp: tmp.write_bytes(data))
-    for n in KEPT_FILES:
-        if (Path(run_dir) / n).is_file():
-            data = (Path(run_dir) / n).read_bytes()
-            atomic_write(dest / n, lambda tmp, data=data: tmp.write_bytes(data))
+    _copy_files(Path(run_dir), dest, KEPT_FILES + (() if latest_iteration(dest) == it else (name,)))
     for f in dest.iterdir():  # one checkpoint per kept run
         if CHECKPOINT_RE.match(f.name) and f.name != name:
             f.unlink()
@@ -145,11 +139,16 @@ def restore_kept(out: Path, runs: Path, mode: str, seed: int) -> int | None:
     if kept is None or (have is not None and have >= kept):
         return None
     rd.mkdir(parents=True, exist_ok=True)
-    for n in (f"model_{kept}.pt", *KEPT_FILES):
-        if (kd / n).is_file():
-            data = (kd / n).read_bytes()
-            atomic_write(rd / n, lambda tmp, data=data: tmp.write_bytes(data))
+    _copy_files(kd, rd, (f"model_{kept}.pt", *KEPT_FILES))
     return kept
+
+
+def _copy_files(src: Path, dest: Path, names) -> None:
+    """Copy each of ``names`` that ``src`` holds into ``dest`` (atomically: no half-written file on a kill)."""
+    for n in names:
+        if (src / n).is_file():
+            data = (src / n).read_bytes()
+            atomic_write(dest / n, lambda tmp, data=data: tmp.write_bytes(data))
 
 
 def read_record(record_dir: Path) -> dict | None:
@@ -210,10 +209,7 @@ def write_record(out: Path, mode: str, seed: int, run_dir: Path, iteration: int)
             w.writerows(rows)
 
     atomic_write(rec / "metrics.csv", metrics)
-    for name in names:
-        if (run_dir / name).is_file():
-            data = (run_dir / name).read_bytes()
-            atomic_write(rec / name, lambda tmp, data=data: tmp.write_bytes(data))
+    _copy_files(run_dir, rec, names)
     steps = next(
         (
             int(float(r[cols.index("env_steps")]))
