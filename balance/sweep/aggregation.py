@@ -27,7 +27,7 @@ from .common import (
     _write_json,
     _write_text,
 )
-from .manifest import Manifest, _run_config, kept_dir_of, latest_iteration, run_state, write_record
+from .manifest import Manifest, _run_config, run_state, write_record
 from .plan import eval_options
 from .report import render_readme, table_vi, threshold_table
 
@@ -109,10 +109,6 @@ def collect(out: Path, runs: Path | None = None) -> dict:
     seeds = []
     for m, s in members:
         st = run_state(runs, m, s, man.target(m, s) or 0, opts, out=Path(out).resolve() if man.exists else None)
-        kept = latest_iteration(kept_dir_of(out, m, s)) if man.exists and st["iteration"] is None else None
-        if kept is not None:  # neither run dir nor record: the checkpoint, config and curve the sweep folder keeps
-            st = dict(st, source=kept_dir_of(out, m, s), iteration=kept, iterations=kept + 1, kept_only=True)
-            st["finished"] = st["iterations"] >= st["target"]
         rd = st["source"]
         x, y = read_metrics(rd / "metrics.csv") if (rd / "metrics.csv").is_file() else (np.zeros(0), np.zeros(0))
         cfg = _run_config(rd)
@@ -144,7 +140,7 @@ def collect(out: Path, runs: Path | None = None) -> dict:
                 "eval_iteration": st["eval_iteration"],
                 "target": man.target(m, s),
                 "record_only": st["record_only"],
-                "kept_only": st.get("kept_only", False),
+                "kept_only": st["kept_only"],
                 "iteration": st["iteration"],
             }
         )

@@ -249,20 +249,25 @@ def _drop_kept(out: Path, mode: str, seed: int, recorded_weights: Path) -> None:
 def run_state(runs: Path, mode: str, seed: int, target: int, opts=None, out: Path | None = None) -> dict:
     """What is on disk for one (mode, seed): latest checkpoint, finished, evaluated (for the eval options). A run
     dir without a checkpoint falls back on the sweep's record in ``<out>/records`` (``record_only``): a finished,
-    evaluated run whose run dir was lost counts as what its record says."""
+    evaluated run whose run dir was lost counts as what its record says; without a record, on the checkpoint kept in
+    ``<out>/ckpt`` (``kept_only``: :func:`keep_checkpoint`)."""
     rd = run_dir_of(runs, mode, seed)
     it = latest_iteration(rd)
-    src, rec = rd, None
+    src, rec, kept = rd, None, None
     if it is None and out is not None:
         rec = read_record(record_dir_of(out, mode, seed))
         if rec is not None:
             src, it = record_dir_of(out, mode, seed), int(rec["iteration"])
+        elif (kept := latest_iteration(kept_dir_of(out, mode, seed))) is not None:
+            src, it = kept_dir_of(out, mode, seed), kept
     st = {
         "mode": mode,
         "seed": seed,
         "run_dir": rd,
         "source": src,
         "record_only": rec is not None,
+        # neither run dir nor record: the checkpoint the sweep folder keeps (a run command restores it first)
+        "kept_only": kept is not None,
         # the checkpoint an evaluation reads: the run's latest, or the final weights a record keeps
         "checkpoint": None if it is None else src / f"model_{it}.pt",
         "target": target,

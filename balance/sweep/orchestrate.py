@@ -76,6 +76,8 @@ def card_name(device: str) -> str:
 def _describe(st: dict, evaluate: bool) -> str:
     if st["iteration"] is None:
         return f"new (target {st['target']} it)"
+    if st["kept_only"]:
+        return f"at model_{st['iteration']}.pt of {st['target']} it, kept in {st['source']} (the next run resumes it)"
     if st["record_only"]:
         if not st["checkpoint"].is_file():
             s = f"trained ({st['iterations']} it)" + (", evaluated" if st["evaluated"] or not evaluate else "")
@@ -226,8 +228,6 @@ def run_sweep(args: Args) -> Path:
     restored = [(m, s, it) for m, s in man.members() if (it := restore_kept(st.out, st.runs, m, s)) is not None]
     for m, s, it in restored:
         print(f"  {m} s{s}: model_{it}.pt restored from {kept_dir_of(st.out, m, s)} into {run_dir_of(st.runs, m, s)}")
-    if restored:  # the restored runs are checked against the sweep's protocol like any run on disk
-        st = resolve_settings(args, man)
     cli.quiet()
     device = train_config.resolve_device(st.device)
     card = card_name(device)
@@ -282,10 +282,5 @@ def status(args: Args) -> int:
     )
     for m, s in man.members():
         x = run_state(man.runs, m, s, man.target(m, s) or 0, opts, out=man.out.resolve())
-        kept = latest_iteration(kept_dir_of(man.out, m, s))
-        if x["iteration"] is None and kept is not None:
-            what = f"at model_{kept}.pt of {x['target']} it, kept in {kept_dir_of(man.out, m, s)} (the next run resumes it)"
-        else:
-            what = _describe(x, True)
-        print(f"  {m:<7} s{s:<3} {what}")
+        print(f"  {m:<7} s{s:<3} {_describe(x, True)}")
     return 0
