@@ -267,19 +267,20 @@ class PrecompileConfig(Settings):
             )
 
 
-def scene_variant(text: str) -> dict:
+def scene_variant(text: str, what: str = "variants entry") -> dict:
     """One entry of the benchmark's ``variants``: space-separated ``key=value`` scene settings (Hydra's value
     grammar), e.g. ``'iterations=5 ls_iterations=5'`` -> ``{"iterations": 5, "ls_iterations": 5}``, checked as
-    :class:`SceneConfig` settings; anything else is one :class:`ConfigError` line."""
+    :class:`SceneConfig` settings; anything else is one :class:`ConfigError` line, which names the text as ``what``
+    (another tool's scene settings: its own name for them)."""
     from .hydra import _fraction, parse_overrides
 
     out = {}
     for item in str(text).split():
         key, sep, value = item.partition("=")
         if not sep or not key:
-            raise ConfigError(f"variants entry {text!r}: {item!r} is not key=value")
+            raise ConfigError(f"{what} {text!r}: {item!r} is not key=value")
         if key == "substeps":
-            raise ConfigError(f"variants entry {text!r}: substeps is not a variant setting; use substeps=[...]")
+            raise ConfigError(f"{what} {text!r}: substeps is not a variant setting; use substeps=[...]")
         value = parse_overrides([item])[0].value()
         out[key] = _fraction(BenchConfig, f"scene.{key}", value) if key in SceneConfig.__dataclass_fields__ else value
     if not out:
@@ -287,7 +288,7 @@ def scene_variant(text: str) -> dict:
     try:
         SceneConfig.from_dict(out)
     except ConfigError as e:
-        raise ConfigError(f"variants entry {text!r}: {e}") from None
+        raise ConfigError(f"{what} {text!r}: {e}") from None
     return out
 
 

@@ -21,7 +21,7 @@ def record(out: str, mode: str = "PLS-R", worlds: int = 8, steps: int = 600, sce
     from balance import player
     from balance.config.tools import scene_variant
 
-    env = balance.make_env(mode, worlds, device="cpu", scene=scene_variant(scene) if scene else {})
+    env = balance.make_env(mode, worlds, device="cpu", scene=scene_variant(scene, "scene settings") if scene else {})
     env.reset_all()
     obs, rew, done = [], [], []
     for _, _, o, r, d in player.drive(env, None, steps):
