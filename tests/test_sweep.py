@@ -229,6 +229,30 @@ def test_records_stand_in_for_a_lost_runs_folder(first, tmp_path, capsys):
     assert per[("PLS-RP", "2")]["iterations"] == "0" and per[("PLS-RP", "1")]["iterations"] == "2"
 
 
+def test_a_run_dir_that_lost_its_evaluation_keeps_its_records(first, tmp_path, capsys):
+    """A run dir whose sweep_eval/ is gone (checkpoints still there) counts as evaluated by its record's evaluation
+    of the same iteration: status says so, a rerun neither trains nor evaluates it, the tables stay the same."""
+    out, runs = tmp_path / "out", tmp_path / "runs"
+    shutil.copytree(first.out, out)
+    shutil.copytree(first.runs, runs)
+    shutil.rmtree(runs / "PLS-R" / "s1" / "sweep_eval")
+    before = {n: (out / n).read_text() for n in ("table_vi.md", "per_seed.csv")}
+    capsys.readouterr()
+    assert sweep.main(["status", f"out={out}"]) == 0
+    status = capsys.readouterr().out
+    assert "PLS-R   s1   trained (2 it), evaluated" in status, status
+    assert sweep.main([f"out={out}", "modes=[PLS-R]"]) == 0
+    log = capsys.readouterr().out
+    assert "PLS-R: s1 trained (2 it), evaluated, s2 trained (2 it), evaluated" in log, log
+    assert "batch of" not in log and "validation:" not in log
+    assert not (runs / "PLS-R" / "s1" / "sweep_eval").exists()
+    for n, text in before.items():
+        assert (out / n).read_text() == text, n
+    (out / "records" / "PLS-R" / "s1" / "record.json").unlink()  # no record either: to evaluate again
+    assert sweep.main(["status", f"out={out}"]) == 0
+    assert "PLS-R   s1   trained (2 it), to evaluate" in capsys.readouterr().out
+
+
 def test_the_report_names_training_no_chunk_records(first, tmp_path):
     """Iterations of a seed that no chunk of the manifest covers (trained before the manifest, or by another sweep
     folder) are named in one line, so the hardware line's wall time is not read as the whole training."""

@@ -13,7 +13,6 @@ import numpy as np
 from ..modes import MODES
 from ..runs import UsageError, atomic_write
 from .common import (
-    EVAL_DIR,
     MANIFEST,
     PAPER_CROSSINGS,
     PAPER_EPISODES,
@@ -124,7 +123,7 @@ def collect(out: Path, runs: Path | None = None) -> dict:
         if st["evaluated"] or (
             opts is None and st["eval_iteration"] is not None and st["eval_iteration"] == st["iteration"]
         ):
-            ev = json.loads((rd / EVAL_DIR / "eval.json").read_text())
+            ev = json.loads((st["eval_dir"] / "eval.json").read_text())
         seeds.append(
             {
                 "mode": m,

@@ -250,7 +250,8 @@ def run_state(runs: Path, mode: str, seed: int, target: int, opts=None, out: Pat
     """What is on disk for one (mode, seed): latest checkpoint, finished, evaluated (for the eval options). A run
     dir without a checkpoint falls back on the sweep's record in ``<out>/records`` (``record_only``): a finished,
     evaluated run whose run dir was lost counts as what its record says; without a record, on the checkpoint kept in
-    ``<out>/ckpt`` (``kept_only``: :func:`keep_checkpoint`)."""
+    ``<out>/ckpt`` (``kept_only``: :func:`keep_checkpoint`). A run dir whose ``sweep_eval/`` is gone keeps its
+    record's evaluation of the same iteration (``eval_dir``)."""
     rd = run_dir_of(runs, mode, seed)
     it = latest_iteration(rd)
     src, rec, kept = rd, None, None
@@ -277,14 +278,20 @@ def run_state(runs: Path, mode: str, seed: int, target: int, opts=None, out: Pat
         "evaluated": False,
         "eval_iteration": None,
     }
-    ej = src / EVAL_DIR / "eval.json"
+    ev = src / EVAL_DIR
+    if not (ev / "eval.json").is_file() and src == rd and it is not None and out is not None:
+        r = read_record(record_dir_of(out, mode, seed))
+        if r is not None and int(r["iteration"]) == it:  # the run dir lost its evaluation; its record keeps it
+            ev = record_dir_of(out, mode, seed) / EVAL_DIR
+    st["eval_dir"] = ev  # where the evaluation that counts lies (eval.json, options.json)
+    ej = ev / "eval.json"
     if ej.is_file():
         try:
             e = json.loads(ej.read_text())
             st["eval_iteration"] = e.get("iteration")
             same_opts = True
             if opts is not None:
-                oj = src / EVAL_DIR / "options.json"
+                oj = ev / "options.json"
                 saved = json.loads(oj.read_text()) if oj.is_file() else None
                 want = {k: v for k, v in asdict(opts).items() if k not in EVAL_NON_PROTOCOL + EVAL_EXCLUDED}
                 same_opts = saved is not None and {k: saved.get(k, EVAL_LEGACY.get(k)) for k in want} == want
