@@ -106,8 +106,8 @@ seed: 1
 seeds: null
 device: cuda:0
 num_envs: 4096
-run_dir: /work/main/runs/paper_budget_lr3e-5/PLS-RP/s1
-resume: null
+run_dir: /tmp/runs/paper_budget_lr3e-5/PLS-RP/s1
+resume: /tmp/runs/paper_budget_lr3e-5/PLS-RP/s1/model_748.pt
 parent: null
 parent_sha256: null
 console: line
