@@ -255,10 +255,11 @@ def run_state(runs: Path, mode: str, seed: int, target: int, opts=None, out: Pat
     rd = run_dir_of(runs, mode, seed)
     it = latest_iteration(rd)
     src, rec, kept = rd, None, None
-    if it is None and out is not None:
-        rec = read_record(record_dir_of(out, mode, seed))
+    rec_dir = None if out is None else record_dir_of(out, mode, seed)
+    if it is None and rec_dir is not None:
+        rec = read_record(rec_dir)
         if rec is not None:
-            src, it = record_dir_of(out, mode, seed), int(rec["iteration"])
+            src, it = rec_dir, int(rec["iteration"])
         elif (kept := latest_iteration(kept_dir_of(out, mode, seed))) is not None:
             src, it = kept_dir_of(out, mode, seed), kept
     st = {
@@ -279,10 +280,10 @@ def run_state(runs: Path, mode: str, seed: int, target: int, opts=None, out: Pat
         "eval_iteration": None,
     }
     ev = src / EVAL_DIR
-    if not (ev / "eval.json").is_file() and src == rd and it is not None and out is not None:
-        r = read_record(record_dir_of(out, mode, seed))
+    if not (ev / "eval.json").is_file() and src == rd and it is not None and rec_dir is not None:
+        r = read_record(rec_dir)
         if r is not None and int(r["iteration"]) == it:  # the run dir lost its evaluation; its record keeps it
-            ev = record_dir_of(out, mode, seed) / EVAL_DIR
+            ev = rec_dir / EVAL_DIR
     st["eval_dir"] = ev  # where the evaluation that counts lies (eval.json, options.json)
     ej = ev / "eval.json"
     if ej.is_file():
