@@ -107,7 +107,7 @@ seeds: null
 device: cuda:0
 num_envs: 4096
 run_dir: /tmp/runs/paper_budget_lr3e-5/PLS-RP/s1
-resume: /tmp/runs/paper_budget_lr3e-5/PLS-RP/s1/model_748.pt
+resume: /tmp/runs/paper_budget_lr3e-5/PLS-RP/s1/model_1856.pt
 parent: null
 parent_sha256: null
 console: line
