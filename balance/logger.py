@@ -141,20 +141,22 @@ class RunLogger(Logger):
         self.tot_timesteps = self.env_steps
         self._t0 = time.time()
         self._iter_times = []
-        self._dones = None
-        self._time_outs = None
         self.label = ""  # console-line prefix (seed-batched training: "s<seed> ")
         self.stop_at = None  # time.time() after which the run stops at the end of an iteration (stop_after_s)
         self.stop_signals = None  # a StopSignals: SIGINT / SIGTERM stop the run at the end of the iteration
         self._columns = None  # metrics.csv's header, read once
         import torch
 
+        # The per-step bookkeeping (process_env_step) writes into these tensors in place, never rebinding them, so
+        # a CUDA graph that captures a rollout's steps keeps updating what log() reads.
         dev = self.cur_reward_sum.device  # the device ring of finished episodes (process_env_step)
         self._ring = torch.zeros(2, self.RING + 1, device=dev)  # last column: the discard slot
         self._ring_head = torch.zeros((), dtype=torch.long, device=dev)
         self._ring_count = torch.zeros((), dtype=torch.long, device=dev)
+        self._dones = torch.zeros((), dtype=torch.float64, device=dev)  # episodes ended this iteration
+        self._time_outs = torch.zeros((), dtype=torch.float64, device=dev)  # ... of them by time-out
         self._log_keys = None  # the env's extras["log"] keys (0-d tensors), summed on the device per iteration
-        self._log_sum = None
+        self._log_sum = None  # allocated at the first PackedLog, then summed into
         self._log_steps = 0
         self.after_iteration = None  # called with the iteration just logged (the runner's learning-rate schedule)
         if self.is_distributed:  # the episodes behind the means: each rank's last RING
@@ -165,6 +167,8 @@ class RunLogger(Logger):
         """Add one step's ``extras["log"]`` to the iteration's device sums: the env's
         :class:`~balance.env.PackedLog` brings one vector, so a step costs one add instead of rsl-rl's list of dicts
         that :meth:`log` would concatenate key by key. Any other log goes to rsl-rl's list."""
+        import torch
+
         from .env import PackedLog
 
         if not isinstance(log, PackedLog) or (self._log_keys is not None and log.names != self._log_keys):
@@ -172,7 +176,10 @@ class RunLogger(Logger):
             return
         self._log_keys = log.names
         vec = log.vector
-        self._log_sum = vec if self._log_sum is None else self._log_sum + vec
+        if self._log_sum is None or self._log_sum.shape != vec.shape or self._log_sum.dtype != vec.dtype:
+            with torch.inference_mode(False):  # rsl-rl's rollout runs in inference mode; log() resets it outside
+                self._log_sum = torch.zeros_like(vec)
+        self._log_sum += vec
         self._log_steps += 1
 
     @property
@@ -205,13 +212,13 @@ class RunLogger(Logger):
             slot = torch.where(done, (self._ring_head + torch.cumsum(n, 0) - 1) % self.RING, self.RING)
             self._ring.scatter_(1, slot.expand(2, -1), torch.stack([self.cur_reward_sum, self.cur_episode_length]))
             d = n.sum()  # episodes ended this step (dones are 0/1)
-            self._ring_head = (self._ring_head + d) % self.RING
-            self._ring_count = torch.clamp(self._ring_count + d, max=self.RING)
+            self._ring_head.add_(d).remainder_(self.RING)
+            self._ring_count.add_(d).clamp_(max=self.RING)
             self.cur_reward_sum.masked_fill_(done, 0.0)
             self.cur_episode_length.masked_fill_(done, 0.0)
         t = extras["time_outs"].sum() if "time_outs" in extras else d * 0
-        self._dones = d if self._dones is None else self._dones + d  # stays on device: no sync per step
-        self._time_outs = t if self._time_outs is None else self._time_outs + t
+        self._dones += d  # stays on the device: no sync per step
+        self._time_outs += t
 
     def log(
         self,
@@ -264,12 +271,11 @@ class RunLogger(Logger):
         own[self.rank, -2] = self._ring_count
         own[self.rank, -1] = self._stop_request()
         keys = self._log_keys if self._log_steps else ()
-        counts = [torch.zeros((), device=dev) if c is None else c for c in (self._dones, self._time_outs)]
         host = [float(self._log_steps), *(float(v) for v in loss_dict.values())]
         vec = torch.cat(
             [
                 own.reshape(-1),
-                torch.stack([c.double() for c in counts]),
+                torch.stack([self._dones, self._time_outs]),
                 self._log_sum.double() if keys else torch.zeros(0, dtype=torch.float64, device=dev),
                 torch.tensor(host, dtype=torch.float64).to(dev),
             ]
@@ -279,8 +285,11 @@ class RunLogger(Logger):
         episodes, time_outs = rest[:2]
         sums = dict(zip(keys, rest[2 : 2 + len(keys)]))
         steps, losses = rest[2 + len(keys)], rest[3 + len(keys) :]
-        self._dones = self._time_outs = None
-        self._log_sum, self._log_steps = None, 0
+        self._dones.zero_()
+        self._time_outs.zero_()
+        if self._log_sum is not None:
+            self._log_sum.zero_()
+        self._log_steps = 0
         returns, lengths = [], []
         for row in own:
             n = int(row[-2])

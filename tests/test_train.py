@@ -436,3 +436,36 @@ def test_sync_free_logger_sums_the_env_log_on_the_device(tmp_path):
     assert scalars[True].keys() == scalars[False].keys() and len(scalars[True]) == len(_LOG_NAMES)
     for t in scalars[True]:
         np.testing.assert_allclose(scalars[True][t], scalars[False][t], rtol=1e-5, atol=1e-6, err_msg=t)
+
+
+def test_sync_free_logger_updates_its_tensors_in_place(tmp_path):
+    """Every tensor the sync-free per-step bookkeeping writes (episode sums, the finished-episode ring and its head
+    and count, the iteration's episode, time-out and env-log sums) stays the same tensor over the steps and across
+    an iteration's log(), which reads and resets them: what a CUDA graph capturing a rollout's steps needs."""
+    from balance.env import _LOG_NAMES, PackedLog
+
+    n = 8
+    cfg = {"algorithm": {}, "num_steps_per_env": 4, "logger": "tensorboard"}
+    lg = _run_logger(tmp_path, cfg, n)
+    lg.init_logging_writer()
+    gen = torch.Generator().manual_seed(5)
+    names = ("cur_reward_sum", "cur_episode_length", "_ring", "_ring_head", "_ring_count", "_dones", "_time_outs")
+
+    def step():  # as in rsl-rl's rollout: in inference mode (log() runs outside it)
+        with torch.inference_mode():
+            dones = (torch.rand(n, generator=gen) < 0.3).long()
+            log = PackedLog(_LOG_NAMES, torch.rand(len(_LOG_NAMES), generator=gen))
+            lg.process_env_step(torch.randn(n, generator=gen), dones, {"time_outs": dones.bool(), "log": log})
+
+    step()
+    ptrs = {k: getattr(lg, k).data_ptr() for k in (*names, "_log_sum")}
+    ended = 0
+    for it in range(3):
+        for _ in range(4):
+            step()
+        ended += int(lg._dones)
+        assert {k: getattr(lg, k).data_ptr() for k in ptrs} == ptrs
+        lg.log(it, 0, 3, 1.0, 1.0, {"value": 1.0, "surrogate": 0.0, "entropy": 0.0}, 1e-3, torch.ones(2), None)
+        assert {k: getattr(lg, k).data_ptr() for k in ptrs} == ptrs
+        assert int(lg._dones) == int(lg._time_outs) == 0 and lg._log_steps == 0 and float(lg._log_sum.abs().sum()) == 0
+    assert ended > 0 and 0 < int(lg._ring_count) <= lg.RING
