@@ -66,3 +66,18 @@ def test_rollout_fingerprint_of_one_stack_matches_itself(tmp_path):
     assert bad.returncode == 1 and "KEY=VALUE are scene settings" in bad.stderr, bad.stderr
     other = _script("results/warp_release/rollout_fingerprint.py", "compare", a, c)
     assert other.returncode == 1 and "differ" in other.stdout, other.stdout
+
+
+def test_constraint_rows_lists_the_worlds_above_the_threshold_with_their_contacts():
+    """results/constraint_rows.py (2 worlds x 6 steps, listing every world above 1 row): the summary line, and each
+    listed world with no more rows than the maximum and its contacts by geom pair (the roller always on the ground)."""
+    import re
+
+    out = _script("results/constraint_rows.py", "3", "2", "6", "all", "cpu", "1")
+    assert out.returncode == 0, out.stderr[-2000:]
+    most = int(re.search(r"constraint rows per world max (\d+)", out.stdout).group(1))
+    listed = [ln for ln in out.stdout.splitlines() if ln.startswith("world ")]
+    assert 1 <= len(listed) <= 2 and "world-steps above 1: " in out.stdout
+    for ln in listed:
+        rows = int(re.match(r"world \d+: (\d+) rows at step \d+: ", ln).group(1))
+        assert 1 < rows <= most and "Roller -- ground x" in ln, ln
