@@ -1,5 +1,5 @@
 """How far each action's policy mean lies beyond the env's clip to [-1, 1] (a = +-1 puts the PD target on the
-joint's limit), on the policy's own states, with the policy's std per action:
+joint's limit), and at which end, on the policy's own states, with the policy's std per action:
     python results/paper_budget/action_saturation.py WORLDS STEPS CHECKPOINT [...] > OUT.md
 (CPU; deterministic actions, randomization as trained, no pushes; 32 worlds x 300 steps: ~1 min per checkpoint
 on 2 cores)."""
@@ -28,9 +28,13 @@ for path in paths:
     std = ckpt["actor_state_dict"]["distribution.std_param"].numpy()  # rsl-rl: a state-independent std
     names = get_mode(cfg["mode"]).actions
     print(f"**{path}** (iteration {ckpt['iter']}):\n")
-    print("| action | share of steps with abs(mean) > 1 | mean abs(mean) | largest abs(mean) | policy std |")
-    print("|---|---|---|---|---|")
+    print(
+        "| action | share of steps with abs(mean) > 1 | of them above +1 | mean abs(mean) | largest abs(mean) "
+        "| policy std |"
+    )
+    print("|---|---|---|---|---|---|")
     for i, n in enumerate(names):
         a = np.abs(mu[:, i])
-        print(f"| {n} | {(a > 1).mean():.2f} | {a.mean():.2f} | {a.max():.1f} | {std[i]:.3f} |")
+        up = (mu[:, i] > 1).sum() / max(int((a > 1).sum()), 1)  # which end of the clip: +1 or -1
+        print(f"| {n} | {(a > 1).mean():.2f} | {up:.2f} | {a.mean():.2f} | {a.max():.1f} | {std[i]:.3f} |")
     print()
