@@ -176,7 +176,7 @@ class RunLogger(Logger):
             return
         self._log_keys = log.names
         vec = log.vector
-        if self._log_sum is None or self._log_sum.shape != vec.shape or self._log_sum.dtype != vec.dtype:
+        if self._log_sum is None:  # the names are fixed from here on, and with them the vector
             with torch.inference_mode(False):  # rsl-rl's rollout runs in inference mode; log() resets it outside
                 self._log_sum = torch.zeros_like(vec)
         self._log_sum += vec

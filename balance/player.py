@@ -174,6 +174,17 @@ def drive(env, actor, steps: int, push_std: float = 0.0, push_every: int = 120, 
         yield t, a, obs, rew, done
 
 
+def active_contacts(env):
+    """The active contacts of every world after the env's last step: ``(worlds, pairs)``, each contact's world and
+    its geom pair, each geom named by its body (``"ground"`` for the ground plane), the two names sorted (the
+    analysis scripts under ``results/``)."""
+    m, d = env.scene.solver.mj_model, env.scene.solver.mjw_data
+    names = [m.geom(g).name.split("/")[-2] if "/" in m.geom(g).name else "ground" for g in range(m.ngeom)]
+    k = int(d.nacon.numpy()[0])
+    pairs = [tuple(sorted((names[a], names[b]))) for a, b in d.contact.geom.numpy()[:k]]
+    return d.contact.worldid.numpy()[:k], pairs
+
+
 def _make_env(train_cfg: dict, opts: PlayConfig, num_envs: int, device: str, seed: int, time_out: bool):
     from . import make_env
 

@@ -21,19 +21,16 @@ above = int(sys.argv[6]) if len(sys.argv) > 6 else 64
 scene = {"substeps": sub, "njmax": 512, "nconmax": 96, "robot_contacts": robot}
 env = balance.make_env("PLS-R", n, device=device, scene=scene, capture=False)
 env.reset_all()
-m, d = env.scene.solver.mj_model, env.scene.solver.mjw_data
-name = [m.geom(g).name.split("/")[-2] if "/" in m.geom(g).name else "ground" for g in range(m.ngeom)]
+d = env.scene.solver.mjw_data
 rows, contacts, peaks = [], [], {}  # peaks: world -> (rows, step, {pair: contacts})
 for t, *_ in player.drive(env, None, steps):  # uniform random actions in [-1, 1], torch seed 0
     r = d.nefc.numpy().copy()  # after the control step's last substep
     rows.append(r)
-    k = int(d.nacon.numpy()[0])
-    world, geom = d.contact.worldid.numpy()[:k], d.contact.geom.numpy()[:k]
+    world, pairs = player.active_contacts(env)
     contacts.append(np.bincount(world, minlength=n))
     for w in np.flatnonzero(r > above):
         if int(r[w]) > peaks.get(w, (0,))[0]:
-            pairs = collections.Counter(tuple(sorted((name[a], name[b]))) for a, b in geom[world == w])
-            peaks[w] = (int(r[w]), t, pairs)
+            peaks[w] = (int(r[w]), t, collections.Counter(p for p, pw in zip(pairs, world) if pw == w))
 h, c = np.array(rows), np.array(contacts)
 print(
     f"substeps {sub}, {n} worlds, {steps} steps, robot_contacts={robot}, {device}: constraint rows per world max "

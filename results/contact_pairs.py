@@ -12,16 +12,14 @@ from balance import player
 
 who, n, steps = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
 env, actor, *_ = player.checkpoint_env("results/pls_r/run5_sub3_s42/model_1144.pt", n)
-m, d = env.scene.solver.mj_model, env.scene.solver.mjw_data
-name = [m.geom(g).name.split("/")[-2] if "/" in m.geom(g).name else "ground" for g in range(m.ngeom)]
+d = env.scene.solver.mjw_data
 pairs, most, rows = collections.Counter(), 0, 0
 policy = who == "policy"
 for _ in player.drive(env, actor if policy else None, steps, push_std=40.0 if policy else 0.0):
-    k = int(d.nacon.numpy()[0])
-    geom, world = d.contact.geom.numpy()[:k], d.contact.worldid.numpy()[:k]
-    most = max(most, int(np.bincount(world, minlength=n).max()) if k else 0)
+    world, step_pairs = player.active_contacts(env)
+    most = max(most, int(np.bincount(world, minlength=n).max()) if len(world) else 0)
     rows = max(rows, int(d.nefc.numpy().max()))
-    pairs.update(tuple(sorted((name[a], name[b]))) for a, b in geom)
+    pairs.update(step_pairs)
 print(f"{who}, {n} worlds, {steps} steps: at most {most} contacts and {rows} constraint rows per world")
 for (a, b), c in pairs.most_common():
     print(f"{c:9d} contact-steps  {a} -- {b}")

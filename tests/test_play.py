@@ -603,3 +603,18 @@ def test_checkpoint_env_and_drive_act_and_push_as_asked():
     for _, a, *_ in player.drive(env, None, 3):
         assert torch.equal(a, torch.rand((2, env.num_actions), generator=gen) * 2 - 1)
     assert not env.scene.push_force.numpy().any()
+
+
+def test_active_contacts_name_each_pair_by_its_bodies(cpu):
+    """player.active_contacts after a step of 3 worlds: one world id per contact, in range, every pair sorted and named
+    by bodies of the scene, and the roller on the ground in every world."""
+    import balance
+    from balance import player
+
+    env = balance.make_env("PLS-R", 3, device="cpu", capture=False)
+    env.reset_all()
+    env.step(torch.zeros(3, env.num_actions))
+    worlds, pairs = player.active_contacts(env)
+    assert len(worlds) == len(pairs) > 0 and set(worlds.tolist()) <= {0, 1, 2}
+    assert all(p == tuple(sorted(p)) for p in pairs)
+    assert {w for w, p in zip(worlds.tolist(), pairs) if p == ("Roller", "ground")} == {0, 1, 2}

@@ -260,8 +260,8 @@ def run_state(runs: Path, mode: str, seed: int, target: int, opts=None, out: Pat
         rec = read_record(rec_dir)
         if rec is not None:
             src, it = rec_dir, int(rec["iteration"])
-        elif (kept := latest_iteration(kept_dir_of(out, mode, seed))) is not None:
-            src, it = kept_dir_of(out, mode, seed), kept
+        elif (kept := latest_iteration(kd := kept_dir_of(out, mode, seed))) is not None:
+            src, it = kd, kept
     st = {
         "mode": mode,
         "seed": seed,
