@@ -116,10 +116,10 @@ class ObservationLayout:
         return self.noise_vector()
 
     def noise_vector(self, std: Mapping | None = None) -> np.ndarray:
-        """(frame_size,) std of each entry of a deployable frame with sensor noise of ``std`` (sensor -> std, the
-        env's ``sensor_noise_std``; a sensor it leaves out has :data:`balance.task.SENSOR_NOISE_STD`'s)."""
-        stds = {**task.SENSOR_NOISE_STD, **(std or {})}
-        return np.concatenate([np.full(size, float(stds.get(name, 0.0))) for name, size in self.terms])
+        """(frame_size,) std of each entry of a frame with sensor noise of ``std`` (sensor -> std, the env's
+        ``sensor_noise_std``; a sensor it leaves out has :data:`balance.task.SENSOR_NOISE_STD`'s): a deployable
+        term's sensor, an ``obs=paper`` term's :data:`balance.task.PAPER_SENSORS` sensor, else 0."""
+        return np.array(task.noise_vector(self.terms, self.obs, std))
 
 
 @dataclass
@@ -203,10 +203,11 @@ def paper_terms(state: PrivilegedState) -> dict:
 class Observation:
     """The actor's observation, one control step at a time: ``obs = observation(readings, prev_target)``.
 
-    The env's options: Gaussian ``sensor_noise`` (``obs=deployable``; of ``noise_std``, sensor -> std, else
-    :data:`balance.task.SENSOR_NOISE_STD`; drawn from ``rng``), ``latency`` 0 or 1 control step of the sensors
-    (of the whole Table III state with ``obs=paper``; the previous targets stay current: the controller holds
-    them), and the last ``layout.history`` readings, newest first. At the first call and after :meth:`reset` (or
+    The env's options: Gaussian ``sensor_noise`` (of ``noise_std``, sensor -> std, else
+    :data:`balance.task.SENSOR_NOISE_STD`; drawn from ``rng``; ``obs=paper``: on the terms a sensor reads,
+    :data:`balance.task.PAPER_SENSORS`, the roller position's along the board's long axis), ``latency`` 0 or 1
+    control step of the sensors (of the whole Table III state with ``obs=paper``; the previous targets stay
+    current: the controller holds them), and the last ``layout.history`` readings, newest first. At the first call and after :meth:`reset` (or
     ``reset=True``) the current reading fills every slot and nothing is delayed."""
 
     def __init__(
@@ -221,7 +222,9 @@ class Observation:
             raise ValueError(f"obs_latency={latency!r} is not allowed; allowed: 0, 1")
         self.layout, self.terms, self.latency = layout, layout.terms, int(latency)
         self.deployable = layout.obs == "deployable"
-        self.std = layout.noise_vector(noise_std) if (sensor_noise and self.deployable) else None
+        self.std = layout.noise_vector(noise_std) if sensor_noise else None
+        # obs=paper: the roller position's noise is one draw along the board's long axis, not one per entry
+        self.roller = None if self.deployable else layout.slices["roller_pos"]
         self.rng = rng if rng is not None else np.random.default_rng()
         self.targets = slice(2 * layout.num_controlled, 3 * layout.num_controlled)
         self.reset()
@@ -255,10 +258,22 @@ class Observation:
             parts.append(v)
         return np.concatenate(parts)
 
+    def _noise(self, readings: Readings) -> np.ndarray:
+        """One frame's sensor noise: independent per entry, but for ``obs=paper``'s roller position, whose one
+        draw lies along the board's long (y) axis."""
+        std = self.std.copy()
+        if self.roller is None:
+            return std * self.rng.standard_normal(len(std))
+        along = std[self.roller.start]
+        std[self.roller] = 0.0
+        noise = std * self.rng.standard_normal(len(std))
+        noise[self.roller] = along * self.rng.standard_normal() * readings.state.board.rot[:, 1]
+        return noise
+
     def __call__(self, readings: Readings, prev_target, reset: bool = False) -> np.ndarray:
         v = self.frame(readings, prev_target)
         if self.std is not None:
-            v = v + self.std * self.rng.standard_normal(len(v))
+            v = v + self._noise(readings)
         reset = reset or self._frames is None
         cur = v if (reset or not self.latency) else self._held.copy()
         cur[self.targets] = v[self.targets]  # the previous targets are the controller's own: never late

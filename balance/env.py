@@ -166,10 +166,11 @@ class BalanceEnv(VecEnv):
         self.obs = z(n, self.num_privileged_obs)  # the Table III state (the critic's, and the paper actor's)
         cfg = self.cfg
         self.deployable = cfg.obs == "deployable"
-        # obs=paper with latency: the actor reads the Table III state of the step before, the critic the current one
-        self.late_paper = not self.deployable and cfg.obs_latency > 0
+        # obs=paper with latency and/or sensor noise: the actor reads the Table III state of the step before and/or
+        # its sensed terms noisy (kernels/observations.py paper_actor_observations), the critic the exact, current one
+        self.paper_actor = not self.deployable and (cfg.obs_latency > 0 or cfg.sensor_noise)
         self._prev_targets = self.critic_obs_layout["prev_target"]  # never late (the controller's own)
-        self.actor_obs = z(n, self.num_obs) if (self.deployable or self.late_paper) else self.obs
+        self.actor_obs = z(n, self.num_obs) if (self.deployable or self.paper_actor) else self.obs
         frame = (
             task.deployable_frame_size(self.mode.num_controlled, cfg.board_imu, cfg.roller_sensor)
             if self.deployable
@@ -177,6 +178,12 @@ class BalanceEnv(VecEnv):
         )
         self.held_obs = z(n, frame)  # the last readings (one frame) the latency holds back
         self.sensor_noise = floats(cfg.sensor_noise_std.vector() if cfg.sensor_noise else (0.0,) * len(SENSOR_NOISE))
+        paper_terms = task.frame_terms(self.mode.num_controlled)
+        self.paper_noise = floats(  # obs=paper: each Table III entry's std (0 without sensor_noise)
+            task.noise_vector(paper_terms, "paper", cfg.sensor_noise_std.to_dict())
+            if cfg.sensor_noise and not self.deployable
+            else (0.0,) * self.num_privileged_obs
+        )
         self.reward = z(n)
         self.terms = z(n, 4)
         self.reason = z(n, dtype=int)
@@ -444,13 +451,26 @@ class BalanceEnv(VecEnv):
                 ],
                 outputs=[self.actor_obs],
             )
-        elif self.late_paper:
+        elif self.paper_actor:
             t = self._prev_targets
             wp.launch(
-                K.delay_observations,
+                K.paper_actor_observations,
                 dim=self.num_envs,
                 device=self.wp_device,
-                inputs=[self.obs, reset, t.start, t.stop, self.held_obs],
+                inputs=[
+                    self.obs,
+                    s.body_q,
+                    lay.bodies_per_world,
+                    b["board"],
+                    self.paper_noise,
+                    self.critic_obs_layout["roller_pos"].start,
+                    self.rng,
+                    int(self.cfg.obs_latency),
+                    reset,
+                    t.start,
+                    t.stop,
+                    self.held_obs,
+                ],
                 outputs=[self.actor_obs],
             )
 

@@ -62,6 +62,28 @@ SENSOR_NOISE_STD = {
     "roller_offset": 0.005,  # roller range finder [m]
 }
 SENSOR_NOISE = tuple(SENSOR_NOISE_STD.values())
+#: obs=paper with sensor_noise=true (a privileged actor that reads what a sensor measures as noisily as the robot
+#: does): the Table III terms an on-board sensor reads -> that sensor. The roller position's noise is one draw
+#: along the board's long axis (the range finder's direction); every other term stays exact.
+PAPER_SENSORS = {
+    "joint_pos": "joint_pos",
+    "joint_vel": "joint_vel",
+    "root_ang_vel": "imu_ang_vel",  # world frame: an isotropic noise is the gyro's in any frame
+    "board_angle": "board_imu_angle",
+    "roller_pos": "roller_offset",
+}
+
+
+def noise_vector(terms, obs: str = "deployable", std=None) -> tuple[float, ...]:
+    """The std of each entry of one frame of ``terms`` ((name, size), ...) under sensor noise of ``std`` (sensor ->
+    std, the env's ``sensor_noise_std``; a sensor it leaves out has :data:`SENSOR_NOISE_STD`'s): a deployable
+    term is its sensor's, an ``obs=paper`` term its :data:`PAPER_SENSORS` sensor's, 0 for the rest."""
+    stds = {**SENSOR_NOISE_STD, **(std or {})}
+    out = []
+    for name, size in terms:
+        sensor = name if obs == "deployable" else PAPER_SENSORS.get(name)
+        out += [float(stds.get(sensor, 0.0))] * size
+    return tuple(out)
 
 
 def tail_terms(obs: str = "paper", board_imu: bool = True, roller_sensor: bool = False) -> tuple:

@@ -20,7 +20,6 @@ from .config import (
     Algo,
     DistillConfig,
     EnvSettings,
-    Obs,
     PpoUpdate,
     SensorNoiseStd,
     TrainConfig,
@@ -328,19 +327,13 @@ def apply_overrides(saved, overrides) -> TrainConfig:
 def sensor_overrides(run_cfg, sensor_noise=None, obs_latency=None, sensor_noise_std=None) -> dict:
     """Evaluation-time sensor settings of a policy (play.py, sim2sim): ``sensor_noise`` / ``obs_latency`` other
     than the run's (``None``: as trained) and ``sensor_noise_std`` (sensor -> std; empty or ``None``: the run's),
-    each checked as the env checks it; the stds are returned whole (the run's, updated). Only an
-    ``obs=deployable`` actor (of the run's config, :func:`balance.train_config.typed`) has sensor noise; latency
-    applies to either."""
+    each checked as the env checks it; the stds are returned whole (the run's, updated). Both apply to either
+    actor observation (``obs=paper``: the noise of the terms a sensor reads, :data:`balance.task.PAPER_SENSORS`)."""
     over = {k: v for k, v in (("sensor_noise", sensor_noise), ("obs_latency", obs_latency)) if v is not None}
     named = list(over) + (["sensor_noise_std"] if sensor_noise_std else [])
     if not named:
         return over
     t = typed(run_cfg)
-    noise = [k for k in named if k != "obs_latency"]  # latency applies to either actor observation
-    if noise and t.obs != Obs.DEPLOYABLE:
-        raise UsageError(
-            f"{' and '.join(noise)} apply to obs=deployable policies; this one was trained with obs={t.obs}"
-        )
     over = {k: check_value(EnvSettings, k, v) for k, v in over.items()}
     if sensor_noise_std:  # checked by SensorNoiseStd, kept a plain dict (eval.json records it)
         over["sensor_noise_std"] = SensorNoiseStd.from_dict(

@@ -102,19 +102,39 @@ def deployable_observations(
     return out.numpy(), held.numpy()
 
 
-def delay_observations(device, obs, held, reset, targets: slice) -> tuple[np.ndarray, np.ndarray]:
-    """``delay_observations`` of ``obs`` (worlds, size) with the step before's ``held`` and the worlds that reset;
-    ``targets``: the previous targets' entries. Returns (late, held)."""
+def paper_actor_observations(
+    device, obs, held, reset, targets: slice, latency=1, noise=None, board_q=None, roller_begin=0
+) -> tuple[np.ndarray, np.ndarray]:
+    """``paper_actor_observations`` of ``obs`` (worlds, size) with the step before's ``held`` and the worlds that
+    reset; ``targets``: the previous targets' entries; ``noise`` (size,) each entry's std (None: exact),
+    ``board_q`` (worlds, 7) the board's pose (one body per world; None: identity), ``roller_begin`` the roller
+    position's first entry. Returns (actor, held)."""
+    worlds, size = np.shape(obs)
+    if board_q is None:
+        board_q = np.tile([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], (worlds, 1))
     held = _f(held, device)
-    late = wp.zeros(np.shape(obs), dtype=float, device=device)
+    actor = wp.zeros((worlds, size), dtype=float, device=device)
     wp.launch(
-        K.delay_observations,
-        dim=len(obs),
+        K.paper_actor_observations,
+        dim=worlds,
         device=device,
-        inputs=[_f(obs, device), _i(reset, device), targets.start, targets.stop, held],
-        outputs=[late],
+        inputs=[
+            _f(obs, device),
+            wp.array(np.asarray(board_q, np.float32), dtype=wp.transform, device=device),
+            1,
+            0,
+            _f(np.zeros(size) if noise is None else noise, device),
+            roller_begin,
+            _seeds(worlds, device),
+            latency,
+            _i(reset, device),
+            targets.start,
+            targets.stop,
+            held,
+        ],
+        outputs=[actor],
     )
-    return late.numpy(), held.numpy()
+    return actor.numpy(), held.numpy()
 
 
 #: the fields of a :class:`balance.modes.Mode` that map_actions reads

@@ -206,6 +206,49 @@ def test_sensor_noise_stds(env, cpu, custom):
         assert np.allclose(std[sl], {**task.SENSOR_NOISE_STD, **(custom or {})}.get(name, 0.0))
 
 
+@pytest.mark.parametrize("custom", [None, {"joint_vel": 0.0, "roller_offset": 0.001}])
+def test_paper_sensor_noise_matches_the_kernel(env, cpu, custom):
+    """obs=paper with sensor noise (a privileged actor that reads its sensed terms as noisily as the robot would):
+    one state in 4000 worlds (kernel) and 4000 readings (runtime). Each entry that balance.task.PAPER_SENSORS
+    names has its sensor's std (within 6 %) and mean ~0; the roller position's noise is one draw along the board's
+    long axis; every other entry is exact."""
+    mode = get_mode("PLS-R")
+    layout = deploy.ObservationLayout("PLS-R")
+    one = _state(env, mode, seed=6, worlds=1)
+    n = 4000
+    readings = _readings(env, mode, one, 0)
+    clean = deploy.Observation(layout)(readings, one[4][0])
+    noisy = deploy.Observation(layout, sensor_noise=True, rng=np.random.default_rng(1), noise_std=custom)
+    std = layout.noise_vector(custom)
+    sl = layout.slices
+    board_q = np.repeat(one[0][:, env.scene.layout.body["board"]], n, axis=0)
+    exact = np.repeat(_paper_kernel(env, cpu, mode, one), n, axis=0)
+    actor, _ = calls.paper_actor_observations(
+        cpu, exact, exact, np.ones(n), sl["prev_target"], latency=0, noise=std, board_q=board_q,
+        roller_begin=sl["roller_pos"].start,
+    )  # fmt: skip
+    draws = {
+        "kernel": actor - exact,
+        "runtime": np.stack([noisy(readings, one[4][0], reset=True) for _ in range(n)]) - clean,
+    }
+    axis = readings.state.board.rot[:, 1]  # the board's long axis, world frame
+    roller = sl["roller_pos"]
+    on = std > 0
+    on[roller] = False
+    stds = {**task.SENSOR_NOISE_STD, **(custom or {})}
+    for who, d in draws.items():
+        np.testing.assert_allclose(d[:, std == 0], 0.0, atol=1e-6, err_msg=who)
+        assert (np.abs(d[:, on].mean(0)) < 4 * std[on] / math.sqrt(n)).all(), who
+        np.testing.assert_allclose(d[:, on].std(0), std[on], rtol=0.06, err_msg=who)
+        along = d[:, roller] @ axis
+        np.testing.assert_allclose(d[:, roller], np.outer(along, axis), atol=1e-6, err_msg=who)
+        assert along.std() == pytest.approx(stds["roller_offset"], rel=0.06), who
+    for name, sensor in task.PAPER_SENSORS.items():
+        assert np.allclose(std[sl[name]], stds[sensor])
+    assert (std[sl["prev_target"]] == 0).all() and (std[sl["root_pos"]] == 0).all()
+    assert (std[sl["joint_vel"]] > 0).all() == (custom is None)
+
+
 # ---------------------------------------------------------------------------------------------------- actions
 @pytest.mark.parametrize("mode_name", MODES)
 def test_action_map_matches_the_kernel(cpu, mode_name):

@@ -192,17 +192,13 @@ def test_play_and_sim2sim_evaluate_with_other_sensors(runs, tmp_path):
     assert a.shape == b.shape and not np.allclose(a, b)
     late = dataclasses.replace(opts, sensor_noise=None, export=False, out_dir=str(tmp_path / "late"))
     teacher_cfg = _yaml.safe_load((teacher / "config.yaml").read_text())
-    assert player._make_env(teacher_cfg, late, 2, "cpu", 0, time_out=True).late_paper
+    assert player._make_env(teacher_cfg, late, 2, "cpu", 0, time_out=True).paper_actor
     assert player.run(teacher / "model_1.pt", late)["sensor_overrides"] == {"obs_latency": 1}
-    with pytest.raises(
-        UsageError, match="sensor_noise apply to obs=deployable policies; this one was trained with obs=paper"
-    ):
-        player.run(
-            teacher / "model_1.pt",
-            player.PlayConfig(
-                episodes=1, tolerance_episodes=0, num_envs=1, sensor_noise=True, out_dir=str(tmp_path / "t")
-            ),
-        )
+    noisy = player.PlayConfig(  # the privileged teacher with its sensed terms noisy (task.PAPER_SENSORS)
+        episodes=1, tolerance_episodes=0, num_envs=1, sensor_noise=True, out_dir=str(tmp_path / "t")
+    )
+    assert player._make_env(teacher_cfg, noisy, 2, "cpu", 0, time_out=True).paper_actor
+    assert player.run(teacher / "model_1.pt", noisy)["sensor_overrides"] == {"sensor_noise": True}
     with pytest.raises(ConfigError, match="obs_latency=2 is not allowed; allowed: 0, 1"):  # refused by the options
         player.PlayConfig(episodes=1, tolerance_episodes=0, num_envs=1, obs_latency=2, out_dir=str(tmp_path / "t"))
     with pytest.raises(ConfigError, match="sensor_noise='maybe' is not allowed; allowed: true, false"):

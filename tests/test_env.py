@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import torch
+from test_kernels import np_rot
 
 from balance import make_env
 from balance.modes import MODES
@@ -69,6 +70,34 @@ def test_paper_latency_the_actor_reads_the_state_of_the_step_before(cpu):
         torch.testing.assert_close(o["policy"], torch.where(now, o["critic"], before), rtol=0, atol=0)
         resets += int(done.sum())
     assert resets > 0 and not torch.equal(o["policy"], o["critic"])
+
+
+def test_paper_sensor_noise_the_actor_reads_its_sensed_terms_noisy(cpu):
+    """obs=paper env.sensor_noise=true: the actor's Table III state differs from the critic's (exact) in the terms
+    an on-board sensor reads (balance.task.PAPER_SENSORS) and nowhere else, the roller position along the board's
+    long axis; a fresh draw every step. Without noise or latency the actor reads the critic's tensor."""
+    from balance import task
+
+    assert not make_env("PLS-R", 2, device=cpu).paper_actor
+    env = make_env("PLS-R", 8, device=cpu, seed=3, sensor_noise=True, sensor_noise_std={"roller_offset": 0.01})
+    assert env.paper_actor
+    lay, b = env.obs_layout, env.scene.layout.body
+    sensed = torch.zeros(env.num_obs, dtype=torch.bool)
+    for name in task.PAPER_SENSORS:
+        sensed[lay[name]] = True
+    o = env.get_observations()
+    previous = None
+    for _ in range(3):
+        d = o["policy"] - o["critic"]
+        assert (d[:, ~sensed] == 0).all() and (d[:, sensed] != 0).all()
+        q = env.scene.state_0.body_q.numpy().reshape(8, -1, 7)[:, b["board"], 3:]
+        axis = torch.from_numpy(np_rot(q)[:, :, 1]).float()
+        along = (d[:, lay["roller_pos"]] * axis).sum(1)
+        torch.testing.assert_close(d[:, lay["roller_pos"]], along[:, None] * axis, atol=1e-5, rtol=0)
+        assert 0.001 < along.abs().max() < 0.06  # std 0.01 m
+        assert previous is None or not torch.equal(d, previous)
+        previous = d
+        o, *_ = env.step(torch.zeros(8, env.num_actions))
 
 
 def test_masked_reset_changes_exactly_the_masked_worlds(cpu):
@@ -264,9 +293,10 @@ def test_preload_compiles_exactly_the_named_modules_a_step_loads(cpu):
     [
         {},
         {"obs_latency": 1},
+        {"sensor_noise": True, "obs_latency": 1},
         {"mode": "PLS-R", "obs": "deployable", "sensor_noise": True, "obs_latency": 1, "roller_sensor": True},
     ],
-    ids=["paper", "paper-late", "deployable-noisy-late"],
+    ids=["paper", "paper-late", "paper-noisy-late", "deployable-noisy-late"],
 )
 def test_a_loaded_world_state_continues_exactly(cpu, overrides):
     """world_state after 50 steps (resets, randomized gains, noisy late sensors included), loaded into a fresh env of

@@ -185,22 +185,65 @@ def test_observations_match_reference(env, cpu):
 
 
 @pytest.mark.parametrize("mode_name", ["PLS-R", "FA"])
-def test_delay_observations_matches_reference(cpu, mode_name):
+def test_paper_actor_latency_matches_reference(cpu, mode_name):
     """One step of latency on the Table III state (obs=paper env.obs_latency=1), random observations, held rows
-    and resets: the entries of the step before but the previous targets; a reset world's own; held <- current."""
+    and resets, no noise: the entries of the step before but the previous targets; a reset world's own; held <-
+    current."""
     n = get_mode(mode_name).num_controlled
     rng = np.random.default_rng(11)
     worlds, size = 64, 3 * n + 24
     obs, held = rng.normal(size=(2, worlds, size)).astype(np.float32)
     reset = rng.integers(0, 2, worlds)
     targets = K.obs_layout(n)["prev_target"]
-    late, held2 = calls.delay_observations(cpu, obs, held, reset, targets)
+    late, held2 = calls.paper_actor_observations(cpu, obs, held, reset, targets)
     current = np.zeros(size, bool)
     current[targets] = True
     want = np.where(current[None, :] | (reset[:, None] == 1), obs, held)
     np.testing.assert_array_equal(late, want)
     np.testing.assert_array_equal(held2, obs)
     assert 0 < reset.sum() < worlds and not np.array_equal(late, obs)
+    now, _ = calls.paper_actor_observations(cpu, obs, held, reset, targets, latency=0)
+    np.testing.assert_array_equal(now, obs)  # neither latency nor noise: the state itself
+
+
+@pytest.mark.parametrize("latency", [0, 1])
+def test_paper_actor_noise_statistics(cpu, latency):
+    """obs=paper env.sensor_noise=true: one state in 4000 worlds, each with its own board pose. The entries
+    balance.task.PAPER_SENSORS names carry noise of their sensor's std (mean ~0, std within 6 %; 4000 draws give
+    ~1.1 % of sampling error), the roller position's one draw along the board's long (y) axis, every other entry
+    none; with latency the actor reads the held (noisy) reading of the step before and holds the new one."""
+    from balance import task
+
+    n, worlds = 12, 4000
+    terms = task.frame_terms(n)
+    lay = K.obs_layout(n)
+    std = np.array(task.noise_vector(terms, "paper"))
+    rng = np.random.default_rng(5)
+    obs = np.repeat(rng.normal(size=(1, 3 * n + 24)), worlds, axis=0).astype(np.float32)
+    held = rng.normal(size=obs.shape).astype(np.float32)
+    board_q = np.concatenate([rng.normal(size=(worlds, 3)), random_quats(rng, worlds)], axis=1)
+    roller = lay["roller_pos"]
+    args = dict(noise=std, board_q=board_q, roller_begin=roller.start, latency=latency)
+    actor, held2 = calls.paper_actor_observations(cpu, obs, held, np.zeros(worlds), lay["prev_target"], **args)
+    d = held2 - obs  # the noise of this step's reading
+    if latency:
+        keep = np.ones(obs.shape[1], bool)
+        keep[lay["prev_target"]] = False
+        np.testing.assert_array_equal(actor[:, keep], held[:, keep])  # the step before's reading
+        np.testing.assert_array_equal(actor[:, ~keep], obs[:, ~keep])  # its own previous targets, current
+    else:
+        np.testing.assert_array_equal(actor, held2)
+    noisy = std > 0
+    noisy[roller] = False
+    assert set(task.PAPER_SENSORS) == {k for k, sl in lay.items() if std[sl].any()}
+    np.testing.assert_array_equal(d[:, std == 0], 0.0)  # the terms no sensor reads stay exact
+    np.testing.assert_allclose(d[:, noisy].std(0), std[noisy], rtol=0.06)
+    assert (np.abs(d[:, noisy].mean(0)) < 0.1 * std[noisy]).all()  # ~6 standard errors
+    axis = np.einsum("nij,j->ni", np_rot(board_q[:, 3:]), [0.0, 1.0, 0.0])  # the board's long axis, world frame
+    along = np.einsum("ni,ni->n", d[:, roller], axis)
+    np.testing.assert_allclose(d[:, roller], along[:, None] * axis, atol=1e-6)  # along that axis only
+    assert along.std() == pytest.approx(task.SENSOR_NOISE_STD["roller_offset"], rel=0.06)
+    assert abs(along.mean()) < 0.1 * along.std()
 
 
 @pytest.mark.parametrize("variant", ["paper", "reference"])

@@ -128,8 +128,9 @@ def _noise(term: str, text: str):
 
 @dataclass
 class SensorNoiseStd(Settings):
-    """The std of each deployable sensor's Gaussian noise (``obs=deployable env.sensor_noise=true``), per reading;
-    the defaults are :data:`balance.task.SENSOR_NOISE_STD`. 0 leaves a sensor exact."""
+    """The std of each on-board sensor's Gaussian noise (``env.sensor_noise=true``), per reading; the defaults are
+    :data:`balance.task.SENSOR_NOISE_STD`. 0 leaves a sensor exact. With ``obs=paper`` they apply to the Table III
+    terms those sensors read (:data:`balance.task.PAPER_SENSORS`)."""
 
     joint_pos: float = _noise("joint_pos", "joint encoder position [rad]")
     joint_vel: float = _noise("joint_vel", "joint encoder velocity [rad/s]")
@@ -179,7 +180,12 @@ class EnvSettings(Settings):
         ScaleRange(),
     )
     board_imu: bool = setting(True, "obs=deployable: an IMU on the board (roll angle and rate)", Flag())
-    sensor_noise: bool = setting(False, "obs=deployable: Gaussian sensor noise of sensor_noise_std", Flag())
+    sensor_noise: bool = setting(
+        False,
+        "Gaussian sensor noise of sensor_noise_std on the actor's readings (obs=paper: on the joint positions and "
+        "velocities, torso angular velocity, board angle and, along the board, the roller position; the rest exact)",
+        Flag(),
+    )
     sensor_noise_std: SensorNoiseStd = setting(
         SensorNoiseStd,
         "with sensor_noise: each sensor's noise std (SensorNoiseStd), e.g. env.sensor_noise_std.joint_vel=0.02",

@@ -123,9 +123,7 @@ class EvalConfig(Settings):
         "null: <run>/eval/model_<it>[-<the settings that differ>]/; a folder: "
         "written there (refused if it holds another checkpoint's or settings' eval)",
     )
-    sensor_noise: Optional[bool] = setting(
-        None, "obs=deployable: Gaussian sensor noise other than the run's (null: as trained)"
-    )
+    sensor_noise: Optional[bool] = setting(None, "Gaussian sensor noise other than the run's (null: as trained)")
     obs_latency: Optional[int] = setting(
         None,
         "0 or 1 control step of the actor's sensor latency (null: as trained)",
@@ -133,7 +131,7 @@ class EvalConfig(Settings):
     )
     sensor_noise_std: Dict[str, Any] = setting(
         {},
-        "obs=deployable: sensor noise stds other than the run's, e.g. sensor_noise_std.roller_offset=0.001 (they "
+        "sensor noise stds other than the run's, e.g. sensor_noise_std.roller_offset=0.001 (they "
         "apply with sensor noise on)",
         SceneKeys(SensorNoiseStd, "sensor noise stds"),
         keys=SensorNoiseStd,

@@ -10,10 +10,10 @@ from .observations import (
     TAIL_TERMS,
     compute_deployable_observations,
     compute_observations,
-    delay_observations,
     deployable_frame_size,
     deployable_layout,
     obs_layout,
+    paper_actor_observations,
 )
 from .randomization import randomize_gains, scale_inertia, scale_masses
 from .reset import count_steps, episode_bookkeeping, masks_from_done, reset_worlds
@@ -26,7 +26,7 @@ __all__ = [
     "obs_layout",
     "TAIL_TERMS",
     "compute_deployable_observations",
-    "delay_observations",
+    "paper_actor_observations",
     "deployable_layout",
     "deployable_frame_size",
     "DEPLOYABLE_TERMS",

@@ -199,17 +199,38 @@ def compute_deployable_observations(
 
 
 @wp.kernel
-def delay_observations(
-    obs: wp.array2d(dtype=float),  # (worlds, size) the current observation
+def paper_actor_observations(
+    obs: wp.array2d(dtype=float),  # (worlds, size) the current Table III state
+    body_q: wp.array(dtype=wp.transform),
+    bodies_per_world: int,
+    board: int,
+    noise: wp.array(dtype=float),  # (size,) std of each entry (balance.task.noise_vector; all 0: exact)
+    roller_begin: int,  # the roller position's 3 entries: one draw of their std along the board's long axis
+    rng: wp.array(dtype=wp.uint32),
+    latency: int,  # 0: the current state; 1: the state of the control step before
     reset: wp.array(dtype=int),  # worlds just reset: no reading from the previous episode leaks in
     targets_begin: int,  # [targets_begin, targets_end): the previous targets' entries, never late
     targets_end: int,
-    held: wp.array2d(dtype=float),  # (worlds, size) in/out: the previous step's observation
-    late: wp.array2d(dtype=float),  # (worlds, size) out: the observation one control step late
+    held: wp.array2d(dtype=float),  # (worlds, size) in/out: the previous step's (noisy) observation
+    actor: wp.array2d(dtype=float),  # (worlds, size) out: the actor's observation
 ):
-    """One control step of latency on an observation computed whole (``obs=paper env.obs_latency=1``: the actor
-    acts on the Table III state of the step before, the critic on the current one): every entry but the previous
-    targets (the controller's own) is the previous step's; in a world just reset, the current one."""
+    """The privileged actor's view of the Table III state (``obs=paper`` with ``env.sensor_noise=true`` and/or
+    ``env.obs_latency=1``; the critic reads the exact, current state): Gaussian noise on the terms an on-board
+    sensor reads (:data:`balance.task.PAPER_SENSORS`; the roller position's along the board's long axis, the
+    direction the range finder measures), then one step of latency on every entry but the previous targets (the
+    controller's own); in a world just reset, the current reading."""
     w = wp.tid()
+    state = rng[w]
+    axis = wp.quat_rotate(wp.transform_get_rotation(body_q[w * bodies_per_world + board]), wp.vec3(0.0, 1.0, 0.0))
+    along = float(0.0)
+    if noise[roller_begin] > 0.0:
+        along = noise[roller_begin] * wp.randn(state)
     for i in range(obs.shape[1]):
-        late[w, i] = one_step_late(held, reset, w, i, obs[w, i], i >= targets_begin and i < targets_end)
+        v = obs[w, i]
+        if i >= roller_begin and i < roller_begin + 3:
+            v = v + along * axis[i - roller_begin]
+        elif noise[i] > 0.0:
+            v = v + noise[i] * wp.randn(state)
+        current = latency == 0 or (i >= targets_begin and i < targets_end)
+        actor[w, i] = one_step_late(held, reset, w, i, v, current)
+    rng[w] = state
