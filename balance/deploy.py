@@ -207,8 +207,8 @@ class Observation:
     :data:`balance.task.SENSOR_NOISE_STD`; drawn from ``rng``; ``obs=paper``: on the terms a sensor reads,
     :data:`balance.task.PAPER_SENSORS`, the roller position's along the board's long axis), ``latency`` 0 or 1
     control step of the sensors (of the whole Table III state with ``obs=paper``; the previous targets stay
-    current: the controller holds them), and the last ``layout.history`` readings, newest first. At the first call and after :meth:`reset` (or
-    ``reset=True``) the current reading fills every slot and nothing is delayed."""
+    current: the controller holds them), and the last ``layout.history`` readings, newest first. At the first call
+    and after :meth:`reset` (or ``reset=True``) the current reading fills every slot and nothing is delayed."""
 
     def __init__(
         self,
@@ -224,7 +224,11 @@ class Observation:
         self.deployable = layout.obs == "deployable"
         self.std = layout.noise_vector(noise_std) if sensor_noise else None
         # obs=paper: the roller position's noise is one draw along the board's long axis, not one per entry
-        self.roller = None if self.deployable else layout.slices["roller_pos"]
+        self.roller = None if (self.deployable or self.std is None) else layout.slices["roller_pos"]
+        if self.roller is not None:
+            self.roller_std = float(self.std[self.roller.start])
+            self.std = self.std.copy()
+            self.std[self.roller] = 0.0
         self.rng = rng if rng is not None else np.random.default_rng()
         self.targets = slice(2 * layout.num_controlled, 3 * layout.num_controlled)
         self.reset()
@@ -261,13 +265,9 @@ class Observation:
     def _noise(self, readings: Readings) -> np.ndarray:
         """One frame's sensor noise: independent per entry, but for ``obs=paper``'s roller position, whose one
         draw lies along the board's long (y) axis."""
-        std = self.std.copy()
-        if self.roller is None:
-            return std * self.rng.standard_normal(len(std))
-        along = std[self.roller.start]
-        std[self.roller] = 0.0
-        noise = std * self.rng.standard_normal(len(std))
-        noise[self.roller] = along * self.rng.standard_normal() * readings.state.board.rot[:, 1]
+        noise = self.std * self.rng.standard_normal(len(self.std))
+        if self.roller is not None:
+            noise[self.roller] = self.roller_std * self.rng.standard_normal() * readings.state.board.rot[:, 1]
         return noise
 
     def __call__(self, readings: Readings, prev_target, reset: bool = False) -> np.ndarray:

@@ -178,9 +178,8 @@ class BalanceEnv(VecEnv):
         )
         self.held_obs = z(n, frame)  # the last readings (one frame) the latency holds back
         self.sensor_noise = floats(cfg.sensor_noise_std.vector() if cfg.sensor_noise else (0.0,) * len(SENSOR_NOISE))
-        paper_terms = task.frame_terms(self.mode.num_controlled)
         self.paper_noise = floats(  # obs=paper: each Table III entry's std (0 without sensor_noise)
-            task.noise_vector(paper_terms, "paper", cfg.sensor_noise_std.to_dict())
+            task.noise_vector(task.frame_terms(self.mode.num_controlled), "paper", cfg.sensor_noise_std.to_dict())
             if cfg.sensor_noise and not self.deployable
             else (0.0,) * self.num_privileged_obs
         )

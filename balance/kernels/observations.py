@@ -221,14 +221,14 @@ def paper_actor_observations(
     controller's own); in a world just reset, the current reading."""
     w = wp.tid()
     state = rng[w]
-    axis = wp.quat_rotate(wp.transform_get_rotation(body_q[w * bodies_per_world + board]), wp.vec3(0.0, 1.0, 0.0))
-    along = float(0.0)
+    roller = wp.vec3(0.0, 0.0, 0.0)  # the range finder's noise, along the board's long axis (none: no rotation)
     if noise[roller_begin] > 0.0:
-        along = noise[roller_begin] * wp.randn(state)
+        axis = wp.quat_rotate(wp.transform_get_rotation(body_q[w * bodies_per_world + board]), wp.vec3(0.0, 1.0, 0.0))
+        roller = noise[roller_begin] * wp.randn(state) * axis
     for i in range(obs.shape[1]):
         v = obs[w, i]
         if i >= roller_begin and i < roller_begin + 3:
-            v = v + along * axis[i - roller_begin]
+            v = v + roller[i - roller_begin]
         elif noise[i] > 0.0:
             v = v + noise[i] * wp.randn(state)
         current = latency == 0 or (i >= targets_begin and i < targets_end)

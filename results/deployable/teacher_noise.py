@@ -8,8 +8,9 @@ its lag). CPU, ~1 min per row on 2 cores at 64 worlds.
 
 Each world runs its first episode to its end (the 1000-step time limit, or ``steps=N`` control steps, at most) in
 the checkpoint's own training env (its domain randomization on, as trained), the actor deterministic; the table
-gives the mean episode length and how many of the worlds were still standing at that limit (full episodes). Only the actor's roller reading is noisy: the env itself,
-and every other term of the observation, stay exact (a run trained with ``env.sensor_noise=true`` included).
+gives the mean episode length and how many of the worlds were still standing at that limit (full episodes). Only
+the actor's roller reading is noisy: the env itself, and every other term of the observation, stay exact (a run
+trained with ``env.sensor_noise=true`` included).
 """
 
 import sys
