@@ -87,14 +87,15 @@ def test_constraint_rows_lists_the_worlds_above_the_threshold_with_their_contact
 
 def test_teacher_noise_reads_the_roller_noisily_and_refuses_a_deployable_actor():
     """results/deployable/teacher_noise.py on run 5 (2 worlds x 40 steps): exact readings keep both worlds standing;
-    a roller reading 1 m off at random throws them; a deployable checkpoint (no roller position to read) is refused
+    so does the mean of four exact readings; a roller reading 1 m off at random throws them; a deployable checkpoint (no roller position to read) is refused
     in one line."""
-    out = _script("results/deployable/teacher_noise.py", "2", "0:1", "1.0:1", "steps=40")
+    out = _script("results/deployable/teacher_noise.py", "2", "0:1", "0:4", "1.0:1", "steps=40")
     assert out.returncode == 0, out.stderr[-2000:]
     rows = [r.split("|")[1:-1] for r in out.stdout.splitlines() if r.startswith("| ") and "±" in r]
-    assert [(r[0].strip(), r[1].strip()) for r in rows] == [("0", "1"), ("1000", "1")]
-    assert rows[0][2].strip() == "40.0 ± 0.0" and rows[0][3].strip() == "2 of 2"
-    assert float(rows[1][2].split("±")[0]) < 40 and rows[1][3].strip() == "0 of 2"
+    assert [(r[0].strip(), r[1].strip()) for r in rows] == [("0", "1"), ("0", "4"), ("1000", "1")]
+    for r in rows[:2]:
+        assert r[2].strip() == "40.0 ± 0.0" and r[3].strip() == "2 of 2", r
+    assert float(rows[2][2].split("±")[0]) < 40 and rows[2][3].strip() == "0 of 2"
     student = "results/deployable/distill_rs_cpu_noisy_h16/model_229.pt"
     bad = _script("results/deployable/teacher_noise.py", student, "2", "0:1", "steps=2")
     assert bad.returncode == 1 and "was trained with obs=deployable" in bad.stderr, bad.stderr[-500:]
