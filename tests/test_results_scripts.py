@@ -87,8 +87,8 @@ def test_constraint_rows_lists_the_worlds_above_the_threshold_with_their_contact
 
 def test_teacher_noise_reads_the_roller_noisily_and_refuses_a_deployable_actor():
     """results/deployable/teacher_noise.py on run 5 (2 worlds x 40 steps): exact readings keep both worlds standing;
-    so does the mean of four exact readings; a roller reading 1 m off at random throws them; a deployable checkpoint (no roller position to read) is refused
-    in one line."""
+    so does the mean of four exact readings; a roller reading 1 m off at random throws them; a deployable checkpoint
+    (no roller position to read) is refused in one line."""
     out = _script("results/deployable/teacher_noise.py", "2", "0:1", "0:4", "1.0:1", "steps=40")
     assert out.returncode == 0, out.stderr[-2000:]
     rows = [r.split("|")[1:-1] for r in out.stdout.splitlines() if r.startswith("| ") and "±" in r]
