@@ -102,12 +102,12 @@ init_critic: null
 init_critic_sha256: null
 torch_compile_mode: null
 ppo_update: graph
-seed: 1
+seed: 2
 seeds: null
 device: cuda:0
 num_envs: 4096
-run_dir: /tmp/runs/paper_budget/PLS-R/s1
-resume: /tmp/runs/paper_budget/PLS-R/s1/model_1404.pt
+run_dir: /tmp/runs/paper_budget/PLS-R/s2
+resume: /tmp/runs/paper_budget/PLS-R/s2/model_2113.pt
 parent: null
 parent_sha256: null
 console: line
