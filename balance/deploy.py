@@ -370,6 +370,34 @@ def layout_from_manifest(manifest: dict) -> ObservationLayout:
     return lay
 
 
+#: the runtimes of an exported policy (:meth:`Policy.load`)
+BACKENDS = ("auto", "onnx", "numpy")
+
+
+def policy_file(path, backend: str = "auto") -> tuple[Path, str]:
+    """The file :meth:`Policy.load` runs and its backend, ``(file, "onnx" | "numpy")``, for ``path`` (an exported
+    folder or its ``policy.onnx`` / ``policy.npz``) and ``backend`` (one of :data:`BACKENDS`; ``auto``: onnxruntime
+    when installed and the ONNX file is there, else numpy). ValueError (one line) when the file is missing."""
+    path = Path(path)
+    folder = path.parent if path.suffix in (".onnx", ".npz") else path
+    onnx = path if path.suffix == ".onnx" else folder / "policy.onnx"
+    npz = path if path.suffix == ".npz" else folder / "policy.npz"
+    if backend not in BACKENDS:
+        raise ValueError(f"backend={backend!r} is not allowed; allowed: {', '.join(BACKENDS)}")
+    if backend == "auto":
+        import importlib.util
+
+        backend = "onnx" if onnx.is_file() and importlib.util.find_spec("onnxruntime") else "numpy"
+    if backend == "onnx" and not onnx.is_file():
+        raise ValueError(f"no policy.onnx at {folder} (run its policy.npz with backend=numpy)")
+    if backend == "numpy" and not npz.is_file():
+        raise ValueError(
+            f"no policy.npz at {folder} (export it with python play.py <checkpoint> export=true, "
+            "or run policy.onnx with onnxruntime)"
+        )
+    return (onnx if backend == "onnx" else npz), backend
+
+
 class Policy:
     """An exported policy, one observation at a time: ``policy(obs (num_obs,)) -> actions (num_actions,)``, the
     deterministic mean before the action map's clipping. :meth:`load` picks the backend. A recurrent policy
@@ -390,26 +418,11 @@ class Policy:
         (onnxruntime), ``numpy`` (policy.npz: :class:`MlpPolicy`, or :class:`RecurrentPolicy` for a recurrent one)
         or ``auto`` (onnxruntime when installed and the ONNX file is there, else numpy). With a ``manifest.json`` in
         the folder the file's sha256, sizes and recurrence are checked against it."""
-        path = Path(path)
-        folder = path.parent if path.is_file() else path
-        onnx = path if path.suffix == ".onnx" else folder / "policy.onnx"
-        npz = path if path.suffix == ".npz" else folder / "policy.npz"
-        if backend == "auto":
-            import importlib.util
-
-            backend = "onnx" if onnx.is_file() and importlib.util.find_spec("onnxruntime") else "numpy"
-        if backend not in ("onnx", "numpy"):
-            raise ValueError(f"backend={backend!r} is not allowed; allowed: auto, onnx, numpy")
-        if backend == "numpy" and not npz.is_file():
-            raise ValueError(
-                f"no policy.npz at {folder} (export it with python play.py <checkpoint> export=true, "
-                "or run policy.onnx with onnxruntime)"
-            )
-        manifest = read_manifest(folder)
-        file = onnx if backend == "onnx" else npz
+        file, backend = policy_file(path, backend)
+        manifest = read_manifest(file.parent)
         if file.is_file():
             check_file(manifest, file)
-        policy = OnnxPolicy(onnx) if backend == "onnx" else numpy_policy(npz)
+        policy = OnnxPolicy(file) if backend == "onnx" else numpy_policy(file)
         if manifest is not None:
             for key in ("num_obs", "num_actions"):
                 if getattr(policy, key) not in (None, manifest.get(key)):

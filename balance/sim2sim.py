@@ -1,4 +1,4 @@
-"""Sim-to-sim: an exported ONNX policy in a second simulator, MuJoCo's C engine (the ``mujoco`` package, CPU).
+"""Sim-to-sim: an exported policy in a second simulator, MuJoCo's C engine (the ``mujoco`` package, CPU).
 
 ``python -m balance.sim2sim <checkpoint | run dir | exported dir> [episodes=100] [tolerance_episodes=20] [seed=...]``;
 the options are ``key=value``, the fields of :class:`balance.config.Sim2SimConfig` (``--help`` lists them).
@@ -29,12 +29,14 @@ survived; an episode still up after ``tolerance_max_steps`` steps is censored at
 
 The policy is the export of the checkpoint given (``<run dir>/exported/model_<it>/``, made by ``python play.py
 <checkpoint> export=true``), or an exported folder, whose ``manifest.json`` names its checkpoint (a checkpoint of
-another sha256 there is refused). Writes ``sim2sim.json`` into ``<run dir>/sim2sim/model_<it>/`` for the default
-settings, ``<run dir>/sim2sim/model_<it>-<options that differ>/`` otherwise (:mod:`balance.outputs`), or into
-``out_dir`` (not over the results of another policy or other settings; beside a loose exported folder whose
-checkpoint is unknown), with paths relative to that folder; the Newton comparison (``newton_eval``) is play.py's
-evaluation of the same checkpoint with the default settings (``<run dir>/eval/model_<it>/eval.json``). Prints one
-line. Bad input: one ``error: ...`` line on stderr, exit 2.
+another sha256 there is refused), run by the robot's runtime (:meth:`balance.deploy.Policy.load`): ``policy.onnx``
+on onnxruntime, or ``policy.npz`` in numpy (``backend=numpy``, and with ``auto`` where there is no ONNX file: git
+keeps an export's ``policy.npz`` and manifest, not its ``policy.onnx``). Writes ``sim2sim.json`` into ``<run
+dir>/sim2sim/model_<it>/`` for the default settings, ``<run dir>/sim2sim/model_<it>-<options that differ>/``
+otherwise (:mod:`balance.outputs`), or into ``out_dir`` (not over the results of another policy or other settings;
+beside a loose exported folder whose checkpoint is unknown), with paths relative to that folder; the Newton
+comparison (``newton_eval``) is play.py's evaluation of the same checkpoint with the default settings (``<run
+dir>/eval/model_<it>/eval.json``). Prints one line. Bad input: one ``error: ...`` line on stderr, exit 2.
 """
 
 from __future__ import annotations
@@ -56,10 +58,11 @@ from .deploy import (
     BodyPose,
     Observation,
     ObservationLayout,
-    OnnxPolicy,
+    Policy,
     PrivilegedState,
     check_file,
     euler_xyz,
+    policy_file,
     read_manifest,
     simulated_readings,
 )
@@ -486,29 +489,30 @@ def resolve(path: Path, opts: Sim2SimConfig) -> dict:
     if not path.exists():
         raise UsageError(f"{path} does not exist")
     ckpt = None
-    if path.is_file() and path.suffix == ".onnx":
-        exported, onnx = path.parent, path
+    if path.is_file() and path.suffix in (".onnx", ".npz"):
+        exported = path.parent
     elif path.is_file():
         ckpt = path
         exported = path.parent / "exported" / path.stem
-        onnx = exported / "policy.onnx"
-    elif (path / "policy.onnx").is_file():
-        exported, onnx = path, path / "policy.onnx"
+    elif _has_policy(path):
+        exported = path
     else:
         found = sorted((int(f.stem[6:]), f) for f in path.glob("model_*.pt") if f.stem[6:].isdigit())
         if not found:
-            raise UsageError(f"{path} holds neither an exported policy (policy.onnx) nor checkpoints (model_<it>.pt)")
+            raise UsageError(
+                f"{path} holds neither an exported policy (policy.onnx or policy.npz) nor checkpoints (model_<it>.pt)"
+            )
         ckpt = found[-1][1]
         exported = path / "exported" / ckpt.stem
-        onnx = exported / "policy.onnx"
-    if not onnx.is_file():
+    if not _has_policy(exported):
         raise UsageError(
-            f"no exported policy of {ckpt.name if ckpt else path} at {onnx}; export it first: python "
-            f"play.py {ckpt or path} export=true episodes=0 tolerance_episodes=0"
+            f"no exported policy of {ckpt.name if ckpt else path} at {exported} (policy.onnx or policy.npz); export "
+            f"it first: python play.py {ckpt or path} export=true episodes=0 tolerance_episodes=0"
         )
     try:
+        policy, backend = policy_file(path if path.suffix in (".onnx", ".npz") else exported, opts.backend)
         manifest = read_manifest(exported)
-        check_file(manifest, onnx)
+        check_file(manifest, policy)
     except ValueError as e:
         raise UsageError(str(e)) from None
     if manifest is not None:
@@ -556,8 +560,19 @@ def resolve(path: Path, opts: Sim2SimConfig) -> dict:
         out = exported.parent  # a loose exported folder: beside it
     newton = ckpt.parent / "eval" / ckpt.stem / "eval.json" if ckpt is not None else None  # the default settings
     return dict(
-        onnx=onnx, cfg=cfg, checkpoint=ckpt, out_dir=out, newton_eval=newton, config=config_path, manifest=manifest
+        policy=policy,
+        backend=backend,
+        cfg=cfg,
+        checkpoint=ckpt,
+        out_dir=out,
+        newton_eval=newton,
+        config=config_path,
+        manifest=manifest,
     )
+
+
+def _has_policy(folder: Path) -> bool:
+    return (folder / "policy.onnx").is_file() or (folder / "policy.npz").is_file()
 
 
 def newton_eval(ev: Path | None, ckpt_sha: str | None, out: Path) -> dict | None:
@@ -656,28 +671,29 @@ def run(path, opts: Sim2SimConfig) -> dict:
     )
     tol_cfg = dict(val_cfg, time_out=False)
     try:
-        policy = OnnxPolicy(r["onnx"])
+        policy = Policy.load(r["policy"], r["backend"])
     except ValueError as e:
         raise UsageError(str(e)) from None
     env = MujocoBalanceEnv(val_cfg, effort_limit=opts.effort_limit)
     if policy.num_obs is not None and policy.num_obs != env.num_obs:
         raise UsageError(
-            f"{r['onnx']} takes {policy.num_obs} observations but the run's config (mode {mode}, "
+            f"{r['policy']} takes {policy.num_obs} observations but the run's config (mode {mode}, "
             f"obs={val_cfg['obs']}) gives {env.num_obs}"
         )
     if policy.num_actions is not None and policy.num_actions != env.num_actions:
-        raise UsageError(f"{r['onnx']} gives {policy.num_actions} actions but mode {mode} takes {env.num_actions}")
+        raise UsageError(f"{r['policy']} gives {policy.num_actions} actions but mode {mode} takes {env.num_actions}")
     import mujoco
 
     out = r["out_dir"]
     ck = r["checkpoint"]
-    ck_sha, policy_sha = (sha256(ck) if ck else None), sha256(r["onnx"])
+    ck_sha, policy_sha = (sha256(ck) if ck else None), sha256(r["policy"])
     options = settings(opts, ("out_dir", "config"))
     check_folder(out, "sim2sim.json", {"checkpoint_sha256": ck_sha, "policy_sha256": policy_sha}, options, NOT_IN_NAME)
     result = {
         "simulator": f"MuJoCo {mujoco.__version__} (C engine, CPU, float64)",
-        "policy": relative(r["onnx"], out),
+        "policy": relative(r["policy"], out),
         "policy_sha256": policy_sha,
+        "backend": policy.backend,
         "checkpoint": relative(ck, out) if ck else None,
         "checkpoint_sha256": ck_sha,
         "run_dir": relative(ck.parent, out) if ck else None,

@@ -351,7 +351,8 @@ def test_controller_runs_the_loop(exported):
 
 
 @pytest.mark.parametrize(
-    "case", ["obs", "history", "latency", "missing", "size", "state", "actions", "backend", "npz", "policy_size"]
+    "case",
+    ["obs", "history", "latency", "missing", "size", "state", "actions", "backend", "npz", "onnx", "policy_size"],
 )
 def test_bad_input(case, exported, tmp_path):
     out, cfg, _ = exported
@@ -382,6 +383,7 @@ def test_bad_input(case, exported, tmp_path):
         "actions": (lambda: deploy.ActionMap("PL").targets(np.zeros(10)), r"expected 6 actions for mode PL, got 10"),
         "backend": (lambda: deploy.Policy.load(out, "tflite"), r"backend='tflite' is not allowed"),
         "npz": (lambda: deploy.Policy.load(tmp_path, "numpy"), r"no policy.npz at"),
+        "onnx": (lambda: deploy.Policy.load(tmp_path, "onnx"), r"no policy.onnx at .* with backend=numpy\)$"),
         "policy_size": (
             lambda: deploy.Controller(lay, deploy.Policy.load(out, "numpy")),
             r"takes 78 observations and gives 10 actions; the layout .* has 38",

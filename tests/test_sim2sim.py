@@ -579,6 +579,36 @@ def test_randomize_and_scene_options(exported, tmp_path):
     np.testing.assert_allclose(env.model.body_inertia[r], nominal.model.body_inertia[r] / 12.0, rtol=1e-6)
 
 
+def test_what_git_keeps_of_an_export_runs_in_numpy(exported, tmp_path):
+    """An export as git keeps it (manifest.json and policy.npz; git ignores *.onnx and *.pt) runs through the numpy
+    runtime, with the episodes of the ONNX file's run; backend= picks the runtime and names the output folder."""
+    ckpt, exp = exported
+    runs = {}
+    for name, files in (
+        ("full", ("manifest.json", "policy.npz", "policy.onnx")),
+        ("kept", ("manifest.json", "policy.npz")),
+    ):
+        run = tmp_path / name
+        (run / "exported" / "model_1").mkdir(parents=True)
+        shutil.copy(ckpt, run / "model_1.pt")
+        for f in files:
+            shutil.copy(exp / f, run / "exported" / "model_1" / f)
+        runs[name] = run
+    args = ["episodes=3", "tolerance_episodes=1"]
+    onnx = S.run(runs["full"] / "model_1.pt", S.parse_args(["x", *args])[1])
+    npz = S.run(runs["kept"] / "model_1.pt", S.parse_args(["x", *args])[1])
+    assert (onnx["backend"], npz["backend"]) == ("onnx", "numpy")
+    assert npz["policy"] == "../../exported/model_1/policy.npz" and npz["policy_sha256"] == sha256(exp / "policy.npz")
+    assert Path(npz["path"]).parent.name == "model_1-episodes=3,tolerance_episodes=1"  # auto: the default
+    assert npz["validation"]["steps"] == onnx["validation"]["steps"]
+    np.testing.assert_allclose(npz["validation"]["reward_mean"], onnx["validation"]["reward_mean"], rtol=1e-4)
+    assert npz["tolerance"]["tolerances"] == onnx["tolerance"]["tolerances"]
+    chosen = S.run(runs["full"] / "model_1.pt", S.parse_args(["x", *args, "backend=numpy"])[1])
+    assert chosen["backend"] == "numpy" and chosen["policy"].endswith("policy.npz")
+    assert Path(chosen["path"]).parent.name == "model_1-episodes=3,tolerance_episodes=1,backend=numpy"
+    assert chosen["validation"]["steps"] == npz["validation"]["steps"]
+
+
 @pytest.mark.parametrize(
     "case",
     [
@@ -599,6 +629,8 @@ def test_randomize_and_scene_options(exported, tmp_path):
         "tampered",
         "not_exported",
         "onnx_changed",
+        "backend",
+        "no_onnx",
     ],
 )
 def test_cli_bad_input(case, exported, tmp_path, capsys):
@@ -606,6 +638,9 @@ def test_cli_bad_input(case, exported, tmp_path, capsys):
     lone = tmp_path / "lone"
     lone.mkdir()
     (lone / "policy.onnx").write_bytes((exp / "policy.onnx").read_bytes())
+    npz_only = tmp_path / "npz_only"
+    npz_only.mkdir()
+    (npz_only / "policy.npz").write_bytes((exp / "policy.npz").read_bytes())
     bad = tmp_path / "bad"
     bad.mkdir()
     (bad / "policy.onnx").write_bytes(b"not onnx")
@@ -649,10 +684,15 @@ def test_cli_bad_input(case, exported, tmp_path, capsys):
         ),
         "not_exported": (
             [run / "model_2.pt"],
-            r"no exported policy of model_2.pt at .*exported/model_2/policy.onnx; "
+            r"no exported policy of model_2.pt at .*exported/model_2 \(policy.onnx or policy.npz\); "
             r"export it first: python play.py .*model_2.pt export=true",
         ),
         "onnx_changed": ([changed], r"policy.onnx does not match its manifest"),
+        "backend": ([exp, "backend=tflite"], r"backend='tflite' is not allowed; allowed: auto, onnx, numpy$"),
+        "no_onnx": (
+            [npz_only, "backend=onnx"],
+            r"no policy.onnx at .*npz_only \(run its policy.npz with backend=numpy\)$",
+        ),
     }[case]
     capsys.readouterr()
     assert S.main([str(a) for a in args]) == 2
@@ -718,10 +758,10 @@ def test_sim2sim_runs_the_export_of_the_checkpoint_it_is_given(two_exports):
     run = two_exports
     opts = S.Sim2SimConfig(episodes=1, tolerance_episodes=0)
     r = S.resolve(run / "model_0.pt", opts)
-    assert r["onnx"] == run / "exported" / "model_0" / "policy.onnx"
+    assert r["policy"] == run / "exported" / "model_0" / "policy.onnx" and r["backend"] == "onnx"
     assert r["newton_eval"] == run / "eval" / "model_0" / "eval.json"
     x = np.random.default_rng(0).normal(size=(4, 66)).astype(np.float32)
-    onnx = deploy.OnnxPolicy(r["onnx"])
+    onnx = deploy.OnnxPolicy(r["policy"])
     got = np.stack([onnx(row) for row in x])
     want = {}
     for it in (0, 1):

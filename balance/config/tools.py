@@ -10,6 +10,7 @@ import typing
 from dataclasses import MISSING, dataclass
 from typing import Any, Dict, List, Optional, Tuple
 
+from ..deploy import BACKENDS
 from .fields import (
     Check,
     Choices,
@@ -190,6 +191,12 @@ class Sim2SimConfig(Settings):
         "joint",
         "joint: actuatorfrcrange on the joint (as Newton compiles it) | actuator: the actuator's forcerange",
         OneOf(EffortLimit),
+    )
+    backend: str = setting(
+        "auto",
+        "the policy's runtime (balance.deploy): onnx (policy.onnx on onnxruntime) | numpy (policy.npz) | auto "
+        "(onnx when onnxruntime is installed and policy.onnx is there, else numpy)",
+        OneOf(BACKENDS),
     )
     out_dir: Optional[str] = field_like(
         EvalConfig, "out_dir", help="null: <run>/sim2sim/model_<it>[-<the settings that differ>]/"
