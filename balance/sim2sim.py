@@ -477,8 +477,9 @@ def _config_from(path: Path) -> tuple[dict, Path | None]:
 
 
 #: options that do not change the numbers or name files: left out of an output folder's name and of the check
-#: that an ``out_dir`` holds the same settings (``config`` is recorded as a path of its own)
-NOT_IN_NAME = ("mode", "config", "out_dir", "progress_s")
+#: that an ``out_dir`` holds the same settings (``config`` is recorded as a path of its own; what ``backend`` changes
+#: is the policy file run, checked by its sha256)
+NOT_IN_NAME = ("mode", "config", "out_dir", "progress_s", "backend")
 
 
 def resolve(path: Path, opts: Sim2SimConfig) -> dict:

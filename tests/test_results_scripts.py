@@ -99,3 +99,37 @@ def test_teacher_noise_reads_the_roller_noisily_and_refuses_a_deployable_actor()
     student = "results/deployable/distill_rs_cpu_noisy_h16/model_229.pt"
     bad = _script("results/deployable/teacher_noise.py", student, "2", "0:1", "steps=2")
     assert bad.returncode == 1 and "was trained with obs=deployable" in bad.stderr, bad.stderr[-500:]
+
+
+def test_dr_failures_gives_the_draws_of_sim2sims_own_episodes(tmp_path):
+    """results/deployable/dr_failures.py on the committed true-roller student (3 episodes, randomization on): the
+    episodes of balance.sim2sim's validation with the same options (the same mean length), one row per link's mass
+    and per actuator's kp and kd, each scale inside the run's randomization range and each correlation in [-1, 1];
+    without randomize=true one error line."""
+    import re
+
+    import yaml
+
+    from balance import sim2sim as S
+
+    run = "results/deployable/finetune_true_gpu"
+    args = [f"{run}/export_776/exported", f"config={run}/config.yaml", "episodes=3"]
+    out = _script("results/deployable/dr_failures.py", *args, "randomize=true")
+    assert out.returncode == 0, out.stderr[-2000:]
+    ref = S.run(args[0], S.parse_args([*args, "randomize=true", "tolerance_episodes=0", f"out_dir={tmp_path}"])[1])
+    got = re.search(r"^3 episodes .*: steps alive ([\d.]+) ± ([\d.]+), (\d+) full", out.stdout, re.M)
+    assert got and float(got.group(1)) == round(ref["validation"]["steps_mean"], 1), out.stdout
+    env = yaml.safe_load((ROOT / run / "config.yaml").read_text())["env"]
+    rows = [r.split("|")[1:-1] for r in out.stdout.splitlines() if r.startswith("| ") and "draw" not in r]
+    kinds = [r[0].split()[0] for r in rows]
+    n_act = kinds.count("kp")
+    assert n_act == kinds.count("kd") > 0 and kinds.count("mass") == len(rows) - 2 * n_act > 0
+    for r, kind in zip(rows, kinds):
+        lo, hi = (float(v) for v in r[1].split("-"))
+        bounds = env[{"mass": "mass_range", "kp": "kp_range", "kd": "kd_range"}[kind]]
+        assert bounds[0] - 1e-9 <= lo <= hi <= bounds[1] + 1e-9, r
+        assert -1.0 <= float(r[2]) <= 1.0
+    bad = _script("results/deployable/dr_failures.py", *args)
+    assert bad.returncode != 0 and bad.stderr.strip().splitlines() == [
+        "error: dr_failures.py needs randomize=true (it studies the randomization's draws)"
+    ]

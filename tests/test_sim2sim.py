@@ -581,7 +581,8 @@ def test_randomize_and_scene_options(exported, tmp_path):
 
 def test_what_git_keeps_of_an_export_runs_in_numpy(exported, tmp_path):
     """An export as git keeps it (manifest.json and policy.npz; git ignores *.onnx and *.pt) runs through the numpy
-    runtime, with the episodes of the ONNX file's run; backend= picks the runtime and names the output folder."""
+    runtime, with the episodes of the ONNX file's run; backend= picks the runtime (the file run, checked by its sha256
+    when an output folder is written again)."""
     ckpt, exp = exported
     runs = {}
     for name, files in (
@@ -603,10 +604,15 @@ def test_what_git_keeps_of_an_export_runs_in_numpy(exported, tmp_path):
     assert npz["validation"]["steps"] == onnx["validation"]["steps"]
     np.testing.assert_allclose(npz["validation"]["reward_mean"], onnx["validation"]["reward_mean"], rtol=1e-4)
     assert npz["tolerance"]["tolerances"] == onnx["tolerance"]["tolerances"]
-    chosen = S.run(runs["full"] / "model_1.pt", S.parse_args(["x", *args, "backend=numpy"])[1])
+    # backend= names the file, not the folder: numpy over the ONNX file's results is refused by the file's sha256
+    with pytest.raises(S.UsageError, match=r"sim2sim.json holds the results of .*policy_sha256"):
+        S.run(runs["full"] / "model_1.pt", S.parse_args(["x", *args, "backend=numpy"])[1])
+    chosen = S.run(
+        runs["full"] / "model_1.pt", S.parse_args(["x", *args, "backend=numpy", f"out_dir={tmp_path / 'n'}"])[1]
+    )
     assert chosen["backend"] == "numpy" and chosen["policy"].endswith("policy.npz")
-    assert Path(chosen["path"]).parent.name == "model_1-episodes=3,tolerance_episodes=1,backend=numpy"
     assert chosen["validation"]["steps"] == npz["validation"]["steps"]
+    assert S.run(runs["kept"] / "model_1.pt", S.parse_args(["x", *args, "backend=numpy"])[1])["backend"] == "numpy"
 
 
 @pytest.mark.parametrize(

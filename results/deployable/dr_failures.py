@@ -1,0 +1,67 @@
+"""Which draws of the domain randomization an exported policy fails under: the validation episodes of
+``balance.sim2sim`` (MuJoCo's C engine, the same episodes for the same seed and options), each episode's draws
+(every link's and the board's mass scale, every actuator's kp and kd scale) beside its length, as markdown:
+    python results/deployable/dr_failures.py <exported dir | checkpoint> [sim2sim options] > OUT.md
+e.g. ``results/deployable/finetune_true_gpu/export_776/exported config=results/deployable/finetune_true_gpu/config.yaml
+episodes=512 randomize=true`` (CPU, one core: ~6 min). Ranks the draws by the correlation of their scale with the
+episode's length and gives the mean length of the episodes in the lowest and the highest quarter of each."""
+
+import sys
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from balance import cli, task, train_config
+from balance import sim2sim as S
+from balance.deploy import Policy
+from balance.evaluation import run_episode
+
+cli.quiet()
+path, opts = S.parse_args(sys.argv[1:])
+if not opts.randomize:
+    sys.exit("error: dr_failures.py needs randomize=true (it studies the randomization's draws)")
+r = S.resolve(path, opts)
+cfg = r["cfg"]
+sensors = train_config.sensor_overrides(cfg, opts.sensor_noise, opts.obs_latency, opts.sensor_noise_std)
+env_cfg = S.env_config(
+    cfg, opts.max_episode_length, True, sensors, True, opts.scene, roller_inertia_range=opts.roller_inertia_range
+)
+env = S.MujocoBalanceEnv(env_cfg, effort_limit=opts.effort_limit)
+policy = Policy.load(r["policy"], r["backend"])
+dr, m = env.randomization, env.model
+names = (
+    [f"mass {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b)}" for b in dr.bodies]
+    + [f"kp {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, i)}" for i in range(m.nu)]
+    + [f"kd {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, i)}" for i in range(m.nu)]
+)
+seed = int(cfg.get("seed", 0) if opts.seed is None else opts.seed)
+rng = np.random.default_rng([seed, 1])  # balance.sim2sim.validation's stream: the same episodes
+rows, lengths, reasons = [], [], []
+for _ in range(opts.episodes):
+    e = run_episode(env, policy, rng)  # its reset drew the episode's masses and gains
+    kp, kd = m.actuator_gainprm[:, 0] / dr.kp, -m.actuator_biasprm[:, 2] / dr.kd
+    rows.append(np.concatenate([dr.mass_scale, kp, kd]))
+    lengths.append(e["length"])
+    reasons.append(e["reason"])
+x, y = np.array(rows), np.array(lengths, dtype=float)
+full = y >= env_cfg["max_episode_length"]
+print(f"`python results/deployable/dr_failures.py {' '.join(sys.argv[1:])}`\n")
+print(
+    f"{len(y)} episodes (MuJoCo {mujoco.__version__} C, policy {Path(r['policy']).name} on {policy.backend}): steps "
+    f"alive {y.mean():.1f} ± {y.std():.1f}, {int(full.sum())} full; ends: "
+    + ", ".join(f"{n} {sum(1 for q in reasons if q & b)}" for b, n in task.REASONS.items())
+    + "\n"
+)
+q1, q3 = np.quantile(x, 0.25, axis=0), np.quantile(x, 0.75, axis=0)
+corr = np.array([np.corrcoef(x[:, j], y)[0, 1] if x[:, j].std() > 0 else 0.0 for j in range(x.shape[1])])
+print(
+    "| draw (scale of the nominal) | range drawn | corr. with steps alive | steps, lowest quarter | steps, highest "
+    "quarter |"
+)
+print("|---|---|---|---|---|")
+for j in np.argsort(-np.abs(corr)):
+    lo, hi = y[x[:, j] <= q1[j]], y[x[:, j] >= q3[j]]
+    print(
+        f"| {names[j]} | {x[:, j].min():.3f}-{x[:, j].max():.3f} | {corr[j]:+.3f} | {lo.mean():.1f} | {hi.mean():.1f} |"
+    )
