@@ -104,7 +104,8 @@ def test_teacher_noise_reads_the_roller_noisily_and_refuses_a_deployable_actor()
 def test_dr_failures_gives_the_draws_of_sim2sims_own_episodes(tmp_path):
     """results/deployable/dr_failures.py on the committed true-roller student (3 episodes, randomization on): the
     episodes of balance.sim2sim's validation with the same options (the same mean length), one row per link's mass
-    and per actuator's kp and kd, each scale inside the run's randomization range and each correlation in [-1, 1];
+    and per actuator's kp and kd, three of their totals and the centre of mass's shift, each scale inside the run's
+    randomization range and each correlation in [-1, 1];
     without randomize=true one error line."""
     import re
 
@@ -121,13 +122,17 @@ def test_dr_failures_gives_the_draws_of_sim2sims_own_episodes(tmp_path):
     assert got and float(got.group(1)) == round(ref["validation"]["steps_mean"], 1), out.stdout
     env = yaml.safe_load((ROOT / run / "config.yaml").read_text())["env"]
     rows = [r.split("|")[1:-1] for r in out.stdout.splitlines() if r.startswith("| ") and "draw" not in r]
-    kinds = [r[0].split()[0] for r in rows]
-    n_act = kinds.count("kp")
-    assert n_act == kinds.count("kd") > 0 and kinds.count("mass") == len(rows) - 2 * n_act > 0
+    kinds = [r[0].split()[0].rstrip(",") for r in rows]
+    n_act = kinds.count("kp") - 1  # and the mean of the actuators
+    assert n_act == kinds.count("kd") - 1 > 0 and kinds.count("mass") - 1 == len(rows) - 2 * n_act - 8 > 0
+    assert {"mass, the robot's total", "kp, mean of the actuators", "kd, mean of the actuators"} <= {
+        r[0].strip() for r in rows
+    }
+    assert kinds.count("COM") == 5  # x, y, z and abs(x), abs(y) [mm]
     for r, kind in zip(rows, kinds):
-        lo, hi = (float(v) for v in r[1].split("-"))
-        bounds = env[{"mass": "mass_range", "kp": "kp_range", "kd": "kd_range"}[kind]]
-        assert bounds[0] - 1e-9 <= lo <= hi <= bounds[1] + 1e-9, r
+        lo, hi = (float(v) for v in r[1].split(" to "))
+        bounds = {"mass": env["mass_range"], "kp": env["kp_range"], "kd": env["kd_range"], "COM": (-100.0, 100.0)}
+        assert bounds[kind][0] - 1e-9 <= lo <= hi <= bounds[kind][1] + 1e-9, r
         assert -1.0 <= float(r[2]) <= 1.0
     bad = _script("results/deployable/dr_failures.py", *args)
     assert bad.returncode != 0 and bad.stderr.strip().splitlines() == [

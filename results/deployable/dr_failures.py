@@ -1,6 +1,7 @@
 """Which draws of the domain randomization an exported policy fails under: the validation episodes of
 ``balance.sim2sim`` (MuJoCo's C engine, the same episodes for the same seed and options), each episode's draws
-(every link's and the board's mass scale, every actuator's kp and kd scale) beside its length, as markdown:
+(every link's and the board's mass scale, every actuator's kp and kd scale; the robot's total mass, the mean kp and
+kd, and how far the masses moved the robot's centre of mass at its initial pose) beside its length, as markdown:
     python results/deployable/dr_failures.py <exported dir | checkpoint> [sim2sim options] > OUT.md
 e.g. ``results/deployable/finetune_true_gpu/export_776/exported config=results/deployable/finetune_true_gpu/config.yaml
 episodes=512 randomize=true`` (CPU, one core: ~6 min). Ranks the draws by the correlation of their scale with the
@@ -13,6 +14,7 @@ import mujoco
 import numpy as np
 
 from balance import cli, task, train_config
+from balance import robot_spec as spec
 from balance import sim2sim as S
 from balance.deploy import Policy
 from balance.evaluation import run_episode
@@ -34,14 +36,31 @@ names = (
     [f"mass {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b)}" for b in dr.bodies]
     + [f"kp {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, i)}" for i in range(m.nu)]
     + [f"kd {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, i)}" for i in range(m.nu)]
+    + ["mass, the robot's total", "kp, mean of the actuators", "kd, mean of the actuators"]
+    + [f"COM shift {a} [mm]" for a in ("x", "y", "z", "abs(x)", "abs(y)")]
 )
+root = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, spec.LINK_NAMES[0])  # the robot's floating base
+pose = mujoco.MjData(m)
+
+
+def robot_com() -> np.ndarray:
+    """The robot's centre of mass at the model's initial pose (world frame) with the model's current masses."""
+    pose.qpos[:] = m.qpos0
+    mujoco.mj_kinematics(m, pose)
+    mujoco.mj_comPos(m, pose)
+    return pose.subtree_com[root].copy()
+
+
+nominal_com = robot_com()  # the model is nominal until the first episode's reset draws
 seed = int(cfg.get("seed", 0) if opts.seed is None else opts.seed)
 rng = np.random.default_rng([seed, 1])  # balance.sim2sim.validation's stream: the same episodes
 rows, lengths, reasons = [], [], []
 for _ in range(opts.episodes):
     e = run_episode(env, policy, rng)  # its reset drew the episode's masses and gains
     kp, kd = m.actuator_gainprm[:, 0] / dr.kp, -m.actuator_biasprm[:, 2] / dr.kd
-    rows.append(np.concatenate([dr.mass_scale, kp, kd]))
+    total = (dr.mass * dr.mass_scale)[:-1].sum() / dr.mass[:-1].sum()  # the links' (not the board's) total mass
+    shift = 1000.0 * (robot_com() - nominal_com)
+    rows.append(np.concatenate([dr.mass_scale, kp, kd, [total, kp.mean(), kd.mean()], shift, np.abs(shift[:2])]))
     lengths.append(e["length"])
     reasons.append(e["reason"])
 x, y = np.array(rows), np.array(lengths, dtype=float)
@@ -56,12 +75,12 @@ print(
 q1, q3 = np.quantile(x, 0.25, axis=0), np.quantile(x, 0.75, axis=0)
 corr = np.array([np.corrcoef(x[:, j], y)[0, 1] if x[:, j].std() > 0 else 0.0 for j in range(x.shape[1])])
 print(
-    "| draw (scale of the nominal) | range drawn | corr. with steps alive | steps, lowest quarter | steps, highest "
-    "quarter |"
+    "| draw (scale of the nominal; COM: mm from the nominal) | range drawn | corr. with steps alive | steps, lowest "
+    "quarter | steps, highest quarter |"
 )
 print("|---|---|---|---|---|")
 for j in np.argsort(-np.abs(corr)):
     lo, hi = y[x[:, j] <= q1[j]], y[x[:, j] >= q3[j]]
     print(
-        f"| {names[j]} | {x[:, j].min():.3f}-{x[:, j].max():.3f} | {corr[j]:+.3f} | {lo.mean():.1f} | {hi.mean():.1f} |"
+        f"| {names[j]} | {x[:, j].min():.3f} to {x[:, j].max():.3f} | {corr[j]:+.3f} | {lo.mean():.1f} | {hi.mean():.1f} |"
     )

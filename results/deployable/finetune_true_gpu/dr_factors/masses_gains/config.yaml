@@ -1,0 +1,115 @@
+activation: elu
+algo: ppo
+board_attach: right_foot
+bounds_loss_coef: 0.0
+clip_param: 0.2
+console: line
+desired_kl: 0.008
+device: cuda:0
+entropy_coef: 0.0
+env:
+  action_noise: 0.0
+  board_imu: true
+  board_max_yaw_deg: 5.0
+  board_weight: 20.0
+  capacity_check_every: 250
+  capture: true
+  failure_reward: -1.0
+  foot_max_dist: 0.08
+  foot_weight: 20.0
+  ground_eps: 0.002
+  joint_pos_noise: 0.03
+  joint_vel_noise: 0.1
+  kd_range:
+  - 0.9
+  - 1.1
+  kp_range:
+  - 0.75
+  - 1.25
+  mass_range:
+  - 0.85
+  - 1.15
+  obs_history: 8
+  obs_latency: 1
+  roller_inertia_range:
+  - 1.0
+  - 1.0
+  roller_sensor: true
+  seeds: null
+  sensor_noise: true
+  sensor_noise_std:
+    board_imu_angle: 0.005
+    board_imu_rate: 0.02
+    imu_ang_vel: 0.02
+    imu_gravity: 0.01
+    joint_pos: 0.005
+    joint_vel: 0.05
+    roller_offset: 0.005
+  torso_min_z: 0.35
+gamma: 0.99
+hidden_dims:
+- 256
+- 128
+- 64
+init_actor: /work/main/results/deployable/finetune_noisy_gpu/model_1275.pt
+init_actor_sha256: 3e8747c6d91df36a27f3acd62416d7cb1b4c8d0f6fbbe698453bdb4734237e5b
+init_at_random_ep_len: false
+init_critic: /work/main/results/deployable/finetune_noisy_gpu/model_1275.pt
+init_critic_sha256: 3e8747c6d91df36a27f3acd62416d7cb1b4c8d0f6fbbe698453bdb4734237e5b
+init_std: 0.1
+keep_checkpoints: null
+lam: 0.95
+learning_rate: 0.0001
+max_episode_length: 1000
+max_grad_norm: 1.0
+max_iterations: 1400
+mini_batch_size: 32768
+mode: PLS-R
+normalize_advantage_per_mini_batch: false
+num_envs: 4096
+num_learning_epochs: 4
+num_mini_batches: 4
+num_steps_per_env: 32
+obs: deployable
+obs_normalization: true
+parent: null
+parent_sha256: null
+ppo_update: graph
+randomize: true
+resume: /tmp/runs/ft_true/model_776.pt
+reward: reference
+rnn_hidden_dim: 256
+rnn_num_layers: 1
+rnn_type: null
+run_dir: /tmp/runs/ft_true
+save_interval: 50
+scene:
+  armature: 0.01
+  clearance: 0.0005
+  cone: pyramidal
+  control_dt: 0.016666666666666666
+  friction: 1.0
+  integrator: implicitfast
+  iterations: 20
+  ls_iterations: 10
+  multiccd: true
+  nconmax: 48
+  njmax: 256
+  rigid_gap: 0.005
+  robot_contacts: all
+  roller_fixed: false
+  roller_inertia_scale: 1.0
+  roller_shape: cylinder
+  self_collisions: false
+  solver: newton
+  solver_warnings: false
+  substeps: 3
+schedule: fixed
+seed: 42
+seeds: null
+stop_after_s: 85.0
+task: balance
+time_out: true
+torch_compile_mode: null
+use_clipped_value_loss: true
+value_loss_coef: 1.0
