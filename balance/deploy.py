@@ -370,20 +370,20 @@ def layout_from_manifest(manifest: dict) -> ObservationLayout:
     return lay
 
 
-#: the runtimes of an exported policy (:meth:`Policy.load`)
-BACKENDS = ("auto", "onnx", "numpy")
-
-
 def policy_file(path, backend: str = "auto") -> tuple[Path, str]:
     """The file :meth:`Policy.load` runs and its backend, ``(file, "onnx" | "numpy")``, for ``path`` (an exported
-    folder or its ``policy.onnx`` / ``policy.npz``) and ``backend`` (one of :data:`BACKENDS`; ``auto``: onnxruntime
-    when installed and the ONNX file is there, else numpy). ValueError (one line) when the file is missing."""
+    folder or its ``policy.onnx`` / ``policy.npz``) and ``backend`` (a :class:`balance.config.PolicyBackend`;
+    ``auto``: onnxruntime when installed and the ONNX file is there, else numpy). ValueError (one line) when the
+    file is missing."""
+    from .config.fields import PolicyBackend, values
+
+    backends = values(PolicyBackend)
     path = Path(path)
     folder = path.parent if path.suffix in (".onnx", ".npz") else path
     onnx = path if path.suffix == ".onnx" else folder / "policy.onnx"
     npz = path if path.suffix == ".npz" else folder / "policy.npz"
-    if backend not in BACKENDS:
-        raise ValueError(f"backend={backend!r} is not allowed; allowed: {', '.join(BACKENDS)}")
+    if backend not in backends:
+        raise ValueError(f"backend={backend!r} is not allowed; allowed: {', '.join(backends)}")
     if backend == "auto":
         import importlib.util
 

@@ -102,7 +102,7 @@ def test_teacher_noise_reads_the_roller_noisily_and_refuses_a_deployable_actor()
 
 
 def test_dr_failures_gives_the_draws_of_sim2sims_own_episodes(tmp_path):
-    """results/deployable/dr_failures.py on the committed true-roller student (3 episodes, randomization on): the
+    """results/deployable/dr_failures.py on the committed true-roller student (8 episodes in numpy, randomization on): the
     episodes of balance.sim2sim's validation with the same options (the same mean length), one row per link's mass
     and per actuator's kp and kd, three of their totals and the centre of mass's shift, each scale inside the run's
     randomization range and each correlation in [-1, 1];
@@ -114,12 +114,13 @@ def test_dr_failures_gives_the_draws_of_sim2sims_own_episodes(tmp_path):
     from balance import sim2sim as S
 
     run = "results/deployable/finetune_true_gpu"
-    args = [f"{run}/export_776/exported", f"config={run}/config.yaml", "episodes=3"]
+    args = [f"{run}/export_776/exported", f"config={run}/config.yaml", "episodes=8", "backend=numpy"]
     out = _script("results/deployable/dr_failures.py", *args, "randomize=true")
     assert out.returncode == 0, out.stderr[-2000:]
     ref = S.run(args[0], S.parse_args([*args, "randomize=true", "tolerance_episodes=0", f"out_dir={tmp_path}"])[1])
-    got = re.search(r"^3 episodes .*: steps alive ([\d.]+) ± ([\d.]+), (\d+) full", out.stdout, re.M)
+    got = re.search(r"^8 episodes .*: steps alive ([\d.]+) ± ([\d.]+), (\d+) full", out.stdout, re.M)
     assert got and float(got.group(1)) == round(ref["validation"]["steps_mean"], 1), out.stdout
+    assert 0 < int(got.group(3)) < 8  # these 8 episodes vary: the correlations are defined
     env = yaml.safe_load((ROOT / run / "config.yaml").read_text())["env"]
     rows = [r.split("|")[1:-1] for r in out.stdout.splitlines() if r.startswith("| ") and "draw" not in r]
     kinds = [r[0].split()[0].rstrip(",") for r in rows]
@@ -134,6 +135,9 @@ def test_dr_failures_gives_the_draws_of_sim2sims_own_episodes(tmp_path):
         bounds = {"mass": env["mass_range"], "kp": env["kp_range"], "kd": env["kd_range"], "COM": (-100.0, 100.0)}
         assert bounds[kind][0] - 1e-9 <= lo <= hi <= bounds[kind][1] + 1e-9, r
         assert -1.0 <= float(r[2]) <= 1.0
+    one = _script("results/deployable/dr_failures.py", *args[:2], "episodes=1", "backend=numpy", "randomize=true")
+    assert one.returncode == 0 and "(every episode lasted as long: no correlation to give)" in one.stdout
+    assert "nan" not in one.stdout
     bad = _script("results/deployable/dr_failures.py", *args)
     assert bad.returncode != 0 and bad.stderr.strip().splitlines() == [
         "error: dr_failures.py needs randomize=true (it studies the randomization's draws)"

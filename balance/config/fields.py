@@ -182,6 +182,15 @@ class PushProtocol(enum.StrEnum):
     REFERENCE = "reference"
 
 
+class PolicyBackend(enum.StrEnum):
+    """The runtime of an exported policy (:meth:`balance.deploy.Policy.load`): onnxruntime, numpy, or the first that
+    can run it."""
+
+    AUTO = "auto"
+    ONNX = "onnx"
+    NUMPY = "numpy"
+
+
 class Sampling(enum.StrEnum):
     """Which episodes an evaluation counts: a fixed quota per env slot (unbiased), or the first N to finish."""
 

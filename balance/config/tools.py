@@ -10,7 +10,6 @@ import typing
 from dataclasses import MISSING, dataclass
 from typing import Any, Dict, List, Optional, Tuple
 
-from ..deploy import BACKENDS
 from .fields import (
     Check,
     Choices,
@@ -23,6 +22,7 @@ from .fields import (
     Modes,
     Number,
     OneOf,
+    PolicyBackend,
     PpoUpdate,
     PushDir,
     PushProtocol,
@@ -196,7 +196,7 @@ class Sim2SimConfig(Settings):
         "auto",
         "the policy's runtime (balance.deploy): onnx (policy.onnx on onnxruntime) | numpy (policy.npz) | auto "
         "(onnx when onnxruntime is installed and policy.onnx is there, else numpy)",
-        OneOf(BACKENDS),
+        OneOf(PolicyBackend),
     )
     out_dir: Optional[str] = field_like(
         EvalConfig, "out_dir", help="null: <run>/sim2sim/model_<it>[-<the settings that differ>]/"

@@ -73,7 +73,11 @@ print(
     + "\n"
 )
 q1, q3 = np.quantile(x, 0.25, axis=0), np.quantile(x, 0.75, axis=0)
-corr = np.array([np.corrcoef(x[:, j], y)[0, 1] if x[:, j].std() > 0 else 0.0 for j in range(x.shape[1])])
+corr = np.array(
+    [np.corrcoef(x[:, j], y)[0, 1] if x[:, j].std() > 0 and y.std() > 0 else 0.0 for j in range(x.shape[1])]
+)
+if y.std() == 0:
+    print("(every episode lasted as long: no correlation to give)\n")
 print(
     "| draw (scale of the nominal; COM: mm from the nominal) | range drawn | corr. with steps alive | steps, lowest "
     "quarter | steps, highest quarter |"
