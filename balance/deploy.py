@@ -370,6 +370,15 @@ def layout_from_manifest(manifest: dict) -> ObservationLayout:
     return lay
 
 
+#: the exported policy's file per backend (:class:`balance.config.PolicyBackend` other than ``auto``)
+POLICY_FILES = {"onnx": "policy.onnx", "numpy": "policy.npz"}
+
+
+def has_policy(folder) -> bool:
+    """Whether ``folder`` holds an exported policy (any backend's file of :data:`POLICY_FILES`)."""
+    return any((Path(folder) / name).is_file() for name in POLICY_FILES.values())
+
+
 def policy_file(path, backend: str = "auto") -> tuple[Path, str]:
     """The file :meth:`Policy.load` runs and its backend, ``(file, "onnx" | "numpy")``, for ``path`` (an exported
     folder or its ``policy.onnx`` / ``policy.npz``) and ``backend`` (a :class:`balance.config.PolicyBackend`;
@@ -380,8 +389,8 @@ def policy_file(path, backend: str = "auto") -> tuple[Path, str]:
     backends = values(PolicyBackend)
     path = Path(path)
     folder = path.parent if path.suffix in (".onnx", ".npz") else path
-    onnx = path if path.suffix == ".onnx" else folder / "policy.onnx"
-    npz = path if path.suffix == ".npz" else folder / "policy.npz"
+    onnx = path if path.suffix == ".onnx" else folder / POLICY_FILES["onnx"]
+    npz = path if path.suffix == ".npz" else folder / POLICY_FILES["numpy"]
     if backend not in backends:
         raise ValueError(f"backend={backend!r} is not allowed; allowed: {', '.join(backends)}")
     if backend == "auto":

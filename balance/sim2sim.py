@@ -60,10 +60,9 @@ from .deploy import (
     ObservationLayout,
     Policy,
     PrivilegedState,
-    check_file,
     euler_xyz,
+    has_policy,
     policy_file,
-    read_manifest,
     simulated_readings,
 )
 from .evaluation import Progress, PushSchedule, run_episode, tolerance_summary, validation_summary
@@ -483,8 +482,9 @@ NOT_IN_NAME = ("mode", "config", "out_dir", "progress_s", "backend")
 
 
 def resolve(path: Path, opts: Sim2SimConfig) -> dict:
-    """The policy file, the run config, the checkpoint (when known) and where to write, from the command line's
-    path: a checkpoint or run dir uses the export of that checkpoint (``<run dir>/exported/model_<it>/``); an
+    """The policy file and its loaded runtime (``runtime``: :meth:`balance.deploy.Policy.load`, which checks the
+    file against its manifest), the run config, the checkpoint (when known) and where to write, from the command
+    line's path: a checkpoint or run dir uses the export of that checkpoint (``<run dir>/exported/model_<it>/``); an
     exported folder names its checkpoint in its manifest, whose sha256 must match the checkpoint's."""
     path = path.expanduser()
     if not path.exists():
@@ -495,7 +495,7 @@ def resolve(path: Path, opts: Sim2SimConfig) -> dict:
     elif path.is_file():
         ckpt = path
         exported = path.parent / "exported" / path.stem
-    elif _has_policy(path):
+    elif has_policy(path):
         exported = path
     else:
         found = sorted((int(f.stem[6:]), f) for f in path.glob("model_*.pt") if f.stem[6:].isdigit())
@@ -505,17 +505,17 @@ def resolve(path: Path, opts: Sim2SimConfig) -> dict:
             )
         ckpt = found[-1][1]
         exported = path / "exported" / ckpt.stem
-    if not _has_policy(exported):
+    if not has_policy(exported):
         raise UsageError(
             f"no exported policy of {ckpt.name if ckpt else path} at {exported} (policy.onnx or policy.npz); export "
             f"it first: python play.py {ckpt or path} export=true episodes=0 tolerance_episodes=0"
         )
     try:
         policy, backend = policy_file(path if path.suffix in (".onnx", ".npz") else exported, opts.backend)
-        manifest = read_manifest(exported)
-        check_file(manifest, policy)
+        runtime = Policy.load(policy, backend)
     except ValueError as e:
         raise UsageError(str(e)) from None
+    manifest = runtime.manifest
     if manifest is not None:
         named = resolve_path(manifest.get("run_dir"), exported) / str(manifest.get("checkpoint"))
         ckpt = ckpt or (named if named.is_file() else None)
@@ -563,6 +563,7 @@ def resolve(path: Path, opts: Sim2SimConfig) -> dict:
     return dict(
         policy=policy,
         backend=backend,
+        runtime=runtime,
         cfg=cfg,
         checkpoint=ckpt,
         out_dir=out,
@@ -570,10 +571,6 @@ def resolve(path: Path, opts: Sim2SimConfig) -> dict:
         config=config_path,
         manifest=manifest,
     )
-
-
-def _has_policy(folder: Path) -> bool:
-    return (folder / "policy.onnx").is_file() or (folder / "policy.npz").is_file()
 
 
 def newton_eval(ev: Path | None, ckpt_sha: str | None, out: Path) -> dict | None:
@@ -650,16 +647,16 @@ def _versions() -> dict:
     return out
 
 
-def run(path, opts: Sim2SimConfig) -> dict:
-    """Evaluate the exported policy in MuJoCo C; returns the sim2sim.json dict (also written)."""
-    r = resolve(Path(path), opts)
-    cfg = r["cfg"]
+def validation_env(r: dict, opts: Sim2SimConfig) -> tuple[MujocoBalanceEnv, dict, dict]:
+    """The validation episodes' env of a :func:`resolve`d policy (its run's settings with ``opts``' sensors,
+    episode length, randomization and physics over them), its settings (:func:`env_config`) and the sensor
+    overrides applied; refuses a policy whose observation or action count is not the env's."""
+    from . import train_config
+
+    cfg, policy = r["cfg"], r["runtime"]
     mode = cfg["mode"]
     if opts.mode is not None and opts.mode != mode:
         raise UsageError(f"mode={opts.mode} does not match the run's mode {mode}")
-    seed = int(cfg.get("seed", 0) if opts.seed is None else opts.seed)
-    from . import train_config
-
     sensors = train_config.sensor_overrides(cfg, opts.sensor_noise, opts.obs_latency, opts.sensor_noise_std)
     val_cfg = env_config(
         cfg,
@@ -670,11 +667,6 @@ def run(path, opts: Sim2SimConfig) -> dict:
         scene=opts.scene,
         roller_inertia_range=opts.roller_inertia_range,
     )
-    tol_cfg = dict(val_cfg, time_out=False)
-    try:
-        policy = Policy.load(r["policy"], r["backend"])
-    except ValueError as e:
-        raise UsageError(str(e)) from None
     env = MujocoBalanceEnv(val_cfg, effort_limit=opts.effort_limit)
     if policy.num_obs is not None and policy.num_obs != env.num_obs:
         raise UsageError(
@@ -683,6 +675,17 @@ def run(path, opts: Sim2SimConfig) -> dict:
         )
     if policy.num_actions is not None and policy.num_actions != env.num_actions:
         raise UsageError(f"{r['policy']} gives {policy.num_actions} actions but mode {mode} takes {env.num_actions}")
+    return env, val_cfg, sensors
+
+
+def run(path, opts: Sim2SimConfig) -> dict:
+    """Evaluate the exported policy in MuJoCo C; returns the sim2sim.json dict (also written)."""
+    r = resolve(Path(path), opts)
+    cfg, policy = r["cfg"], r["runtime"]
+    mode = cfg["mode"]
+    env, val_cfg, sensors = validation_env(r, opts)
+    tol_cfg = dict(val_cfg, time_out=False)
+    seed = int(cfg.get("seed", 0) if opts.seed is None else opts.seed)
     import mujoco
 
     out = r["out_dir"]

@@ -16,6 +16,8 @@ from test_kernels import random_quats
 from balance import deploy, make_env, task
 from balance import kernels as K
 from balance import robot_spec as spec
+from balance.config import PolicyBackend
+from balance.config.fields import values
 from balance.modes import MODES, get_mode
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -311,6 +313,20 @@ def test_numpy_policy_matches_onnx_and_torch(exported):
     for row, want in zip(x, ref):
         np.testing.assert_allclose(mlp(row), want, atol=2e-5)
         np.testing.assert_allclose(onnx(row), want, atol=2e-5)
+
+
+def test_the_export_writes_the_files_the_runtime_looks_for(exported, tmp_path):
+    """Each backend's file of ``POLICY_FILES`` is what export_policy writes and what ``policy_file`` picks;
+    ``has_policy`` sees a folder with either file and not one with neither."""
+    out, _, _ = exported
+    for backend, name in deploy.POLICY_FILES.items():
+        assert (out / name).is_file() and deploy.policy_file(out, backend) == (out / name, backend)
+        alone = tmp_path / backend
+        alone.mkdir()
+        assert not deploy.has_policy(alone)
+        (alone / name).write_bytes((out / name).read_bytes())
+        assert deploy.has_policy(alone) and deploy.policy_file(alone)[0] == alone / name
+    assert set(deploy.POLICY_FILES) == set(values(PolicyBackend)) - {"auto"}
 
 
 def test_controller_runs_the_loop(exported):

@@ -142,3 +142,10 @@ def test_dr_failures_gives_the_draws_of_sim2sims_own_episodes(tmp_path):
     assert bad.returncode != 0 and bad.stderr.strip().splitlines() == [
         "error: dr_failures.py needs randomize=true (it studies the randomization's draws)"
     ]
+    other = tmp_path / "other.yaml"  # another mode's config: the policy's 60 observations are not its env's
+    other.write_text((ROOT / run / "config.yaml").read_text().replace("mode: PLS-R", "mode: FA"))
+    wrong = _script("results/deployable/dr_failures.py", args[0], f"config={other}", "episodes=1", "randomize=true")
+    lines = wrong.stderr.strip().splitlines()
+    assert wrong.returncode != 0 and len(lines) == 1 and re.match(r"error: .* observations but .* gives", lines[0]), (
+        wrong.stderr[-1000:]
+    )

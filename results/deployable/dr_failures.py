@@ -13,24 +13,21 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from balance import cli, task, train_config
+from balance import cli, task
 from balance import robot_spec as spec
 from balance import sim2sim as S
-from balance.deploy import Policy
 from balance.evaluation import run_episode
 
 cli.quiet()
 path, opts = S.parse_args(sys.argv[1:])
 if not opts.randomize:
     sys.exit("error: dr_failures.py needs randomize=true (it studies the randomization's draws)")
-r = S.resolve(path, opts)
-cfg = r["cfg"]
-sensors = train_config.sensor_overrides(cfg, opts.sensor_noise, opts.obs_latency, opts.sensor_noise_std)
-env_cfg = S.env_config(
-    cfg, opts.max_episode_length, True, sensors, True, opts.scene, roller_inertia_range=opts.roller_inertia_range
-)
-env = S.MujocoBalanceEnv(env_cfg, effort_limit=opts.effort_limit)
-policy = Policy.load(r["policy"], r["backend"])
+try:
+    r = S.resolve(path, opts)
+    env, env_cfg, _ = S.validation_env(r, opts)
+except S.UsageError as e:
+    sys.exit(f"error: {e}")
+cfg, policy = r["cfg"], r["runtime"]
 dr, m = env.randomization, env.model
 names = (
     [f"mass {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b)}" for b in dr.bodies]
