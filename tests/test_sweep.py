@@ -20,6 +20,7 @@ import torch
 import yaml
 
 from balance import logger, sweep, training
+from balance.outputs import sha256
 from balance.sweep import PAPER_TABLE_VI
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -173,6 +174,12 @@ def test_records_stand_in_for_a_lost_runs_folder(first, tmp_path, capsys):
             rd, rec = first.runs / m / f"s{s}", first.out / "records" / m / f"s{s}"
             r = json.loads((rec / "record.json").read_text())
             assert (r["mode"], r["seed"], r["iteration"], r["env_steps"]) == (m, s, 1, 64)
+            evaluated = json.loads((rec / "sweep_eval" / "eval.json").read_text())["checkpoint_sha256"]
+            assert r["weights"] == {  # the record's file and the checkpoint it was cut from, the one evaluated
+                "file": "model_1.pt",
+                "sha256": sha256(rec / "model_1.pt"),
+                "of_checkpoint_sha256": sha256(rd / "model_1.pt"),
+            } and evaluated == sha256(rd / "model_1.pt") != sha256(rec / "model_1.pt")
             for n in ("sweep_eval/eval.json", "sweep_eval/options.json", "config.yaml"):
                 assert (rec / n).read_bytes() == (rd / n).read_bytes(), n
             kept = _rows(rec / "metrics.csv")

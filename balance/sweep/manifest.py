@@ -10,6 +10,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from ..modes import MODES
+from ..outputs import sha256
 from ..runs import CHECKPOINT_RE, UsageError, atomic_write, load_checkpoint, weights_only
 from .common import (
     EVAL_DIR,
@@ -166,7 +167,8 @@ def write_record(out: Path, mode: str, seed: int, run_dir: Path, iteration: int)
     ``config.yaml``, the curve columns of its ``metrics.csv`` (up to ``iteration``), ``sweep_eval/eval.json`` and
     ``options.json``, the final policy's weights (``model_<iteration>.pt`` without the optimizer state, ~0.5 MB:
     what re-evaluating it needs), then ``record.json`` (written last: a record without it is incomplete and
-    ignored)."""
+    ignored). Its ``weights`` names that file, its sha256 and the sha256 of the checkpoint it was cut from (the
+    one the evaluation ran and its ``eval.json`` lists): the same weights in two files."""
     rec = record_dir_of(out, mode, seed)
     run_dir = Path(run_dir)
     names = ("config.yaml", f"{EVAL_DIR}/eval.json", f"{EVAL_DIR}/options.json")
@@ -185,11 +187,13 @@ def write_record(out: Path, mode: str, seed: int, run_dir: Path, iteration: int)
         _drop_kept(out, mode, seed, rec / final)
         return rec  # up to date (a re-aggregation does not rewrite it)
     (rec / EVAL_DIR).mkdir(parents=True, exist_ok=True)
+    kept = (old or {}).get("weights") if old is not None and int(old["iteration"]) == int(iteration) else None
     if (run_dir / final).is_file():
         import torch
 
         weights = weights_only(load_checkpoint(run_dir / final))
         atomic_write(rec / final, lambda tmp: torch.save(weights, tmp))
+        kept = {"file": final, "sha256": sha256(rec / final), "of_checkpoint_sha256": sha256(run_dir / final)}
         for f in rec.iterdir():  # one final policy per record
             if CHECKPOINT_RE.match(f.name) and f.name != final:
                 f.unlink()
@@ -227,6 +231,7 @@ def write_record(out: Path, mode: str, seed: int, run_dir: Path, iteration: int)
             "env_steps": steps,
             "source": "run dir",
             "run_dir": _rel(run_dir, out),
+            **({"weights": kept} if kept is not None and (rec / final).is_file() else {}),
             "created": _now(),
         },
     )
