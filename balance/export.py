@@ -246,9 +246,23 @@ def _onnx_obs_shape(path: Path) -> list:
     return [d.dim_param or d.dim_value for d in onnx.load(str(path)).graph.input[0].type.tensor_type.shape.dim]
 
 
+def random_obs(actor, *shape: int, generator: torch.Generator, scale: float = 1.0) -> torch.Tensor:
+    """Random observations for the export's check: ``scale`` x N(0, 1) in the actor's normalized input, i.e. the
+    normalizer's ``mean + std x`` that (raw ``scale`` x N(0, 1) for an actor without a normalizer), so the check
+    runs the policy on inputs of the sizes it was trained on. Raw N(0, 1) inputs are tens of thousands of stds out
+    where an observation's std is small (a trained normalizer's smallest is ~1e-4): the outputs grow to ~1e3 and
+    float32's last bits alone exceed any useful tolerance."""
+    z = scale * torch.randn(*shape, generator=generator)
+    if getattr(actor, "obs_normalization", False):
+        norm = actor.obs_normalizer
+        z = norm._mean.detach().cpu().float().reshape(-1) + norm._std.detach().cpu().float().reshape(-1) * z
+    return z
+
+
 def export_policy(actor, out_dir: Path, sample_obs: torch.Tensor | None = None, atol: float = 1e-4) -> dict:
     """Write ``out_dir/policy.onnx``, ``out_dir/policy.pt`` and (an MLP of known layers) ``out_dir/policy.npz``;
-    check them against ``actor`` (eval mode) on ``sample_obs`` (real observations, if given) and random ones.
+    check them against ``actor`` (eval mode) on ``sample_obs`` (real observations, if given) and random ones
+    (:func:`random_obs`).
     Raises ``RuntimeError`` on a mismatch. :func:`write_manifest` describes the folder.
 
     A recurrent actor (``actor.is_recurrent``) is exported as :class:`FoldedRecurrentPolicy` and checked on
@@ -268,7 +282,7 @@ def export_policy(actor, out_dir: Path, sample_obs: torch.Tensor | None = None, 
         np.savez(npz_path, **layers)
 
     g = torch.Generator().manual_seed(0)
-    xs = [3.0 * torch.randn(7, n, generator=g), torch.randn(1, n, generator=g)]
+    xs = [random_obs(actor, 7, n, generator=g, scale=3.0), random_obs(actor, 1, n, generator=g)]
     if sample_obs is not None:
         xs.append(sample_obs.detach().float().cpu().reshape(-1, n)[:64])
     x = torch.cat([xs[0], xs[2]]) if len(xs) > 2 else xs[0]
@@ -336,15 +350,16 @@ def _checked_info(paths, num_obs, num_actions, *, input, output, normalizer, rec
 Sequence = tuple[torch.Tensor, dict[int, list[int]]]
 
 
-def _check_sequences(n: int, sample_obs: torch.Tensor | None) -> list[Sequence]:
-    """The recurrent check's observation sequences: 12 steps of 4 envs (large inputs); 12 steps of 4 envs with env
-    1's episode starting again at step 6 (its state zeroed, the others' kept); 12 steps of one env (batch 1: the
-    batch dimension is dynamic); and ``sample_obs`` (up to 64 steps of up to 8 envs)."""
+def _check_sequences(actor, n: int, sample_obs: torch.Tensor | None) -> list[Sequence]:
+    """The recurrent check's observation sequences (:func:`random_obs` of ``actor``): 12 steps of 4 envs (large
+    inputs); 12 steps of 4 envs with env 1's episode starting again at step 6 (its state zeroed, the others' kept);
+    12 steps of one env (batch 1: the batch dimension is dynamic); and ``sample_obs`` (up to 64 steps of up to 8
+    envs)."""
     g = torch.Generator().manual_seed(0)
     seqs = [
-        (3.0 * torch.randn(12, 4, n, generator=g), {}),
-        (torch.randn(12, 4, n, generator=g), {6: [1]}),
-        (torch.randn(12, 1, n, generator=g), {}),
+        (random_obs(actor, 12, 4, n, generator=g, scale=3.0), {}),
+        (random_obs(actor, 12, 4, n, generator=g), {6: [1]}),
+        (random_obs(actor, 12, 1, n, generator=g), {}),
     ]
     if sample_obs is not None:
         s = sample_obs.detach().float().cpu()
@@ -441,7 +456,7 @@ def _export_recurrent(actor, out_dir: Path, sample_obs, atol: float) -> dict:
     if layers is not None:
         np.savez(npz_path, **layers, **numpy_rnn(model))
 
-    seqs = _check_sequences(n, sample_obs)
+    seqs = _check_sequences(actor, n, sample_obs)
     ref = _live_steps(actor, seqs)
 
     def zero_state(b):

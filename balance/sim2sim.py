@@ -54,6 +54,7 @@ import numpy as np
 from . import robot_spec as spec
 from .config import Sim2SimConfig, draws_roller_inertia, parse_options
 from .deploy import (
+    POLICY_FILES,
     ActionMap,
     BodyPose,
     Observation,
@@ -479,6 +480,7 @@ def _config_from(path: Path) -> tuple[dict, Path | None]:
 #: that an ``out_dir`` holds the same settings (``config`` is recorded as a path of its own; what ``backend`` changes
 #: is the policy file run, checked by its sha256)
 NOT_IN_NAME = ("mode", "config", "out_dir", "progress_s", "backend")
+_POLICY_NAMES = " or ".join(POLICY_FILES.values())  # for the error lines
 
 
 def resolve(path: Path, opts: Sim2SimConfig) -> dict:
@@ -501,13 +503,13 @@ def resolve(path: Path, opts: Sim2SimConfig) -> dict:
         found = sorted((int(f.stem[6:]), f) for f in path.glob("model_*.pt") if f.stem[6:].isdigit())
         if not found:
             raise UsageError(
-                f"{path} holds neither an exported policy (policy.onnx or policy.npz) nor checkpoints (model_<it>.pt)"
+                f"{path} holds neither an exported policy ({_POLICY_NAMES}) nor checkpoints (model_<it>.pt)"
             )
         ckpt = found[-1][1]
         exported = path / "exported" / ckpt.stem
     if not has_policy(exported):
         raise UsageError(
-            f"no exported policy of {ckpt.name if ckpt else path} at {exported} (policy.onnx or policy.npz); export "
+            f"no exported policy of {ckpt.name if ckpt else path} at {exported} ({_POLICY_NAMES}); export "
             f"it first: python play.py {ckpt or path} export=true episodes=0 tolerance_episodes=0"
         )
     try:

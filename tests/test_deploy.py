@@ -297,6 +297,27 @@ def exported(tmp_path_factory):
     return out, cfg, actor
 
 
+def test_the_export_is_checked_on_inputs_of_the_trained_sizes(tmp_path):
+    """A trained policy (PLS-R at 3e-5, 295 M steps; its normalizer's smallest std 1.4e-4): the check's random
+    inputs are N(0, scale^2) in the normalized space, so its export passes within 1e-4 on every file. Raw N(0, 9)
+    inputs, ~7e4 stds out there, gave outputs of ~1.3e3 that float32 matched to 5e-4 only, and the export failed."""
+    import torch
+
+    from balance import player
+    from balance.export import export_policy, random_obs
+
+    ck = torch.load(ROOT / "results/paper_budget_lr3e-5/records/PLS-R/s2/model_2249.pt", weights_only=False)
+    actor = player.build_actor(ck["infos"]["config"], "cpu")
+    actor.load_state_dict(ck["actor_state_dict"])
+    norm = actor.obs_normalizer
+    assert float(norm._std.min()) < 1e-3  # the case: an observation of tiny spread
+    x = random_obs(actor, 4096, actor.obs_dim, generator=torch.Generator().manual_seed(2), scale=3.0)
+    z = (x - norm._mean) / norm._std
+    assert abs(float(z.mean())) < 0.05 and abs(float(z.std()) - 3.0) < 0.05
+    info = export_policy(actor, tmp_path / "exported")
+    assert max(info["max_abs_error"].values()) <= 1e-4, info["max_abs_error"]
+
+
 def test_numpy_policy_matches_onnx_and_torch(exported):
     import torch
     from tensordict import TensorDict
