@@ -121,6 +121,13 @@ def test_dr_failures_gives_the_draws_of_sim2sims_own_episodes(tmp_path):
     got = re.search(r"^8 episodes .*: steps alive ([\d.]+) ± ([\d.]+), (\d+) full", out.stdout, re.M)
     assert got and float(got.group(1)) == round(ref["validation"]["steps_mean"], 1), out.stdout
     assert 0 < int(got.group(3)) < 8  # these 8 episodes vary: the correlations are defined
+    ends = dict(
+        re.findall(r"(\w+) (\d+(?: \(at step \d+ ± \d+\))?)(?:,|$)", out.stdout.split("ends: ")[1].splitlines()[0])
+    )
+    assert set(ends) == set(S.REASONS.values()) and ends["time_out"] == got.group(3), ends
+    failed = {k: v for k, v in ends.items() if k != "time_out" and v != "0"}
+    assert failed and all(re.fullmatch(r"\d+ \(at step \d+ ± \d+\)", v) for v in failed.values()), ends
+    assert sum(int(v.split()[0]) for v in failed.values()) >= 8 - int(got.group(3))  # a failure has a reason or more
     env = yaml.safe_load((ROOT / run / "config.yaml").read_text())["env"]
     rows = [r.split("|")[1:-1] for r in out.stdout.splitlines() if r.startswith("| ") and "draw" not in r]
     kinds = [r[0].split()[0].rstrip(",") for r in rows]

@@ -5,7 +5,8 @@ kd, and how far the masses moved the robot's centre of mass at its initial pose)
     python results/deployable/dr_failures.py <exported dir | checkpoint> [sim2sim options] > OUT.md
 e.g. ``results/deployable/finetune_true_gpu/export_776/exported config=results/deployable/finetune_true_gpu/config.yaml
 episodes=512 randomize=true`` (CPU, one core: ~6 min). Ranks the draws by the correlation of their scale with the
-episode's length and gives the mean length of the episodes in the lowest and the highest quarter of each."""
+episode's length and gives the mean length of the episodes in the lowest and the highest quarter of each; the header
+counts the episodes' ends by kind, with the mean step of each kind of failure."""
 
 import sys
 from pathlib import Path
@@ -62,11 +63,21 @@ for _ in range(opts.episodes):
     reasons.append(e["reason"])
 x, y = np.array(rows), np.array(lengths, dtype=float)
 full = y >= env_cfg["max_episode_length"]
+
+
+def ends(bit: int) -> str:
+    """How many episodes ended by ``bit``, and for a failure at which step (mean ± std)."""
+    at = [n for n, q in zip(y, reasons) if q & bit]
+    if not at or bit == task.TIME_OUT:
+        return str(len(at))
+    return f"{len(at)} (at step {np.mean(at):.0f} ± {np.std(at):.0f})"
+
+
 print(f"`python results/deployable/dr_failures.py {' '.join(sys.argv[1:])}`\n")
 print(
     f"{len(y)} episodes (MuJoCo {mujoco.__version__} C, policy {Path(r['policy']).name} on {policy.backend}): steps "
     f"alive {y.mean():.1f} ± {y.std():.1f}, {int(full.sum())} full; ends: "
-    + ", ".join(f"{n} {sum(1 for q in reasons if q & b)}" for b, n in task.REASONS.items())
+    + ", ".join(f"{n} {ends(b)}" for b, n in task.REASONS.items())
     + "\n"
 )
 q1, q3 = np.quantile(x, 0.25, axis=0), np.quantile(x, 0.75, axis=0)
