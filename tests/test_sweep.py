@@ -90,6 +90,8 @@ def test_a_tiny_sweep_writes_the_figure_the_tables_and_the_readme(first):
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
     for n in ("fig5_curves.csv", "thresholds.csv", "table_vi.csv", "summary.json", "sweep.json"):
         assert (out / n).is_file(), n
+    summary = json.loads((out / "summary.json").read_text())  # no path of this machine: relative to the folder
+    assert (out / summary["runs"]).resolve() == runs.resolve() and not summary["runs"].startswith("/")
     man = first.manifest
     assert sorted(map(tuple, man["members"])) == [("PLS-R", 1), ("PLS-R", 2), ("PLS-RP", 1), ("PLS-RP", 2)]
     assert man["train_overrides"]["reward"] == "reward=reference"  # the sweep's default

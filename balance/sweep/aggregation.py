@@ -378,7 +378,7 @@ def aggregate(out: Path, runs: Path | None = None, threshold: float = THRESHOLD)
     summary = {
         "created": _now(),
         "threshold": threshold,
-        "runs": str(data["runs"]),
+        "runs": _rel(data["runs"], out),  # as sweep.json has it: the folder travels with its results
         "modes": {
             m: {
                 k: v[k]
