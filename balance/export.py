@@ -31,6 +31,15 @@ import torch
 from torch import nn
 
 
+def normalizer_stats(actor) -> tuple[torch.Tensor, torch.Tensor, float] | None:
+    """The actor's observation normalizer as float64 CPU vectors ``(mean, std, eps)``: it computes
+    ``(x - mean) / (std + eps)``; None for an actor without one."""
+    if not getattr(actor, "obs_normalization", False):
+        return None
+    norm = actor.obs_normalizer
+    return norm._mean.detach().cpu().double().reshape(-1), norm._std.detach().cpu().double().reshape(-1), norm.eps
+
+
 class FoldedPolicy(nn.Module):
     """The actor's MLP with its observation normalizer folded into the first ``nn.Linear``."""
 
@@ -40,10 +49,10 @@ class FoldedPolicy(nn.Module):
         first = mlp[0]
         if not isinstance(first, nn.Linear):
             raise TypeError(f"expected the MLP to start with nn.Linear, got {type(first).__name__}")
-        norm = actor.obs_normalizer
-        if getattr(actor, "obs_normalization", False):
-            mean = norm._mean.detach().cpu().double().reshape(-1)
-            scale = 1.0 / (norm._std.detach().cpu().double().reshape(-1) + norm.eps)
+        stats = normalizer_stats(actor)
+        if stats is not None:
+            mean, std, eps = stats
+            scale = 1.0 / (std + eps)
             w = first.weight.detach().double()
             with torch.no_grad():
                 first.bias.copy_((first.bias.detach().double() - (w * scale) @ mean).float())
@@ -87,10 +96,10 @@ class FoldedRecurrentPolicy(nn.Module):
             raise TypeError("expected a unidirectional, sequence-first recurrent layer without projections")
         if not rnn.bias:
             raise TypeError("expected the recurrent layers to have biases (the normalizer folds into bias_ih_l0)")
-        norm = actor.obs_normalizer
-        if getattr(actor, "obs_normalization", False):
-            mean = norm._mean.detach().cpu().double().reshape(-1)
-            scale = 1.0 / (norm._std.detach().cpu().double().reshape(-1) + norm.eps)
+        stats = normalizer_stats(actor)
+        if stats is not None:
+            mean, std, eps = stats
+            scale = 1.0 / (std + eps)
             w = rnn.weight_ih_l0.detach().double() * scale
             with torch.no_grad():
                 rnn.bias_ih_l0.copy_((rnn.bias_ih_l0.detach().double() - w @ mean).float())
@@ -253,10 +262,8 @@ def random_obs(actor, *shape: int, generator: torch.Generator, scale: float = 1.
     where an observation's std is small (a trained normalizer's smallest is ~1e-4): the outputs grow to ~1e3 and
     float32's last bits alone exceed any useful tolerance."""
     z = scale * torch.randn(*shape, generator=generator)
-    if getattr(actor, "obs_normalization", False):
-        norm = actor.obs_normalizer
-        z = norm._mean.detach().cpu().float().reshape(-1) + norm._std.detach().cpu().float().reshape(-1) * z
-    return z
+    stats = normalizer_stats(actor)
+    return z if stats is None else stats[0].float() + stats[1].float() * z
 
 
 def export_policy(actor, out_dir: Path, sample_obs: torch.Tensor | None = None, atol: float = 1e-4) -> dict:

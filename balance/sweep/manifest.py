@@ -187,7 +187,7 @@ def write_record(out: Path, mode: str, seed: int, run_dir: Path, iteration: int)
         _drop_kept(out, mode, seed, rec / final)
         return rec  # up to date (a re-aggregation does not rewrite it)
     (rec / EVAL_DIR).mkdir(parents=True, exist_ok=True)
-    kept = (old or {}).get("weights") if old is not None and int(old["iteration"]) == int(iteration) else None
+    kept = old.get("weights") if old is not None and int(old["iteration"]) == int(iteration) else None
     if (run_dir / final).is_file():
         import torch
 
