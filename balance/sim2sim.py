@@ -121,6 +121,13 @@ def _ideal_left_foot(board: BodyPose) -> np.ndarray:
     return board.pos + board.rot @ np.asarray(spec.IDEAL_LEFT_FOOT_IN_BOARD)
 
 
+def left_foot_distance(data, ids: Ids, board: BodyPose | None = None) -> float:
+    """How far the free left foot is from its ideal spot on the board [m] (the ``foot_far`` termination's and the
+    foot reward term's distance)."""
+    board = _pose(data, ids.board) if board is None else board
+    return float(np.linalg.norm(data.xpos[ids.l_foot] - _ideal_left_foot(board)))
+
+
 def _box_lowest_z(p, rot, center, half) -> float:
     c = p + rot @ center
     return float(c[2] - np.abs(rot[2, :]) @ np.asarray(half))
@@ -143,7 +150,7 @@ def terminations(data, ids: Ids, ep_len: int, cfg: dict) -> int:
     b = spec.BOARD
     if _box_lowest_z(board.pos, board.rot, np.asarray(b.com), b.half_extents) < cfg["ground_eps"]:
         r |= BOARD_GROUND
-    if np.linalg.norm(data.xpos[ids.l_foot] - _ideal_left_foot(board)) > cfg["foot_max_dist"]:
+    if left_foot_distance(data, ids, board) > cfg["foot_max_dist"]:
         r |= FOOT_FAR
     if abs(euler_xyz(board.quat)[2]) > math.radians(cfg["board_max_yaw_deg"]):
         r |= BOARD_YAW
@@ -166,7 +173,7 @@ def reward(model, data, ids: Ids, reason: int, cfg: dict) -> tuple[float, np.nda
     theta = euler_xyz(board.quat)[0]
     proj = min(1.0, max(0.0, data.xmat[ids.torso].reshape(3, 3)[2, 2]))
     ang, lin = body_velocity(model, data, ids.board)
-    d = float(np.linalg.norm(data.xpos[ids.l_foot] - _ideal_left_foot(board)))
+    d = left_foot_distance(data, ids, board)
     t0 = 1.0 - cfg["board_weight"] * theta * theta
     t1 = -(1.0 - proj)
     if cfg["reward"] == "reference":

@@ -105,7 +105,8 @@ def test_dr_failures_gives_the_draws_of_sim2sims_own_episodes(tmp_path):
     """results/deployable/dr_failures.py on the committed true-roller student (8 episodes in numpy, randomization on): the
     episodes of balance.sim2sim's validation with the same options (the same mean length), one row per link's mass
     and per actuator's kp and kd, three of their totals and the centre of mass's shift, each scale inside the run's
-    randomization range and each correlation in [-1, 1];
+    randomization range and each correlation in [-1, 1]; the left foot's mean distance from its spot in the full
+    and the failed episodes, which count them all and lie below the foot_far limit (a failure's last steps left out);
     without randomize=true one error line."""
     import re
 
@@ -128,6 +129,15 @@ def test_dr_failures_gives_the_draws_of_sim2sims_own_episodes(tmp_path):
     failed = {k: v for k, v in ends.items() if k != "time_out" and v != "0"}
     assert failed and all(re.fullmatch(r"\d+ \(at step \d+ ± \d+\)", v) for v in failed.values()), ends
     assert sum(int(v.split()[0]) for v in failed.values()) >= 8 - int(got.group(3))  # a failure has a reason or more
+    foot = re.search(
+        r"full episodes ([\d.]+) ± [\d.]+ mm \((\d+)\), failed ([\d.]+) ± [\d.]+ mm \((\d+)\); corr\. with steps "
+        r"alive ([-+][\d.]+), with the COM's sideways shift \|y\| ([-+][\d.]+)\. Early on .*: full [\d.]+ ± [\d.]+ mm "
+        r"\((\d+)\), failed",
+        out.stdout,
+    )
+    assert foot and foot.group(2) == got.group(3) and int(foot.group(4)) == 8 - int(got.group(3)), out.stdout
+    assert all(0 < float(foot.group(k)) < 80 for k in (1, 3)) and int(foot.group(7)) == int(got.group(3))
+    assert all(-1 <= float(foot.group(k)) <= 1 for k in (5, 6))
     env = yaml.safe_load((ROOT / run / "config.yaml").read_text())["env"]
     rows = [r.split("|")[1:-1] for r in out.stdout.splitlines() if r.startswith("| ") and "draw" not in r]
     kinds = [r[0].split()[0].rstrip(",") for r in rows]

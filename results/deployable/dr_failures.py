@@ -6,7 +6,9 @@ kd, and how far the masses moved the robot's centre of mass at its initial pose)
 e.g. ``results/deployable/finetune_true_gpu/export_776/exported config=results/deployable/finetune_true_gpu/config.yaml
 episodes=512 randomize=true`` (CPU, one core: ~6 min). Ranks the draws by the correlation of their scale with the
 episode's length and gives the mean length of the episodes in the lowest and the highest quarter of each; the header
-counts the episodes' ends by kind, with the mean step of each kind of failure."""
+counts the episodes' ends by kind, with the mean step of each kind of failure, and how far the free left foot stood
+from its spot (the ``foot_far`` termination's distance) in the episodes that ran to the end and in those that
+failed."""
 
 import sys
 from pathlib import Path
@@ -49,12 +51,26 @@ def robot_com() -> np.ndarray:
     return pose.subtree_com[root].copy()
 
 
+foot: list[float] = []  # the left foot's distance from its spot after each step of the episode under way
+env_step = env.step
+
+
+def step_and_log_foot(*args, **kwargs):
+    out = env_step(*args, **kwargs)
+    foot.append(S.left_foot_distance(env.data, env.ids))
+    return out
+
+
+env.step = step_and_log_foot
 nominal_com = robot_com()  # the model is nominal until the first episode's reset draws
 seed = int(cfg.get("seed", 0) if opts.seed is None else opts.seed)
 rng = np.random.default_rng([seed, 1])  # balance.sim2sim.validation's stream: the same episodes
-rows, lengths, reasons = [], [], []
+rows, lengths, reasons, foot_mm, foot_early_mm = [], [], [], [], []
 for _ in range(opts.episodes):
+    foot.clear()
     e = run_episode(env, policy, rng)  # its reset drew the episode's masses and gains
+    foot_mm.append(1000.0 * np.mean(foot[: max(1, len(foot) - 10)]))  # but the last 10 steps (a failure's own)
+    foot_early_mm.append(1000.0 * np.mean(foot[50:150]) if len(foot) > 160 else np.nan)  # its stance, early on
     kp, kd = m.actuator_gainprm[:, 0] / dr.kp, -m.actuator_biasprm[:, 2] / dr.kd
     total = (dr.mass * dr.mass_scale)[:-1].sum() / dr.mass[:-1].sum()  # the links' (not the board's) total mass
     shift = 1000.0 * (robot_com() - nominal_com)
@@ -79,6 +95,27 @@ print(
     f"alive {y.mean():.1f} ± {y.std():.1f}, {int(full.sum())} full; ends: "
     + ", ".join(f"{n} {ends(b)}" for b, n in task.REASONS.items())
     + "\n"
+)
+f, failed = np.array(foot_mm), ~full & np.array([bool(q & task.FAILURES) for q in reasons])
+fe = np.array(foot_early_mm)
+shift_y = x[:, len(names) - 1]  # |COM shift y|
+
+
+def corr_of(a: np.ndarray, b: np.ndarray) -> str:
+    return f"{np.corrcoef(a, b)[0, 1]:+.3f}" if a.std() > 0 and b.std() > 0 else "n/a"
+
+
+def foot_of(sel: np.ndarray, v: np.ndarray) -> str:
+    sel = sel & np.isfinite(v)
+    return f"{v[sel].mean():.1f} ± {v[sel].std():.1f} mm ({int(sel.sum())})" if sel.any() else "none"
+
+
+print(
+    f"The left foot's distance from its spot (per episode, its mean over the steps but the last 10; "
+    f"`foot_max_dist` {1000 * env_cfg['foot_max_dist']:.0f} mm): {f.mean():.1f} ± {f.std():.1f} mm; full episodes "
+    f"{foot_of(full, f)}, failed {foot_of(failed, f)}; corr. with steps alive {corr_of(f, y)}, with the COM's "
+    f"sideways shift |y| {corr_of(f, shift_y)}. Early on (its mean over steps 50-150, episodes longer than 160 "
+    f"steps): full {foot_of(full, fe)}, failed {foot_of(failed, fe)}\n"
 )
 q1, q3 = np.quantile(x, 0.25, axis=0), np.quantile(x, 0.75, axis=0)
 corr = np.array(
