@@ -347,6 +347,7 @@ class BalanceEnv(VecEnv):
                 K.REFERENCE if c.reward == "reference" else K.PAPER,
                 c.board_weight,
                 c.foot_weight,
+                c.foot_penalty,
                 c.failure_reward,
             ],
             outputs=[self.reward, self.terms],

@@ -180,6 +180,7 @@ def reward(model, data, ids: Ids, reason: int, cfg: dict) -> tuple[float, np.nda
         t2, t3 = -float(np.linalg.norm(lin)), d
     else:
         t2, t3 = -float(np.linalg.norm(ang)), 1.0 - cfg["foot_weight"] * d * d
+    t3 -= cfg["foot_penalty"] * d
     terms = np.array([t0, t1, t2, t3])
     r = cfg["failure_reward"] if reason & FAILURES else float(terms.sum())
     return r, terms
@@ -193,6 +194,7 @@ ENV_KEYS = (
     "failure_reward",
     "board_weight",
     "foot_weight",
+    "foot_penalty",
     "max_episode_length",
     "time_out",
     "torso_min_z",

@@ -246,8 +246,11 @@ def test_paper_actor_noise_statistics(cpu, latency):
     assert abs(along.mean()) < 0.1 * along.std()
 
 
+@pytest.mark.parametrize("foot_penalty", [0.0, 3.5])
 @pytest.mark.parametrize("variant", ["paper", "reference"])
-def test_rewards_match_reference(env, cpu, variant):
+def test_rewards_match_reference(env, cpu, variant, foot_penalty):
+    """compute_rewards against numpy on random states: the four terms of either variant (with env.foot_penalty's
+    -k D in the foot term), a failure step's reward replaced, a non-finite world's zeroed."""
     bq, bqd, *_ = random_state(env, 3)
     n, lay = env.num_envs, env.scene.layout
     b = lay.body
@@ -273,6 +276,7 @@ def test_rewards_match_reference(env, cpu, variant):
             K.REFERENCE if variant == "reference" else K.PAPER,
             20.0,
             20.0,
+            foot_penalty,
             -1.0,
         ],
         outputs=[rew, terms],
@@ -287,7 +291,7 @@ def test_rewards_match_reference(env, cpu, variant):
             1 - 20 * theta**2,
             -(1 - proj),
             -np.linalg.norm(lin if variant == "reference" else ang, axis=1),
-            dist if variant == "reference" else 1 - 20 * dist**2,
+            (dist if variant == "reference" else 1 - 20 * dist**2) - foot_penalty * dist,
         ],
         1,
     )

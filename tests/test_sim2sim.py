@@ -309,9 +309,12 @@ def test_latency_delays_the_sensors_not_the_targets(cpu, obs):
     np.testing.assert_allclose(new, obs1, atol=2e-6)  # the Newton env's kernel: the same reading
 
 
-def test_terminations_and_reward_match_the_kernels(cpu):
-    """Reason bits and reward of set states (free board: any pose and velocity of robot, board and roller)."""
-    env = _env("PLS-R", "none")
+@pytest.mark.parametrize("foot_penalty", [0.0, 2.5])
+def test_terminations_and_reward_match_the_kernels(cpu, foot_penalty):
+    """Reason bits and reward of set states (free board: any pose and velocity of robot, board and roller), with
+    and without env.foot_penalty."""
+    env = _env("PLS-R", "none", foot_penalty=foot_penalty)
+    assert env.cfg.foot_penalty == foot_penalty
     sc, lay = env.scene, env.scene.layout
     mj = S.MujocoBalanceEnv(env.cfg.to_dict())
     rng = np.random.default_rng(3)

@@ -155,6 +155,12 @@ class EnvSettings(Settings):
     failure_reward: float = setting(-1.0, "replaces the reward of a failure step")
     board_weight: float = setting(20.0, "weight of the board's roll angle in its reward term (20 in eq. 3)")
     foot_weight: float = setting(20.0, "weight of the left foot's distance in its reward term (20 in eq. 6)")
+    foot_penalty: float = setting(
+        0.0,
+        "[1/m] not in the paper: k of a -k D added to the foot term every step (D: the left foot's distance from its "
+        "spot), to keep the free foot home; 0: off",
+        Number(ge=0, finite=True),
+    )
     torso_min_z: float = setting(0.35, "[m] a torso lower than this is a failure")
     foot_max_dist: float = setting(0.08, "[m] the left foot farther than this from its ideal spot is a failure")
     board_max_yaw_deg: float = setting(5.0, "[deg] a board yawed more than this is a failure")

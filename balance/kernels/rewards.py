@@ -26,6 +26,7 @@ def compute_rewards(
     variant: int,  # PAPER or REFERENCE
     board_weight: float,  # 20 in eq. 3
     foot_weight: float,  # 20 in eq. 6
+    foot_penalty: float,  # k of the -k D added to the foot term (not in the paper; 0: off)
     failure_reward: float,  # replaces the reward of a failure step (-1)
     reward: wp.array(dtype=float),  # out
     terms: wp.array2d(dtype=float),  # out (worlds, 4): TERMS (balance.task.REWARD_TERMS)
@@ -33,7 +34,8 @@ def compute_rewards(
     """paper:     r = (1 - 20 theta^2) - (1 - proj) - |omega_board| + (1 - 20 D^2)          (eq. 2-6)
     reference: r = (1 - 20 theta^2) - (1 - proj) - |v_board|     + D                  (the code behind Table VI)
     theta: board roll wrapped to (-pi, pi]; proj: torso up-axis z component clipped to [0, 1];
-    omega_board / v_board: board angular / linear velocity; D: left foot distance to its ideal spot."""
+    omega_board / v_board: board angular / linear velocity; D: left foot distance to its ideal spot. Either
+    variant's foot term (the last) gets - foot_penalty * D (0 by default: as above)."""
     w = wp.tid()
     b = w * bodies_per_world
     board_tf = body_q[b + board]
@@ -53,6 +55,7 @@ def compute_rewards(
     else:
         t2 = -wp.length(wp.spatial_bottom(qd))
         t3 = 1.0 - foot_weight * d * d
+    t3 = t3 - foot_penalty * d
     r = t0 + t1 + t2 + t3
     if failed[w] != 0:
         r = failure_reward
