@@ -98,11 +98,17 @@ print(
 )
 f, failed = np.array(foot_mm), ~full & np.array([bool(q & task.FAILURES) for q in reasons])
 fe = np.array(foot_early_mm)
-shift_y = x[:, len(names) - 1]  # |COM shift y|
+shift_y = x[:, names.index("COM shift abs(y) [mm]")]
+
+
+def correlation(a: np.ndarray, b: np.ndarray) -> float | None:
+    """Pearson's r, None where either side is constant."""
+    return float(np.corrcoef(a, b)[0, 1]) if a.std() > 0 and b.std() > 0 else None
 
 
 def corr_of(a: np.ndarray, b: np.ndarray) -> str:
-    return f"{np.corrcoef(a, b)[0, 1]:+.3f}" if a.std() > 0 and b.std() > 0 else "n/a"
+    r = correlation(a, b)
+    return "n/a" if r is None else f"{r:+.3f}"
 
 
 def foot_of(sel: np.ndarray, v: np.ndarray) -> str:
@@ -118,9 +124,7 @@ print(
     f"steps): full {foot_of(full, fe)}, failed {foot_of(failed, fe)}\n"
 )
 q1, q3 = np.quantile(x, 0.25, axis=0), np.quantile(x, 0.75, axis=0)
-corr = np.array(
-    [np.corrcoef(x[:, j], y)[0, 1] if x[:, j].std() > 0 and y.std() > 0 else 0.0 for j in range(x.shape[1])]
-)
+corr = np.array([correlation(x[:, j], y) or 0.0 for j in range(x.shape[1])])
 if y.std() == 0:
     print("(every episode lasted as long: no correlation to give)\n")
 print(
