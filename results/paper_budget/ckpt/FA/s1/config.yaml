@@ -9,6 +9,7 @@ env:
   failure_reward: -1.0
   board_weight: 20.0
   foot_weight: 20.0
+  foot_penalty: 0.0
   torso_min_z: 0.35
   foot_max_dist: 0.08
   board_max_yaw_deg: 5.0
@@ -65,7 +66,7 @@ scene:
   solver_warnings: false
   nconmax: 48
   njmax: 256
-mode: PA
+mode: FA
 algo: ppo
 max_iterations: 2250
 num_steps_per_env: 32
@@ -106,8 +107,8 @@ seed: 1
 seeds: null
 device: cuda:0
 num_envs: 4096
-run_dir: /tmp/runs/paper_budget/PA/s1
-resume: /tmp/runs/paper_budget/PA/s1/model_1411.pt
+run_dir: /tmp/runs/paper_budget/FA/s1
+resume: /tmp/runs/paper_budget/FA/s1/model_1173.pt
 parent: null
 parent_sha256: null
 console: line

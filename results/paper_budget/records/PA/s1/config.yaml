@@ -9,6 +9,7 @@ env:
   failure_reward: -1.0
   board_weight: 20.0
   foot_weight: 20.0
+  foot_penalty: 0.0
   torso_min_z: 0.35
   foot_max_dist: 0.08
   board_max_yaw_deg: 5.0
@@ -102,12 +103,12 @@ init_critic: null
 init_critic_sha256: null
 torch_compile_mode: null
 ppo_update: graph
-seed: 2
+seed: 1
 seeds: null
 device: cuda:0
 num_envs: 4096
-run_dir: /tmp/runs/paper_budget/PA/s2
-resume: /tmp/runs/paper_budget/PA/s2/model_1411.pt
+run_dir: /tmp/runs/paper_budget/PA/s1
+resume: /tmp/runs/paper_budget/PA/s1/model_1989.pt
 parent: null
 parent_sha256: null
 console: line
