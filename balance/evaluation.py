@@ -199,14 +199,20 @@ def reset_memory(policy, dones=None) -> None:
 
 
 def run_episode(
-    env, policy, rng: np.random.Generator, push: PushSchedule | None = None, max_steps: int | None = None
+    env,
+    policy,
+    rng: np.random.Generator,
+    push: PushSchedule | None = None,
+    max_steps: int | None = None,
+    after_step=None,
 ) -> dict:
     """One episode of a one-world env (``env.reset(rng) -> obs``; ``env.step(action, force, coverage=1) -> (obs,
     reward, reason bits)`` with ``force`` [N] at the torso COM, world frame, or None, acting for the part
     ``coverage`` of the step, from its start) until a failure, a time-out, a
     non-finite state or ``max_steps`` steps (censored). With ``push``, a fresh direction from ``rng`` at the start
-    of each push window and the force of the episode's own step. Returns length, last_t (0-based index of the
-    final step), reward (sum), reason (bits of the final step), failed, censored."""
+    of each push window and the force of the episode's own step. ``after_step(t)`` is called with the 0-based index
+    of every step once the env has taken it (to read its state). Returns length, last_t (0-based index of the final
+    step), reward (sum), reason (bits of the final step), failed, censored."""
     obs = env.reset(rng)
     reset_memory(policy)
     total, t, direction = 0.0, 0, np.zeros(3)
@@ -218,6 +224,8 @@ def run_episode(
             if push.new_direction(t):
                 direction = push.draw(rng)
             obs, r, reason = env.step(policy(obs), push.force_at(t, direction), push.coverage(t))
+        if after_step is not None:
+            after_step(t)
         total += r
         if reason & (FAILURES | TIME_OUT | NON_FINITE):
             return dict(

@@ -144,6 +144,32 @@ def test_push_schedule():
         PushSchedule(duration=0)
 
 
+def test_run_episode_calls_after_step_once_per_step_taken():
+    """evaluation.run_episode (sim2sim's episodes) on a one-world stand-in that fails during its 5th step:
+    ``after_step(t)`` sees every step once, after the env took it, and the episode's length is unchanged by it."""
+    from balance.task import FOOT_FAR
+
+    class OneWorld:
+        def __init__(self):
+            self.t = 0
+
+        def reset(self, rng):
+            self.t = 0
+            return np.zeros(3)
+
+        def step(self, action, force, coverage=1.0):
+            self.t += 1
+            return np.zeros(3), 1.0, FOOT_FAR if self.t == 5 else 0
+
+    env, seen = OneWorld(), []
+    e = evaluation.run_episode(
+        env, lambda obs: np.zeros(2), np.random.default_rng(0), after_step=lambda t: seen.append((t, env.t))
+    )
+    assert seen == [(t, t + 1) for t in range(5)]  # index t, read after the env's (t + 1)-th step
+    assert e["length"] == 5 and e["failed"] and e["reward"] == 5.0
+    assert evaluation.run_episode(env, lambda obs: np.zeros(2), np.random.default_rng(0)) == e  # no hook: the same
+
+
 @pytest.mark.parametrize("delay", [0, 5])
 def test_tolerance_is_the_last_force_survived_and_no_stale_push(delay):
     # the stand-in falls `delay` steps after it has felt a push of 35 N or more

@@ -52,23 +52,14 @@ def robot_com() -> np.ndarray:
 
 
 foot: list[float] = []  # the left foot's distance from its spot after each step of the episode under way
-env_step = env.step
-
-
-def step_and_log_foot(*args, **kwargs):
-    out = env_step(*args, **kwargs)
-    foot.append(S.left_foot_distance(env.data, env.ids))
-    return out
-
-
-env.step = step_and_log_foot
 nominal_com = robot_com()  # the model is nominal until the first episode's reset draws
 seed = int(cfg.get("seed", 0) if opts.seed is None else opts.seed)
 rng = np.random.default_rng([seed, 1])  # balance.sim2sim.validation's stream: the same episodes
 rows, lengths, reasons, foot_mm, foot_early_mm = [], [], [], [], []
 for _ in range(opts.episodes):
     foot.clear()
-    e = run_episode(env, policy, rng)  # its reset drew the episode's masses and gains
+    # its reset drew the episode's masses and gains
+    e = run_episode(env, policy, rng, after_step=lambda t: foot.append(S.left_foot_distance(env.data, env.ids)))
     foot_mm.append(1000.0 * np.mean(foot[: max(1, len(foot) - 10)]))  # but the last 10 steps (a failure's own)
     foot_early_mm.append(1000.0 * np.mean(foot[50:150]) if len(foot) > 160 else np.nan)  # its stance, early on
     kp, kd = m.actuator_gainprm[:, 0] / dr.kp, -m.actuator_biasprm[:, 2] / dr.kd
