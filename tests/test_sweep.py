@@ -591,14 +591,17 @@ def test_the_sweep_folder_alone_continues_an_unfinished_run(tmp_path, cpu, capsy
     assert not (out / "ckpt").exists()  # the records hold the final weights
 
 
-def test_git_version_ignores_the_sweeps_own_output_folder(tmp_path):
-    """The sweep rewrites its out folder (sweep.json) before each chunk; that alone must not mark the code dirty."""
+def test_git_version_ignores_the_sweeps_own_output_folder_and_results(tmp_path):
+    """The sweep rewrites its out folder (sweep.json) before each chunk, and results/ holds the experiments'
+    outputs; neither alone may mark the code dirty."""
     if shutil.which("git") is None:
         pytest.skip("git not installed")
     repo = tmp_path / "repo"
     (repo / "results" / "repro").mkdir(parents=True)
+    (repo / "sweeps" / "mine").mkdir(parents=True)
     (repo / "code.py").write_text("x = 1\n")
     (repo / "results" / "repro" / "sweep.json").write_text("{}\n")
+    (repo / "sweeps" / "mine" / "sweep.json").write_text("{}\n")
 
     def git(*a):
         subprocess.run(["git", "-C", str(repo), *a], check=True, capture_output=True)
@@ -606,13 +609,16 @@ def test_git_version_ignores_the_sweeps_own_output_folder(tmp_path):
     git("init", "-q")
     git("add", "-A")
     git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "init")
-    out = repo / "results" / "repro"
+    out = repo / "sweeps" / "mine"
     clean = sweep.git_version(exclude=out, root=repo)
     assert clean["dirty"] is False and clean["commit"] and len(clean["commit"]) == 12
     (out / "sweep.json").write_text('{"chunks": []}\n')
     assert sweep.git_version(exclude=out, root=repo)["dirty"] is False
     assert sweep.git_version(root=repo)["dirty"] is True  # without the exclusion it counts
     assert sweep.git_version(exclude=tmp_path / "elsewhere", root=repo)["dirty"] is True
+    git("checkout", "-q", "--", "sweeps")
+    (repo / "results" / "repro" / "sweep.json").unlink()  # another experiment's output moved or changed
+    assert sweep.git_version(root=repo)["dirty"] is False
     (repo / "code.py").write_text("x = 2\n")
     assert sweep.git_version(exclude=out, root=repo)["dirty"] is True
     (repo / "untracked.py").write_text("")

@@ -33,8 +33,9 @@ from .report import _steps
 
 # ---------------------------------------------------------------------------------------------------- provenance
 def git_version(exclude: Path | None = None, root: Path = REPO_ROOT) -> dict:
-    """The code's commit and whether tracked files differ from it. ``exclude`` (the sweep's ``out`` folder, which
-    the sweep itself rewrites before each chunk) does not count as a change to the code."""
+    """The code's commit and whether tracked files differ from it. Neither ``exclude`` (the sweep's ``out`` folder,
+    which the sweep itself rewrites before each chunk) nor ``results/`` (the experiments' outputs, not code) counts as
+    a change to the code."""
 
     def git(*a):
         try:
@@ -45,11 +46,11 @@ def git_version(exclude: Path | None = None, root: Path = REPO_ROOT) -> dict:
             return ""
 
     commit = git("rev-parse", "--short=12", "HEAD")
-    paths = []
+    paths = ["--", ".", ":(exclude)results"]
     if exclude is not None:
         try:
             rel = Path(exclude).resolve().relative_to(Path(root).resolve())
-            paths = ["--", ".", f":(exclude){rel.as_posix()}"]
+            paths.append(f":(exclude){rel.as_posix()}")
         except ValueError:  # outside the repository: it cannot make it dirty
             pass
     return {"commit": commit or None, "dirty": bool(git("status", "--porcelain", "--untracked-files=no", *paths))}
