@@ -108,7 +108,7 @@ seeds: null
 device: cuda:0
 num_envs: 4096
 run_dir: /tmp/runs/paper_budget/FA/s1
-resume: /tmp/runs/paper_budget/FA/s1/model_1173.pt
+resume: /tmp/runs/paper_budget/FA/s1/model_1996.pt
 parent: null
 parent_sha256: null
 console: line

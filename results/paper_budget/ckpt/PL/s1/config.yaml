@@ -66,7 +66,7 @@ scene:
   solver_warnings: false
   nconmax: 48
   njmax: 256
-mode: FA
+mode: PL
 algo: ppo
 max_iterations: 2250
 num_steps_per_env: 32
@@ -103,12 +103,12 @@ init_critic: null
 init_critic_sha256: null
 torch_compile_mode: null
 ppo_update: graph
-seed: 2
+seed: 1
 seeds: null
 device: cuda:0
 num_envs: 4096
-run_dir: /tmp/runs/paper_budget/FA/s2
-resume: /tmp/runs/paper_budget/FA/s2/model_1173.pt
+run_dir: /tmp/runs/paper_budget/PL/s1
+resume: /tmp/runs/paper_budget/PL/s1/model_901.pt
 parent: null
 parent_sha256: null
 console: line
