@@ -159,6 +159,7 @@ class RunLogger(Logger):
         self._log_sum = None  # allocated at the first PackedLog, then summed into
         self._log_steps = 0
         self.after_iteration = None  # called with the iteration just logged (the runner's learning-rate schedule)
+        self.last_means = (math.nan, math.nan)  # the last iteration's mean reward and episode length (rank 0)
         if self.is_distributed:  # the episodes behind the means: each rank's last RING
             self.rewbuffer = deque(maxlen=self.RING * self.gpu_world_size)
             self.lenbuffer = deque(maxlen=self.RING * self.gpu_world_size)
@@ -355,6 +356,7 @@ class RunLogger(Logger):
         sps = size / max(it_time, 1e-9)
         mean_rew = statistics.mean(self.rewbuffer) if self.rewbuffer else math.nan
         mean_len = statistics.mean(self.lenbuffer) if self.lenbuffer else math.nan
+        self.last_means = (mean_rew, mean_len)  # what the runner's best checkpoint is chosen by
         episodes, time_outs = stats.episodes, stats.time_outs
         row = {
             "iteration": it,

@@ -18,6 +18,8 @@ from .config import PpoUpdate, RunConfig, TrainConfig, load_run_config
 from .fast_ppo import GraphPPO, SyncFreePPO
 from .logger import RunLogger
 from .runs import (
+    BEST_CHECKPOINT,
+    BEST_INFO,
     CHECKPOINT_RE,
     REPO_ROOT,
     STATE_RE,
@@ -29,6 +31,7 @@ from .runs import (
     find_checkpoint,
     load_checkpoint,
     policy_state_dict,
+    read_best,
     state_mismatch,
     state_path,
 )
@@ -111,7 +114,50 @@ class BalanceRunner(OnPolicyRunner):
                 wall_time=wall_time,
             )
             self.logger.git_status_repos = [str(REPO_ROOT)]  # not rsl_rl's install (a pip package)
-            self.logger.after_iteration = lambda it: self.set_learning_rate(it + 1)
+            self.logger.after_iteration = self._after_iteration
+        #: ``best.json`` of the run so far (a resume in the same directory goes on from it), or None
+        self.best = read_best(log_dir)
+
+    def _after_iteration(self, it: int) -> None:
+        self.set_learning_rate(it + 1)
+        self.save_best(it)
+
+    def save_best(self, it: int) -> bool:
+        """After iteration ``it`` (``save_best_after`` or later, rank 0): if the mean training reward over the last
+        100 finished episodes is higher than at any earlier iteration of the run, write ``model_best.pt`` (the
+        checkpoint, without the worlds' state) and ``best.json`` (its iteration, env steps, mean reward and episode
+        length) into the run directory; returns whether it did. The reference's rl_games keeps the same file
+        (``save_best_after``: 50), so a policy from before a collapse is kept. After a resume without the worlds'
+        state every world starts a new episode, and the survivors' synchronized time-outs can read as a spurious
+        best for a few iterations."""
+        import json
+        import math
+
+        import torch
+
+        after = getattr(self.run_config, "save_best_after", None)
+        lg = self.logger
+        if after is None or it < after or lg.writer is None or lg.log_dir is None:
+            return False
+        reward, length = lg.last_means
+        if not math.isfinite(reward) or (self.best is not None and reward <= self.best["mean_reward"]):
+            return False
+        path = Path(lg.log_dir) / BEST_CHECKPOINT
+        saved = self.alg.save()
+        saved["iter"] = it
+        saved["infos"] = self.infos()
+        atomic_write(path, lambda tmp: torch.save(saved, tmp))
+        self.best = {
+            "iteration": it,
+            "env_steps": lg.env_steps,
+            "mean_reward": float(reward),
+            "mean_episode_length": float(length),
+            "checkpoint": BEST_CHECKPOINT,
+            "rule": f"the highest mean training reward (last {lg.RING} episodes) from iteration {after} on",
+        }
+        text = json.dumps(self.best, indent=1) + "\n"
+        atomic_write(path.with_name(BEST_INFO), lambda tmp: Path(tmp).write_text(text))
+        return True
 
     def _configure_multi_gpu(self) -> None:
         """rsl-rl's multi-GPU set-up (ranks from torchrun's environment, ``cfg["multi_gpu"]`` for the algorithm)
@@ -180,8 +226,10 @@ class BalanceRunner(OnPolicyRunner):
         returns why it could not (then the worlds start from a reset and the RNGs from the seed), or ``None``."""
         import torch
 
-        path = state_path(checkpoint)
-        iteration = int(CHECKPOINT_RE.match(Path(checkpoint).name).group(1))
+        m = CHECKPOINT_RE.match(Path(checkpoint).name)
+        if m is None:  # model_best.pt: kept without the worlds' state
+            return f"{Path(checkpoint).name} keeps no worlds' state"
+        path, iteration = state_path(checkpoint), int(m.group(1))
         if not path.is_file():
             return f"{path.name} is not there"
         try:

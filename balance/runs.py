@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import csv
 import datetime
+import json
+import math
 import os
 import re
 from pathlib import Path
@@ -32,6 +34,8 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 CHECKPOINT_RE = re.compile(r"^model_(\d+)\.pt$")
 #: ``state_<it>.pt``: the run's state at ``model_<it>.pt`` that an exact continuation needs (:func:`state_path`)
 STATE_RE = re.compile(r"^state_(\d+)\.pt$")
+#: the checkpoint of the run's highest mean training reward so far (``save_best_after``), and what it was
+BEST_CHECKPOINT, BEST_INFO = "model_best.pt", "best.json"
 
 
 # ---------------------------------------------------------------------------------------------------- run directories
@@ -105,6 +109,19 @@ def checkpoints(run_dir: str | os.PathLike) -> list[Path]:
         sorted((int(m.group(1)), f) for f in d.iterdir() if (m := CHECKPOINT_RE.match(f.name))) if d.is_dir() else []
     )
     return [f for _, f in found]
+
+
+def read_best(run_dir: str | os.PathLike | None) -> dict | None:
+    """``best.json`` of a run directory (the iteration, env steps, mean reward and episode length of its
+    ``model_best.pt``), or None where there is none or it is unreadable."""
+    if run_dir is None:
+        return None
+    p = Path(run_dir) / BEST_INFO
+    try:
+        best = json.loads(p.read_text())
+        return best if isinstance(best, dict) and math.isfinite(float(best["mean_reward"])) else None
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def state_path(checkpoint: str | os.PathLike) -> Path:

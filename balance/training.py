@@ -138,7 +138,9 @@ def run(cfg, overrides=()) -> Path:
             remove_stale_temporaries(run_dir)  # what a kill during a checkpoint write left behind
         start_it = int(ckpt["iter"]) + 1
         latest = latest_checkpoint(run_dir)
-        if latest is not None and int(CHECKPOINT_RE.match(latest.name).group(1)) >= start_it:
+        if not CHECKPOINT_RE.match(resume_ckpt.name) or (  # model_best.pt, say: a new run from it
+            latest is not None and int(CHECKPOINT_RE.match(latest.name).group(1)) >= start_it
+        ):
             parent_run = run_dir  # an earlier checkpoint: a new run, the parent's later work stays as it is
             run_dir = branch_dir(parent_run, start_it - 1)
             tree.parent = os.path.relpath(resume_ckpt.resolve(), run_dir.resolve())

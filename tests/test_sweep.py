@@ -4,6 +4,7 @@ aggregation on synthetic metrics.csv files (alignment, crossing step, mean ± st
 
 import contextlib
 import csv
+import hashlib
 import io
 import json
 import os
@@ -558,13 +559,15 @@ def test_the_sweep_folder_alone_continues_an_unfinished_run(tmp_path, cpu, capsy
 
     out, runs = tmp_path / "out", tmp_path / "runs"
     args = [a for a in TINY if not a.startswith("modes=")] + ["modes=[PLS-R]", f"out={out}", f"runs={runs}"]
-    assert sweep.main(args + ["stop_after_s=0.001"]) == 0
+    assert sweep.main(args + ["stop_after_s=0.001", "save_best_after=0"]) == 0
+    files = ["best.json", "config.yaml", "metrics.csv", "model_0.pt", "model_best.pt"]
     for s in (1, 2):
         kept, rd = out / "ckpt" / "PLS-R" / f"s{s}", runs / "PLS-R" / f"s{s}"
-        assert sorted(p.name for p in kept.iterdir()) == ["config.yaml", "metrics.csv", "model_0.pt"]
-        for n in ("config.yaml", "metrics.csv", "model_0.pt"):
+        assert sorted(p.name for p in kept.iterdir()) == files
+        for n in files:
             assert (kept / n).read_bytes() == (rd / n).read_bytes(), n
         assert "optimizer_state_dict" in load_checkpoint(kept / "model_0.pt")  # what resuming needs
+        assert "optimizer_state_dict" in load_checkpoint(kept / "model_best.pt")  # a new run may start from it
     shutil.rmtree(runs)  # another machine: the sweep folder alone
     capsys.readouterr()
     assert sweep.main(["status", f"out={out}"]) == 0
@@ -586,8 +589,17 @@ def test_the_sweep_folder_alone_continues_an_unfinished_run(tmp_path, cpu, capsy
     ]
     assert len(man["evaluations"]) == 2
     for s in (1, 2):
-        assert [int(r["iteration"]) for r in _rows(runs / "PLS-R" / f"s{s}" / "metrics.csv")] == [0, 1]
-        assert (out / "records" / "PLS-R" / f"s{s}" / "model_1.pt").is_file()
+        rd, rec = runs / "PLS-R" / f"s{s}", out / "records" / "PLS-R" / f"s{s}"
+        assert [int(r["iteration"]) for r in _rows(rd / "metrics.csv")] == [0, 1]
+        assert (rec / "model_1.pt").is_file()
+        # the best checkpoint came back with the run and went on (save_best_after is not the sweep's protocol)
+        best = json.loads((rd / "best.json").read_text())
+        assert (rec / "best.json").read_text() == (rd / "best.json").read_text()
+        record = json.loads((rec / "record.json").read_text())
+        assert record["best"]["iteration"] == best["iteration"] and record["best"]["file"] == "model_best.pt"
+        weights = load_checkpoint(rec / "model_best.pt")
+        assert "optimizer_state_dict" not in weights and weights["iter"] == best["iteration"]
+        assert record["best"]["sha256"] == hashlib.sha256((rec / "model_best.pt").read_bytes()).hexdigest()
     assert not (out / "ckpt").exists()  # the records hold the final weights
 
 

@@ -2,6 +2,7 @@
 metrics.csv and TensorBoard events, resume, atomic saves and clear errors (the config tree: tests/test_config.py)."""
 
 import csv
+import json
 import math
 import os
 import re
@@ -212,6 +213,45 @@ def test_resume_from_an_earlier_checkpoint_starts_a_new_run(run_dir, tmp_path, c
     assert training.main([f"resume={out}", "max_iterations=4"]) == out
     assert [int(r["iteration"]) for r in _rows(out / "metrics.csv")] == [0, 1, 2, 3]
     assert {f.name: f.read_bytes() for f in d.iterdir() if f.is_file()} == before
+
+
+def test_save_best_after_keeps_the_checkpoint_of_the_highest_mean_reward(tmp_path):
+    """save_best_after=1: model_best.pt is the checkpoint of the iteration (1 or later) whose mean training reward
+    is the first maximum of metrics.csv's, best.json names it; a resume in the same directory goes on comparing
+    with it; resume=model_best.pt starts a new run from it; save_best_after=null keeps none."""
+    from _tiny_run import TINY
+
+    d = tmp_path / "best"
+    training.main([*TINY, "max_iterations=5", "save_best_after=1", f"run_dir={d}"])
+    rows = _rows(d / "metrics.csv")
+    rewards = {int(r["iteration"]): float(r["mean_reward"]) for r in rows}
+    eligible = {it: r for it, r in rewards.items() if it >= 1 and math.isfinite(r)}
+    assert eligible, "the tiny run finished no episode"
+    top = max(eligible.values())
+    it = min(i for i, r in eligible.items() if r == top)  # a tie keeps the earlier one
+    best = json.loads((d / "best.json").read_text())
+    assert best["iteration"] == it and best["mean_reward"] == pytest.approx(top, rel=1e-5)
+    assert best["env_steps"] == int(rows[it]["env_steps"]) and best["checkpoint"] == "model_best.pt"
+    saved = torch.load(d / "model_best.pt", weights_only=False)
+    same = torch.load(d / f"model_{it}.pt", weights_only=False)  # save_interval=1: every iteration's checkpoint
+    assert saved["iter"] == it and saved["infos"]["config"]["save_best_after"] == 1
+    for k, v in same["actor_state_dict"].items():
+        assert torch.equal(saved["actor_state_dict"][k], v), k
+    assert runs.latest_checkpoint(d).name == "model_4.pt"  # the best is not the run's latest
+    # a resume goes on from best.json: a lower reward later does not replace it
+    (d / "best.json").write_text(json.dumps({**best, "mean_reward": 1e9}))
+    mtime = (d / "model_best.pt").stat().st_mtime_ns
+    training.main([f"resume={d}", "max_iterations=6"])
+    assert (d / "model_best.pt").stat().st_mtime_ns == mtime
+    assert json.loads((d / "best.json").read_text())["mean_reward"] == 1e9
+    # resume=model_best.pt: a new run from it, the parent untouched
+    out = training.main([f"resume={d / 'model_best.pt'}", f"max_iterations={it + 2}"])
+    assert out == tmp_path / f"best-from{it}"
+    assert [int(r["iteration"]) for r in _rows(out / "metrics.csv")] == list(range(it + 2))
+    # null: no best checkpoint
+    n = tmp_path / "none"
+    training.main([*TINY, "save_best_after=null", f"run_dir={n}"])
+    assert not (n / "model_best.pt").exists() and not (n / "best.json").exists()
 
 
 # ---------------------------------------------------------------------------------------------------- subprocesses

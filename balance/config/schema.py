@@ -456,6 +456,12 @@ class RunConfig(Settings):
     keep_checkpoints: Optional[int] = setting(
         None, "null: keep every checkpoint; N: keep only the newest N model_<it>.pt of the run", Int(1, null=True)
     )
+    save_best_after: Optional[int] = setting(
+        50,
+        "from this iteration on, keep model_best.pt: the checkpoint of the highest mean training reward (the last "
+        "100 episodes) so far, named in best.json (the reference's rl_games save_best_after); null: none",
+        Int(0, null=True),
+    )
 
 
 @dataclass

@@ -29,7 +29,7 @@ DEFAULT_SEEDS = list(SweepConfig.DEFAULT_SEEDS)
 THRESHOLD = SweepConfig.threshold
 DEFAULT_REWARD = "reference"
 #: train.py keys a rerun may change without changing the sweep's training protocol
-FREE_KEYS = ("max_iterations", "device", "console", "save_interval")
+FREE_KEYS = ("max_iterations", "device", "console", "save_interval", "save_best_after")
 #: config keys that are not part of the protocol (per-seed, per-machine, derived or bookkeeping)
 NON_PROTOCOL = {
     "seed",
@@ -44,6 +44,7 @@ NON_PROTOCOL = {
     "save_interval",
     "stop_after_s",
     "keep_checkpoints",
+    "save_best_after",
 }
 EVAL_EXCLUDED = ("mode", "out_dir")  # set by the sweep
 EVAL_NON_PROTOCOL = ("device",)  # evaluating on another device does not make an evaluation stale

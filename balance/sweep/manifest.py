@@ -11,7 +11,16 @@ from pathlib import Path
 
 from ..modes import MODES
 from ..outputs import sha256
-from ..runs import CHECKPOINT_RE, UsageError, atomic_write, load_checkpoint, weights_only
+from ..runs import (
+    BEST_CHECKPOINT,
+    BEST_INFO,
+    CHECKPOINT_RE,
+    UsageError,
+    atomic_write,
+    load_checkpoint,
+    read_best,
+    weights_only,
+)
 from .common import (
     EVAL_DIR,
     EVAL_EXCLUDED,
@@ -109,13 +118,13 @@ def kept_dir_of(out: Path, mode: str, seed: int) -> Path:
     return Path(out) / KEPT / mode / f"s{seed}"
 
 
-KEPT_FILES = ("config.yaml", "metrics.csv")
+KEPT_FILES = ("config.yaml", "metrics.csv", BEST_CHECKPOINT, BEST_INFO)  # the best one with its optimizer state
 
 
 def keep_checkpoint(out: Path, mode: str, seed: int, run_dir: Path) -> Path | None:
-    """Copy a run's latest checkpoint (weights and optimizer: what resuming needs), its ``config.yaml`` and its
-    full ``metrics.csv`` into ``<out>/ckpt/<mode>/s<seed>/``, the older kept checkpoint dropped; None when the run
-    has no checkpoint. (The worlds' state beside the checkpoint, ``state_<it>.pt``, is not kept: a resume from the
+    """Copy a run's latest checkpoint (weights and optimizer: what resuming needs), its ``config.yaml``, its full
+    ``metrics.csv`` and its best checkpoint so far (``model_best.pt`` and ``best.json``, where it has one) into
+    ``<out>/ckpt/<mode>/s<seed>/``, the older kept checkpoint dropped; None when the run has no checkpoint. (The worlds' state beside the checkpoint, ``state_<it>.pt``, is not kept: a resume from the
     kept checkpoint starts every world on a new episode.)"""
     it = latest_iteration(run_dir)
     if it is None:
@@ -166,7 +175,8 @@ def write_record(out: Path, mode: str, seed: int, run_dir: Path, iteration: int)
     """Copy what the tables need of a finished, evaluated run into ``<out>/records/<mode>/s<seed>/``: its
     ``config.yaml``, the curve columns of its ``metrics.csv`` (up to ``iteration``), ``sweep_eval/eval.json`` and
     ``options.json``, the final policy's weights (``model_<iteration>.pt`` without the optimizer state, ~0.5 MB:
-    what re-evaluating it needs), then ``record.json`` (written last: a record without it is incomplete and
+    what re-evaluating it needs), the best checkpoint's weights and ``best.json`` where the run kept one
+    (``model_best.pt``: the highest mean training reward, ``save_best_after``), then ``record.json`` (written last: a record without it is incomplete and
     ignored). Its ``weights`` names that file, its sha256 and the sha256 of the checkpoint it was cut from (the
     one the evaluation ran and its ``eval.json`` lists): the same weights in two files."""
     rec = record_dir_of(out, mode, seed)
@@ -197,6 +207,7 @@ def write_record(out: Path, mode: str, seed: int, run_dir: Path, iteration: int)
         for f in rec.iterdir():  # one final policy per record
             if CHECKPOINT_RE.match(f.name) and f.name != final:
                 f.unlink()
+    best = _record_best(run_dir, rec)
     with open(run_dir / "metrics.csv", newline="") as f:
         reader = csv.DictReader(f)
         cols = [c for c in RECORD_COLUMNS if c in (reader.fieldnames or [])]
@@ -232,11 +243,28 @@ def write_record(out: Path, mode: str, seed: int, run_dir: Path, iteration: int)
             "source": "run dir",
             "run_dir": _rel(run_dir, out),
             **({"weights": kept} if kept is not None and (rec / final).is_file() else {}),
+            **({"best": best} if best is not None else {}),
             "created": _now(),
         },
     )
     _drop_kept(out, mode, seed, rec / final)
     return rec
+
+
+def _record_best(run_dir: Path, rec: Path) -> dict | None:
+    """The run's ``model_best.pt`` (weights only) and ``best.json`` into the record; what ``best.json`` says plus
+    the weights' file and sha256, or None (and neither file in the record) where the run has no best checkpoint."""
+    import torch
+
+    info = read_best(run_dir)
+    if info is None or not (run_dir / BEST_CHECKPOINT).is_file():
+        for n in (BEST_CHECKPOINT, BEST_INFO):
+            (rec / n).unlink(missing_ok=True)
+        return None
+    weights = weights_only(load_checkpoint(run_dir / BEST_CHECKPOINT))
+    atomic_write(rec / BEST_CHECKPOINT, lambda tmp: torch.save(weights, tmp))
+    _copy_files(run_dir, rec, (BEST_INFO,))
+    return {**info, "file": BEST_CHECKPOINT, "sha256": sha256(rec / BEST_CHECKPOINT)}
 
 
 def _drop_kept(out: Path, mode: str, seed: int, recorded_weights: Path) -> None:
