@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import contextlib
 import io
+import json
+import math
 from pathlib import Path
 
 from rsl_rl.algorithms import PPO, Distillation
@@ -130,9 +132,6 @@ class BalanceRunner(OnPolicyRunner):
         (``save_best_after``: 50), so a policy from before a collapse is kept. After a resume without the worlds'
         state every world starts a new episode, and the survivors' synchronized time-outs can read as a spurious
         best for a few iterations."""
-        import json
-        import math
-
         import torch
 
         after = getattr(self.run_config, "save_best_after", None)

@@ -137,8 +137,9 @@ def state_path(checkpoint: str | os.PathLike) -> Path:
 
 def remove_stale_temporaries(run_dir: str | os.PathLike) -> list[Path]:
     """Delete the temporary files an interrupted checkpoint write left in ``run_dir`` (``.model_<it>.pt.tmp<pid>``,
-    ``.state_<it>.pt.tmp<pid>``, see :func:`atomic_write`); returns them."""
-    stale = sorted([*Path(run_dir).glob(".model_*.pt.tmp*"), *Path(run_dir).glob(".state_*.pt.tmp*")])
+    ``.state_<it>.pt.tmp<pid>``, ``.best.json.tmp<pid>``, see :func:`atomic_write`); returns them."""
+    d = Path(run_dir)
+    stale = sorted([*d.glob(".model_*.pt.tmp*"), *d.glob(".state_*.pt.tmp*"), *d.glob(f".{BEST_INFO}.tmp*")])
     for f in stale:
         f.unlink(missing_ok=True)
     return stale

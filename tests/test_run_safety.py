@@ -242,10 +242,11 @@ def test_keep_checkpoints_keeps_the_newest(tmp_path, cpu):
 
 
 def test_resume_removes_what_an_interrupted_checkpoint_write_left(run_copy):
-    stale = run_copy / ".model_7.pt.tmp12345"
-    stale.write_bytes(b"")  # a kill during atomic_write leaves this 0-byte file
+    stale = [run_copy / ".model_7.pt.tmp12345", run_copy / ".model_best.pt.tmp12", run_copy / ".best.json.tmp12"]
+    for f in stale:
+        f.write_bytes(b"")  # a kill during atomic_write leaves this 0-byte file
     training.main([f"resume={run_copy}", "max_iterations=3"])
-    assert not stale.exists() and "model_2.pt" in _checkpoints(run_copy)
+    assert not any(f.exists() for f in stale) and "model_2.pt" in _checkpoints(run_copy)
 
 
 def test_a_resume_that_cannot_be_exact_says_why(run_copy, capsys):

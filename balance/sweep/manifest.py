@@ -124,8 +124,9 @@ KEPT_FILES = ("config.yaml", "metrics.csv", BEST_CHECKPOINT, BEST_INFO)  # the b
 def keep_checkpoint(out: Path, mode: str, seed: int, run_dir: Path) -> Path | None:
     """Copy a run's latest checkpoint (weights and optimizer: what resuming needs), its ``config.yaml``, its full
     ``metrics.csv`` and its best checkpoint so far (``model_best.pt`` and ``best.json``, where it has one) into
-    ``<out>/ckpt/<mode>/s<seed>/``, the older kept checkpoint dropped; None when the run has no checkpoint. (The worlds' state beside the checkpoint, ``state_<it>.pt``, is not kept: a resume from the
-    kept checkpoint starts every world on a new episode.)"""
+    ``<out>/ckpt/<mode>/s<seed>/``, the older kept checkpoint dropped; None when the run has no checkpoint. (The
+    worlds' state beside the checkpoint, ``state_<it>.pt``, is not kept: a resume from the kept checkpoint starts
+    every world on a new episode.)"""
     it = latest_iteration(run_dir)
     if it is None:
         return None
@@ -176,9 +177,10 @@ def write_record(out: Path, mode: str, seed: int, run_dir: Path, iteration: int)
     ``config.yaml``, the curve columns of its ``metrics.csv`` (up to ``iteration``), ``sweep_eval/eval.json`` and
     ``options.json``, the final policy's weights (``model_<iteration>.pt`` without the optimizer state, ~0.5 MB:
     what re-evaluating it needs), the best checkpoint's weights and ``best.json`` where the run kept one
-    (``model_best.pt``: the highest mean training reward, ``save_best_after``), then ``record.json`` (written last: a record without it is incomplete and
-    ignored). Its ``weights`` names that file, its sha256 and the sha256 of the checkpoint it was cut from (the
-    one the evaluation ran and its ``eval.json`` lists): the same weights in two files."""
+    (``model_best.pt``: the highest mean training reward, ``save_best_after``), then ``record.json`` (written last:
+    a record without it is incomplete and ignored). Its ``weights`` names that file, its sha256 and the sha256 of
+    the checkpoint it was cut from (the one the evaluation ran and its ``eval.json`` lists): the same weights in two
+    files; its ``best``, where there is one, what ``best.json`` says with the file and its sha256."""
     rec = record_dir_of(out, mode, seed)
     run_dir = Path(run_dir)
     names = ("config.yaml", f"{EVAL_DIR}/eval.json", f"{EVAL_DIR}/options.json")
