@@ -244,7 +244,8 @@ def run(checkpoint, opts: PlayConfig, replace: bool = False) -> dict:
     )  # checked before any work
     sha = outputs.sha256(ckpt_path)
     options = outputs.settings(opts, ("out_dir",))
-    out_dir, exp_dir = out_folder(ckpt_path, opts), export_folder(ckpt_path, opts)
+    it = ckpt.get("iter")
+    out_dir, exp_dir = out_folder(ckpt_path, opts, it), export_folder(ckpt_path, opts, it)
     if evaluates and not (replace and opts.out_dir):
         outputs.check_folder(out_dir, "eval.json", {"checkpoint_sha256": sha}, options, NOT_IN_NAME)
     if opts.export:
@@ -313,19 +314,29 @@ def run(checkpoint, opts: PlayConfig, replace: bool = False) -> dict:
     )
 
 
-def out_folder(ckpt_path: Path, opts: PlayConfig) -> Path:
+def checkpoint_stem(ckpt_path: Path, iteration: int | None = None) -> str:
+    """The name of a checkpoint's evaluation and export folders: the file's stem (``model_<it>``), with the
+    iteration added where the name does not carry it (``model_best`` -> ``model_best_<it>``: a later best is
+    another policy, in a folder of its own)."""
+    p = Path(ckpt_path)
+    return p.stem if iteration is None or runs.CHECKPOINT_RE.match(p.name) else f"{p.stem}_{int(iteration)}"
+
+
+def out_folder(ckpt_path: Path, opts: PlayConfig, iteration: int | None = None) -> Path:
     """Where play.py writes an evaluation: ``out_dir``, else ``<run dir>/eval/<checkpoint stem>[-<settings>]``
-    (:func:`balance.outputs.folder_name`, without the options of :data:`NOT_IN_NAME`)."""
+    (:func:`checkpoint_stem`; :func:`balance.outputs.folder_name`, without the options of :data:`NOT_IN_NAME`)."""
     if opts.out_dir:
         return Path(opts.out_dir)
-    return Path(ckpt_path).parent / "eval" / outputs.folder_name(Path(ckpt_path).stem, opts, NOT_IN_NAME)
+    return (
+        Path(ckpt_path).parent / "eval" / outputs.folder_name(checkpoint_stem(ckpt_path, iteration), opts, NOT_IN_NAME)
+    )
 
 
-def export_folder(ckpt_path: Path, opts: PlayConfig) -> Path:
+def export_folder(ckpt_path: Path, opts: PlayConfig, iteration: int | None = None) -> Path:
     """Where ``export=true`` writes: ``<out_dir>/exported``, else ``<run dir>/exported/<checkpoint stem>``."""
     if opts.out_dir:
         return Path(opts.out_dir) / "exported"
-    return Path(ckpt_path).parent / "exported" / Path(ckpt_path).stem
+    return Path(ckpt_path).parent / "exported" / checkpoint_stem(ckpt_path, iteration)
 
 
 def _evaluate(ckpt, ckpt_path, cfg, opts, device, seed, sensors, actor, work, shown) -> dict:

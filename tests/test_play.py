@@ -478,6 +478,23 @@ def test_evaluations_are_kept_apart_by_checkpoint_and_settings(run_copy):
     )
 
 
+def test_a_best_checkpoints_folders_carry_its_iteration(run_copy):
+    """model_best.pt is replaced whenever the run does better: each one evaluates and exports into a folder named
+    by its iteration, so a later best never meets an earlier one's results."""
+    import shutil
+
+    few = ["episodes=2", "tolerance_episodes=0", "num_envs=2"]
+    name = "episodes=2,tolerance_episodes=0,num_envs=2"
+    for it in (0, 1):
+        shutil.copy(run_copy / f"model_{it}.pt", run_copy / "model_best.pt")
+        assert player.main([str(run_copy / "model_best.pt"), *few, "export=true"]) == 0
+        data = json.loads((run_copy / "eval" / f"model_best_{it}-{name}" / "eval.json").read_text())
+        assert data["iteration"] == it and data["checkpoint_sha256"] == outputs.sha256(run_copy / f"model_{it}.pt")
+        assert (run_copy / "exported" / f"model_best_{it}" / "manifest.json").is_file()
+    assert {p.name for p in (run_copy / "eval").iterdir()} == {f"model_best_0-{name}", f"model_best_1-{name}"}
+    assert player.checkpoint_stem(run_copy / "model_1.pt", 1) == "model_1"  # the name says it already
+
+
 def test_out_dir_refuses_another_checkpoints_or_settings_evaluation(run_copy, tmp_path, capsys):
     out = tmp_path / "out"
     few = ["episodes=1", "tolerance_episodes=0", "num_envs=1", f"out_dir={out}"]
