@@ -314,21 +314,15 @@ def run(checkpoint, opts: PlayConfig, replace: bool = False) -> dict:
     )
 
 
-def checkpoint_stem(ckpt_path: Path, iteration: int | None = None) -> str:
-    """The name of a checkpoint's evaluation and export folders: the file's stem (``model_<it>``), with the
-    iteration added where the name does not carry it (``model_best`` -> ``model_best_<it>``: a later best is
-    another policy, in a folder of its own)."""
-    p = Path(ckpt_path)
-    return p.stem if iteration is None or runs.CHECKPOINT_RE.match(p.name) else f"{p.stem}_{int(iteration)}"
-
-
 def out_folder(ckpt_path: Path, opts: PlayConfig, iteration: int | None = None) -> Path:
     """Where play.py writes an evaluation: ``out_dir``, else ``<run dir>/eval/<checkpoint stem>[-<settings>]``
-    (:func:`checkpoint_stem`; :func:`balance.outputs.folder_name`, without the options of :data:`NOT_IN_NAME`)."""
+    (:func:`balance.runs.checkpoint_stem`; :func:`balance.outputs.folder_name`, without the options of :data:`NOT_IN_NAME`)."""
     if opts.out_dir:
         return Path(opts.out_dir)
     return (
-        Path(ckpt_path).parent / "eval" / outputs.folder_name(checkpoint_stem(ckpt_path, iteration), opts, NOT_IN_NAME)
+        Path(ckpt_path).parent
+        / "eval"
+        / outputs.folder_name(runs.checkpoint_stem(ckpt_path, iteration), opts, NOT_IN_NAME)
     )
 
 
@@ -336,7 +330,7 @@ def export_folder(ckpt_path: Path, opts: PlayConfig, iteration: int | None = Non
     """Where ``export=true`` writes: ``<out_dir>/exported``, else ``<run dir>/exported/<checkpoint stem>``."""
     if opts.out_dir:
         return Path(opts.out_dir) / "exported"
-    return Path(ckpt_path).parent / "exported" / checkpoint_stem(ckpt_path, iteration)
+    return Path(ckpt_path).parent / "exported" / runs.checkpoint_stem(ckpt_path, iteration)
 
 
 def _evaluate(ckpt, ckpt_path, cfg, opts, device, seed, sensors, actor, work, shown) -> dict:

@@ -124,6 +124,19 @@ def read_best(run_dir: str | os.PathLike | None) -> dict | None:
         return None
 
 
+def checkpoint_stem(path: str | os.PathLike, iteration: int | None = None) -> str:
+    """The name of a checkpoint's evaluation and export folders (play.py, ``balance.sim2sim``): the file's stem
+    (``model_<it>``), with the iteration added where the name does not carry it (``model_best`` ->
+    ``model_best_<it>``: a later best is another policy, in folders of its own). ``iteration``: the checkpoint's
+    ``iter`` where already loaded (else it is read from the file)."""
+    p = Path(path)
+    if CHECKPOINT_RE.match(p.name):
+        return p.stem
+    if iteration is None:
+        iteration = load_checkpoint(p).get("iter")
+    return p.stem if iteration is None else f"{p.stem}_{int(iteration)}"
+
+
 def state_path(checkpoint: str | os.PathLike) -> Path:
     """``state_<it>.pt`` beside ``model_<it>.pt``: the worlds, the RNG states and the episode windows at that
     checkpoint, with which a resume continues exactly as the run would have gone on

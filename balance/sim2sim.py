@@ -70,7 +70,7 @@ from .evaluation import Progress, PushSchedule, run_episode, tolerance_summary, 
 from .modes import get_mode
 from .outputs import check_folder, folder_name, relative, settings, sha256, write_json
 from .outputs import resolve as resolve_path  # noqa: I001 (beside this module's own resolve)
-from .runs import UsageError
+from .runs import UsageError, checkpoint_stem
 from .task import BOARD_GROUND, BOARD_YAW, BODY_GROUND, FAILURES, FOOT_FAR, NON_FINITE, REASONS, TIME_OUT, TORSO_LOW
 
 if TYPE_CHECKING:
@@ -505,7 +505,7 @@ def resolve(path: Path, opts: Sim2SimConfig) -> dict:
         exported = path.parent
     elif path.is_file():
         ckpt = path
-        exported = path.parent / "exported" / path.stem
+        exported = path.parent / "exported" / checkpoint_stem(path)
     elif has_policy(path):
         exported = path
     else:
@@ -567,10 +567,11 @@ def resolve(path: Path, opts: Sim2SimConfig) -> dict:
     if opts.out_dir:
         out = Path(opts.out_dir)
     elif ckpt is not None:
-        out = ckpt.parent / "sim2sim" / folder_name(ckpt.stem, opts, NOT_IN_NAME)
+        out = ckpt.parent / "sim2sim" / folder_name(checkpoint_stem(ckpt), opts, NOT_IN_NAME)
     else:
         out = exported.parent  # a loose exported folder: beside it
-    newton = ckpt.parent / "eval" / ckpt.stem / "eval.json" if ckpt is not None else None  # the default settings
+    # play.py's evaluation with the default settings
+    newton = ckpt.parent / "eval" / checkpoint_stem(ckpt) / "eval.json" if ckpt is not None else None
     return dict(
         policy=policy,
         backend=backend,

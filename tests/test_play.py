@@ -17,7 +17,7 @@ import torch
 from _tiny_run import tiny_run
 from tensordict import TensorDict
 
-from balance import evaluation, outputs, player
+from balance import evaluation, outputs, player, runs
 from balance.evaluation import PushSchedule
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -492,7 +492,13 @@ def test_a_best_checkpoints_folders_carry_its_iteration(run_copy):
         assert data["iteration"] == it and data["checkpoint_sha256"] == outputs.sha256(run_copy / f"model_{it}.pt")
         assert (run_copy / "exported" / f"model_best_{it}" / "manifest.json").is_file()
     assert {p.name for p in (run_copy / "eval").iterdir()} == {f"model_best_0-{name}", f"model_best_1-{name}"}
-    assert player.checkpoint_stem(run_copy / "model_1.pt", 1) == "model_1"  # the name says it already
+    assert runs.checkpoint_stem(run_copy / "model_1.pt", 1) == "model_1"  # the name says it already
+    # balance.sim2sim finds the export of the best checkpoint there and writes beside it by the same name
+    from balance import sim2sim
+
+    found = sim2sim.resolve(run_copy / "model_best.pt", sim2sim.Sim2SimConfig(episodes=1, tolerance_episodes=0))
+    assert found["out_dir"] == run_copy / "sim2sim" / "model_best_1-episodes=1,tolerance_episodes=0"
+    assert Path(found["policy"]).parent == run_copy / "exported" / "model_best_1"
 
 
 def test_out_dir_refuses_another_checkpoints_or_settings_evaluation(run_copy, tmp_path, capsys):
@@ -535,8 +541,6 @@ def _play(*args, cwd):
 def test_play_in_other_physics(ckpt, tmp_path):
     """scene.<key>=<value> evaluates the policy in a scene other than its training one (here the cylinder roller
     for a run trained on the default capsule); eval.json records what was changed."""
-    from balance import runs
-
     cfg = runs.checkpoint_config(runs.load_checkpoint(ckpt), ckpt)
     base = player.PlayConfig(episodes=2, tolerance_episodes=0, num_envs=2, out_dir=str(tmp_path))
     assert player._make_env(cfg, base, 2, "cpu", 0, True).scene.cfg.roller_shape == "capsule"
@@ -563,8 +567,6 @@ def test_play_in_other_physics(ckpt, tmp_path):
 def test_play_over_another_roller_inertia_range(ckpt):
     """roller_inertia_range= (with randomize=true) evaluates over a roller inertia range other than the run's (here
     the run's default [1, 1]); randomize=true alone keeps the run's."""
-    from balance import runs
-
     cfg = runs.checkpoint_config(runs.load_checkpoint(ckpt), ckpt)
     _, opts = player.parse_args([str(ckpt), "randomize=true", "roller_inertia_range=[2,3]"])
     s = player._make_env(cfg, opts, 4, "cpu", 0, True).roller_inertia_scale.numpy()

@@ -632,7 +632,14 @@ def test_git_version_ignores_the_sweeps_own_output_folder_and_results(tmp_path):
     (repo / "results" / "repro" / "sweep.json").unlink()  # another experiment's output moved or changed
     assert sweep.git_version(root=repo)["dirty"] is False
     (repo / "code.py").write_text("x = 2\n")
-    assert sweep.git_version(exclude=out, root=repo)["dirty"] is True
+    assert sweep.git_version(exclude=out, root=repo) == {
+        "commit": clean["commit"],
+        "dirty": True,
+        "changed": ["code.py"],
+    }
+    assert sweep.report._uncommitted(sweep.git_version(root=repo)) == " + uncommitted changes to `code.py`"
+    assert sweep.report._uncommitted({"commit": "abc", "dirty": True}) == " + uncommitted changes"  # an older manifest
+    assert sweep.report._uncommitted(clean) == ""
     (repo / "untracked.py").write_text("")
     git("checkout", "-q", "--", "code.py")
     assert sweep.git_version(exclude=out, root=repo)["dirty"] is False  # untracked files are not the code's state

@@ -33,9 +33,9 @@ from .report import _steps
 
 # ---------------------------------------------------------------------------------------------------- provenance
 def git_version(exclude: Path | None = None, root: Path = REPO_ROOT) -> dict:
-    """The code's commit and whether tracked files differ from it. Neither ``exclude`` (the sweep's ``out`` folder,
-    which the sweep itself rewrites before each chunk) nor ``results/`` (the experiments' outputs, not code) counts as
-    a change to the code."""
+    """The code's commit, whether tracked files differ from it and which (``changed``: their paths, at most
+    :data:`CHANGED_LISTED`). Neither ``exclude`` (the sweep's ``out`` folder, which the sweep itself rewrites before
+    each chunk) nor ``results/`` (the experiments' outputs, not code) counts as a change to the code."""
 
     def git(*a):
         try:
@@ -53,7 +53,11 @@ def git_version(exclude: Path | None = None, root: Path = REPO_ROOT) -> dict:
             paths.append(f":(exclude){rel.as_posix()}")
         except ValueError:  # outside the repository: it cannot make it dirty
             pass
-    return {"commit": commit or None, "dirty": bool(git("status", "--porcelain", "--untracked-files=no", *paths))}
+    changed = sorted(git("diff", "--name-only", "HEAD", *paths).splitlines())  # staged or not, against the commit
+    return {"commit": commit or None, "dirty": bool(changed), "changed": changed[:CHANGED_LISTED]}
+
+
+CHANGED_LISTED = 20  # at most this many changed files are named in a chunk's provenance (the first, sorted)
 
 
 def card_name(device: str) -> str:

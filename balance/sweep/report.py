@@ -32,6 +32,14 @@ def _hms(seconds: float) -> str:
     return str(datetime.timedelta(seconds=int(round(max(0.0, seconds)))))
 
 
+def _uncommitted(git: dict) -> str:
+    """`` + uncommitted changes to <files>`` for a chunk's dirty provenance (``git_version``), else ``""``."""
+    if not git.get("dirty"):
+        return ""
+    changed = git.get("changed") or []  # an older manifest names none
+    return " + uncommitted changes" + (f" to {', '.join(f'`{c}`' for c in changed)}" if changed else "")
+
+
 def _steps(x) -> str:
     if x is None:
         return "–"
@@ -252,7 +260,7 @@ def render_readme(out: Path, data: dict, modes: dict, thr_md: str, tab_md: str, 
             x["wall"] += float(c.get("wall_time_s") or 0.0)
             x["modes"].add(c["mode"])
             g = c.get("git") or {}
-            x["commits"].add(f"{g.get('commit')}{' + uncommitted changes' if g.get('dirty') else ''}")
+            x["commits"].add(f"{g.get('commit')}{_uncommitted(g)}")
         a(
             "* **Training hardware**: "
             + "; ".join(
