@@ -316,7 +316,8 @@ def run(checkpoint, opts: PlayConfig, replace: bool = False) -> dict:
 
 def out_folder(ckpt_path: Path, opts: PlayConfig, iteration: int | None = None) -> Path:
     """Where play.py writes an evaluation: ``out_dir``, else ``<run dir>/eval/<checkpoint stem>[-<settings>]``
-    (:func:`balance.runs.checkpoint_stem`; :func:`balance.outputs.folder_name`, without the options of :data:`NOT_IN_NAME`)."""
+    (:func:`balance.runs.checkpoint_stem`; :func:`balance.outputs.folder_name`, without the options of
+    :data:`NOT_IN_NAME`)."""
     if opts.out_dir:
         return Path(opts.out_dir)
     return (
