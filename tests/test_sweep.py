@@ -548,6 +548,9 @@ def test_a_time_budget_stops_the_sweep_and_a_rerun_finishes_it(tmp_path, cpu, ca
         ("PLS-RP", "fresh", True),
     ]
     assert len(man["evaluations"]) == 4
+    # the resume found every seed's worlds' state on the same disk: an exact continuation, nothing to flag
+    assert [c.get("worlds_restored") for c in man["chunks"]] == [None, True, None]
+    assert "Resumed without the worlds' state" not in (tmp_path / "out" / "README.md").read_text()
 
 
 def test_the_sweep_folder_alone_continues_an_unfinished_run(tmp_path, cpu, capsys):
@@ -587,6 +590,12 @@ def test_the_sweep_folder_alone_continues_an_unfinished_run(tmp_path, cpu, capsy
         ("fresh", 0, False),
         ("resume", 1, True),
     ]
+    assert man["chunks"][1]["worlds_restored"] is False  # the kept checkpoints carry no worlds' state
+    readme = (out / "README.md").read_text()
+    assert (
+        "* Resumed without the worlds' state beside the checkpoint (every world" in readme
+        and "PLS-R at iteration 1." in readme
+    )
     assert len(man["evaluations"]) == 2
     for s in (1, 2):
         rd, rec = runs / "PLS-R" / f"s{s}", out / "records" / "PLS-R" / f"s{s}"

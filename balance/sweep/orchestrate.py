@@ -13,7 +13,7 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from ..runs import REPO_ROOT, UsageError
+from ..runs import REPO_ROOT, UsageError, state_path
 from .aggregation import aggregate
 from .common import EVAL_DIR, EVAL_EXCLUDED, FREE_KEYS, MANIFEST, _now, _rel, _write_json
 from .manifest import (
@@ -164,6 +164,10 @@ def train_mode(st: Settings, man: Manifest, mode: str, device: str, card: str, b
             "finished": False,
             "git": git_version(exclude=st.out),
         }
+        if start:  # a resume goes on exactly only where every seed has its worlds' state (balance.runs.state_path)
+            chunk["worlds_restored"] = all(
+                state_path(run_dir_of(st.runs, mode, s) / f"model_{start - 1}.pt").is_file() for s in seeds
+            )
         man.data["chunks"].append(chunk)
         man.save()
         t0 = time.time()

@@ -276,6 +276,15 @@ def render_readme(out: Path, data: dict, modes: dict, thr_md: str, tab_md: str, 
                 f"* {len(unfinished)} training chunk(s) were interrupted (resumed later from the latest checkpoint "
                 "where the tables say so)."
             )
+        restarted = [c for c in chunks if c.get("worlds_restored") is False]
+        if restarted:
+            per_it = {(c["mode"], c["from_iteration"]) for c in restarted}
+            a(
+                "* Resumed without the worlds' state beside the checkpoint (every world started a new episode, so the "
+                "curves dip there and the survivors' synchronized time-outs can read as a mean of 1000 for a moment): "
+                + "; ".join(f"{m} at iteration {it}" for m, it in sorted(per_it))
+                + "."
+            )
         now = {(r["mode"], r["seed"]): r["iterations"] for r in seeds}
         lost = [
             c
