@@ -132,8 +132,6 @@ class BalanceRunner(OnPolicyRunner):
         (``save_best_after``: 50), so a policy from before a collapse is kept. After a resume without the worlds'
         state every world starts a new episode, and the survivors' synchronized time-outs can read as a spurious
         best for a few iterations."""
-        import torch
-
         after = getattr(self.run_config, "save_best_after", None)
         lg = self.logger
         if after is None or it < after or lg.writer is None or lg.log_dir is None:
@@ -142,10 +140,7 @@ class BalanceRunner(OnPolicyRunner):
         if not math.isfinite(reward) or (self.best is not None and reward <= self.best["mean_reward"]):
             return False
         path = Path(lg.log_dir) / BEST_CHECKPOINT
-        saved = self.alg.save()
-        saved["iter"] = it
-        saved["infos"] = self.infos()
-        atomic_write(path, lambda tmp: torch.save(saved, tmp))
+        self._write_checkpoint(path)  # the iteration just logged (current_learning_iteration == it)
         self.best = {
             "iteration": it,
             "env_steps": lg.env_steps,
@@ -247,6 +242,15 @@ class BalanceRunner(OnPolicyRunner):
             RngState.apply(state["rng"], self.device)
         return None
 
+    def _write_checkpoint(self, path: Path, infos: dict | None = None) -> None:
+        """rsl-rl's checkpoint dict of the current iteration, written atomically to ``path``."""
+        import torch
+
+        saved = self.alg.save()
+        saved["iter"] = self.current_learning_iteration
+        saved["infos"] = self.infos() if infos is None else infos
+        atomic_write(path, lambda tmp: torch.save(saved, tmp))
+
     def save(self, path: str, infos: dict | None = None) -> None:
         """rsl-rl's checkpoint dict, written to a temp file in the same folder and renamed (atomic), after its
         ``state_<it>.pt`` (:meth:`continuation_state`; the older ones are removed once the checkpoint is there)."""
@@ -256,10 +260,7 @@ class BalanceRunner(OnPolicyRunner):
         state = self.continuation_state()
         if state is not None:
             atomic_write(state_path(path), lambda tmp: torch.save(state, tmp))
-        saved = self.alg.save()
-        saved["iter"] = self.current_learning_iteration
-        saved["infos"] = self.infos() if infos is None else infos
-        atomic_write(path, lambda tmp: torch.save(saved, tmp))
+        self._write_checkpoint(path, infos)
         self.logger.save_model(str(path), self.current_learning_iteration)
         if state is not None:
             for old in path.parent.iterdir():

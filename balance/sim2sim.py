@@ -500,12 +500,12 @@ def resolve(path: Path, opts: Sim2SimConfig) -> dict:
     path = path.expanduser()
     if not path.exists():
         raise UsageError(f"{path} does not exist")
-    ckpt = None
+    ckpt = stem = None  # stem: the checkpoint's folder name (runs.checkpoint_stem), read once
     if path.is_file() and path.suffix in (".onnx", ".npz"):
         exported = path.parent
     elif path.is_file():
-        ckpt = path
-        exported = path.parent / "exported" / checkpoint_stem(path)
+        ckpt, stem = path, checkpoint_stem(path)
+        exported = path.parent / "exported" / stem
     elif has_policy(path):
         exported = path
     else:
@@ -564,14 +564,15 @@ def resolve(path: Path, opts: Sim2SimConfig) -> dict:
             f"no run config found for {path} (config.yaml beside the policy or its checkpoint, or "
             "play.py's eval.json); pass config=<config.yaml or checkpoint>"
         )
+    if ckpt is not None and stem is None:
+        stem = checkpoint_stem(ckpt)
     if opts.out_dir:
         out = Path(opts.out_dir)
     elif ckpt is not None:
-        out = ckpt.parent / "sim2sim" / folder_name(checkpoint_stem(ckpt), opts, NOT_IN_NAME)
+        out = ckpt.parent / "sim2sim" / folder_name(stem, opts, NOT_IN_NAME)
     else:
         out = exported.parent  # a loose exported folder: beside it
-    # play.py's evaluation with the default settings
-    newton = ckpt.parent / "eval" / checkpoint_stem(ckpt) / "eval.json" if ckpt is not None else None
+    newton = ckpt.parent / "eval" / stem / "eval.json" if ckpt is not None else None  # play.py's, default settings
     return dict(
         policy=policy,
         backend=backend,
