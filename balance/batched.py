@@ -234,15 +234,16 @@ def run_batched(cfg, overrides=(), stop_at: float | None = None) -> list[Path]:
 PER_SEED_KEYS = ("seed", "run_dir", "resume")
 
 
-def resume_batched(run_dirs, overrides=(), stop_at: float | None = None) -> list[Path]:
+def resume_batched(run_dirs, overrides=(), stop_at: float | None = None, on_resume=None) -> list[Path]:
     """Continue the runs in ``run_dirs`` (one seed each, e.g. the seeds of one batch) together on one env, each from
     its latest checkpoint, with ``overrides`` (``key=value``, e.g. ``max_iterations=N``) applied to every saved
     config as ``train.py resume=`` applies them. Each seed continues exactly as ``python train.py resume=<its run
     dir>`` would on its own: the same RNG seeding, network, optimizer and normalizer state, ``env_steps`` and
     ``metrics.csv`` (rows after the checkpoint are dropped). The runs must share every config value but
     :data:`PER_SEED_KEYS` and must stand at the same iteration. ``stop_at``: a ``time.time()`` after which the
-    seeds stop together at the end of an iteration, with a checkpoint each (a rerun continues). Returns the run
-    directories."""
+    seeds stop together at the end of an iteration, with a checkpoint each (a rerun continues). ``on_resume``: called
+    once every checkpoint is loaded, before the first iteration, with ``{seed: why its worlds start from a reset, or
+    None where the continuation is exact}``. Returns the run directories."""
     quiet()
     if not run_dirs:
         raise UsageError("resume_batched needs at least one run directory")
@@ -279,13 +280,16 @@ def resume_batched(run_dirs, overrides=(), stop_at: float | None = None) -> list
     for c in cfgs:
         c.device = device
         c.num_mini_batches = num_mini_batches(c, c.num_envs)
-    return _train_batch(cfgs, device, resumes, stop_at=stop_at)
+    return _train_batch(cfgs, device, resumes, stop_at=stop_at, on_resume=on_resume)
 
 
-def _train_batch(cfgs, device: str, resumes=None, stop_at: float | None = None, init=None) -> list[Path]:
+def _train_batch(
+    cfgs, device: str, resumes=None, stop_at: float | None = None, init=None, on_resume=None
+) -> list[Path]:
     """Build one env for the seeds of ``cfgs`` (one standalone typed config per seed), a runner per seed (loading
     ``resumes[k] = (checkpoint, start_it, env_steps, wall_time, its contents)`` when given, else the networks
-    ``init`` of :func:`balance.runner.init_weights`) and train them together."""
+    ``init`` of :func:`balance.runner.init_weights`) and train them together (``on_resume``: see
+    :func:`resume_batched`)."""
     seeds = [c.seed for c in cfgs]
     n, k_count = cfgs[0].num_envs, len(seeds)
 
@@ -339,6 +343,8 @@ def _train_batch(cfgs, device: str, resumes=None, stop_at: float | None = None, 
         flush=True,
     )
     why = dict(inexact)
+    if resumes and on_resume is not None:
+        on_resume(why)
     for s, d in zip(seeds, run_dirs):
         note = f" (not an exact continuation: {why[s]}; its worlds start from a reset)" if why.get(s) else ""
         print(f"  s{s}: {d}{note}", flush=True)

@@ -550,6 +550,7 @@ def test_a_time_budget_stops_the_sweep_and_a_rerun_finishes_it(tmp_path, cpu, ca
     assert len(man["evaluations"]) == 4
     # the resume found every seed's worlds' state on the same disk: an exact continuation, nothing to flag
     assert [c.get("worlds_restored") for c in man["chunks"]] == [None, True, None]
+    assert not any("worlds_reset" in c for c in man["chunks"])
     assert "Resumed without the worlds' state" not in (tmp_path / "out" / "README.md").read_text()
 
 
@@ -591,6 +592,7 @@ def test_the_sweep_folder_alone_continues_an_unfinished_run(tmp_path, cpu, capsy
         ("resume", 1, True),
     ]
     assert man["chunks"][1]["worlds_restored"] is False  # the kept checkpoints carry no worlds' state
+    assert man["chunks"][1]["worlds_reset"] == {"s1": "state_0.pt is not there", "s2": "state_0.pt is not there"}
     readme = (out / "README.md").read_text()
     assert (
         "* Resumed without the worlds' state beside the checkpoint (every world" in readme

@@ -13,7 +13,7 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from ..runs import REPO_ROOT, UsageError, state_path
+from ..runs import REPO_ROOT, UsageError
 from .aggregation import aggregate
 from .common import EVAL_DIR, EVAL_EXCLUDED, FREE_KEYS, MANIFEST, _now, _rel, _write_json
 from .manifest import (
@@ -164,10 +164,6 @@ def train_mode(st: Settings, man: Manifest, mode: str, device: str, card: str, b
             "finished": False,
             "git": git_version(exclude=st.out),
         }
-        if start:  # a resume goes on exactly only where every seed has its worlds' state (balance.runs.state_path)
-            chunk["worlds_restored"] = all(
-                state_path(run_dir_of(st.runs, mode, s) / f"model_{start - 1}.pt").is_file() for s in seeds
-            )
         man.data["chunks"].append(chunk)
         man.save()
         t0 = time.time()
@@ -183,7 +179,12 @@ def train_mode(st: Settings, man: Manifest, mode: str, device: str, card: str, b
                 batched.run_batched(train_config.compose(over), over, stop_at=budget.stop_at)
             else:
                 over = free + [f"max_iterations={target}", f"device={device}"]
-                batched.resume_batched([run_dir_of(st.runs, mode, s) for s in seeds], over, stop_at=budget.stop_at)
+                batched.resume_batched(
+                    [run_dir_of(st.runs, mode, s) for s in seeds],
+                    over,
+                    stop_at=budget.stop_at,
+                    on_resume=lambda why, chunk=chunk: _worlds_restored(chunk, why, man),
+                )
         finally:
             chunk["wall_time_s"] = round(time.time() - t0, 1)
             reached = {s: latest_iteration(run_dir_of(st.runs, mode, s)) for s in seeds}
@@ -194,6 +195,16 @@ def train_mode(st: Settings, man: Manifest, mode: str, device: str, card: str, b
                 keep_checkpoint(st.out, mode, s, run_dir_of(st.runs, mode, s))
             _release(device)
     return all(run_state(st.runs, mode, s, st.targets[(mode, s)], out=st.out)["finished"] for s in st.plan[mode])
+
+
+def _worlds_restored(chunk: dict, why: dict, man: Manifest) -> None:
+    """Record in a resume's ``chunk`` whether every seed went on with its worlds' state (an exact continuation) and,
+    where not, why its worlds started from a reset (:meth:`balance.runner.BalanceRunner.load_continuation`)."""
+    chunk["worlds_restored"] = not any(why.values())
+    reset = {f"s{s}": w for s, w in sorted(why.items()) if w}
+    if reset:
+        chunk["worlds_reset"] = reset
+    man.save()
 
 
 def evaluate_mode(st: Settings, man: Manifest, mode: str, device: str, card: str) -> None:
