@@ -108,9 +108,10 @@ seeds: null
 device: cuda:0
 num_envs: 4096
 run_dir: /tmp/runs/paper_budget/PL/s2
-resume: /tmp/runs/paper_budget/PL/s2/model_901.pt
+resume: /tmp/runs/paper_budget/PL/s2/model_2049.pt
 parent: null
 parent_sha256: null
 console: line
 stop_after_s: null
 keep_checkpoints: null
+save_best_after: 50
