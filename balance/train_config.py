@@ -185,13 +185,16 @@ def num_mini_batches(cfg, num_envs: int) -> int:
     return max(1, num_envs * t.num_steps_per_env // t.mini_batch_size)
 
 
-def _gaussian_mlp(hidden_dims, activation, obs_normalization, init_std) -> dict:
+def _gaussian_mlp(hidden_dims, activation, obs_normalization, init_std, min_std: float = 0.0) -> dict:
+    distribution = {"class_name": "GaussianDistribution", "init_std": float(init_std), "std_type": "scalar"}
+    if min_std > 0:  # rsl-rl clamps the std into std_range (its default lower end 1e-6)
+        distribution["std_range"] = (float(min_std), 1e6)
     return dict(
         class_name="MLPModel",
         hidden_dims=list(hidden_dims),
         activation=activation,
         obs_normalization=obs_normalization,
-        distribution_cfg={"class_name": "GaussianDistribution", "init_std": float(init_std), "std_type": "scalar"},
+        distribution_cfg=distribution,
     )
 
 
@@ -200,7 +203,7 @@ def actor_model(cfg) -> dict:
     of ``hidden_dims``, or with ``rnn_type`` rsl-rl's ``RNNModel`` (the normalized observation through
     ``rnn_num_layers`` GRU / LSTM layers of ``rnn_hidden_dim``, then that MLP)."""
     t = typed(cfg)
-    model = _gaussian_mlp(t.hidden_dims, t.activation, t.obs_normalization, t.init_std)
+    model = _gaussian_mlp(t.hidden_dims, t.activation, t.obs_normalization, t.init_std, t.min_std)
     if t.rnn_type is None:
         return model
     return dict(

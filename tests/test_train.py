@@ -69,6 +69,31 @@ def test_ppo_settings_follow_table_ii():
     assert training.rslrl_config(OmegaConf.create(old), 8)["algorithm"]["class_name"] == "PPO"
 
 
+def test_min_std_is_a_floor_under_every_actions_std():
+    """min_std=s (not in the paper) gives the actor rsl-rl's std_range (s, 1e6): an action whose std parameter has
+    fallen below s acts with std s, the others with their own; the default (0) leaves rsl-rl's 1e-6 floor."""
+    from rsl_rl.models import MLPModel
+    from tensordict import TensorDict
+
+    def actor(overrides):
+        rc = training.rslrl_config(training.compose(["mode=PLS-R", *overrides]), 8)
+        obs = TensorDict({"policy": torch.randn(5, 7), "critic": torch.randn(5, 9)}, batch_size=[5])
+        kw = {k: v for k, v in rc["actor"].items() if k != "class_name"}
+        return MLPModel(obs, rc["obs_groups"], "actor", 4, **kw), obs
+
+    model, obs = actor(["min_std=0.05"])
+    with torch.no_grad():
+        model.distribution.std_param.copy_(torch.tensor([1e-3, 0.04, 0.05, 0.3]))
+        model(obs, stochastic_output=True)
+    assert torch.equal(model.distribution.std, torch.tensor([0.05, 0.05, 0.05, 0.3]).expand(5, 4))
+    model, obs = actor([])
+    assert "std_range" not in training.rslrl_config(training.compose(["mode=PLS-R"]), 8)["actor"]["distribution_cfg"]
+    with torch.no_grad():
+        model.distribution.std_param.copy_(torch.tensor([1e-3, 0.04, 0.05, 0.3]))
+        model(obs, stochastic_output=True)
+    assert torch.allclose(model.distribution.std, torch.tensor([1e-3, 0.04, 0.05, 0.3]).expand(5, 4))
+
+
 def test_torch_compile_mode_reaches_rsl_rl():
     assert training.rslrl_config(training.compose([]), 8)["torch_compile_mode"] is None
     cfg = training.compose(["torch_compile_mode=default"])

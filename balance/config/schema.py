@@ -348,6 +348,11 @@ class PPOConfig(Settings):
     activation: str = setting("elu", "actor and critic activation")
     obs_normalization: bool = setting(True, "actor and critic observation normalization (reference normalize_input)")
     init_std: float = setting(1.0, "initial action std (reference sigma_init 0: log std -> std 1)")
+    min_std: float = setting(
+        0.0,
+        "lower bound on every action's std (rsl-rl's std_range; not in the paper, whose std has none): 0 none",
+        Number(ge=0),
+    )
     rnn_type: Optional[str] = setting(
         None,
         "null: the MLP actor of Fig. 2; gru | lstm: a recurrent actor (or student), the observation through "
