@@ -119,6 +119,9 @@ class BalanceRunner(OnPolicyRunner):
             self.logger.after_iteration = self._after_iteration
         #: ``best.json`` of the run so far (a resume in the same directory goes on from it), or None
         self.best = read_best(log_dir)
+        #: the iteration from which every world last started a new episode: 0, or a resume's first iteration where
+        #: the worlds' state was not there (:meth:`load_continuation`); :meth:`save_best` waits as long after it
+        self.worlds_reset_at = 0
 
     def _after_iteration(self, it: int) -> None:
         self.set_learning_rate(it + 1)
@@ -129,12 +132,13 @@ class BalanceRunner(OnPolicyRunner):
         100 finished episodes is higher than at any earlier iteration of the run, write ``model_best.pt`` (the
         checkpoint, without the worlds' state) and ``best.json`` (its iteration, env steps, mean reward and episode
         length) into the run directory; returns whether it did. The reference's rl_games keeps the same file
-        (``save_best_after``: 50), so a policy from before a collapse is kept. After a resume without the worlds'
-        state every world starts a new episode, and the survivors' synchronized time-outs can read as a spurious
-        best for a few iterations."""
+        (``save_best_after``: 50), so a policy from before a collapse is kept. A resume without the worlds' state
+        restarts every world at once, and the first episodes to end then fill the window alone (a PL run read its
+        best 3 iterations after such a resume), so the rule waits ``save_best_after`` iterations after it too
+        (:attr:`worlds_reset_at`)."""
         after = getattr(self.run_config, "save_best_after", None)
         lg = self.logger
-        if after is None or it < after or lg.writer is None or lg.log_dir is None:
+        if after is None or it < self.worlds_reset_at + after or lg.writer is None or lg.log_dir is None:
             return False
         reward, length = lg.last_means
         if not math.isfinite(reward) or (self.best is not None and reward <= self.best["mean_reward"]):
@@ -204,20 +208,29 @@ class BalanceRunner(OnPolicyRunner):
     def continuation_state(self) -> dict | None:
         """What a resume needs, besides the checkpoint, to go on exactly as this run would: the env's world state
         (physics, solver warm start, per-world RNG streams, randomized gains, sensor buffers, observations, episode
-        counters), the RNG states that rsl-rl draws from and the logger's episode windows. ``None`` for an env
+        counters), the RNG states that rsl-rl draws from, the logger's episode windows and :attr:`worlds_reset_at`.
+        ``None`` for an env
         without :meth:`~balance.env.BalanceEnv.world_state`, and under torchrun (each rank's worlds are its own)."""
         if not hasattr(self.env, "world_state") or self.is_distributed:
             return None
         return {
             "iter": self.current_learning_iteration,
+            "worlds_reset_at": self.worlds_reset_at,
             "env": self.env.world_state(),
             "rng": self.rng.state if self.rng is not None else RngState.capture(self.device),
             "logger": self.logger.window_state(),
         }
 
     def load_continuation(self, checkpoint: Path) -> str | None:
-        """Load the ``state_<it>.pt`` of ``checkpoint`` (:meth:`continuation_state`) after :meth:`resume_from`;
-        returns why it could not (then the worlds start from a reset and the RNGs from the seed), or ``None``."""
+        """Load the ``state_<it>.pt`` of ``checkpoint`` (:meth:`continuation_state`) after :meth:`resume_from` and
+        ``current_learning_iteration``; returns why it could not (then the worlds start from a reset and the RNGs
+        from the seed, and :attr:`worlds_reset_at` is this iteration), or ``None``."""
+        why = self._load_continuation(checkpoint)
+        if why is not None:
+            self.worlds_reset_at = self.current_learning_iteration
+        return why
+
+    def _load_continuation(self, checkpoint: Path) -> str | None:
         import torch
 
         m = CHECKPOINT_RE.match(Path(checkpoint).name)
@@ -240,6 +253,7 @@ class BalanceRunner(OnPolicyRunner):
             self.rng.state = state["rng"]
         else:
             RngState.apply(state["rng"], self.device)
+        self.worlds_reset_at = int(state.get("worlds_reset_at", 0))  # the worlds go on: so does their last restart
         return None
 
     def _write_checkpoint(self, path: Path, infos: dict | None = None) -> None:

@@ -197,7 +197,10 @@ def run(cfg, overrides=()) -> Path:
         runner.resume_from(resume_ckpt, device, saved=ckpt)
         del ckpt
         runner.current_learning_iteration = start_it
-        inexact = runner.load_continuation(resume_ckpt) if not dist.distributed else "torchrun saves no world state"
+        if dist.distributed:
+            inexact, runner.worlds_reset_at = "torchrun saves no world state", start_it
+        else:
+            inexact = runner.load_continuation(resume_ckpt)
         if dist.is_main and parent_run is not None:
             copy_metrics(parent_run / "metrics.csv", run_dir / "metrics.csv", start_it)
         elif dist.is_main:

@@ -273,6 +273,17 @@ def test_save_best_after_keeps_the_checkpoint_of_the_highest_mean_reward(tmp_pat
     out = training.main([f"resume={d / 'model_best.pt'}", f"max_iterations={it + 2}"])
     assert out == tmp_path / f"best-from{it}"
     assert [int(r["iteration"]) for r in _rows(out / "metrics.csv")] == list(range(it + 2))
+    # a resume without the worlds' state restarts every world: the rule waits save_best_after iterations again
+    w = tmp_path / "reset"
+    training.main([*TINY, "max_iterations=2", "save_best_after=1", f"run_dir={w}"])
+    assert json.loads((w / "best.json").read_text())["iteration"] == 1
+    (w / "best.json").write_text(json.dumps({**json.loads((w / "best.json").read_text()), "mean_reward": -1e9}))
+    (w / "state_1.pt").unlink()  # as a checkpoint from git or another machine
+    training.main([f"resume={w}", "max_iterations=3"])
+    assert json.loads((w / "best.json").read_text())["iteration"] == 1  # iteration 2 is the restart's first
+    assert torch.load(w / "state_2.pt", weights_only=False)["worlds_reset_at"] == 2  # an exact resume keeps it
+    training.main([f"resume={w}", "max_iterations=4"])
+    assert json.loads((w / "best.json").read_text())["iteration"] == 3  # save_best_after=1 iteration after it
     # null: no best checkpoint
     n = tmp_path / "none"
     training.main([*TINY, "save_best_after=null", f"run_dir={n}"])
