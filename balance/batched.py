@@ -227,7 +227,7 @@ def run_batched(cfg, overrides=(), stop_at: float | None = None) -> list[Path]:
         cfgs.append(c)
     if stop_at is None and base.stop_after_s is not None:
         stop_at = t_start + float(base.stop_after_s)
-    return _train_batch(cfgs, device, stop_at=stop_at, init=init)
+    return _train_batch(cfgs, device, stop_at=stop_at, init=init, t_start=t_start)
 
 
 #: config keys in which the seeds of one batch may differ (everything else builds the one shared env and loop)
@@ -244,6 +244,7 @@ def resume_batched(run_dirs, overrides=(), stop_at: float | None = None, on_resu
     seeds stop together at the end of an iteration, with a checkpoint each (a rerun continues). ``on_resume``: called
     once every checkpoint is loaded, before the first iteration, with ``{seed: why its worlds start from a reset, or
     None where the continuation is exact}``. Returns the run directories."""
+    t_start = time.time()
     quiet()
     if not run_dirs:
         raise UsageError("resume_batched needs at least one run directory")
@@ -280,11 +281,11 @@ def resume_batched(run_dirs, overrides=(), stop_at: float | None = None, on_resu
     for c in cfgs:
         c.device = device
         c.num_mini_batches = num_mini_batches(c, c.num_envs)
-    return _train_batch(cfgs, device, resumes, stop_at=stop_at, on_resume=on_resume)
+    return _train_batch(cfgs, device, resumes, stop_at=stop_at, on_resume=on_resume, t_start=t_start)
 
 
 def _train_batch(
-    cfgs, device: str, resumes=None, stop_at: float | None = None, init=None, on_resume=None
+    cfgs, device: str, resumes=None, stop_at: float | None = None, init=None, on_resume=None, t_start=None
 ) -> list[Path]:
     """Build one env for the seeds of ``cfgs`` (one standalone typed config per seed), a runner per seed (loading
     ``resumes[k] = (checkpoint, start_it, env_steps, wall_time, its contents)`` when given, else the networks
@@ -339,7 +340,8 @@ def _train_batch(
         f"batch of {k_count} seeds {seeds}: mode {cfgs[0].mode}, {env.num_envs} envs on {device} ({n} per seed), "
         f"obs {env.num_obs}, actions {env.num_actions}, {runners[0].cfg['algorithm']['num_mini_batches']} "
         f"mini-batches, iterations {start_it}..{iters - 1}"
-        + (f" (resumed from model_{start_it - 1}.pt)" if resumes else ""),
+        + (f" (resumed from model_{start_it - 1}.pt)" if resumes else "")
+        + (f"; set up in {time.time() - t_start:.0f} s" if t_start is not None else ""),
         flush=True,
     )
     why = dict(inexact)

@@ -132,7 +132,7 @@ def test_train_script_takes_a_seed_list(tmp_path, cpu):
         timeout=300,
     )
     assert r.returncode == 0, r.stderr[-2000:]
-    assert re.search(r"^batch of 2 seeds \[1, 2\]: .* 4 envs on \w+ \(2 per seed\)", r.stdout, re.M)
+    assert re.search(r"^batch of 2 seeds \[1, 2\]: .* 4 envs on \w+ \(2 per seed\).*; set up in \d+ s$", r.stdout, re.M)
     assert re.search(r"^s1 it +0/0 ", r.stdout, re.M) and re.search(r"^s2 it +0/0 ", r.stdout, re.M)
     for s in (1, 2):
         assert (tmp_path / "b" / f"s{s}" / "model_0.pt").is_file()

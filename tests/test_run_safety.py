@@ -210,9 +210,9 @@ def test_a_signal_saves_the_iteration_in_progress_and_resume_goes_on_exactly(tmp
     assert _metrics(blind)[: it + 1] == _metrics(ref)[: it + 1] and _metrics(blind) != _metrics(ref)
 
 
-def test_seed_batched_training_stops_every_seed_on_a_signal_and_resumes_exactly(tmp_path, cpu):
+def test_seed_batched_training_stops_every_seed_on_a_signal_and_resumes_exactly(tmp_path, cpu, capsys):
     """Every seed of a batch stops at the same iteration with its checkpoint; resume_batched (the sweep's resume)
-    then gives each seed's uninterrupted metrics and weights."""
+    then gives each seed's uninterrupted metrics and weights, and tells on_resume that every seed went on exactly."""
     from balance import batched
 
     args = [a for a in EXACT if not a.startswith("seed=")] + ["seeds=[3,4]"]
@@ -226,7 +226,13 @@ def test_seed_batched_training_stops_every_seed_on_a_signal_and_resumes_exactly(
     for s in (3, 4):
         assert _checkpoints(tmp_path / "b" / f"s{s}")[-1] == f"model_{it}.pt"
     end = it + 3
-    batched.resume_batched([tmp_path / "b" / "s3", tmp_path / "b" / "s4"], [f"max_iterations={end}"])
+    why = {}
+    capsys.readouterr()
+    batched.resume_batched(
+        [tmp_path / "b" / "s3", tmp_path / "b" / "s4"], [f"max_iterations={end}"], on_resume=why.update
+    )
+    assert why == {3: None, 4: None}
+    assert re.search(rf"\(resumed from model_{it}\.pt\); set up in \d+ s$", capsys.readouterr().out, re.M)
     batched.main(args + [f"max_iterations={end}", f"run_dir={tmp_path / 'ref'}"])
     for s in ("s3", "s4"):
         assert _metrics(tmp_path / "b" / s) == _metrics(tmp_path / "ref" / s), s
