@@ -209,8 +209,8 @@ class BalanceRunner(OnPolicyRunner):
         """What a resume needs, besides the checkpoint, to go on exactly as this run would: the env's world state
         (physics, solver warm start, per-world RNG streams, randomized gains, sensor buffers, observations, episode
         counters), the RNG states that rsl-rl draws from, the logger's episode windows and :attr:`worlds_reset_at`.
-        ``None`` for an env
-        without :meth:`~balance.env.BalanceEnv.world_state`, and under torchrun (each rank's worlds are its own)."""
+        ``None`` for an env without :meth:`~balance.env.BalanceEnv.world_state`, and under torchrun (each rank's
+        worlds are its own)."""
         if not hasattr(self.env, "world_state") or self.is_distributed:
             return None
         return {
