@@ -185,7 +185,7 @@ def num_mini_batches(cfg, num_envs: int) -> int:
     return max(1, num_envs * t.num_steps_per_env // t.mini_batch_size)
 
 
-def _gaussian_mlp(hidden_dims, activation, obs_normalization, init_std, min_std: float = 0.0) -> dict:
+def _gaussian_mlp(hidden_dims, activation, obs_normalization, init_std, min_std) -> dict:
     distribution = {"class_name": "GaussianDistribution", "init_std": float(init_std), "std_type": "scalar"}
     if min_std > 0:  # rsl-rl clamps the std into std_range (its default lower end 1e-6)
         distribution["std_range"] = (float(min_std), 1e6)
@@ -285,7 +285,9 @@ def distill_config(cfg) -> dict:
             "loss_type": t.loss_type,
         },
         "student": actor_model(t),
-        "teacher": _gaussian_mlp(teacher.hidden_dims, teacher.activation, teacher.obs_normalization, teacher.init_std),
+        "teacher": _gaussian_mlp(  # the teacher labels with its mean: no floor under a std it does not use
+            teacher.hidden_dims, teacher.activation, teacher.obs_normalization, teacher.init_std, min_std=0.0
+        ),
     }
 
 
