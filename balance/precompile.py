@@ -13,9 +13,7 @@ A module's folder is named by a hash of its code and options, which the node com
 found only where the node runs this checkout with the same pinned packages (``pyproject.toml``). Kernels the node
 builds on CUDA paths that the CPU pass does not take, or for other sizes, are compiled there as usual: the cache
 can only save time, never change a result. Only modules that the CPU pass loaded are built; ``only=`` limits them
-to names that start with a prefix. One MuJoCo Warp module (the broadphase) is specialized on the number of worlds:
-``worlds=`` lists the counts the node will run (default 4096, train.py's, and 8192, a two-seed batch's), each a
-CPU env of that size stepped once (~20-40 s each on a 2-core CPU).
+to names that start with a prefix.
 """
 
 from __future__ import annotations
@@ -29,12 +27,11 @@ from pathlib import Path
 
 from .config import PrecompileConfig, UsageError, parse_options
 
-USAGE = "usage: python -m balance.precompile out=DIR [arch=[90]] [only=PREFIX] [worlds=[4096,8192]]"
+USAGE = "usage: python -m balance.precompile out=DIR [arch=[90]] [only=PREFIX]"
 
 
-def define_kernels(work: Path, worlds=()) -> None:
-    """Run, on the CPU, the code paths whose kernels a GPU node runs (their generic overloads included), and one env
-    step at each world count of ``worlds`` (MuJoCo Warp's broadphase kernel is specialized on it)."""
+def define_kernels(work: Path) -> None:
+    """Run, on the CPU, the code paths whose kernels a GPU node runs (their generic overloads included)."""
     import torch
 
     from . import make_env, player, training
@@ -52,9 +49,6 @@ def define_kernels(work: Path, worlds=()) -> None:
     )
     for _ in range(3):
         env.step(torch.zeros(2, env.num_actions))
-    for n in worlds:
-        env = make_env(mode="PLS-RP", num_envs=n, device="cpu")
-        env.step(torch.zeros(n, env.num_actions))
 
 
 def modules(only: str | None = None) -> list:
@@ -81,7 +75,7 @@ def build(args: PrecompileConfig) -> list[Path]:
     out = Path(args.out).expanduser().resolve() / wp.config.version
     t0 = time.time()
     with tempfile.TemporaryDirectory(prefix="precompile_") as work:
-        define_kernels(Path(work), args.worlds)
+        define_kernels(Path(work))
     mods = modules(args.only)
     if not mods:
         raise UsageError(f"no Warp module to compile{f' whose name starts with {args.only!r}' if args.only else ''}")

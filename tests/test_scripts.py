@@ -75,7 +75,7 @@ def test_build_cuda_kernels_fills_a_warp_cache_with_sm90_builds(tmp_path, capsys
 
     from balance import precompile
 
-    assert precompile.main([f"out={tmp_path / 'wc'}", "arch=[90]", "only=balance.kernels.re", "worlds=[]"]) == 0
+    assert precompile.main([f"out={tmp_path / 'wc'}", "arch=[90]", "only=balance.kernels.re"]) == 0  # reset, rewards
     built = sorted(p.name for p in (tmp_path / "wc" / wp.config.version).iterdir())
     assert [n.rsplit("_", 1)[0] for n in built] == ["wp_balance.kernels.reset", "wp_balance.kernels.rewards"], built
     for name in built:
@@ -84,34 +84,11 @@ def test_build_cuda_kernels_fills_a_warp_cache_with_sm90_builds(tmp_path, capsys
     assert "done: 4 artifacts of 2 modules" in capsys.readouterr().out
 
 
-def test_precompile_builds_the_broadphase_of_each_world_count_asked_for(tmp_path):
-    """MuJoCo Warp's broadphase kernel is a module per world count: worlds=[6] builds the one a 6-world env loads
-    (stepping such an env afterwards loads no new module), while a 7-world env needs a module of its own."""
-    import torch
-    import warp as wp
-    from warp._src import context
-
-    from balance import make_env, precompile
-
-    def loaded():
-        return {m.get_module_identifier() for m in context.user_modules.values() if m.execs and "_nxn_" in m.name}
-
-    assert precompile.main([f"out={tmp_path / 'wc'}", "arch=[90]", "only=_nxn_broadphase", "worlds=[6]"]) == 0
-    built = {p.name for p in (tmp_path / "wc" / wp.config.version).iterdir()}
-    assert built == loaded() and built
-    for n, new in ((6, 0), (7, 1)):
-        before = loaded()
-        env = make_env(mode="PLS-RP", num_envs=n, device="cpu")
-        env.step(torch.zeros(n, env.num_actions))
-        assert len(loaded() - before) == new, n
-
-
 def test_precompile_bad_input_is_one_error_line(tmp_path):
     from balance import precompile
 
     assert precompile.main(["arch=[90]"]) == 2
     assert precompile.main([f"out={tmp_path}", "arch=[]"]) == 2
-    assert precompile.main([f"out={tmp_path}", "worlds=[0]"]) == 2
 
 
 @pytest.mark.parametrize("script", ["train_chunk.sh", "evaluate.sh", "bench.sh", "build_cuda_kernels.sh"])

@@ -263,11 +263,6 @@ class PrecompileConfig(Settings):
     out: str = setting(MISSING, "the Warp kernel cache to fill (WARP_CACHE_PATH on the GPU node)", Folder())
     arch: List[int] = setting([90], "CUDA architectures (90: H100, H200; 80: A100; 89: L40S, RTX 4090)")
     only: Optional[str] = setting(None, "compile only the Warp modules whose name starts with this (null: all)")
-    worlds: List[int] = setting(
-        [4096, 8192],
-        "world counts a node will simulate (one MuJoCo Warp kernel is built per count): train.py's 4096 and a "
-        "two-seed batch's 8192; []: the CPU pass's own only",
-    )
 
     def rules(self) -> None:
         if not self.arch or any(a < 50 or a > 200 for a in self.arch):
@@ -275,8 +270,6 @@ class PrecompileConfig(Settings):
                 f"arch={render(self.arch)} is not allowed; it must be a non-empty list of CUDA architectures "
                 "such as [90] or [80,90]"
             )
-        if any(n < 1 for n in self.worlds):
-            raise ConfigError(f"worlds={render(self.worlds)} is not allowed; it must list world counts >= 1")
 
 
 def scene_variant(text: str, what: str = "variants entry") -> dict:
