@@ -243,7 +243,8 @@ def test_resume_from_an_earlier_checkpoint_starts_a_new_run(run_dir, tmp_path, c
 def test_save_best_after_keeps_the_checkpoint_of_the_highest_mean_reward(tmp_path):
     """save_best_after=1: model_best.pt is the checkpoint of the iteration (1 or later) whose mean training reward
     is the first maximum of metrics.csv's, best.json names it; a resume in the same directory goes on comparing
-    with it; resume=model_best.pt starts a new run from it; save_best_after=null keeps none."""
+    with it; resume=model_best.pt starts a new run from it; a resume that restarts every world waits
+    save_best_after iterations again; save_best_after=null keeps none."""
     from _tiny_run import TINY
 
     d = tmp_path / "best"
