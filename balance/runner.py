@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import contextlib
 import io
-import json
 import math
 from pathlib import Path
 
@@ -19,6 +18,7 @@ from . import distributed
 from .config import PpoUpdate, RunConfig, TrainConfig, load_run_config
 from .fast_ppo import GraphPPO, SyncFreePPO
 from .logger import RunLogger
+from .outputs import write_json
 from .runs import (
     BEST_CHECKPOINT,
     BEST_INFO,
@@ -153,8 +153,7 @@ class BalanceRunner(OnPolicyRunner):
             "checkpoint": BEST_CHECKPOINT,
             "rule": f"the highest mean training reward (last {lg.RING} episodes) from iteration {after} on",
         }
-        text = json.dumps(self.best, indent=1) + "\n"
-        atomic_write(path.with_name(BEST_INFO), lambda tmp: Path(tmp).write_text(text))
+        write_json(path.with_name(BEST_INFO), self.best)
         return True
 
     def _configure_multi_gpu(self) -> None:
@@ -224,8 +223,9 @@ class BalanceRunner(OnPolicyRunner):
     def load_continuation(self, checkpoint: Path) -> str | None:
         """Load the ``state_<it>.pt`` of ``checkpoint`` (:meth:`continuation_state`) after :meth:`resume_from` and
         ``current_learning_iteration``; returns why it could not (then the worlds start from a reset and the RNGs
-        from the seed, and :attr:`worlds_reset_at` is this iteration), or ``None``."""
-        why = self._load_continuation(checkpoint)
+        from the seed, and :attr:`worlds_reset_at` is this iteration; under torchrun, which keeps no worlds' state,
+        always), or ``None``."""
+        why = "torchrun saves no world state" if self.is_distributed else self._load_continuation(checkpoint)
         if why is not None:
             self.worlds_reset_at = self.current_learning_iteration
         return why

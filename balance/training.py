@@ -197,10 +197,7 @@ def run(cfg, overrides=()) -> Path:
         runner.resume_from(resume_ckpt, device, saved=ckpt)
         del ckpt
         runner.current_learning_iteration = start_it
-        if dist.distributed:
-            inexact, runner.worlds_reset_at = "torchrun saves no world state", start_it
-        else:
-            inexact = runner.load_continuation(resume_ckpt)
+        inexact = runner.load_continuation(resume_ckpt)
         if dist.is_main and parent_run is not None:
             copy_metrics(parent_run / "metrics.csv", run_dir / "metrics.csv", start_it)
         elif dist.is_main:
