@@ -166,3 +166,63 @@ def test_dr_failures_gives_the_draws_of_sim2sims_own_episodes(tmp_path):
     assert wrong.returncode != 0 and len(lines) == 1 and re.match(r"error: .* observations but .* gives", lines[0]), (
         wrong.stderr[-1000:]
     )
+
+
+def _deployable_study():
+    """results/deployable/study.py, the helpers its scripts share (their folder is on sys.path when they run)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("study", ROOT / "results/deployable/study.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_study_window_means_and_fits_against_references():
+    """study.window_means against a loop of numpy means on random data; study.fit_r2 scores a target that is a
+    linear function of the inputs near 1 (both fits), and a target independent of them near or below 0."""
+    import numpy as np
+
+    study = _deployable_study()
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=(50, 4, 3))
+    steps = range(9, 50, 7)
+    for h in (1, 4, 10):
+        want = np.array([x[t - h + 1 : t + 1].mean(0) for t in steps])
+        np.testing.assert_allclose(study.window_means(x, steps, h), want, atol=1e-12)
+    xs = [rng.normal(size=(n, 6)) for n in (2000, 500)]
+    w = rng.normal(size=6)
+    lin, mlp = study.fit_r2(xs, [x @ w + 0.3 for x in xs], epochs=10)
+    assert lin > 0.999 and mlp > 0.95, (lin, mlp)
+    lin, mlp = study.fit_r2(xs, [rng.normal(size=len(x)) for x in xs], epochs=10)
+    assert lin < 0.05 and mlp < 0.05, (lin, mlp)
+
+
+def test_com_shift_observability_fits_the_shift_of_sim2sims_own_episodes(tmp_path):
+    """results/deployable/com_shift_observability.py on the committed true-roller teacher (12 episodes, randomization
+    on): the episodes of balance.sim2sim's validation with the same options (the same mean length), its 60 inputs,
+    one row per feature (one input, three input windows, three action windows) with every R^2 at most 1 and the
+    test samples of the last quarter of the episodes (every 10 steps from 150 to the last 10 of each); without
+    randomize=true one error line."""
+    import re
+
+    from balance import sim2sim as S
+
+    args = ["results/deployable/teacher_true_cpu/model_239.pt", "episodes=12", "backend=numpy"]
+    out = _script("results/deployable/com_shift_observability.py", *args, "randomize=true")
+    assert out.returncode == 0, out.stderr[-2000:]
+    ref = S.run(args[0], S.parse_args([*args, "randomize=true", "tolerance_episodes=0", f"out_dir={tmp_path}"])[1])
+    got = re.search(r"^12 episodes .*, 60 inputs\): steps alive ([\d.]+) ± ", out.stdout, re.M)
+    assert got and float(got.group(1)) == round(ref["validation"]["steps_mean"], 1), out.stdout
+    rows = [r.split("|")[1:-1] for r in out.stdout.splitlines() if r.startswith("| ") and "fitted from" not in r]
+    assert [r[0].strip() for r in rows] == ["one input"] + [
+        f"mean of the {w} {h} {k}" for w, k in (("last", "inputs"), ("policy's last", "actions")) for h in (8, 32, 128)
+    ]
+    assert ref["validation"]["steps_mean"] == 1000  # these 12 episodes run to the end: 3 test episodes x 84 samples
+    for r in rows:
+        scores = [float(v) for cell in r[1:3] for v in cell.split(" / ")]
+        assert all(s <= 1.0 for s in scores) and int(r[3]) == 3 * len(range(150, 990, 10)), r
+    bad = _script("results/deployable/com_shift_observability.py", *args)
+    assert bad.returncode != 0 and bad.stderr.strip().splitlines() == [
+        "error: com_shift_observability.py needs randomize=true (it studies the randomization's draws)"
+    ]

@@ -15,21 +15,13 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
+from study import PoseCom, policy_env
 
-from balance import cli, task
-from balance import robot_spec as spec
 from balance import sim2sim as S
+from balance import task
 from balance.evaluation import run_episode
 
-cli.quiet()
-path, opts = S.parse_args(sys.argv[1:])
-if not opts.randomize:
-    sys.exit("error: dr_failures.py needs randomize=true (it studies the randomization's draws)")
-try:
-    r = S.resolve(path, opts)
-    env, env_cfg, _ = S.validation_env(r, opts)
-except S.UsageError as e:
-    sys.exit(f"error: {e}")
+r, opts, env, env_cfg = policy_env(sys.argv[1:], "dr_failures.py")
 cfg, policy = r["cfg"], r["runtime"]
 dr, m = env.randomization, env.model
 names = (
@@ -39,16 +31,7 @@ names = (
     + ["mass, the robot's total", "kp, mean of the actuators", "kd, mean of the actuators"]
     + [f"COM shift {a} [mm]" for a in ("x", "y", "z", "abs(x)", "abs(y)")]
 )
-root = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, spec.LINK_NAMES[0])  # the robot's floating base
-pose = mujoco.MjData(m)
-
-
-def robot_com() -> np.ndarray:
-    """The robot's centre of mass at the model's initial pose (world frame) with the model's current masses."""
-    pose.qpos[:] = m.qpos0
-    mujoco.mj_kinematics(m, pose)
-    mujoco.mj_comPos(m, pose)
-    return pose.subtree_com[root].copy()
+robot_com = PoseCom(m)  # the robot's centre of mass at the initial pose with the model's current masses
 
 
 foot: list[float] = []  # the left foot's distance from its spot after each step of the episode under way

@@ -14,6 +14,7 @@ import argparse
 
 import numpy as np
 import torch
+from study import fit_r2
 
 import balance
 
@@ -72,41 +73,13 @@ no_range = np.ones(frame, bool)
 no_range[L["roller_offset"]] = False
 
 
-def r2(y, f):
-    return 1.0 - ((y - f) ** 2).sum() / ((y - y.mean()) ** 2).sum()
-
-
 def fit(h, j):
     cols = np.concatenate([np.flatnonzero(no_range) + k * frame for k in range(h)])
     n_train = args.worlds * 3 // 4
     tr, te = (slice(0, n_train), slice(n_train, None))
     xs = [X[s][keep[s]][:, cols] for s in (tr, te)]
     ys = [Y[s][keep[s]][:, j] for s in (tr, te)]
-    mu, sd = xs[0].mean(0), xs[0].std(0) + 1e-6
-    xs = [(x - mu) / sd for x in xs]
-    A = np.c_[xs[0], np.ones(len(xs[0]))]
-    w = np.linalg.solve(A.T @ A + 1e-3 * np.eye(A.shape[1]), A.T @ ys[0])
-    lin = r2(ys[1], np.c_[xs[1], np.ones(len(xs[1]))] @ w)
-    torch.manual_seed(0)
-    net = torch.nn.Sequential(
-        torch.nn.Linear(len(cols), 128),
-        torch.nn.ELU(),
-        torch.nn.Linear(128, 128),
-        torch.nn.ELU(),
-        torch.nn.Linear(128, 1),
-    )
-    opt = torch.optim.Adam(net.parameters(), 1e-3)
-    xt, yt = torch.tensor(xs[0], dtype=torch.float32), torch.tensor(ys[0], dtype=torch.float32)
-    ym, ys_ = yt.mean(), yt.std()
-    for _ in range(20):
-        for b in torch.randperm(len(xt)).split(512):
-            opt.zero_grad()
-            loss = ((net(xt[b])[:, 0] - (yt[b] - ym) / ys_) ** 2).mean()
-            loss.backward()
-            opt.step()
-    with torch.no_grad():
-        f = net(torch.tensor(xs[1], dtype=torch.float32))[:, 0] * ys_ + ym
-    return lin, r2(ys[1], f.numpy()), len(ys[1])
+    return (*fit_r2(xs, ys), len(ys[1]))
 
 
 print(
