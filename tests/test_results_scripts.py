@@ -71,18 +71,29 @@ def test_rollout_fingerprint_of_one_stack_matches_itself(tmp_path):
 
 
 def test_constraint_rows_lists_the_worlds_above_the_threshold_with_their_contacts():
-    """results/constraint_rows.py (2 worlds x 6 steps, listing every world above 1 row): the summary line, and each
-    listed world with no more rows than the maximum and its contacts by geom pair (the roller always on the ground)."""
+    """results/constraint_rows.py (2 worlds x 6 steps, listing every world above 1 row): the summary lines after the
+    control steps and over their substeps (the substeps' most at least the steps' last), and each listed world with
+    no more rows than the substeps' maximum, at a substep of the 3, and its contacts by geom pair (the roller always
+    on the ground)."""
     import re
 
     out = _script("results/constraint_rows.py", "3", "2", "6", "all", "cpu", "1")
     assert out.returncode == 0, out.stderr[-2000:]
     most = int(re.search(r"constraint rows per world max (\d+)", out.stdout).group(1))
+    sub = re.search(
+        r"the most rows of any substep of a control step, per world: max (\d+), .* mean ([\d.]+);", out.stdout
+    )
+    mean = float(
+        re.search(r"constraint rows per world max \d+, 99.9th percentile \d+, mean ([\d.]+);", out.stdout).group(1)
+    )
+    assert sub and int(sub.group(1)) >= most and float(sub.group(2)) >= mean, out.stdout
     listed = [ln for ln in out.stdout.splitlines() if ln.startswith("world ")]
     assert 1 <= len(listed) <= 2 and "world-steps above 1: " in out.stdout
     for ln in listed:
-        rows = int(re.match(r"world \d+: (\d+) rows at step \d+: ", ln).group(1))
-        assert 1 < rows <= most and "Roller -- ground x" in ln, ln
+        rows, step, substep = (
+            int(g) for g in re.match(r"world \d+: (\d+) rows at step (\d+), substep (\d+): ", ln).groups()
+        )
+        assert 1 < rows <= int(sub.group(1)) and 0 <= step < 6 and 0 <= substep < 3 and "Roller -- ground x" in ln, ln
 
 
 def test_teacher_noise_reads_the_roller_noisily_and_refuses_a_deployable_actor():
@@ -203,7 +214,7 @@ def test_com_shift_observability_fits_the_shift_of_sim2sims_own_episodes(tmp_pat
     on): the episodes of balance.sim2sim's validation with the same options (the same mean length), its 60 inputs,
     one row per feature (one input, three input windows, three action windows) with every R^2 at most 1 and the
     test samples of the last quarter of the episodes (every 10 steps from 150 to the last 10 of each); without
-    randomize=true one error line."""
+    randomize=true, or with too few episodes to fit and score, one error line."""
     import re
 
     from balance import sim2sim as S
@@ -225,4 +236,11 @@ def test_com_shift_observability_fits_the_shift_of_sim2sims_own_episodes(tmp_pat
     bad = _script("results/deployable/com_shift_observability.py", *args)
     assert bad.returncode != 0 and bad.stderr.strip().splitlines() == [
         "error: com_shift_observability.py needs randomize=true (it studies the randomization's draws)"
+    ]
+    few = _script(
+        "results/deployable/com_shift_observability.py", args[0], "episodes=3", "backend=numpy", "randomize=true"
+    )
+    assert few.returncode != 0 and few.stderr.strip().splitlines() == [
+        "error: 3 of the 3 episodes lasted longer than 160 steps; the fits need at least 4 (3 to fit, 1 to score): ask "
+        "for more episodes="
     ]

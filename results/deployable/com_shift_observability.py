@@ -79,6 +79,11 @@ def fit(kind: str, h: int, axis: int) -> tuple[float, float, int]:
 lengths = np.array([ep[3] for ep in episodes], dtype=float)
 shifts = np.array([ep[2] for ep in episodes])
 used = int((lengths - TAIL > START).sum())
+if used < 4:
+    sys.exit(
+        f"error: {used} of the {len(episodes)} episodes lasted longer than {START + TAIL} steps; the fits need at least"
+        f" 4 (3 to fit, 1 to score): ask for more episodes="
+    )
 print(f"`python results/deployable/com_shift_observability.py {' '.join(sys.argv[1:])}`\n")
 print(
     f"{len(episodes)} episodes (MuJoCo {mujoco.__version__} C, policy {Path(r['policy']).name} on {policy.backend}, "
