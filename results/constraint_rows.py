@@ -65,8 +65,8 @@ print(
     f"{summary(h)}; contacts per world max {c.max()}, mean {c.mean():.1f}"
 )
 print(f"the most rows of any substep of a control step, per world: {summary(hs)}")
-for w, (r, t, j, pairs) in sorted(peaks.items(), key=lambda kv: -kv[1][0])[:10]:
+for w, (r, at, substep, pairs) in sorted(peaks.items(), key=lambda kv: -kv[1][0])[:10]:
     print(
-        f"world {w}: {r} rows at step {t}, substep {j}: "
+        f"world {w}: {r} rows at step {at}, substep {substep}: "
         + ", ".join(f"{a} -- {b} x{k}" for (a, b), k in pairs.most_common())
     )
