@@ -14,14 +14,14 @@ from balance import robot_spec as spec
 from balance import sim2sim as S
 
 
-def policy_env(argv: list[str], script: str, needs_randomize: bool = True):
-    """``(resolved, env, env settings)`` of ``balance.sim2sim``'s validation for the command line ``argv`` (an exported
-    folder or a checkpoint, then sim2sim's options); a bad argument, or no ``randomize=true`` where the script studies
-    the randomization's draws, exits with one error line."""
+def policy_env(argv: list[str], script: str):
+    """``(resolved, options, env, env settings)`` of ``balance.sim2sim``'s validation for the command line ``argv``
+    (an exported folder or a checkpoint, then sim2sim's options) of ``script``, which studies the randomization's
+    draws; a bad argument, or no ``randomize=true``, exits with one error line."""
     cli.quiet()
     try:
         path, opts = S.parse_args(argv)
-        if needs_randomize and not opts.randomize:
+        if not opts.randomize:
             sys.exit(f"error: {script} needs randomize=true (it studies the randomization's draws)")
         r = S.resolve(path, opts)
         env, env_cfg, _ = S.validation_env(r, opts)
