@@ -214,7 +214,7 @@ def test_com_shift_observability_fits_the_shift_of_sim2sims_own_episodes(tmp_pat
     on): the episodes of balance.sim2sim's validation with the same options (the same mean length), its 60 inputs,
     one row per feature (one input, three input windows, three action windows) with every R^2 at most 1 and the
     test samples of the last quarter of the episodes (every 10 steps from 150 to the last 10 of each); without
-    randomize=true, or with too few episodes to fit and score, one error line."""
+    randomize=true, with a missing policy or a bad option, or too few episodes to fit and score, one error line."""
     import re
 
     from balance import sim2sim as S
@@ -237,6 +237,10 @@ def test_com_shift_observability_fits_the_shift_of_sim2sims_own_episodes(tmp_pat
     assert bad.returncode != 0 and bad.stderr.strip().splitlines() == [
         "error: com_shift_observability.py needs randomize=true (it studies the randomization's draws)"
     ]
+    for argv in (["results/deployable/nowhere.pt", "randomize=true"], [args[0], "episodes=many", "randomize=true"]):
+        wrong = _script("results/deployable/com_shift_observability.py", *argv)
+        lines = wrong.stderr.strip().splitlines()
+        assert wrong.returncode != 0 and len(lines) == 1 and lines[0].startswith("error: "), wrong.stderr[-1000:]
     few = _script(
         "results/deployable/com_shift_observability.py", args[0], "episodes=3", "backend=numpy", "randomize=true"
     )
