@@ -1,0 +1,130 @@
+task: balance
+reward: reference
+randomize: true
+board_attach: right_foot
+max_episode_length: 1000
+time_out: true
+obs: paper
+env:
+  failure_reward: -1.0
+  board_weight: 20.0
+  foot_weight: 20.0
+  foot_penalty: 0.0
+  torso_min_z: 0.35
+  foot_max_dist: 0.08
+  board_max_yaw_deg: 5.0
+  ground_eps: 0.002
+  joint_pos_noise: 0.03
+  joint_vel_noise: 0.1
+  action_noise: 0.003
+  mass_range:
+  - 0.85
+  - 1.15
+  kp_range:
+  - 0.75
+  - 1.25
+  kd_range:
+  - 0.9
+  - 1.1
+  roller_inertia_range:
+  - 1.0
+  - 1.0
+  board_imu: true
+  sensor_noise: false
+  sensor_noise_std:
+    joint_pos: 0.005
+    joint_vel: 0.05
+    imu_ang_vel: 0.02
+    imu_gravity: 0.01
+    board_imu_angle: 0.005
+    board_imu_rate: 0.02
+    roller_offset: 0.005
+  obs_latency: 0
+  roller_sensor: false
+  obs_history: 1
+  capture: true
+  capacity_check_every: 250
+  seeds: null
+scene:
+  roller_fixed: false
+  roller_inertia_scale: 1.0
+  roller_shape: cylinder
+  control_dt: 0.016666666666666666
+  substeps: 3
+  armature: 0.01
+  self_collisions: false
+  robot_contacts: all
+  friction: 1.0
+  rigid_gap: 0.005
+  clearance: 0.0005
+  iterations: 20
+  ls_iterations: 10
+  solver: newton
+  integrator: implicitfast
+  cone: pyramidal
+  multiccd: true
+  solver_warnings: false
+  nconmax: 48
+  njmax: 256
+mode: PLS-R
+algo: distill
+max_iterations: 260
+num_steps_per_env: 32
+save_interval: 25
+learning_rate: 0.001
+schedule: adaptive
+desired_kl: 0.008
+clip_param: 0.2
+entropy_coef: 0.0
+bounds_loss_coef: 0.0
+gamma: 0.99
+lam: 0.95
+num_learning_epochs: 2
+mini_batch_size: 32768
+num_mini_batches: 1
+value_loss_coef: 1.0
+max_grad_norm: 1.0
+use_clipped_value_loss: true
+normalize_advantage_per_mini_batch: false
+hidden_dims:
+- 256
+- 128
+- 64
+activation: elu
+obs_normalization: true
+init_std: 0.1
+min_std: 0.0
+rnn_type: gru
+rnn_hidden_dim: 128
+rnn_num_layers: 1
+init_at_random_ep_len: false
+init_actor: null
+init_actor_sha256: null
+init_critic: null
+init_critic_sha256: null
+torch_compile_mode: null
+ppo_update: graph
+seed: 42
+seeds: null
+device: cpu
+num_envs: 256
+run_dir: /work/main/runs/PLS-R/gru_teacher_distill
+resume: runs/PLS-R/gru_teacher_distill/model_149.pt
+parent: null
+parent_sha256: null
+console: line
+stop_after_s: null
+keep_checkpoints: null
+save_best_after: 50
+teacher: /work/main/results/deployable/teacher_true_cpu/model_239.pt
+teacher_model:
+  hidden_dims:
+  - 256
+  - 128
+  - 64
+  activation: elu
+  obs_normalization: true
+  init_std: 0.1
+learning_rate_final: 0.0001
+gradient_length: 16
+loss_type: mse
