@@ -25,7 +25,7 @@ env.reset_all()
 d = env.scene.solver.mjw_data
 rows, sub_rows, contacts, peaks = [], [], [], {}  # peaks: world -> (rows, step, substep, {pair: contacts})
 step_of_solver = env.scene.solver.step
-t, j, step_max = 0, 0, np.zeros(n, np.int64)
+t, j, step_max, last = 0, 0, np.zeros(n, np.int64), np.zeros(n, np.int64)
 
 
 def counted_step(*args, **kwargs):
@@ -33,6 +33,7 @@ def counted_step(*args, **kwargs):
     global j
     step_of_solver(*args, **kwargs)
     r = d.nefc.numpy()
+    last[:] = r
     np.maximum(step_max, r, out=step_max)
     high = [w for w in np.flatnonzero(r > above) if int(r[w]) > peaks.get(w, (0,))[0]]
     if high:
@@ -44,7 +45,7 @@ def counted_step(*args, **kwargs):
 
 env.scene.solver.step = counted_step
 for _ in player.drive(env, None, steps):  # t: the step under way; uniform random actions in [-1, 1], torch seed 0
-    rows.append(d.nefc.numpy().copy())  # after the control step's last substep
+    rows.append(last.copy())  # after the control step's last substep
     sub_rows.append(step_max.copy())  # the most of any of its substeps
     step_max[:], j = 0, 0
     world, _ = player.active_contacts(env)

@@ -7,7 +7,7 @@ the policy already does about the shift), with a linear model (ridge) and a smal
 episodes and scored (R^2) on the other 1/4; samples every 10 steps from step 150 (a window of H <= 128 inside the
 episode) to the episode's last 10 steps. Prints Markdown:
     python results/deployable/com_shift_observability.py <exported dir | checkpoint> [sim2sim options] > OUT.md
-e.g. ``results/deployable/teacher_true_cpu/model_239.pt episodes=512 randomize=true`` (CPU, one core: ~8 min)."""
+e.g. ``results/deployable/teacher_true_cpu/model_239.pt episodes=1024 randomize=true`` (CPU, one core: 9-12 min)."""
 
 import sys
 from pathlib import Path
@@ -66,14 +66,19 @@ def samples(ep, kind: str, h: int) -> np.ndarray:
     return window_means(obs if kind == "obs_mean" else act, steps, h)
 
 
-def fit(kind: str, h: int, axis: int) -> tuple[float, float, int]:
-    """R^2 on the held-out episodes of a ridge fit and of an MLP, and the test samples' count."""
+def fit(kind: str, h: int) -> tuple[tuple[float, float], tuple[float, float], int]:
+    """R^2 on the held-out episodes of a ridge fit and of an MLP, for the shift's y and x, and the test samples'
+    count."""
     use = [ep for ep in episodes if ep[3] - TAIL > START]
-    n_train = len(use) * 3 // 4
-    parts = (use[:n_train], use[n_train:])
-    xs = [np.concatenate([samples(ep, kind, h) for ep in p]) for p in parts]
-    ys = [np.concatenate([np.full(len(samples(ep, kind, h)), ep[2][axis]) for ep in p]) for p in parts]
-    return (*fit_r2(xs, ys, epochs=30, batch=256, weight_decay=1e-4), len(ys[1]))
+    split = (use[: len(use) * 3 // 4], use[len(use) * 3 // 4 :])  # episodes to fit, to score
+    feats = [[samples(ep, kind, h) for ep in eps] for eps in split]  # per episode, once for both axes
+    xs = [np.concatenate(f) for f in feats]
+
+    def scores(axis: int) -> tuple[float, float]:
+        ys = [np.concatenate([np.full(len(x), ep[2][axis]) for x, ep in zip(f, eps)]) for f, eps in zip(feats, split)]
+        return fit_r2(xs, ys, epochs=30, batch=256, weight_decay=1e-4)
+
+    return scores(1), scores(0), len(xs[1])
 
 
 lengths = np.array([ep[3] for ep in episodes], dtype=float)
@@ -98,6 +103,5 @@ rows += [(f"mean of the policy's last {h} actions", "act_mean", h) for h in WIND
 print("| fitted from | COM shift y: R^2 linear / MLP | COM shift x: R^2 linear / MLP | test samples |")
 print("|---|---|---|---|")
 for label, kind, h in rows:
-    ly, my, n = fit(kind, h, 1)
-    lx, mx, _ = fit(kind, h, 0)
+    (ly, my), (lx, mx), n = fit(kind, h)
     print(f"| {label} | {ly:.2f} / {my:.2f} | {lx:.2f} / {mx:.2f} | {n} |")
